@@ -1,0 +1,228 @@
+"""A deformable body: mesh + material regions + fibre field + boundary conditions + state.
+
+The body holds state (displacement, per-region command/history arrays); a solver
+advances it (:mod:`epcontrol.fem.solvers`); materials stay stateless.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError, MeshError
+from . import elements as el
+from .assembly import FORMULATIONS, Assembler, block_geometry
+from .materials.base import Material
+
+
+@dataclass
+class Region:
+    """A material law applied on a set of cells; ``state`` feeds the law (e.g. λ*, α)."""
+
+    name: str
+    cells: np.ndarray  # global cell indices
+    material: Material
+    state: dict = field(default_factory=dict)
+    block_cells: list = field(default_factory=list)  # per block: (local positions, region positions)
+
+
+class Body:
+    """Finite-element body in total-Lagrangian form (SI units).
+
+    Parameters: ``mesh`` (:class:`epcontrol.fem.mesh.Mesh`), ``formulation``
+    ("mean_dilatation" -- Q1P0, default -- or "displacement"), ``density`` (kg/m³).
+    """
+
+    def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0):
+        if formulation not in FORMULATIONS:
+            raise InputError("unknown formulation", value=formulation, allowed=", ".join(FORMULATIONS))
+        self.mesh = mesh
+        self.formulation = formulation
+        self.density = float(density)
+        src = getattr(mesh, "source", None)
+        self.geometry = [block_geometry(el.get(b.cell_type), np.asarray(b.cells), mesh.points, b.offset, src)
+                         for b in mesh.blocks]
+        self.regions: list[Region] = []
+        n = mesh.n_nodes
+        self.u = np.zeros((n, 3))
+        self.forces = np.zeros((n, 3))
+        self.bc_mask = np.zeros(3 * n, dtype=bool)
+        self.bc_value = np.zeros(3 * n)
+        self.fibres_qp = [np.zeros((g.n_cells, g.element.n_qp, 3)) for g in self.geometry]
+        self._fibres_set = np.zeros(mesh.n_cells, dtype=bool)
+        self._assembler = None
+
+    # --- geometry helpers --------------------------------------------------------------
+    @property
+    def n_dof(self) -> int:
+        return 3 * self.mesh.n_nodes
+
+    @property
+    def assembler(self) -> Assembler:
+        if self._assembler is None:
+            self._assembler = Assembler(self)
+        return self._assembler
+
+    def _cells(self, cells) -> np.ndarray:
+        if cells is None or (isinstance(cells, str) and cells == "all"):
+            return np.arange(self.mesh.n_cells)
+        if isinstance(cells, str):
+            if cells not in self.mesh.cell_sets:
+                raise InputError("unknown cell set", value=cells, allowed=sorted(self.mesh.cell_sets))
+            return np.asarray(self.mesh.cell_sets[cells], dtype=np.int64)
+        c = np.asarray(cells, dtype=np.int64).ravel()
+        if c.size and (c.min() < 0 or c.max() >= self.mesh.n_cells):
+            raise InputError("cell index out of range", value=int(c.max()), allowed=f"0..{self.mesh.n_cells - 1}")
+        return c
+
+    def _nodes(self, nodes) -> np.ndarray:
+        if isinstance(nodes, str):
+            if nodes not in self.mesh.node_sets:
+                raise InputError("unknown node set", value=nodes, allowed=sorted(self.mesh.node_sets))
+            return np.asarray(self.mesh.node_sets[nodes], dtype=np.int64)
+        n = np.asarray(nodes, dtype=np.int64).ravel()
+        if n.size and (n.min() < 0 or n.max() >= self.mesh.n_nodes):
+            raise InputError("node index out of range", value=int(n.max()), allowed=f"0..{self.mesh.n_nodes - 1}")
+        return n
+
+    def split_by_block(self, cells):
+        """For global cell indices: per block (positions in the block, positions in ``cells``)."""
+        out = []
+        for g in self.geometry:
+            local = cells - g.offset
+            m = (local >= 0) & (local < g.n_cells)
+            out.append((local[m], np.nonzero(m)[0]))
+        return out
+
+    # --- materials and fibres ---------------------------------------------------------
+    def add_material(self, material: Material, cells="all", *, state=None, name=None) -> Region:
+        """Apply ``material`` on ``cells`` (set name, indices or "all"); laws add up where regions overlap."""
+        c = self._cells(cells)
+        if material.uses_fibres and not self._fibres_set[c].all():
+            missing = c[~self._fibres_set[c]]
+            raise MeshError(f"{type(material).__name__} needs fibre directions, missing on "
+                            f"{len(missing)} cell(s), e.g. cell {int(missing[0])}: call set_fibres first")
+        region = Region(name or (cells if isinstance(cells, str) else type(material).__name__),
+                        c, material, dict(state or {}))
+        region.block_cells = self.split_by_block(c)
+        self.regions.append(region)
+        return region
+
+    def region(self, name: str) -> Region:
+        for r in self.regions:
+            if r.name == name:
+                return r
+        raise InputError("unknown region", value=name, allowed=[r.name for r in self.regions])
+
+    def set_fibres(self, directions, cells="all"):
+        """Fibre directions a0: a 3-vector, one per cell ((n, 3) for ``cells``), or a callable
+        of the reference quadrature-point coordinates (..., 3) -> (..., 3).  Normalised here."""
+        c = self._cells(cells)
+        for bi, (pos, sel) in enumerate(self.split_by_block(c)):
+            if len(pos) == 0:
+                continue
+            g = self.geometry[bi]
+            if callable(directions):
+                a = np.asarray(directions(g.X_qp[pos]), dtype=float)
+            else:
+                d = np.asarray(directions, dtype=float)
+                if d.ndim == 1:
+                    a = np.broadcast_to(d, (len(pos), g.element.n_qp, 3))
+                elif d.ndim == 2:
+                    a = np.broadcast_to(d[sel][:, None, :], (len(pos), g.element.n_qp, 3))
+                else:
+                    a = d[sel]
+            norm = np.linalg.norm(a, axis=-1)
+            bad = ~(np.isfinite(norm) & (norm > 1e-12))
+            if bad.any():
+                cell = int(pos[np.nonzero(bad.any(axis=-1))[0][0]] + g.offset)
+                raise MeshError("fibre direction of zero length or not finite", value=f"cell {cell}")
+            self.fibres_qp[bi][pos] = a / norm[..., None]
+        self._fibres_set[c] = True
+
+    # --- boundary conditions and loads -----------------------------------------------
+    def fix(self, nodes, components=(0, 1, 2), values=0.0):
+        """Prescribe displacement ``values`` (m; scalar or (n_nodes_in_set, n_components)) on node components."""
+        n = self._nodes(nodes)
+        comps = np.atleast_1d(np.asarray(components, dtype=np.int64))
+        if comps.size and (comps.min() < 0 or comps.max() > 2):
+            raise InputError("displacement component out of range", value=comps.tolist(), allowed="0, 1, 2")
+        dofs = (3 * n[:, None] + comps[None, :])
+        self.bc_mask[dofs.ravel()] = True
+        self.bc_value[dofs.ravel()] = np.broadcast_to(np.asarray(values, dtype=float), dofs.shape).ravel()
+
+    def set_prescribed(self, nodes, components, values):
+        """Change the values of already prescribed components (same as :meth:`fix`)."""
+        self.fix(nodes, components, values)
+
+    def add_nodal_force(self, nodes, force):
+        """Add a dead force (N) to each node of ``nodes`` ((3,) or (n, 3))."""
+        n = self._nodes(nodes)
+        np.add.at(self.forces, n, np.broadcast_to(np.asarray(force, dtype=float), (len(n), 3)))
+
+    def traction_forces(self, nodes, traction) -> np.ndarray:
+        """Consistent nodal forces (n_nodes, 3) of a dead traction (Pa, reference area) on the
+        boundary faces whose nodes all lie in ``nodes``."""
+        nodes = self._nodes(nodes)
+        inset = np.zeros(self.mesh.n_nodes, dtype=bool)
+        inset[nodes] = True
+        t = np.asarray(traction, dtype=float)
+        faces = []
+        for g in self.geometry:
+            for f in g.element.faces:
+                fn = g.cells[:, list(f)]
+                faces.append(fn[inset[fn].all(axis=1)])
+        out = np.zeros((self.mesh.n_nodes, 3))
+        for nf in (3, 4):
+            cand = [f for f in faces if f.shape[1] == nf and len(f)]
+            if not cand:
+                continue
+            fc = np.vstack(cand)
+            _, idx, counts = np.unique(np.sort(fc, axis=1), axis=0, return_index=True, return_counts=True)
+            fc = fc[idx[counts == 1]]
+            N, dN, w = el.face_quadrature(nf)
+            X = self.mesh.points[fc]  # (nf_cells, n, 3)
+            tang = np.einsum("fai,qak->fqik", X, dN)
+            dA = np.linalg.norm(np.cross(tang[..., 0], tang[..., 1]), axis=-1) * w
+            nodal = np.einsum("qa,fq->fa", N, dA)
+            np.add.at(out, fc.ravel(), nodal.ravel()[:, None] * t)
+        return out
+
+    def add_traction(self, nodes, traction):
+        self.forces += self.traction_forces(nodes, traction)
+
+    # --- evaluation -------------------------------------------------------------------
+    def internal_forces(self, u=None, *, tangent=False, passive_only=False):
+        return self.assembler.internal_forces(self.u if u is None else u, tangent=tangent,
+                                              passive_only=passive_only)
+
+    def residual(self, u=None):
+        f, _ = self.internal_forces(u)
+        return f - self.forces.ravel()
+
+    def reaction(self, nodes, component: int) -> float:
+        """Sum of the support reactions (N) on a component of ``nodes`` at the current state."""
+        n = self._nodes(nodes)
+        r = self.residual()
+        return float(r[3 * n + component].sum())
+
+    def deformation_gradient(self, u=None):
+        """F per block, list of (nc, nq, 3, 3)."""
+        u = (self.u if u is None else u).reshape(-1, 3)
+        return [np.eye(3) + np.einsum("cai,cqaJ->cqiJ", u[g.cells], g.dNdX) for g in self.geometry]
+
+    def cell_volumes(self, u=None):
+        """Current cell volumes (m³), global cell order."""
+        out = np.empty(self.mesh.n_cells)
+        for g, F in zip(self.geometry, self.deformation_gradient(u)):
+            out[g.offset:g.offset + g.n_cells] = (np.linalg.det(F) * g.dV).sum(axis=1)
+        return out
+
+    def positions(self):
+        return self.mesh.points + self.u
+
+    def stresses(self, u=None):
+        """2nd Piola–Kirchhoff stress S (Pa) per block, list of (nc, nq, 3, 3)."""
+        u = (self.u if u is None else u).reshape(-1, 3)
+        return [self.assembler.block_response(bi, u, tangent=False)["S"] for bi in range(len(self.geometry))]

@@ -1,0 +1,67 @@
+"""Five-parameter uncoupled Mooney–Rivlin matrix (SPEC §1.3).
+
+    W = c10(Ĩ1−3) + c01(Ĩ2−3) + c20(Ĩ1−3)² + c11(Ĩ1−3)(Ĩ2−3) + c02(Ĩ2−3)²  +  U(J)
+
+Parameters in Pa; U(J) = K/2 (ln J)² (``volumetric="log"``) or K/2 (J−1)² ("quadratic").
+Small-strain shear modulus µ = 2(c10 + c01).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import Material, Volumetric, check_range
+
+
+@dataclass(frozen=True)
+class MooneyRivlin(Material):
+    c10: float = 2500.0
+    c01: float = 0.0
+    c20: float = 0.0
+    c11: float = 0.0
+    c02: float = 0.0
+    K: float = 2.5e6
+    volumetric_kind: str = "log"
+
+    invariants = ("I1b", "I2b")
+
+    def __post_init__(self):
+        for name in ("c10", "c01", "c20", "c02"):
+            check_range("MooneyRivlin", name, getattr(self, name), ge=0.0)
+        check_range("MooneyRivlin", "c11", self.c11)
+        check_range("MooneyRivlin", "K", self.K, ge=0.0)
+        if self.c10 + self.c01 <= 0.0:
+            check_range("MooneyRivlin", "c10 + c01", self.c10 + self.c01, gt=0.0)
+        Volumetric(self.K, self.volumetric_kind)  # validates the kind
+
+    @property
+    def shear_modulus(self) -> float:
+        return 2.0 * (self.c10 + self.c01)
+
+    @property
+    def volumetric(self):
+        return Volumetric(self.K, self.volumetric_kind) if self.K > 0 else None
+
+    @property
+    def scale(self):
+        return self.c10 + self.c01
+
+    def coefficients(self, inv, state, tangent):
+        a = inv["I1b"] - 3.0
+        b = inv["I2b"] - 3.0
+        w1 = self.c10 + 2.0 * self.c20 * a + self.c11 * b
+        w2 = self.c01 + 2.0 * self.c02 * b + self.c11 * a
+        d1 = {"I1b": w1, "I2b": w2}
+        if not tangent:
+            return d1, {}
+        one = np.ones_like(a)
+        d2 = {("I1b", "I1b"): 2.0 * self.c20 * one, ("I2b", "I2b"): 2.0 * self.c02 * one,
+              ("I1b", "I2b"): self.c11 * one, ("I2b", "I1b"): self.c11 * one}
+        return d1, d2
+
+    def energy(self, inv, state=None):
+        a = inv["I1b"] - 3.0
+        b = inv["I2b"] - 3.0
+        return (self.c10 * a + self.c01 * b + self.c20 * a**2 + self.c11 * a * b + self.c02 * b**2)

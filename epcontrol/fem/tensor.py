@@ -1,0 +1,72 @@
+"""Small tensor helpers over *trailing* tensor axes.
+
+Axis convention (used by every module of :mod:`epcontrol.fem`): leading axes are
+``(n_cells, n_qp)`` -- or any batch shape -- and the tensor indices come last, so a
+second-order tensor field is ``(..., 3, 3)`` and a fourth-order one ``(..., 3, 3, 3, 3)``.
+With this order ``numpy.matmul``, ``numpy.linalg.det`` and ``numpy.linalg.inv`` work on
+the fields directly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+EYE = np.eye(3)
+#: symmetric fourth-order identity  I_IJKL = (d_IK d_JL + d_IL d_JK) / 2
+SYM_I4 = 0.5 * (np.einsum("ik,jl->ijkl", EYE, EYE) + np.einsum("il,jk->ijkl", EYE, EYE))
+
+
+def transpose(A):
+    """A^T over the last two axes."""
+    return np.swapaxes(A, -1, -2)
+
+
+def dot(A, B):
+    """Single contraction A·B (matrix product over the trailing axes)."""
+    return A @ B
+
+
+def ddot(A, B):
+    """Double contraction A : B = A_ij B_ij  -> (...)."""
+    return np.einsum("...ij,...ij->...", A, B)
+
+
+def det(A):
+    return np.linalg.det(A)
+
+
+def inv(A):
+    return np.linalg.inv(A)
+
+
+def trace(A):
+    return np.einsum("...ii->...", A)
+
+
+def sym(A):
+    return 0.5 * (A + transpose(A))
+
+
+def outer(A, B):
+    """Dyadic product of second-order tensors (A ⊗ B)_IJKL = A_IJ B_KL."""
+    return np.einsum("...ij,...kl->...ijkl", A, B)
+
+
+def vouter(a, b):
+    """Dyadic product of vectors (a ⊗ b)_IJ = a_I b_J."""
+    return np.einsum("...i,...j->...ij", a, b)
+
+
+def sym_odot(A, B):
+    """(A ⊙ B)_IJKL = (A_IK B_JL + A_IL B_JK) / 2  (derivative of A·X·B w.r.t. symmetric X)."""
+    return 0.5 * (np.einsum("...ik,...jl->...ijkl", A, B) + np.einsum("...il,...jk->...ijkl", A, B))
+
+
+def ddot42(C, A):
+    """C : A = C_IJKL A_KL -> (..., 3, 3)."""
+    return np.einsum("...ijkl,...kl->...ij", C, A)
+
+
+def identity_like(A):
+    """Identity broadcast to the batch shape of A (..., 3, 3)."""
+    return np.broadcast_to(EYE, A.shape).copy()

@@ -1,0 +1,156 @@
+"""Protocol registry.
+
+A protocol is a named experiment: a config dataclass (validated by :mod:`epcontrol.config`)
+and a ``run(config, writer) -> RunOutcome`` function that writes its results through a
+:class:`~epcontrol.results.ResultWriter`.  Protocol modules register themselves on import::
+
+    from epcontrol.protocols import Protocol, RunOutcome, register
+
+    register(Protocol("my_protocol", MyParams, run_my_protocol, "what it does"))
+
+Built-in protocol modules are listed in :data:`BUILTIN_MODULES`; extra (user) protocol
+modules can be named in the environment variable ``EPCONTROL_PROTOCOLS`` (comma separated;
+``module`` imports it, ``module:NAME`` also registers the :class:`Protocol` (or list of
+them, or calls the function) ``NAME`` found in it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import importlib.util
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas
+
+    from ..config import ExperimentConfig
+    from ..results import ResultWriter
+
+__all__ = [
+    "BUILTIN_MODULES",
+    "DEFAULT_JOB",
+    "ENV_VAR",
+    "Protocol",
+    "REGISTRY",
+    "RunOutcome",
+    "get",
+    "load_builtin",
+    "register",
+    "unregister",
+]
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    config_class: type
+    run: Callable[["ExperimentConfig", "ResultWriter"], "RunOutcome"]
+    description: str = ""
+
+
+@dataclass
+class RunOutcome:
+    ok: bool = True  # False -> exit code 1 (e.g. a verification case failed)
+    tables: dict[str, "pandas.DataFrame"] = field(default_factory=dict)  # printed by the CLI
+    summary: str = ""
+
+
+REGISTRY: dict[str, Protocol] = {}
+
+#: Modules imported by :func:`load_builtin` (missing ones are skipped).
+BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification"]
+
+#: Shipped config names run by ``epcontrol run`` with no argument.
+DEFAULT_JOB: tuple[str, ...] = ("verification",)
+
+#: Environment variable naming extra protocol modules.
+ENV_VAR = "EPCONTROL_PROTOCOLS"
+
+_loaded_env: set[str] = set()
+
+
+def register(protocol: Protocol) -> Protocol:
+    """Add (or replace) ``protocol`` in :data:`REGISTRY`; returns it.
+
+    Raises ``TypeError`` if its config class is not a dataclass of supported field types
+    or uses a reserved top-level key (``protocol``, ``name``, ``description``, ``run``).
+    """
+    from ..config import RESERVED_KEYS, check_schema
+
+    if not isinstance(protocol, Protocol):
+        raise TypeError(f"register() expects a Protocol, got {type(protocol).__name__}")
+    if not protocol.name or not isinstance(protocol.name, str):
+        raise TypeError("a protocol needs a non-empty name")
+    if not callable(protocol.run):
+        raise TypeError(f"protocol {protocol.name!r}: run is not callable")
+    check_schema(protocol.config_class)
+    clash = sorted(RESERVED_KEYS & {f.name for f in dataclasses.fields(protocol.config_class)})
+    if clash:
+        raise TypeError(f"protocol {protocol.name!r}: config fields {clash} are reserved top-level keys")
+    REGISTRY[protocol.name] = protocol
+    return protocol
+
+
+def unregister(name: str) -> None:
+    """Remove a protocol (no error if absent)."""
+    REGISTRY.pop(name, None)
+
+
+def _import_env_modules() -> None:
+    spec = os.environ.get(ENV_VAR, "")
+    for item in (s.strip() for s in spec.split(",")):
+        if not item or item in _loaded_env:
+            continue
+        mod_name, _, attr = item.partition(":")
+        try:
+            found = importlib.util.find_spec(mod_name) is not None
+        except (ImportError, ValueError):
+            found = False
+        if not found:
+            raise ConfigError("protocol module not found", file=f"${ENV_VAR}", value=mod_name,
+                              allowed="importable module names, comma separated")
+        module = importlib.import_module(mod_name)
+        if attr:
+            obj: Any = getattr(module, attr, None)
+            if obj is None:
+                raise ConfigError(f"module {mod_name!r} has no attribute", file=f"${ENV_VAR}", value=attr)
+            if isinstance(obj, Protocol):
+                register(obj)
+            elif isinstance(obj, (list, tuple)):
+                for p in obj:
+                    register(p)
+            elif callable(obj):
+                obj()
+        _loaded_env.add(item)
+
+
+def load_builtin() -> None:
+    """Import the built-in protocol modules (and those named in ``$EPCONTROL_PROTOCOLS``)."""
+    for name in BUILTIN_MODULES:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None:
+            continue
+        importlib.import_module(name)
+    _import_env_modules()
+
+
+def get(name: str, *, file=None) -> Protocol:
+    """The registered protocol ``name``; :class:`ConfigError` listing the known names if unknown."""
+    if name not in REGISTRY:
+        load_builtin()
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ConfigError(
+            "unknown protocol", file=file, key="protocol", value=name,
+            allowed=", ".join(sorted(REGISTRY)) or "(none registered)",
+        ) from None

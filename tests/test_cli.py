@@ -1,0 +1,435 @@
+"""The ``epcontrol`` CLI and the result writer, driven by a demo protocol defined here.
+
+The demo protocol is registered by a fixture for in-process runs; subprocess runs get it
+through ``EPCONTROL_PROTOCOLS=test_cli:DEMO`` (this file's folder on ``PYTHONPATH``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tomllib
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import pandas as pd
+import pytest
+
+from epcontrol import protocols
+from epcontrol.cli import main
+from epcontrol.config import load_config
+from epcontrol.errors import ConvergenceError, InputError, MeshError
+from epcontrol.results import ResultWriter
+
+TESTS_DIR = Path(__file__).resolve().parent
+
+
+# --------------------------------------------------------------------------------------
+# Demo protocol
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DemoParams:
+    n: int = field(default=3, metadata={"ge": 0})
+    scale: float = field(default=1.0, metadata={"gt": 0, "unit": "m"})
+    mode: Literal["ok", "fail", "numerical", "interrupt", "input"] = "ok"
+
+
+def run_demo(config, writer):
+    p = config.params
+    df = pd.DataFrame({"i": list(range(p.n)), "x": [(i + 1) / 3 * p.scale for i in range(p.n)]})
+    writer.write_csv("demo.csv", df)
+    writer.write_text("notes.txt", f"mode={p.mode}\n")
+    if p.mode == "numerical":
+        raise ConvergenceError("Newton did not converge", step=2, time=0.5, cells=[4, 7])
+    if p.mode == "interrupt":
+        raise KeyboardInterrupt
+    if p.mode == "input":
+        raise MeshError("degenerate cell", file="fake.msh", key="cells", value=3)
+    if p.mode == "fail":
+        return protocols.RunOutcome(ok=False, tables={"demo": df}, summary="1 case FAILED")
+    return protocols.RunOutcome(ok=True, tables={"demo": df}, summary=f"demo done: {p.n} rows")
+
+
+DEMO = protocols.Protocol("cli_demo", DemoParams, run_demo, "CLI test demo")
+
+
+@pytest.fixture(autouse=True)
+def demo_protocol():
+    protocols.register(DEMO)
+    yield
+    protocols.unregister(DEMO.name)
+
+
+def make_config(folder: Path, name: str = "demo", **params) -> Path:
+    lines = ['protocol = "cli_demo"', f'description = "demo {name}"']
+    for k, v in params.items():
+        lines.append(f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"')
+    p = folder / f"{name}.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def assert_one_line_error(err: str):
+    lines = [ln for ln in err.splitlines() if not ln.startswith("[epcontrol]")]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("epcontrol: error: "), err
+    assert "Traceback" not in err
+
+
+# --------------------------------------------------------------------------------------
+# main([...]) in process
+# --------------------------------------------------------------------------------------
+def test_run_ok(tmp_path, capsys):
+    cfg = make_config(tmp_path, n=4)
+    out = tmp_path / "out"
+    assert main(["run", str(cfg), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "demo done: 4 rows" in captured.out and "== demo ==" in captured.out
+    assert "demo: started" in captured.err and "demo: finished in" in captured.err
+    assert sorted(p.name for p in out.iterdir()) == ["config.toml", "demo.csv", "notes.txt", "status.txt"]
+    df = pd.read_csv(out / "demo.csv")
+    assert list(df.columns) == ["i", "x"] and len(df) == 4
+    assert df["x"].tolist() == [(i + 1) / 3 for i in range(4)]  # full precision
+    assert (out / "status.txt").read_text().startswith("status: ok")
+    resolved = tomllib.loads((out / "config.toml").read_text())
+    assert resolved["n"] == 4 and resolved["mode"] == "ok" and resolved["run"]["source"] == str(cfg.resolve())
+    assert not list(tmp_path.glob(".out.partial-*"))
+
+
+def test_default_out_dir_and_set(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = make_config(tmp_path, name="exp1")
+    assert main(["run", str(cfg), "--set", "n=2", "--set", "scale=2", "-q"]) == 0
+    out = tmp_path / "results" / "exp1"
+    assert len(pd.read_csv(out / "demo.csv")) == 2
+    resolved = tomllib.loads((out / "config.toml").read_text())
+    assert resolved["run"]["overrides"] == ["n=2", "scale=2"]
+    assert load_config(out / "config.toml").params == DemoParams(n=2, scale=2.0)
+    assert capsys.readouterr().err == ""  # --quiet
+
+
+def test_exit_2_on_invalid_config(tmp_path, capsys):
+    cfg = make_config(tmp_path, scale=-1.0)
+    out = tmp_path / "out"
+    assert main(["run", str(cfg), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert str(cfg) in err and "key 'scale'" in err and "-1.0" in err and "> 0" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "CFG", "--set", "nn=1"], "unknown key"),
+        (["run", "CFG", "--set", "n=nan"], "expected an integer"),
+        (["run", "CFG", "--set", "scale=nan"], "finite"),
+        (["run", "CFG", "--set", "n"], "KEY=VALUE"),
+        (["run", "CFG", "--bogus"], "unrecognized arguments"),
+        (["run", "nonexistent.toml"], "not found"),
+        (["frobnicate"], "invalid choice"),
+        ([], "command is required"),
+    ],
+)
+def test_exit_2_one_line(tmp_path, capsys, argv, needle):
+    cfg = make_config(tmp_path)
+    argv = [str(cfg) if a == "CFG" else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert needle in err
+
+
+def test_exit_1_when_outcome_not_ok(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, mode="fail")), "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "1 case FAILED" in captured.out and "FAILED" in captured.err
+    assert (out / "demo.csv").exists()
+    assert (out / "status.txt").read_text().startswith("status: failed")
+
+
+def test_exit_1_on_numerical_error_keeps_partial_results(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, mode="numerical")), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert "Newton did not converge at step 2, t/load factor 0.5, cells [4, 7]" in err
+    assert str(out) in err
+    assert (out / "demo.csv").exists() and (out / "config.toml").exists()
+    assert (out / "status.txt").read_text().startswith("status: numerical failure")
+    assert "ConvergenceError" in (out / "error.txt").read_text()
+
+
+def test_exit_130_on_interrupt_keeps_partial_results(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, mode="interrupt")), "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err
+    assert (out / "demo.csv").exists()
+    assert (out / "status.txt").read_text().startswith("status: interrupted")
+    assert not list(tmp_path.glob(".out.partial-*"))
+
+
+def test_exit_2_on_input_error_inside_protocol(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, mode="input")), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert "fake.msh: key 'cells': degenerate cell (got 3)" in err
+    assert (out / "status.txt").read_text().startswith("status: invalid input")
+
+
+def test_overwrite_refusal_and_replacement(tmp_path, capsys):
+    out = tmp_path / "out"
+    cfg = make_config(tmp_path, n=3)
+    assert main(["run", str(cfg), "--out", str(out)]) == 0
+    (out / "old_only.txt").write_text("from the first run")
+    before = (out / "demo.csv").read_bytes()
+    capsys.readouterr()
+
+    cfg2 = make_config(tmp_path, name="second", n=5)
+    assert main(["run", str(cfg2), "--out", str(out)]) == 2  # refused
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert str(out) in err and "--overwrite" in err
+    assert (out / "demo.csv").read_bytes() == before and (out / "old_only.txt").exists()
+
+    assert main(["run", str(cfg2), "--out", str(out), "--overwrite"]) == 0
+    assert not (out / "old_only.txt").exists()  # replaced, never mixed
+    assert len(pd.read_csv(out / "demo.csv")) == 5
+    assert tomllib.loads((out / "config.toml").read_text())["name"] == "second"
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_failed_overwrite_replaces_with_partial_results(tmp_path):
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, n=3)), "--out", str(out), "-q"]) == 0
+    (out / "old_only.txt").write_text("x")
+    cfg = make_config(tmp_path, name="bad", mode="numerical", n=1)
+    assert main(["run", str(cfg), "--out", str(out), "--overwrite", "-q"]) == 1
+    assert not (out / "old_only.txt").exists()
+    assert len(pd.read_csv(out / "demo.csv")) == 1
+    assert (out / "error.txt").exists()
+
+
+def test_no_argument_runs_default_job_and_replaces(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    a, b = make_config(tmp_path, name="job_a", n=1), make_config(tmp_path, name="job_b", n=2)
+    monkeypatch.setattr(protocols, "DEFAULT_JOB", (str(a), str(b)))
+    assert main(["run"]) == 0
+    err = capsys.readouterr().err
+    assert "job_a: started" in err and "job_b: finished" in err
+    (tmp_path / "results" / "job_a" / "stale.txt").write_text("x")
+    assert main(["run"]) == 0  # replaces an earlier no-argument run without --overwrite
+    assert not (tmp_path / "results" / "job_a" / "stale.txt").exists()
+    assert len(pd.read_csv(tmp_path / "results" / "job_b" / "demo.csv")) == 2
+
+
+def test_no_argument_run_refuses_foreign_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    a = make_config(tmp_path, name="job_a")
+    monkeypatch.setattr(protocols, "DEFAULT_JOB", (str(a),))
+    foreign = tmp_path / "results" / "job_a"
+    foreign.mkdir(parents=True)
+    (foreign / "mine.txt").write_text("not epcontrol's")
+    assert main(["run"]) == 2
+    assert_one_line_error(capsys.readouterr().err)
+    assert (foreign / "mine.txt").exists()
+
+
+def test_refuses_to_replace_the_current_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = make_config(tmp_path)
+    assert main(["run", str(cfg), "--out", ".", "--overwrite"]) == 2
+    assert_one_line_error(capsys.readouterr().err)
+    assert cfg.exists()
+
+
+def test_version_and_list(capsys, monkeypatch):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip().startswith("epcontrol ")
+    fake_envs = types.ModuleType("epcontrol.envs")
+    fake_envs.ENV_IDS = ["epcontrol/Fake-v0"]
+    import epcontrol
+
+    monkeypatch.setitem(sys.modules, "epcontrol.envs", fake_envs)
+    monkeypatch.setattr(epcontrol, "envs", fake_envs, raising=False)
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "verification" in out and "cli_demo" in out and "epcontrol/Fake-v0" in out
+
+
+class _Block:
+    def __init__(self, cell_type, n):
+        self.cell_type, self.cells = cell_type, [[0] * 8] * n
+
+
+class _FakeMesh:
+    n_nodes, n_cells = 12, 3
+    nodes = [[0.0, 0.0, 0.0], [0.01, 0.02, 0.1]]
+    blocks = [_Block("hexahedron", 2), _Block("wedge", 1)]
+    node_sets = {"fixed": [0, 1]}
+    cell_sets = {"agonist": [0], "antagonist": [1, 2]}
+
+    def cell_volumes(self):
+        return [1e-6, 1e-6, 5e-7]
+
+    def min_corner_jacobians(self):
+        return [0.5, 0.25, 0.75]
+
+
+def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
+    written = []
+    fake = types.ModuleType("epcontrol.fem.mesh")
+    fake.read = lambda path: _FakeMesh()
+    fake.write_vtu = lambda path, mesh: written.append(Path(path))
+    import epcontrol.fem
+
+    monkeypatch.setitem(sys.modules, "epcontrol.fem.mesh", fake)
+    monkeypatch.setattr(epcontrol.fem, "mesh", fake, raising=False)
+    src = tmp_path / "m.msh"
+    src.write_text("fake")
+    assert main(["mesh", str(src), "--vtu", str(tmp_path / "m.vtu")]) == 0
+    out = capsys.readouterr().out
+    assert "nodes: 12" in out and "hexahedron: 2" in out and "wedge: 1" in out
+    assert "total volume: 2.5e-06" in out and "smallest corner Jacobian: 0.25 (cell 1)" in out
+    assert "agonist (1)" in out and "fixed (2)" in out
+    assert written == [tmp_path / "m.vtu"]
+
+    fake.read = lambda path: (_ for _ in ()).throw(MeshError("bad cell", file=str(path), key="cells"))
+    assert main(["mesh", str(src)]) == 2
+    assert_one_line_error(capsys.readouterr().err)
+
+
+def test_mesh_missing_file(tmp_path, capsys):
+    assert main(["mesh", str(tmp_path / "absent.msh")]) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert "absent.msh" in err
+
+
+# --------------------------------------------------------------------------------------
+# python -m epcontrol.cli in a subprocess
+# --------------------------------------------------------------------------------------
+def _cli(args, cwd):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(TESTS_DIR), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env["EPCONTROL_PROTOCOLS"] = "test_cli:DEMO"
+    env["MPLBACKEND"] = "Agg"
+    return subprocess.run([sys.executable, "-m", "epcontrol.cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize(
+    "params, code",
+    [({"n": 2}, 0), ({"mode": "fail"}, 1), ({"mode": "numerical"}, 1), ({"mode": "interrupt"}, 130),
+     ({"scale": 0}, 2)],
+)
+def test_subprocess_exit_codes(tmp_path, params, code):
+    cfg = make_config(tmp_path, **params)
+    r = _cli(["run", str(cfg)], cwd=tmp_path)
+    assert r.returncode == code, r.stderr
+    assert "Traceback" not in r.stderr
+    out = tmp_path / "results" / "demo"
+    if code == 2:
+        assert_one_line_error(r.stderr)
+        assert not out.exists()
+    else:
+        assert (out / "demo.csv").exists() and (out / "status.txt").exists()
+    if code == 0:
+        assert "demo done: 2 rows" in r.stdout
+
+
+def test_subprocess_overwrite_refusal(tmp_path):
+    cfg = make_config(tmp_path)
+    assert _cli(["run", str(cfg)], cwd=tmp_path).returncode == 0
+    r = _cli(["run", str(cfg)], cwd=tmp_path)
+    assert r.returncode == 2 and "--overwrite" in r.stderr
+    assert_one_line_error(r.stderr)
+
+
+# --------------------------------------------------------------------------------------
+# ResultWriter
+# --------------------------------------------------------------------------------------
+def test_writer_context_manager_commits_atomically(tmp_path):
+    out = tmp_path / "res"
+    with ResultWriter(out) as w:
+        w.write_csv("a", pd.DataFrame({"x": [0.1, 1 / 3, 1e-300, 123456789.123456789]}))
+        w.write_text("sub/readme.txt", "hello")
+        (w.path("raw.bin")).write_bytes(b"\x00\x01")
+        assert not out.exists()  # nothing visible before the commit
+        assert w.staging.name.startswith(".res.partial-")
+        w.flush()
+    assert w.committed and not w.staging.exists()
+    assert pd.read_csv(out / "a.csv")["x"].tolist() == [0.1, 1 / 3, 1e-300, 123456789.123456789]
+    assert (out / "sub" / "readme.txt").read_text() == "hello"
+    assert "a.csv" in (out / "status.txt").read_text()
+    with pytest.raises(RuntimeError):
+        w.write_text("late.txt", "x")
+
+
+def test_writer_records_error_and_reraises(tmp_path):
+    out = tmp_path / "res"
+    with pytest.raises(ZeroDivisionError):
+        with ResultWriter(out) as w:
+            w.write_text("partial.txt", "half")
+            1 / 0
+    assert (out / "partial.txt").read_text() == "half"
+    assert (out / "status.txt").read_text().startswith("status: error")
+    assert "ZeroDivisionError" in (out / "error.txt").read_text()
+
+
+def test_writer_never_mixes(tmp_path):
+    out = tmp_path / "res"
+    with ResultWriter(out) as w:
+        w.write_text("old.txt", "old")
+    with pytest.raises(InputError, match="--overwrite"):
+        ResultWriter(out)
+    w = ResultWriter(out, overwrite=True)
+    w.write_text("new.txt", "new")
+    assert (out / "old.txt").exists() and not (out / "new.txt").exists()  # old intact meanwhile
+    w.commit("ok")
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt", "status.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+def test_writer_replace_ok_only_for_epcontrol_results(tmp_path):
+    out = tmp_path / "res"
+    out.mkdir()
+    (out / "user.txt").write_text("x")
+    with pytest.raises(InputError, match="not empty"):
+        ResultWriter(out, replace_ok=True)
+    (out / "status.txt").write_text("status: ok\n")
+    ResultWriter(out, replace_ok=True).commit()
+    assert not (out / "user.txt").exists()
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match="not a folder"):
+        ResultWriter(tmp_path / "afile", overwrite=True)
+    ResultWriter(tmp_path / "empty_ok").commit()  # new folder: fine
+
+
+def test_writer_rejects_escaping_names(tmp_path):
+    w = ResultWriter(tmp_path / "res")
+    for bad in ["../x.txt", "/abs.txt", ""]:
+        with pytest.raises(ValueError):
+            w.path(bad)
+    w.commit()
+
+
+def test_writer_saves_png(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], [0, 1])
+    with ResultWriter(tmp_path / "res") as w:
+        p = w.save_figure("line", fig)
+    assert p.name == "line.png"
+    assert (tmp_path / "res" / "line.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not plt.fignum_exists(fig.number)
