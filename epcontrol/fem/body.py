@@ -219,6 +219,16 @@ class Body:
             out[g.offset:g.offset + g.n_cells] = (np.linalg.det(F) * g.dV).sum(axis=1)
         return out
 
+    def force_scale(self) -> float:
+        """Σ over regions of (stress scale + bulk modulus) × (bounding-box size)², in N."""
+        s = 0.0
+        for r in self.regions:
+            s += abs(r.material.scale)
+            if r.material.volumetric is not None:
+                s += r.material.volumetric.K
+        lo, hi = self.mesh.points.min(axis=0), self.mesh.points.max(axis=0)
+        return s * float(np.sum((hi - lo) ** 2))
+
     def positions(self):
         return self.mesh.points + self.u
 

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from epcontrol.errors import MeshError
+from epcontrol.fem import elements as _elements
 
 __all__ = [
     "CELL_TYPES",
@@ -51,18 +52,8 @@ __all__ = [
 CELL_TYPES = ("hex8", "wedge6")
 NODES_PER_CELL = {"hex8": 8, "wedge6": 6}
 
-REFERENCE_COORDS = {
-    "hex8": np.array(
-        [
-            [-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
-            [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1],
-        ],
-        dtype=float,
-    ),
-    "wedge6": np.array(
-        [[0, 0, -1], [1, 0, -1], [0, 1, -1], [0, 0, 1], [1, 0, 1], [0, 1, 1]], dtype=float
-    ),
-}
+#: Reference coordinates of the nodes, per cell type (views of :mod:`epcontrol.fem.elements`).
+REFERENCE_COORDS = {name: _elements.get(name).nodes_ref for name in CELL_TYPES}
 
 #: Node permutation that mirrors a cell (turns a negative Jacobian into a positive one).
 MIRROR_PERMUTATION = {
@@ -83,58 +74,40 @@ _EDGES = {
     ),
 }
 
-# Faces with outward normals (right-hand rule) for positively oriented cells.
-_QUAD_FACES = {
-    "hex8": np.array(
-        [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
-    ),
-    "wedge6": np.array([[0, 1, 4, 3], [1, 2, 5, 4], [2, 0, 3, 5]]),
-}
-_TRI_FACES = {
-    "hex8": np.zeros((0, 3), dtype=int),
-    "wedge6": np.array([[0, 2, 1], [3, 4, 5]]),
-}
+# Faces with outward normals (right-hand rule) for positively oriented cells, split by
+# face kind; taken from the element definitions (:attr:`epcontrol.fem.elements.Element.faces`).
+def _faces_of(cell_type: str, n_face_nodes: int) -> np.ndarray:
+    f = [face for face in _elements.get(cell_type).faces if len(face) == n_face_nodes]
+    return np.array(f, dtype=np.int64).reshape(-1, n_face_nodes)
+
+
+_QUAD_FACES = {name: _faces_of(name, 4) for name in CELL_TYPES}
+_TRI_FACES = {name: _faces_of(name, 3) for name in CELL_TYPES}
+
+
+def _element(cell_type: str) -> _elements.Element:
+    if cell_type not in NODES_PER_CELL:
+        raise MeshError("unknown cell type", value=cell_type, allowed=", ".join(CELL_TYPES))
+    return _elements.get(cell_type)
 
 
 def _quadrature(cell_type: str) -> tuple[np.ndarray, np.ndarray]:
     """Volume quadrature on the reference cell: (points (q, 3), weights (q,)).
 
-    hex8: 2x2x2 Gauss (exact for the trilinear det J); wedge6: 3-point triangle rule x
-    2-point Gauss in zeta (exact for det J, which is linear in r, s and quadratic in zeta).
+    The element's own rule (:mod:`epcontrol.fem.elements`): hex8 2x2x2 Gauss (exact for the
+    trilinear det J); wedge6 3-point triangle rule x 2-point Gauss in zeta (exact for det J,
+    which is linear in r, s and quadratic in zeta).
     """
-    g = 1.0 / np.sqrt(3.0)
-    if cell_type == "hex8":
-        pts = np.array(np.meshgrid([-g, g], [-g, g], [-g, g], indexing="ij")).reshape(3, -1).T
-        return pts, np.ones(8)
-    tri = np.array([[1 / 6, 1 / 6], [2 / 3, 1 / 6], [1 / 6, 2 / 3]])
-    pts = np.array([[r, s, z] for z in (-g, g) for r, s in tri])
-    return pts, np.full(6, 1.0 / 6.0)
+    e = _element(cell_type)
+    return e.xi, e.w
 
 
 def shape_gradients(cell_type: str, xi: np.ndarray) -> np.ndarray:
-    """Reference-coordinate gradients dN_a/dxi_j at points ``xi`` (q, 3): shape (q, n_nodes, 3)."""
-    xi = np.atleast_2d(np.asarray(xi, dtype=float))
-    if cell_type == "hex8":
-        ref = REFERENCE_COORDS["hex8"]  # (8, 3)
-        f = 1.0 + xi[:, None, :] * ref[None, :, :]  # (q, 8, 3): (1 + xi_a xi)
-        d = np.empty((len(xi), 8, 3))
-        d[..., 0] = ref[:, 0] * f[..., 1] * f[..., 2] / 8.0
-        d[..., 1] = ref[:, 1] * f[..., 0] * f[..., 2] / 8.0
-        d[..., 2] = ref[:, 2] * f[..., 0] * f[..., 1] / 8.0
-        return d
-    if cell_type == "wedge6":
-        r, s, z = xi[:, 0], xi[:, 1], xi[:, 2]
-        lam = np.stack([1.0 - r - s, r, s], axis=1)  # (q, 3)
-        dlam = np.array([[-1.0, -1.0], [1.0, 0.0], [0.0, 1.0]])  # dL_i/d(r, s)
-        d = np.empty((len(xi), 6, 3))
-        for half, sign in ((0, -1.0), (1, 1.0)):
-            h = 0.5 * (1.0 + sign * z)  # (q,)
-            sl = slice(3 * half, 3 * half + 3)
-            d[:, sl, 0] = dlam[None, :, 0] * h[:, None]
-            d[:, sl, 1] = dlam[None, :, 1] * h[:, None]
-            d[:, sl, 2] = 0.5 * sign * lam
-        return d
-    raise MeshError("unknown cell type", value=cell_type, allowed=", ".join(CELL_TYPES))
+    """Reference-coordinate gradients dN_a/dxi_j at points ``xi`` (q, 3): shape (q, n_nodes, 3).
+
+    Thin alias of ``epcontrol.fem.elements.get(cell_type).grad(xi)``.
+    """
+    return _element(cell_type).grad(np.atleast_2d(np.asarray(xi, dtype=float)))
 
 
 def _jacobian_dets(cell_type: str, points: np.ndarray, cells: np.ndarray, xi: np.ndarray) -> np.ndarray:

@@ -3,9 +3,10 @@
 A load step goes from the last converged state to the loads set by ``ramp(t)`` at the new
 load factor t ∈ (0, 1].  Newton converges when both
 
-    ‖R_free‖ ≤ rtol · max(‖f_ext‖, ‖f_int‖)    and    ‖Δu‖ ≤ utol · max(‖u‖, length scale)
+    ‖R_free‖ ≤ max(rtol · max(‖f_ext‖, ‖f_int‖), atol · f_body)    and    ‖Δu‖ ≤ utol · max(‖u‖, length scale)
 
-(NUMERICS.md), or when Newton stagnates at a round-off floor below ``stagnation_rtol``
+(NUMERICS.md; f_body = Σ stiffness scales · size² is a floor for stress-free solutions such
+as rigid rotations), or when Newton stagnates at a round-off floor below ``stagnation_rtol``
 (near-incompressible laws at tiny loads).  Dirichlet DOFs are eliminated by index; the first iteration of a step
 includes the prescribed increment through K_fp (a consistent predictor).  A step that
 fails (no convergence, inverted element, non-finite numbers) is restored and halved, up
@@ -34,6 +35,9 @@ class NewtonOptions:
     line_search: str = "inversion"
     max_line_search: int = 8
     max_cutbacks: int = 10
+    #: absolute residual floor, relative to the body's force scale Σ(stiffness)·size²
+    #: (a stress-free solution, e.g. a rigid rotation, has no force to be relative to)
+    atol: float = 1e-14
     #: accept a Newton iteration that stagnates below this relative residual (round-off floor)
     stagnation_rtol: float = 1e-6
     permc_spec: str = "MMD_AT_PLUS_A"
@@ -119,6 +123,7 @@ class StaticSolver:
         fext = body.forces.ravel()
         target_p = body.bc_value[pres]
         scale_u = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
+        ffloor = body.force_scale()
         res_norm = np.inf
         prev_norm = None
         for it in range(1, opt.max_iter + 1):
@@ -148,7 +153,7 @@ class StaticSolver:
                 res_norm = np.linalg.norm((fint_new - fext)[free])
             u = u + alpha * du
             inc = alpha * np.linalg.norm(du[free])
-            fscale = max(np.linalg.norm(fext), np.linalg.norm(fint_new), 1e-300)
+            fscale = max(np.linalg.norm(fext), np.linalg.norm(fint_new), opt.atol / opt.rtol * ffloor)
             uscale = max(np.linalg.norm(u), scale_u)
             if not np.isfinite(res_norm):
                 raise _StepFailed("non-finite residual")
