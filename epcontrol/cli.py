@@ -101,9 +101,11 @@ def cmd_run(args) -> int:
     protocols.load_builtin()
     overrides = tuple(args.set or ())
     if args.config is None:
-        names, replace_ok = list(protocols.DEFAULT_JOB), True
+        replace_ok = True
         base = Path(args.out) if args.out else Path("results")
-        configs = [load_config(n, overrides) for n in names]  # validate all before running any
+        entries = [(e, ()) if isinstance(e, str) else (e[0], tuple(e[1])) for e in protocols.DEFAULT_JOB]
+        # validate all before running any; a job entry may carry its own overrides (recorded)
+        configs = [load_config(n, extra + overrides) for n, extra in entries]
         jobs = [(c, base / c.name) for c in configs]
     else:
         replace_ok = False

@@ -535,7 +535,7 @@ def test_get_unknown_lists_names():
 def test_load_builtin_skips_missing_modules(monkeypatch):
     monkeypatch.setattr(protocols, "BUILTIN_MODULES", ["epcontrol.protocols.does_not_exist"])
     protocols.load_builtin()  # no error
-    assert protocols.DEFAULT_JOB == ("verification",)
+    assert protocols.DEFAULT_JOB[0][0] == "pair_equilibrium"
 
 
 def test_env_var_names_unknown_module(monkeypatch):

@@ -64,10 +64,13 @@ class RunOutcome:
 REGISTRY: dict[str, Protocol] = {}
 
 #: Modules imported by :func:`load_builtin` (missing ones are skipped).
-BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification"]
+BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification", "epcontrol.protocols.pair",
+                               "epcontrol.protocols.force_length"]
 
-#: Shipped config names run by ``epcontrol run`` with no argument.
-DEFAULT_JOB: tuple[str, ...] = ("verification",)
+#: Shipped configs run by ``epcontrol run`` with no argument: a name, or (name, overrides)
+#: -- the default job keeps pair_equilibrium to refinements 1 and 2 so it stays under a minute
+#: (the shipped config's 1, 2, 4 run with ``epcontrol run pair_equilibrium``).
+DEFAULT_JOB: tuple = (("pair_equilibrium", ("refinements=[1, 2]",)), "isometric", "isotonic")
 
 #: Environment variable naming extra protocol modules.
 ENV_VAR = "EPCONTROL_PROTOCOLS"

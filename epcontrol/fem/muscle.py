@@ -1,0 +1,57 @@
+"""Muscle groups: a named cell set with a fibre field, a rest length, a model and a command.
+
+* ``model="dlm"``: the command is λ (m); the active law sees the actual threshold
+  λ* = λ − ρ + ε (SPEC §1.1, :func:`epcontrol.muscles.lambda_model.threshold`).
+* ``model="hill"``: the command is the activation α ∈ [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import InputError
+from ..muscles import lambda_model
+from .body import Region
+
+MODELS = ("dlm", "hill")
+
+
+@dataclass
+class Muscle:
+    name: str
+    region: Region
+    model: str
+    l0: float
+    rho: float = 0.0
+    epsilon: float = 0.0
+    command: float = float("nan")
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise InputError(f"muscle '{self.name}': unknown model", value=self.model, allowed=", ".join(MODELS))
+        if not (math.isfinite(self.l0) and self.l0 > 0):
+            raise InputError(f"muscle '{self.name}': rest length l0 must be > 0 m", value=self.l0)
+
+    @property
+    def key(self) -> str:
+        """The region-state key the command drives."""
+        return "threshold" if self.model == "dlm" else "activation"
+
+    def state_value(self, command: float) -> float:
+        """The active law's state for a command: λ* (m) or α."""
+        self.validate(command)
+        if self.model == "dlm":
+            return float(lambda_model.threshold(command, self.rho, self.epsilon))
+        return float(command)
+
+    def validate(self, command):
+        c = float(command)
+        if self.model == "dlm" and not (math.isfinite(c) and c > 0.0):
+            raise InputError(f"muscle '{self.name}': λ must be a finite length > 0 m", value=command)
+        if self.model == "hill" and not (math.isfinite(c) and 0.0 <= c <= 1.0):
+            raise InputError(f"muscle '{self.name}': activation must lie in [0, 1]", value=command)
+
+    def set_command(self, command: float):
+        self.region.state[self.key] = self.state_value(command)
+        self.command = float(command)

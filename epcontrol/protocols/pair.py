@@ -1,0 +1,192 @@
+"""Agonist–antagonist pair protocols (SPEC P2–P4).
+
+* ``pair_equilibrium`` (P2): λ_ag = 0.08 m, λ_ant = 0.09 m; the static junction displacement
+  and force for both end conditions, with and without passive tissue, per refinement
+  (``equilibrium.csv``: ends, passive, refinement, n_elements, displacement, force).  Theory
+  without passive tissue: x = R = (λ_ag − λ_ant)/2 = −0.005 m.
+* ``isometric`` (P3): from the P2 equilibrium (clamped, with passive tissue) both λ are
+  lowered by ``step`` per step -- co-activation: displacement constant, force rising as the
+  IC predicts.
+* ``isotonic`` (P4): λ_ag lowered and λ_ant raised by ``step`` -- a reciprocal shift of R:
+  displacement grows by about the shift each step, force constant.
+  Both write ``results.csv`` (step, lambda_agonist, lambda_antagonist, displacement, force)
+  for steps 0..n and ``comparison.csv`` with the lumped-theory figures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+from ..models import MuscleLaw, MusclePair, PassiveTissue, pair_theory
+from ..muscles import lambda_model
+from . import Protocol, RunOutcome, register
+
+
+@dataclass(frozen=True)
+class PairModelParams:
+    """The pair body (SI): two bars of rest length L0 and a square section ``width``."""
+    L0: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
+    width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
+    n_length: int = field(default=10, metadata={"ge": 1, "doc": "cells along each bar at refinement 1"})
+    n_width: int = field(default=2, metadata={"ge": 1})
+    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa"})
+    lc: float = field(default=0.025, metadata={"gt": 0.0, "unit": "m"})
+    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
+    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=1000.0, metadata={"ge": 10.0, "doc": "K / c10"})
+    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    load_steps: int = field(default=4, metadata={"ge": 1})
+
+    @property
+    def fmax(self) -> float:
+        return self.sigma_max * self.width**2
+
+    def build(self, *, ends, passive, refinement) -> MusclePair:
+        return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
+                          refinement=refinement, ends=ends, passive=passive,
+                          law=MuscleLaw(sigma_max=self.sigma_max, lc=self.lc),
+                          tissue=PassiveTissue(c10=self.c10, c20=self.c20, bulk_ratio=self.bulk_ratio,
+                                               G1=self.G1, G2=self.G2))
+
+
+@dataclass(frozen=True)
+class PairEquilibriumParams:
+    lambda_agonist: float = field(default=0.08, metadata={"gt": 0.0, "unit": "m"})
+    lambda_antagonist: float = field(default=0.09, metadata={"gt": 0.0, "unit": "m"})
+    ends: list[Literal["clamped", "axial"]] = field(default_factory=lambda: ["clamped", "axial"])
+    passive: list[bool] = field(default_factory=lambda: [False, True])
+    refinements: list[int] = field(default_factory=lambda: [1, 2, 4], metadata={"ge": 1, "le": 8})
+    model: PairModelParams = field(default_factory=PairModelParams)
+
+
+@dataclass(frozen=True)
+class PairStepsParams:
+    lambda_agonist: float = field(default=0.08, metadata={"gt": 0.0, "unit": "m"})
+    lambda_antagonist: float = field(default=0.09, metadata={"gt": 0.0, "unit": "m"})
+    step: float = field(default=0.0005, metadata={"gt": 0.0, "le": 0.01, "unit": "m"})
+    n_steps: int = field(default=10, metadata={"ge": 1, "le": 100})
+    ends: Literal["clamped", "axial"] = "clamped"
+    passive: bool = True
+    refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
+    model: PairModelParams = field(default_factory=PairModelParams)
+
+    def __post_init__(self):
+        last = self.lambda_agonist - self.n_steps * self.step
+        if last <= 0.0:
+            raise ValueError(f"lambda_agonist - n_steps*step = {last:g} m: every λ of the sequence must be > 0")
+
+
+EQ_COLUMNS = ["ends", "passive", "refinement", "n_elements", "displacement", "force"]
+STEP_COLUMNS = ["step", "lambda_agonist", "lambda_antagonist", "displacement", "force"]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def run_pair_equilibrium(config, writer) -> RunOutcome:
+    p: PairEquilibriumParams = config.params
+    rows = []
+    x_th, f_th = pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.lc, fmax=p.model.fmax)
+    try:
+        for ends in p.ends:
+            for passive in p.passive:
+                for r in sorted(set(p.refinements)):
+                    pair = p.model.build(ends=ends, passive=passive, refinement=r)
+                    pair.equilibrate({"agonist": p.lambda_agonist, "antagonist": p.lambda_antagonist},
+                                     n_steps=p.model.load_steps)
+                    rows.append(dict(ends=ends, passive=passive, refinement=r, n_elements=pair.n_elements,
+                                     displacement=pair.displacement(), force=pair.force()))
+                    writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
+    finally:
+        writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
+    df = pd.DataFrame(rows, columns=EQ_COLUMNS)
+    df_show = df.assign(rel_dev=(df.displacement - x_th) / abs(x_th))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (ends, passive), d in df.groupby(["ends", "passive"]):
+        ax.plot(d.n_elements, d.displacement * 1e3, "o-", label=f"{ends}, passive={passive}")
+    ax.axhline(x_th * 1e3, color="k", lw=0.8, label="theory (no passive tissue)")
+    ax.set(xscale="log", xlabel="elements", ylabel="junction displacement (mm)",
+           title=f"λ_ag = {p.lambda_agonist * 1e3:g} mm, λ_ant = {p.lambda_antagonist * 1e3:g} mm")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    writer.save_figure("equilibrium.png", fig)
+    summary = (f"pair equilibrium: theory (no passive tissue) x = {x_th * 1e3:.4f} mm, "
+               f"force = {f_th:.4f} N; rel_dev = (x - theory)/|theory|")
+    return RunOutcome(ok=True, tables={"equilibrium": df_show}, summary=summary)
+
+
+def _run_steps(config, writer, mode: str) -> RunOutcome:
+    p: PairStepsParams = config.params
+    pair = p.model.build(ends=p.ends, passive=p.passive, refinement=p.refinement)
+    rows = []
+    sign_ant = -1.0 if mode == "isometric" else 1.0
+    try:
+        for k in range(p.n_steps + 1):
+            lag = p.lambda_agonist - k * p.step
+            lant = p.lambda_antagonist + sign_ant * k * p.step
+            pair.equilibrate({"agonist": lag, "antagonist": lant}, n_steps=p.model.load_steps if k == 0 else 1)
+            rows.append(dict(step=k, lambda_agonist=lag, lambda_antagonist=lant,
+                             displacement=pair.displacement(), force=pair.force()))
+            writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+    finally:
+        writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+    df = pd.DataFrame(rows, columns=STEP_COLUMNS)
+    x0, xn = df.displacement.iloc[0], df.displacement.iloc[-1]
+    f0, fn = df.force.iloc[0], df.force.iloc[-1]
+    m = p.model
+    # the lumped IC at the FE lengths: active force of the agonist, l_ag = L0 + x
+    ic = lambda_model.invariant_characteristic(m.L0 + df.displacement, df.lambda_agonist, lc=m.lc, fmax=m.fmax)
+    comp = {
+        "displacement_variation": float((df.displacement.max() - df.displacement.min()) / abs(x0)),
+        "displacement_ratio_end_start": float(xn / x0),
+        "force_ratio_end_start": float(fn / f0),
+        "ic_force_ratio_end_start": float(ic.iloc[-1] / ic.iloc[0]),
+        "force_variation": float((df.force.max() - df.force.min()) / abs(f0)),
+        "theory_displacement_shift_per_step": float(-p.step if mode == "isotonic" else 0.0),
+    }
+    writer.write_csv("comparison.csv", pd.DataFrame([comp]))
+    plt = _plt()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    a1.plot(df.step, df.displacement * 1e3, "o-")
+    a1.set(xlabel="step", ylabel="junction displacement (mm)", title=mode)
+    a2.plot(df.step, df.force, "o-", label="FE (total)")
+    a2.plot(df.step, ic * fn / ic.iloc[-1] if mode == "isometric" else ic, "k--",
+            label="lumped IC (scaled to the last step)" if mode == "isometric" else "lumped IC (agonist)")
+    a2.set(xlabel="step", ylabel="junction force (N)")
+    a2.legend(fontsize=8)
+    fig.tight_layout()
+    writer.save_figure(f"{mode}.png", fig)
+    if mode == "isometric":
+        summary = (f"isometric: displacement varies by {comp['displacement_variation'] * 100:.2f} % of its value; "
+                   f"force x{comp['force_ratio_end_start']:.3f} over {p.n_steps} steps "
+                   f"(lumped IC predicts x{comp['ic_force_ratio_end_start']:.3f})")
+    else:
+        summary = (f"isotonic: displacement x{comp['displacement_ratio_end_start']:.3f} over {p.n_steps} steps "
+                   f"(theory: {x0 * 1e3:.3f} -> {(x0 - p.n_steps * p.step) * 1e3:.3f} mm); force varies by "
+                   f"{comp['force_variation'] * 100:.2f} %")
+    return RunOutcome(ok=True, tables={mode: df}, summary=summary)
+
+
+def run_isometric(config, writer):
+    return _run_steps(config, writer, "isometric")
+
+
+def run_isotonic(config, writer):
+    return _run_steps(config, writer, "isotonic")
+
+
+register(Protocol("pair_equilibrium", PairEquilibriumParams, run_pair_equilibrium,
+                  "P2: agonist-antagonist equilibrium vs theory, both end conditions, refinement"))
+register(Protocol("isometric", PairStepsParams, run_isometric, "P3: isometric co-activation (both λ down)"))
+register(Protocol("isotonic", PairStepsParams, run_isotonic, "P4: isotonic reciprocal shift (R changes)"))
