@@ -177,36 +177,44 @@ class StaticSolver:
             raise _StepFailed("inverted element", e.cells) from None
 
     def _line_search(self, u, du, fext, free, r0, predictor, R0=None):
-        """Energy line search: find α with |Δu·R(u + αΔu)| ≤ ½|Δu·R(u)| (Bonet & Wood §7.6.1).
+        """Line search along Δu.
 
-        The residual *norm* is a poor merit function for near-incompressible laws (it can rise
-        on a perfect Newton step); the directional energy derivative is not.  Trials that
-        invert an element are halved.
+        Trials that invert an element (or are not finite) are halved.  With
+        ``line_search="energy"``: find α with |s(α)| ≤ ½|s(0)|, s(α) = Δu·R(u + αΔu) the
+        directional derivative of the energy (Bonet & Wood §7.6.1), by regula falsi inside
+        the bracket where s changes sign; if s(1) has the sign of s(0) the full step is kept.
         """
-        s0 = float(du[free] @ R0[free]) if R0 is not None else None
+        energy = self.options.line_search == "energy" and not predictor and R0 is not None
+        s0 = float(du[free] @ R0[free]) if energy else 0.0
+        energy = energy and s0 != 0.0
         alpha = 1.0
+        lo, s_lo, hi, s_hi = 0.0, s0, None, None
         best = (None, np.inf, None, np.inf)
         for _ in range(self.options.max_line_search):
             try:
                 f, _ = self.body.internal_forces(u + alpha * du, tangent=False)
             except InvertedElementError:
-                alpha *= 0.5
+                alpha *= 0.5 if hi is None else 1.0
+                if hi is not None:  # inside a bracket: move towards its lower end
+                    hi, alpha = alpha, 0.5 * (lo + alpha)
                 continue
             R = f - fext
             r = np.linalg.norm(R[free])
             if not np.isfinite(r):
                 alpha *= 0.5
                 continue
-            if predictor or s0 is None or s0 == 0.0 or self.options.line_search != "energy":
+            if not energy:
                 return alpha, r, f
             s1 = float(du[free] @ R[free])
             if abs(s1) < best[3]:
                 best = (alpha, r, f, abs(s1))
-            if abs(s1) <= 0.9 * abs(s0):
+            if abs(s1) <= 0.5 * abs(s0) or (hi is None and s1 * s0 > 0.0):
                 return alpha, r, f
-            # secant estimate of the root of s(α), kept in a safe range
-            ratio = s0 / (s0 - s1 / alpha) if (s0 - s1 / alpha) != 0.0 else 0.5
-            alpha = alpha * float(np.clip(ratio, 0.1, 0.9)) if s1 * s0 < 0 else alpha * 0.5
+            if s1 * s0 > 0.0:
+                lo, s_lo = alpha, s1
+            else:
+                hi, s_hi = alpha, s1
+            alpha = lo + (hi - lo) * s_lo / (s_lo - s_hi)
         if best[0] is None:
             raise _StepFailed("inverted element in every line-search trial")
         return best[:3]

@@ -142,8 +142,9 @@ class FibreBar(MuscleModel):
     """A bar along x with fibres along its axis, one end (x = 0) held axially or clamped.
 
     ``active``: include a DLM/Hill muscle "muscle" over the whole bar; ``passive``: passive
-    tissue (else the vanishing matrix).  ``load(F)`` applies an axial dead end force (N) on
-    x = length; ``stretch_to(l)`` prescribes the end's axial position instead.
+    tissue (else the vanishing matrix).  ``load_forces(F)`` gives the nodal forces of an axial
+    dead end force (N) on x = length (pass them to ``equilibrate(forces=...)``); for length
+    control fix ``bar.end`` in x and pass ``prescribed=`` instead.
     """
 
     def __init__(self, *, length=0.1, width=0.01, n_length=10, n_width=2, refinement=1, ends="axial",
