@@ -24,6 +24,7 @@ from ..fem.kinematics import Kinematics
 from ..fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin,
                              stress_and_tangent)
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
+from ..models.bars import hold_axially
 from ..muscles import lambda_model
 from . import Protocol, RunOutcome, register
 
@@ -121,21 +122,6 @@ def _row(case, parameter, computed, reference, tolerance, scale=None):
                 rel_error=float(rel), tolerance=tolerance)
 
 
-def hold_axially(body, axis=0, face=None):
-    """'Held axially' (SPEC §3): the face's axial displacement fixed, lateral motion free; the
-    rigid-body modes are removed by a minimal set: the face's first corner in both lateral
-    directions and a second corner of the face in one."""
-    names = ("xmin", "ymin", "zmin")
-    nodes = body.mesh.node_sets[face or names[axis]]
-    body.fix(nodes, [axis])
-    lat = [a for a in range(3) if a != axis]
-    X = body.mesh.points[nodes]
-    o = nodes[np.argmin(X[:, lat[0]] + X[:, lat[1]])]
-    far = nodes[np.argmax(X[:, lat[0]] - X[:, lat[1]])]
-    body.fix([o], lat)
-    body.fix([far], [lat[1]])
-
-
 def rotation(rng):
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
@@ -178,7 +164,7 @@ def case_uniaxial_mr(p: UniaxialMR, rng):
     for lam in p.stretches:
         body = Body(meshes.box((L, L, L), (n, n, n)))
         body.add_material(law)
-        hold_axially(body, 0)
+        hold_axially(body, "xmin")
         xmax = body.mesh.node_sets["xmax"]
         body.fix(xmax, [0])
         target = body.bc_value.copy()
@@ -200,7 +186,7 @@ def dlm_bar(p: DLMBarIC):
     body.add_material(MooneyRivlin(c10=p.matrix_c10, K=p.matrix_K), name="matrix")
     dlm = body.add_material(DLMActive(sigma_max=p.sigma_max, l0=p.length, lc=p.lc),
                             state={"threshold": p.length}, name="dlm")
-    hold_axially(body, 0)
+    hold_axially(body, "xmin")
     return body, dlm
 
 
