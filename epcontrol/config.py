@@ -523,12 +523,12 @@ def to_dict(config) -> dict:
     raise TypeError(f"to_dict expects a dataclass instance, got {type(config).__name__}")
 
 
-_BARE_KEY_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE_KEY_RE = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def _toml_key(key) -> str:
     key = str(key)
-    return key if _BARE_KEY_RE.match(key) else _toml_str(key)
+    return key if _BARE_KEY_RE.fullmatch(key) else _toml_str(key)
 
 
 def _toml_str(s: str) -> str:
@@ -816,7 +816,7 @@ def config_from_dict(raw: Mapping, *, file=None, source=None, name=None, overrid
     protocol = protocols.get(proto_name, file=label)
 
     exp_name = data.pop("name", name if name is not None else "experiment")
-    if not isinstance(exp_name, str) or not _NAME_RE.match(exp_name) or exp_name in (".", ".."):
+    if not isinstance(exp_name, str) or not _NAME_RE.fullmatch(exp_name) or exp_name in (".", ".."):
         raise ConfigError(
             "invalid experiment name", file=label, key="name", value=_shown(exp_name),
             allowed="letters, digits and . _ + - (it names the results folder)",

@@ -11,6 +11,7 @@ from epcontrol.fem.body import Body
 from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive,
                                      MooneyRivlin)
 from epcontrol.fem.solvers import NewtonOptions, StaticSolver
+from epcontrol.fem.tensor import random_rotation
 
 H = 0.01  # m, cell size of the small test meshes
 C10 = 1000.0
@@ -85,14 +86,6 @@ def deformation(mesh, seed=0, noise=0.02):
     F0 = np.array([[1.2, 0.05, 0.0], [0.0, 0.93, 0.04], [0.03, 0.0, 0.95]])
     X = mesh.points
     return X @ (F0 - np.eye(3)).T + noise * H * rng.normal(size=X.shape)
-
-
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def fd_tangent(body, u, h=1e-8):

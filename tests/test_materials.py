@@ -14,6 +14,7 @@ from epcontrol.errors import ParameterError
 from epcontrol.fem.kinematics import Kinematics
 from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive,
                                      MooneyRivlin, Volumetric, stress_and_tangent)
+from epcontrol.fem.tensor import random_rotation
 from epcontrol.muscles import hill, lambda_model
 
 SETTINGS = settings(max_examples=30, deadline=None)
@@ -23,14 +24,6 @@ MR5 = MooneyRivlin(c10=1000.0, c01=300.0, c20=200.0, c11=100.0, c02=50.0, K=0.0)
 
 
 # ---------------------------------------------------------------------- helpers
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
-
-
 def unit(rng):
     a = rng.normal(size=3)
     return a / np.linalg.norm(a)

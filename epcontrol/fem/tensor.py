@@ -70,3 +70,12 @@ def ddot42(C, A):
 def identity_like(A):
     """Identity broadcast to the batch shape of A (..., 3, 3)."""
     return np.broadcast_to(EYE, A.shape).copy()
+
+
+def random_rotation(rng):
+    """A uniformly random proper rotation (3, 3), det = +1 (QR of a Gaussian matrix)."""
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q

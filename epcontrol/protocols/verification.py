@@ -23,6 +23,7 @@ from ..fem.body import Body
 from ..fem.kinematics import Kinematics
 from ..fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin,
                              stress_and_tangent)
+from ..fem.tensor import random_rotation
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
 from ..models.bars import hold_axially
 from ..muscles import lambda_model
@@ -122,15 +123,6 @@ def _row(case, parameter, computed, reference, tolerance, scale=None):
                 rel_error=float(rel), tolerance=tolerance)
 
 
-def rotation(rng):
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
 def law_catalogue():
     """(name, law, state, admissible(kinematics) -> bool, fibre stretch s) for every material."""
     def in_range(name, lo, hi):
@@ -151,7 +143,7 @@ def law_catalogue():
 def random_deformation(rng, a0, stretch, shear=0.05):
     """F = Q·(I + (s − 1) a0⊗a0 + small random part), det F > 0."""
     G = np.eye(3) + (stretch - 1.0) * np.outer(a0, a0) + shear * rng.normal(size=(3, 3))
-    return rotation(rng) @ G
+    return random_rotation(rng) @ G
 
 
 # --- cases ------------------------------------------------------------------------------
@@ -275,7 +267,7 @@ def case_objectivity(p: Objectivity, rng):
             F = random_deformation(rng, a0, s)
             if np.linalg.det(F) > 0.2 and admissible(Kinematics(F[None], a0[None])):
                 break
-        Q = rotation(rng)
+        Q = random_rotation(rng)
         S1, _ = stress_and_tangent(law, Kinematics(F[None], a0[None], tangent=False), state, False)
         S2, _ = stress_and_tangent(law, Kinematics((Q @ F)[None], a0[None], tangent=False), state, False)
         rows.append(_row("objectivity", name, np.abs(S2 - S1).max(), 0.0, p.tolerance, scale=law.scale))
