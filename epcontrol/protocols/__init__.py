@@ -65,7 +65,9 @@ REGISTRY: dict[str, Protocol] = {}
 
 #: Modules imported by :func:`load_builtin` (missing ones are skipped).
 BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification", "epcontrol.protocols.pair",
-                               "epcontrol.protocols.force_length"]
+                               "epcontrol.protocols.force_length", "epcontrol.protocols.ep_movement",
+                               "epcontrol.protocols.lip_protrusion", "epcontrol.protocols.stiffness",
+                               "epcontrol.protocols.unloading"]
 
 #: Shipped configs run by ``epcontrol run`` with no argument: a name, or (name, overrides)
 #: -- the default job keeps pair_equilibrium to refinements 1 and 2 so it stays under a minute
