@@ -449,6 +449,8 @@ def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None):
         raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, e.key),
                           value=e.value, allowed=e.allowed) from e
     except InputError as e:
+        if e.file is not None:  # an error in a file the config names (e.g. a script): keep it
+            raise
         raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, e.key),
                           value=e.value, allowed=e.allowed) from e
     except ValueError as e:

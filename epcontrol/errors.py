@@ -30,6 +30,7 @@ class InputError(EpcontrolError, ValueError):
         if allowed is not None:
             parts.append(f"-- allowed: {allowed}")
         super().__init__(" ".join(parts))
+        self.message = message
         self.file, self.key, self.value, self.allowed = file, key, value, allowed
 
 

@@ -12,7 +12,8 @@ import numpy as np
 
 from ..errors import InputError, MeshError
 from . import elements as el
-from .assembly import FORMULATIONS, Assembler, block_geometry
+from .assembly import FORMULATIONS, Assembler, block_geometry, region_state_for_block
+from .kinematics import Kinematics
 from .materials.base import Material
 
 
@@ -236,3 +237,28 @@ class Body:
         """2nd Piola–Kirchhoff stress S (Pa) per block, list of (nc, nq, 3, 3)."""
         u = (self.u if u is None else u).reshape(-1, 3)
         return [self.assembler.block_response(bi, u, tangent=False)["S"] for bi in range(len(self.geometry))]
+
+    def strain_energy(self, u=None, *, passive_only=True) -> float:
+        """Stored elastic energy Σ ∫ W dV + volumetric part (J), for laws that define W.
+
+        The volumetric part is U(J̄)·V per cell with mean dilatation, ∫ U(J) dV otherwise.
+        Active laws have no strain energy and are skipped (``passive_only``).
+        """
+        total = 0.0
+        md = self.formulation == "mean_dilatation"
+        for bi, (g, F) in enumerate(zip(self.geometry, self.deformation_gradient(u))):
+            J = np.linalg.det(F)
+            Jbar = (J * g.dV).sum(axis=1) / g.V
+            for r in self.regions:
+                pos, sel = r.block_cells[bi]
+                if len(pos) == 0 or (passive_only and r.material.active):
+                    continue
+                a0 = self.fibres_qp[bi][pos] if r.material.uses_fibres else None
+                kin = Kinematics(F[pos], a0, tangent=False)
+                inv = {n: kin.invariant(n).value for n in r.material.invariants}
+                st = region_state_for_block(r.state, sel, bi, g.element.n_qp)
+                total += float((r.material.energy(inv, st) * g.dV[pos]).sum())
+                vol = r.material.volumetric
+                if vol is not None:
+                    total += float((vol.U(Jbar[pos]) * g.V[pos]).sum() if md else (vol.U(J[pos]) * g.dV[pos]).sum())
+        return total

@@ -2,7 +2,11 @@
 
 * ``model="dlm"``: the command is λ (m); the active law sees the actual threshold
   λ* = λ − ρ + ε (SPEC §1.1, :func:`epcontrol.muscles.lambda_model.threshold`).
-* ``model="hill"``: the command is the activation α ∈ [0, 1].
+* ``model="hill"``: the command is the activation α ∈ [0, 1] in statics; in dynamics it is
+  the neural excitation u ∈ [0, 1] and α follows the activation dynamics (SPEC §1.4).
+
+``td`` is the muscle's reflex delay (s; SPEC §1.1): the DLM reads SR(t − td) and
+dSR/dt(t − td) in dynamics (:mod:`epcontrol.fem.dynamics`); statics ignore it.
 """
 
 from __future__ import annotations
@@ -26,12 +30,15 @@ class Muscle:
     rho: float = 0.0
     epsilon: float = 0.0
     command: float = float("nan")
+    td: float = 0.0
 
     def __post_init__(self):
         if self.model not in MODELS:
             raise InputError(f"muscle '{self.name}': unknown model", value=self.model, allowed=", ".join(MODELS))
         if not (math.isfinite(self.l0) and self.l0 > 0):
             raise InputError(f"muscle '{self.name}': rest length l0 must be > 0 m", value=self.l0)
+        if not (math.isfinite(self.td) and 0.0 <= self.td <= 1.0):
+            raise InputError(f"muscle '{self.name}': reflex delay td must lie in [0, 1] s", value=self.td)
 
     @property
     def key(self) -> str:

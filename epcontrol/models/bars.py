@@ -51,12 +51,15 @@ VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
 
 @dataclass(frozen=True)
 class MuscleLaw:
-    """Active-law parameters shared by the muscles of a model (SI)."""
+    """Active-law parameters shared by the muscles of a model (SI): σmax (Pa), lc (m), µ (s),
+    reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too."""
     sigma_max: float = 2.0e5
     lc: float = lambda_model.LC_3D
     mu: float = 0.0
     stretch: str = "full"
     fv: tuple = lambda_model.FV_PARAMETERS
+    td: float = 0.0
+    hill_fv: bool = True
 
 
 def hold_axially(body: Body, nodes, axis: int = 0):
@@ -101,10 +104,11 @@ def add_muscle(body: Body, name: str, cells, l0: float, model: str, law: MuscleL
         mat = DLMActive(sigma_max=law.sigma_max, l0=l0, lc=law.lc, mu=law.mu, fv=law.fv, stretch=law.stretch)
         region = body.add_material(mat, cells, state={"threshold": l0}, name=name)
     elif model == "hill":
-        region = body.add_material(HillActive(sigma_max=law.sigma_max), cells, state={"activation": 0.0}, name=name)
+        region = body.add_material(HillActive(sigma_max=law.sigma_max, fv=law.fv if law.hill_fv else None),
+                                   cells, state={"activation": 0.0}, name=name)
     else:
         raise InputError("unknown muscle model", value=model, allowed="dlm, hill")
-    muscle = Muscle(name, region, model, l0)
+    muscle = Muscle(name, region, model, l0, td=law.td)
     muscle.command = l0 if model == "dlm" else 0.0
     return muscle
 
@@ -219,6 +223,23 @@ class MusclePair(MuscleModel):
     def force(self) -> float:
         """Axial force carried through the junction (N): the reaction at the antagonist's end."""
         return self.body.reaction("xmax", 0)
+
+    def muscle_forces(self, u=None) -> dict:
+        """Total (active + passive) axial force of each muscle (N): the mean section force
+        (1/L0)·∫ P_xX dV over the muscle's cells (P = F S, nominal stress; every law)."""
+        body = self.body
+        Fs = body.deformation_gradient(u)
+        Ss = body.stresses(u)
+        out = {}
+        for name in ("agonist", "antagonist"):
+            cells = np.asarray(body.mesh.cell_sets[name])
+            total = 0.0
+            for bi, (pos, _) in enumerate(body.split_by_block(cells)):
+                if len(pos):
+                    P_xX = np.einsum("cqj,cqj->cq", Fs[bi][pos][:, :, 0, :], Ss[bi][pos][:, :, :, 0])
+                    total += float((P_xX * body.geometry[bi].dV[pos]).sum())
+            out[name] = total / self.L0
+        return out
 
     def junction_load_forces(self, load: float) -> np.ndarray:
         """Nodal forces of an external axial load (N) on the junction, spread by tributary area."""

@@ -66,9 +66,25 @@ def passive_force_length_slope(stretch, lofl=LOFL, llin=LLIN, p1=P1, p2=P2):
     return np.where(lam <= lofl, 0.0, np.where(lam < llin, expo, p3 / lofl))
 
 
-def activation_dynamics(u, a, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
-    """dα/dt of first-order activation dynamics (1/s); u: excitation, a: activation, both in [0, 1]."""
+def activation_time_constant(u, a, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
+    """τ (s) of the activation dynamics: τact(0.5 + 1.5α) if u > α, else τdeact/(0.5 + 1.5α)."""
     u = np.asarray(u, dtype=float)
     a = np.asarray(a, dtype=float)
-    tau = np.where(u > a, tau_act * (0.5 + 1.5 * a), tau_deact / (0.5 + 1.5 * a))
-    return (u - a) / tau
+    return np.where(u > a, tau_act * (0.5 + 1.5 * a), tau_deact / (0.5 + 1.5 * a))
+
+
+def activation_dynamics(u, a, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
+    """dα/dt = (u − α)/τ(u, α) of first-order activation dynamics (1/s); u: excitation,
+    a: activation, both in [0, 1]."""
+    return (np.asarray(u, dtype=float) - a) / activation_time_constant(u, a, tau_act, tau_deact)
+
+
+def activation_step(u, a, dt, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
+    """α after a step dt at constant excitation u: the exact exponential update with τ taken at
+    the step's midpoint (one predictor pass), so 0 ≤ α ≤ 1 and no overshoot for any dt."""
+    u = np.asarray(u, dtype=float)
+    a = np.asarray(a, dtype=float)
+    tau = activation_time_constant(u, a, tau_act, tau_deact)
+    a_pred = u + (a - u) * np.exp(-dt / tau)
+    tau = activation_time_constant(u, 0.5 * (a + a_pred), tau_act, tau_deact)
+    return u + (a - u) * np.exp(-dt / tau)

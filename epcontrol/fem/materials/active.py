@@ -11,13 +11,17 @@ Fmax = σmax·A_pcsa.  ``stretch="isochoric"`` uses λ̃f = J^(−1/3)|F a0| (as
 ArtiSynth do for Blemker's law); the stress then goes through the isochoric projection.
 
 State (per point arrays or scalars, from the body):
-``threshold`` λ* (m, required); ``stretch_rate`` dSR/dt (1/s, current, for FV; default 0);
-``delayed_stretch``, ``delayed_stretch_rate``: SR(t − td), dSR/dt(t − td) for dynamics
-(default: the current SR and ``stretch_rate``; when given, A no longer depends on the
-current deformation and the tangent keeps only the 1/λ factor).
+``threshold`` λ* (m, required); the current stretch rate dSR/dt (1/s, for FV and, without
+delay, for µ·dSR/dt), either given as ``stretch_rate`` (default 0) or, in implicit dynamics,
+as an affine function of the current stretch, dSR/dt = ``stretch_rate_gain``·SR +
+``stretch_rate_offset`` (the time integrator's difference formula), so that the tangent
+includes ∂P/∂(dSR/dt)·gain; ``delayed_stretch``, ``delayed_stretch_rate``: SR(t − td),
+dSR/dt(t − td) from the body's history (when given, A no longer depends on the current
+deformation and only FV does).
 
-:class:`HillActive` (SPEC §1.4):  λ̃f·dW/dλ̃f = σmax·α·f_act(λ̃f/λofl)·λ̃f/λofl,
-state ``activation`` α ∈ [0, 1].
+:class:`HillActive` (SPEC §1.4):  λ̃f·dW/dλ̃f = σmax·α·f_act(λ̃f/λofl)·λ̃f/λofl (× FV of the
+current stretch rate when ``fv`` is given), state ``activation`` α ∈ [0, 1] and the same
+stretch-rate keys.
 """
 
 from __future__ import annotations
@@ -30,6 +34,15 @@ from ...muscles import hill, lambda_model
 from .base import Material, ParameterError, check_range, stretch_to_invariant
 
 _STRETCH = {"full": "I4", "isochoric": "I4b"}
+
+
+def stretch_rate(sr, state):
+    """Current stretch rate and its gain d(rate)/dSR: ``stretch_rate_gain``·SR +
+    ``stretch_rate_offset`` when the integrator gives them, else ``stretch_rate`` (gain 0)."""
+    if "stretch_rate_gain" in state:
+        gain = np.asarray(state["stretch_rate_gain"], dtype=float)
+        return gain * sr + np.asarray(state.get("stretch_rate_offset", 0.0), dtype=float), gain
+    return np.asarray(state.get("stretch_rate", 0.0), dtype=float) + 0.0 * sr, np.zeros(())
 
 
 @dataclass(frozen=True)
@@ -68,22 +81,29 @@ class DLMActive(Material):
         return self.sigma_max
 
     def fibre_stress(self, sr, state):
-        """(P_f, dP_f/dSR at frozen history) for stretch ratios ``sr``."""
+        """(P_f, dP_f/dSR) for stretch ratios ``sr``, history frozen.
+
+        With dSR/dt = g·SR + r (``stretch_rate_gain`` g) the derivative is total:
+        dP/dSR = ∂P/∂SR + g·∂P/∂(dSR/dt).
+        """
         if "threshold" not in state:
             raise ValueError("DLMActive needs state['threshold'] (λ*, m)")
         lam_star = state["threshold"]
-        rate = state.get("stretch_rate", 0.0)
+        rate, gain = stretch_rate(sr, state)
         delayed = "delayed_stretch" in state
         sr_d = state["delayed_stretch"] if delayed else sr
-        rate_d = state.get("delayed_stretch_rate", rate)
+        rate_d = state.get("delayed_stretch_rate", rate) if delayed else rate
         l0 = self.l0
         kw = dict(lc=self.lc, fmax=self.sigma_max, mu=self.mu, velocity=l0 * np.asarray(rate_d))
-        fv = lambda_model.force_velocity(l0 * np.asarray(rate), l0, self.fv)
-        P = lambda_model.invariant_characteristic(l0 * sr_d, lam_star, **kw) * fv
-        if delayed:
-            dP = np.zeros_like(np.asarray(sr, dtype=float))
-        else:
-            dP = l0 * lambda_model.invariant_characteristic_slope(l0 * sr, lam_star, **kw) * fv
+        fv = lambda_model.force_velocity(l0 * rate, l0, self.fv)
+        ic = lambda_model.invariant_characteristic(l0 * sr_d, lam_star, **kw)
+        P = ic * fv
+        dP = np.zeros(np.shape(P))
+        if not delayed:  # A = l0·SR − λ* + µ·l0·dSR/dt
+            dP = dP + (l0 * (1.0 + self.mu * gain)
+                       * lambda_model.invariant_characteristic_slope(l0 * sr, lam_star, **kw) * fv)
+        if np.any(gain != 0.0):
+            dP = dP + ic * gain * l0 * lambda_model.force_velocity_slope(l0 * rate, l0, self.fv)
         return P, dP
 
     def coefficients(self, inv, state, tangent):
@@ -101,6 +121,8 @@ class HillActive(Material):
 
     sigma_max: float = 3.0e5
     lofl: float = hill.LOFL
+    #: optional force–velocity factor (f1..f5 of SPEC §1.1, on the stretch rate), None: off
+    fv: tuple | None = None
 
     invariants = ("I4b",)
     uses_fibres = True
@@ -109,6 +131,11 @@ class HillActive(Material):
     def __post_init__(self):
         check_range("HillActive", "sigma_max", self.sigma_max, ge=0.0)
         check_range("HillActive", "lofl", self.lofl, gt=0.0)
+        if self.fv is not None:
+            if len(self.fv) != 5:
+                raise ParameterError("HillActive.fv needs 5 values f1..f5 (or None)", value=self.fv)
+            for i, f in enumerate(self.fv):
+                check_range("HillActive", f"fv[{i}]", f)
 
     @property
     def scale(self):
@@ -121,8 +148,15 @@ class HillActive(Material):
         lam = np.sqrt(inv["I4b"])
         r = lam / self.lofl
         s = self.sigma_max * a / self.lofl
-        w_l = s * hill.active_force_length(r)
+        fal = hill.active_force_length(r)
+        w_l = s * fal
         w_ll = s * hill.active_force_length_slope(r) / self.lofl
+        if self.fv is not None:  # × FV(dλ/dt), v/l0 = the stretch rate
+            rate, gain = stretch_rate(lam, state)
+            fv = lambda_model.force_velocity(rate, 1.0, self.fv)
+            w_ll = w_ll * fv + (w_l * gain * lambda_model.force_velocity_slope(rate, 1.0, self.fv)
+                                if np.any(gain != 0.0) else 0.0)
+            w_l = w_l * fv
         w1, w2 = stretch_to_invariant(w_l, w_ll, lam)
         return {"I4b": np.broadcast_to(w1, lam.shape)}, (
             {("I4b", "I4b"): np.broadcast_to(w2, lam.shape)} if tangent else {})

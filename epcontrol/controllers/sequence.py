@@ -1,0 +1,316 @@
+"""Equilibrium-point sequences: discrete targets in command space, in time (SPEC §2).
+
+A sequence is a list of targets.  Each target is either an (R, C) pair (m) of the
+agonist–antagonist pair, a λ per muscle (m), or -- for the Hill baseline -- a position x
+(m).  Target 0 is the starting command (its ``shift`` must be 0); every later target is
+reached by moving at constant rate from the previous one over its ``shift`` (s), then held
+for its ``hold`` (s).  Before t = 0 the command is target 0, after the end the last target.
+R, C and λ are linear in each other (λ_ag = L0 − C + R, λ_ant = L0 − C − R), so a constant-
+rate shift of (R, C) is a constant-rate shift of λ.
+
+Files ("R/C command sequence scripts"), SI units (m, s):
+
+TOML::
+
+    L0 = 0.1                 # optional: the pair's rest length, to check R/C ranges
+    [[target]]
+    R = 0.0
+    C = 0.015
+    hold = 0.1
+    [[target]]
+    R = -0.005
+    C = 0.015
+    shift = 0.1              # s, from the previous target, at constant rate
+    hold = 0.3               # s
+    # λ targets instead:   lambda = { agonist = 0.08, antagonist = 0.09 }
+    # position targets:    x = -0.004
+
+CSV (``#`` comments, one header row): columns ``shift, hold`` and either ``R, C``, or
+``lambda_<muscle>`` per muscle, or ``x``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+KINDS = ("rc", "lambda", "position")
+
+
+class ScriptError(InputError):
+    """An invalid EP sequence / command script (exit code 2)."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target: ``values`` (``{"R", "C"}``, ``{muscle: λ}`` or ``{"x"}``, m), ``shift`` and ``hold`` (s)."""
+
+    values: dict
+    shift: float = 0.0
+    hold: float = 0.0
+
+
+def _number(v, *, file, key) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScriptError("must be a number (SI units: m, s)", file=file, key=key, value=v)
+    v = float(v)
+    if not math.isfinite(v):
+        raise ScriptError("must be a finite number", file=file, key=key, value=v, allowed="finite numbers")
+    return v
+
+
+class EPSequence:
+    """A validated sequence of :class:`Target` (see the module docstring).
+
+    ``kind``: "rc", "lambda" or "position" (inferred from the first target when None);
+    ``L0``: rest length of the pair (m), needed to turn (R, C) into λ and to check ranges;
+    ``source``: the file it came from (named in errors).
+    """
+
+    def __init__(self, targets, *, kind: str | None = None, L0: float | None = None, source=None):
+        self.source = None if source is None else str(source)
+        src = self.source
+        targets = list(targets)
+        if not targets:
+            raise ScriptError("an EP sequence needs at least one target", file=src, key="target", value=[])
+        parsed = []
+        for i, t in enumerate(targets):
+            if isinstance(t, Target):
+                t = dict(t.values, shift=t.shift, hold=t.hold)
+            if not isinstance(t, dict):
+                raise ScriptError("a target must be a table of values", file=src, key=f"target[{i}]", value=t)
+            parsed.append(self._parse_target(t, i, src))
+        kinds = {k for k, _ in parsed}
+        if kind is None:
+            kind = parsed[0][0]
+        if kind not in KINDS:
+            raise ScriptError("unknown sequence kind", file=src, key="kind", value=kind, allowed=", ".join(KINDS))
+        for i, (k, _) in enumerate(parsed):
+            if k != kind:
+                raise ScriptError(f"target {i} is a {k!r} target in a {kind!r} sequence: do not mix kinds",
+                                  file=src, key=f"target[{i}]", value=k, allowed=kind)
+        del kinds
+        self.kind = kind
+        self.targets = [tg for _, tg in parsed]
+        if self.targets[0].shift != 0.0:
+            raise ScriptError("the first target is the starting command: its shift must be 0",
+                              file=src, key="target[0].shift", value=self.targets[0].shift, allowed="0")
+        if kind == "lambda":
+            names = set(self.targets[0].values)
+            for i, tg in enumerate(self.targets[1:], start=1):
+                if set(tg.values) != names:
+                    raise ScriptError("every λ target must name the same muscles", file=src,
+                                      key=f"target[{i}].lambda", value=sorted(tg.values), allowed=sorted(names))
+        self.L0 = None
+        if L0 is not None:
+            self.L0 = _number(L0, file=src, key="L0")
+            if self.L0 <= 0.0:
+                raise ScriptError("the rest length L0 must be > 0 m", file=src, key="L0", value=self.L0)
+            self.check_lengths(self.L0)
+        self._times = np.cumsum([[tg.shift, tg.hold] for tg in self.targets]).reshape(-1, 2)
+
+    # --- parsing ------------------------------------------------------------------------
+    @staticmethod
+    def _parse_target(t: dict, i: int, src):
+        key = f"target[{i}]"
+        shift = _number(t.get("shift", 0.0), file=src, key=f"{key}.shift")
+        hold = _number(t.get("hold", 0.0), file=src, key=f"{key}.hold")
+        for name, v in (("shift", shift), ("hold", hold)):
+            if v < 0.0:
+                raise ScriptError(f"{name} is a duration and must be >= 0 s", file=src, key=f"{key}.{name}",
+                                  value=v, allowed=">= 0")
+        rest = {k: v for k, v in t.items() if k not in ("shift", "hold")}
+        lam = {k[len("lambda_"):]: v for k, v in rest.items() if k.startswith("lambda_")}
+        if "lambda" in rest:
+            if not isinstance(rest["lambda"], dict) or not rest["lambda"]:
+                raise ScriptError("lambda must be a table {muscle = λ (m)}", file=src, key=f"{key}.lambda",
+                                  value=rest["lambda"])
+            lam.update(rest["lambda"])
+        other = {k for k in rest if k != "lambda" and not k.startswith("lambda_")}
+        if lam:
+            if other:
+                raise ScriptError("a target has either λ values or R/C or x, not both", file=src,
+                                  key=f"{key}.{sorted(other)[0]}", value=sorted(other))
+            values = {}
+            for m, v in lam.items():
+                v = _number(v, file=src, key=f"{key}.lambda.{m}")
+                if v <= 0.0:
+                    raise ScriptError("λ is a length and must be > 0 m", file=src, key=f"{key}.lambda.{m}",
+                                      value=v, allowed="> 0")
+                values[str(m)] = v
+            return "lambda", Target(values, shift, hold)
+        if other == {"R", "C"}:
+            return "rc", Target({"R": _number(rest["R"], file=src, key=f"{key}.R"),
+                                 "C": _number(rest["C"], file=src, key=f"{key}.C")}, shift, hold)
+        if other == {"x"}:
+            return "position", Target({"x": _number(rest["x"], file=src, key=f"{key}.x")}, shift, hold)
+        unknown = sorted(other - {"R", "C", "x"})
+        raise ScriptError("a target needs R and C, or lambda values, or x (and optional shift, hold)",
+                          file=src, key=f"{key}.{unknown[0]}" if unknown else key,
+                          value=sorted(rest), allowed="R + C | lambda = {muscle = λ} | lambda_<muscle> | x")
+
+    @classmethod
+    def load(cls, path, *, L0: float | None = None) -> "EPSequence":
+        """Read a TOML (``.toml``) or CSV (``.csv``) script; see the module docstring."""
+        p = Path(path)
+        if not p.is_file():
+            raise ScriptError("EP script not found", file=str(p), value=str(p))
+        if p.suffix.lower() == ".toml":
+            return cls.from_toml(p, L0=L0)
+        if p.suffix.lower() == ".csv":
+            return cls.from_csv(p, L0=L0)
+        raise ScriptError("unknown EP script format", file=str(p), value=p.suffix, allowed=".toml, .csv")
+
+    @classmethod
+    def from_toml(cls, path, *, L0: float | None = None) -> "EPSequence":
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise ScriptError(f"not valid TOML ({e})", file=str(p)) from None
+        unknown = sorted(set(data) - {"target", "L0", "kind", "description"})
+        if unknown:
+            raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
+                              allowed="target, L0, kind, description")
+        targets = data.get("target")
+        if not isinstance(targets, list):
+            raise ScriptError("an EP script needs a [[target]] array", file=str(p), key="target", value=targets)
+        return cls(targets, kind=data.get("kind"), L0=data.get("L0", L0), source=p)
+
+    @classmethod
+    def from_csv(cls, path, *, L0: float | None = None) -> "EPSequence":
+        p = Path(path)
+        text = p.read_text(encoding="utf-8")
+        lines = [(n, line) for n, line in enumerate(text.splitlines(), start=1)
+                 if line.strip() and not line.lstrip().startswith("#")]
+        if not lines:
+            raise ScriptError("empty EP script", file=str(p))
+        rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
+        header = [h.strip() for h in rows[0]]
+        if len(set(header)) != len(header):
+            raise ScriptError("duplicate column in EP script header", file=f"{p}:{lines[0][0]}", value=header)
+        targets = []
+        for (n, _), row in zip(lines[1:], rows[1:]):
+            if len(row) != len(header):
+                raise ScriptError(f"line {n} has {len(row)} fields, the header has {len(header)}",
+                                  file=f"{p}:{n}", value=row)
+            t = {}
+            for h, cell in zip(header, row):
+                try:
+                    t[h] = float(cell)
+                except ValueError:
+                    raise ScriptError(f"line {n}, column {h!r}: not a number", file=f"{p}:{n}", key=h,
+                                      value=cell.strip()) from None
+            targets.append((n, t))
+        if not targets:
+            raise ScriptError("an EP script needs at least one target row", file=str(p))
+        try:
+            return cls([t for _, t in targets], L0=L0, source=p)
+        except ScriptError as e:  # name the line instead of the target index
+            idx = _target_index(e.key)
+            if idx is not None and idx < len(targets):
+                n = targets[idx][0]
+                col = e.key.split(".", 1)[1] if e.key and "." in e.key else None
+                col = col.replace("lambda.", "lambda_") if col else col
+                raise ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value,
+                                  allowed=e.allowed) from None
+            raise
+
+    # --- checks and evaluation -------------------------------------------------------------
+    def check_lengths(self, L0: float):
+        """Every λ of an R/C sequence must be > 0 m: |R| + C < L0."""
+        if self.kind != "rc":
+            return
+        for i, tg in enumerate(self.targets):
+            R, C = tg.values["R"], tg.values["C"]
+            if L0 - C - abs(R) <= 0.0:
+                raise ScriptError(f"target {i}: λ = L0 − C ∓ R must be > 0 m (L0 = {L0:g} m); values are in metres",
+                                  file=self.source, key=f"target[{i}]", value={"R": R, "C": C},
+                                  allowed=f"|R| + C < {L0:g}")
+
+    def check_muscles(self, muscles):
+        """λ targets must name exactly the given muscles."""
+        if self.kind != "lambda":
+            return
+        names = set(self.targets[0].values)
+        unknown = sorted(names - set(muscles))
+        if unknown:
+            raise ScriptError("unknown muscle in EP script", file=self.source, key=f"lambda.{unknown[0]}",
+                              value=unknown[0], allowed=", ".join(muscles))
+        missing = sorted(set(muscles) - names)
+        if missing:
+            raise ScriptError("EP script gives no λ for a muscle", file=self.source, key="lambda",
+                              value=missing[0], allowed=", ".join(sorted(names)))
+
+    @property
+    def duration(self) -> float:
+        """Total time (s): Σ (shift + hold)."""
+        return float(self._times[-1, 1])
+
+    @property
+    def names(self) -> list:
+        return list(self.targets[0].values)
+
+    def breakpoints(self):
+        """[(t_start_of_shift, t_reached, t_end_of_hold, target)] per target."""
+        out, t = [], 0.0
+        for tg in self.targets:
+            out.append((t, t + tg.shift, t + tg.shift + tg.hold, tg))
+            t += tg.shift + tg.hold
+        return out
+
+    def at(self, t: float) -> dict:
+        """The command values at time t (s): linear during shifts, constant during holds."""
+        return self.interpolate([tg.values for tg in self.targets], t)
+
+    def interpolate(self, values: list, t: float) -> dict:
+        """Values given per target ({name: number} each), moved on this sequence's timing."""
+        prev = values[0]
+        for (start, reached, _, tg), val in zip(self.breakpoints(), values):
+            if t < reached:
+                if tg.shift <= 0.0 or t <= start:
+                    return dict(prev)
+                w = (t - start) / tg.shift
+                return {k: (1.0 - w) * prev[k] + w * val[k] for k in val}
+            prev = val
+        return dict(prev)
+
+    def target_index(self, t: float) -> int:
+        """Index of the target being shifted to or held at time t."""
+        for i, (_, _, end, _) in enumerate(self.breakpoints()):
+            if t < end:
+                return i
+        return len(self.targets) - 1
+
+    def __len__(self):
+        return len(self.targets)
+
+    def __repr__(self):
+        return f"EPSequence(kind={self.kind!r}, targets={len(self)}, duration={self.duration:g} s)"
+
+
+def _target_index(key):
+    if not key or not key.startswith("target["):
+        return None
+    try:
+        return int(key[len("target["):key.index("]")])
+    except ValueError:
+        return None
+
+
+def rc_to_lambda(R: float, C: float, L0: float) -> dict:
+    """λ_ag = L0 − C + R, λ_ant = L0 − C − R (m; SPEC §2)."""
+    return {"agonist": L0 - C + R, "antagonist": L0 - C - R}
+
+
+def lambda_to_rc(lambda_agonist: float, lambda_antagonist: float, L0: float) -> tuple[float, float]:
+    """R = (λ_ag − λ_ant)/2, C = L0 − (λ_ag + λ_ant)/2 (m)."""
+    return 0.5 * (lambda_agonist - lambda_antagonist), L0 - 0.5 * (lambda_agonist + lambda_antagonist)

@@ -1,0 +1,481 @@
+"""Implicit dynamics of a :class:`~epcontrol.fem.body.Body` with muscles (SPEC P6).
+
+Equation of motion on the free DOFs (SI: N, m, s, kg):
+
+    M ü + C u̇ + f_int(u, state) = f_ext(t),      C = α·M + β·K0
+
+M is the consistent mass matrix (density ρ, kg/m³); Rayleigh damping with α (1/s) on the
+mass and β (s) on K0, the *passive* tissue's tangent in the reference configuration (not
+the current tangent, which would include the reflex stiffness; SPEC P6).
+
+**Scheme: generalised-α** (Chung & Hulbert 1993), force-averaged form,
+
+    (1−αm)·M a₁ + αm·M a₀ + (1−αf)·[C v₁ + f_int(u₁) − f_ext(t₁)] + αf·[C v₀ + f_int,₀ − f_ext,₀] = 0
+    u₁ = u₀ + Δt v₀ + Δt²[(½ − β_N) a₀ + β_N a₁],   v₁ = v₀ + Δt[(1 − γ) a₀ + γ a₁]
+    αm = (2ρ∞ − 1)/(ρ∞ + 1),  αf = ρ∞/(ρ∞ + 1),  γ = ½ − αm + αf,  β_N = ¼(1 − αm + αf)²
+
+second-order accurate and unconditionally stable for linear problems.  ρ∞ ∈ [0, 1] is the
+spectral radius as Δt·ω → ∞: ρ∞ = 1 is Newmark's average-acceleration (trapezoidal) rule,
+with no numerical damping (energy is conserved for a linear body); the default ρ∞ = 0.8
+removes the modes the step cannot resolve (the near-incompressible tissue's volumetric
+modes, the stiff velocity terms of the muscles) and leaves the resolved ones: at 50 steps per
+period the first-mode amplitude loses ~0.2 % per period.  Newton per step on the effective
+tangent (1−αf)·K + (1−αf)γ/(β_N Δt)·C + (1−αm)/(β_N Δt²)·M.
+
+**Muscle state** (per quadrature point, owned here, written only at accepted steps):
+
+* the fibre stretch SR and its rate.  The current rate is the second-order backward
+  difference (BDF2, variable step) of the stretch history, dSR/dt₁ = g·SR₁ + r, so the
+  active laws get it as an affine function of the current stretch and their tangent is
+  consistent (``stretch_rate_gain``/``stretch_rate_offset`` state, see materials.active).
+  It feeds FV (always the current rate) and, without delay, µ·dSR/dt;
+* with a reflex delay td > 0 (``Muscle.td``), SR(t − td) and dSR/dt(t − td) read from a
+  :class:`~epcontrol.fem.history.DelayLine` (bounded ring buffer on a uniform grid of
+  spacing ``history_dt``, linear interpolation); the step is limited to Δt ≤ td so the
+  delayed values always come from accepted history;
+* Hill muscles: the command is the neural excitation u ∈ [0, 1]; the activation α follows
+  dα/dt = (u − α)/τ(u, α) (:func:`epcontrol.muscles.hill.activation_step`).
+
+**Step control**: a step that fails (Newton does not converge, an element inverts, a number
+is not finite) is undone and replaced by two half steps, recursively, up to
+``max_cutbacks`` halvings; then :class:`~epcontrol.errors.ConvergenceError` (or
+:class:`~epcontrol.errors.InvertedElementError`) names the step, the time and the cells,
+and the body keeps the last accepted state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ConvergenceError, InputError, InvertedElementError
+from ..muscles import hill
+from .history import DelayLine
+from .kinematics import Kinematics
+from .solvers import NewtonOptions, StaticSolver, linear_solve
+
+#: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
+DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "delayed_stretch_rate")
+
+
+@dataclass(frozen=True)
+class DynamicsOptions:
+    """Time-integration settings (SI).
+
+    ``dt``: nominal step (s); ``rho_inf``: generalised-α high-frequency spectral radius;
+    ``alpha`` (1/s), ``beta`` (s): Rayleigh coefficients (defaults: the tongue values of
+    SPEC §1.3, α = 40 /s, β = 0.03 s); ``history_dt``: grid of the delay lines (s, default
+    ``dt``); ``max_cutbacks``: halvings of a failing step before giving up.
+    """
+
+    dt: float = 1.0e-3
+    rho_inf: float = 0.8
+    alpha: float = 40.0
+    beta: float = 0.03
+    history_dt: float | None = None
+    max_cutbacks: int = 8
+    newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iter=25))
+
+    def __post_init__(self):
+        checks = (("dt", self.dt, 0.0, None, False), ("rho_inf", self.rho_inf, 0.0, 1.0, True),
+                  ("alpha", self.alpha, 0.0, None, True), ("beta", self.beta, 0.0, None, True))
+        for name, v, lo, hi, closed in checks:
+            ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= lo if closed else v > lo)
+            ok = ok and (hi is None or v <= hi)
+            if not ok:
+                rng = f"{'>=' if closed else '>'} {lo}" + (f" and <= {hi}" if hi is not None else "")
+                raise InputError(f"dynamics option {name} is out of range", key=name, value=v, allowed=rng)
+        if self.history_dt is not None and not (math.isfinite(self.history_dt) and self.history_dt > 0):
+            raise InputError("dynamics option history_dt must be > 0 s", key="history_dt", value=self.history_dt)
+        if int(self.max_cutbacks) != self.max_cutbacks or self.max_cutbacks < 0:
+            raise InputError("dynamics option max_cutbacks must be an integer >= 0", key="max_cutbacks",
+                             value=self.max_cutbacks)
+
+    @property
+    def coefficients(self):
+        """(αm, αf, γ, β_N) of generalised-α for ``rho_inf``."""
+        r = self.rho_inf
+        am, af = (2.0 * r - 1.0) / (r + 1.0), r / (r + 1.0)
+        return am, af, 0.5 - am + af, 0.25 * (1.0 - am + af) ** 2
+
+
+def mass_matrix(body) -> sp.csr_matrix:
+    """Consistent mass matrix M_ab = ∫ ρ N_a N_b dV ⊗ I₃ (kg), on the stiffness pattern."""
+    pat = body.assembler.pattern
+    data = np.zeros(pat.nnz)
+    for bi, g in enumerate(body.geometry):
+        N = g.element.shape(g.element.xi)  # (nq, nn)
+        me = body.density * np.einsum("qa,qb,cq->cab", N, N, g.dV)
+        nn = g.element.n_nodes
+        Me = (me[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]).reshape(g.n_cells, 3 * nn, 3 * nn)
+        data += np.bincount(pat.slots[bi], weights=Me.ravel(), minlength=pat.nnz)
+    return pat.matrix(data)
+
+
+class _StepFailed(Exception):
+    def __init__(self, reason, cells=None):
+        super().__init__(reason)
+        self.reason, self.cells = reason, cells
+
+
+class MuscleState:
+    """Dynamic state of one muscle: stretch history per quadrature point, delay line, α."""
+
+    def __init__(self, body, muscle, t0: float, history_dt: float):
+        self.body, self.muscle = body, muscle
+        self.region = muscle.region
+        self.invariant = self.region.material.invariants[0]  # the law's fibre-stretch invariant
+        self.n_blocks = len(body.geometry)
+        sr = self.stretch(body.u)
+        self.sr = sr  # at t_n
+        self.sr_prev = None  # at t_{n-1}
+        self.h_prev = None
+        self.rate = [np.zeros_like(a) for a in sr]
+        self.td = float(muscle.td)
+        self.line = DelayLine(self.td, history_dt, self._pack(sr, self.rate), t0) if self.td > 0 else None
+        self.hill = muscle.model == "hill"
+        self.activation = float(self.region.state.get("activation", 0.0)) if self.hill else None
+        self._trial = None
+        self._saved_state = dict(self.region.state)
+
+    def _pack(self, sr, rate):
+        return np.concatenate([np.concatenate([a.ravel() for a in sr]), np.concatenate([a.ravel() for a in rate])])
+
+    def _unpack(self, flat):
+        n = flat.size // 2
+        out, i = ([], []), 0
+        for a in self.sr:
+            out[0].append(flat[i:i + a.size].reshape(a.shape))
+            out[1].append(flat[n + i:n + i + a.size].reshape(a.shape))
+            i += a.size
+        return out
+
+    def stretch(self, u):
+        """Fibre stretch of the law (full or isochoric) per block, (region cells in block, nq)."""
+        Fs = self.body.deformation_gradient(u)
+        out = []
+        for bi, (pos, _) in enumerate(self.region.block_cells):
+            if len(pos) == 0:
+                out.append(np.zeros((0, self.body.geometry[bi].element.n_qp)))
+                continue
+            kin = Kinematics(Fs[bi][pos], self.body.fibres_qp[bi][pos], tangent=False)
+            out.append(np.sqrt(kin.invariant(self.invariant).value))
+        return out
+
+    def prepare(self, t_new: float, dt: float, command: float | None):
+        """Set the region state for a trial step to t_new (command at t_new)."""
+        st = self.region.state
+        self._saved_state = dict(st)
+        if command is not None:
+            self.muscle.validate(command)
+        if self.hill:
+            u_exc = self.muscle.command if command is None else float(command)
+            alpha = float(hill.activation_step(u_exc, self.activation, dt))
+            st["activation"] = alpha
+            self._trial = (alpha, u_exc)
+        else:
+            if command is not None:
+                st["threshold"] = self.muscle.state_value(command)
+            self._trial = (None, command)
+        # BDF2 (variable step) for the current stretch rate, backward Euler on the first step
+        if self.sr_prev is None:
+            g = 1.0 / dt
+            offset = [-g * a for a in self.sr]
+        else:
+            h1, h2 = self.h_prev, dt
+            g = (2.0 * h2 + h1) / (h2 * (h1 + h2))
+            c0, c1 = (h1 + h2) / (h1 * h2), h2 / (h1 * (h1 + h2))
+            offset = [-c0 * a + c1 * b for a, b in zip(self.sr, self.sr_prev)]
+        st["stretch_rate_gain"] = g
+        st["stretch_rate_offset"] = offset
+        self._gain, self._offset = g, offset
+        if self.line is not None:
+            sr_d, rate_d = self._unpack(self.line.at(t_new - self.td))
+            st["delayed_stretch"] = sr_d
+            st["delayed_stretch_rate"] = rate_d
+
+    def accept(self, t_new: float, dt: float, u):
+        sr = self.stretch(u)
+        self.rate = [self._gain * a + b for a, b in zip(sr, self._offset)]
+        self.sr_prev, self.sr, self.h_prev = self.sr, sr, dt
+        if self.line is not None:
+            self.line.push(t_new, self._pack(sr, self.rate))
+        alpha, command = self._trial
+        if self.hill:
+            self.activation = alpha
+        if command is not None:
+            self.muscle.command = float(command)
+
+    def reject(self):
+        self.region.state.clear()
+        self.region.state.update(self._saved_state)
+
+    def detach(self):
+        for k in DYNAMIC_KEYS:
+            self.region.state.pop(k, None)
+
+    @property
+    def nbytes(self) -> int:
+        n = sum(a.nbytes for a in self.sr) * (3 if self.sr_prev is not None else 2)
+        return n + (self.line.nbytes if self.line is not None else 0)
+
+    def mean_stretch(self) -> float:
+        return _mean(self.sr, self.body, self.region)
+
+    def mean_stretch_rate(self) -> float:
+        return _mean(self.rate, self.body, self.region)
+
+
+def _mean(values, body, region) -> float:
+    num = den = 0.0
+    for bi, (pos, _) in enumerate(region.block_cells):
+        if len(pos):
+            dV = body.geometry[bi].dV[pos]
+            num += float((values[bi] * dV).sum())
+            den += float(dV.sum())
+    return num / den if den else float("nan")
+
+
+@dataclass
+class StepInfo:
+    t: float
+    dt: float
+    iterations: int
+    cutbacks: int
+
+
+def _as_callable(x, what):
+    if x is None or callable(x):
+        return x
+    if what == "commands":
+        if not isinstance(x, dict):
+            raise InputError("commands must be a dict {muscle: command} or a callable t -> dict", value=type(x).__name__)
+        return lambda t, _x=dict(x): _x
+    arr = np.asarray(x, dtype=float)
+    return lambda t, _a=arr: _a
+
+
+class Dynamics:
+    """Time integrator over a body (see the module docstring for the scheme).
+
+    ``body``: a :class:`~epcontrol.fem.body.Body` or any object with ``.body`` and
+    ``.muscles`` (a :class:`~epcontrol.models.bars.MuscleModel`); ``muscles``: dict name ->
+    :class:`~epcontrol.fem.muscle.Muscle` (default: the model's).  The state starts at rest
+    (v = 0) at the body's current displacement, with the consistent initial acceleration.
+
+    After :meth:`advance`, ``t``, ``body.u``, ``v`` and ``a`` (n_nodes, 3) hold the last
+    accepted state.  Call :meth:`detach` before using the body in a static solve again.
+    """
+
+    def __init__(self, body, muscles=None, options: DynamicsOptions | None = None, *, t0: float = 0.0):
+        if hasattr(body, "body") and muscles is None:
+            muscles = getattr(body, "muscles", None)
+        self.body = body.body if hasattr(body, "body") else body
+        self.muscle_objects = dict(muscles or {})
+        o = options or DynamicsOptions()
+        tds = [m.td for m in self.muscle_objects.values() if m.td > 0]
+        if tds and o.dt > min(tds):
+            raise InputError("the time step must not exceed the shortest reflex delay td", key="dt",
+                             value=o.dt, allowed=f"<= {min(tds):g} s")
+        self.options = o
+        b = self.body
+        self._static = StaticSolver(b, o.newton)
+        self.M = mass_matrix(b)
+        K0 = b.internal_forces(np.zeros(b.n_dof), tangent=True, passive_only=True)[1]
+        self.K0 = K0
+        self._pattern = b.assembler.pattern
+        self._Md, self._Cd = self.M.data, o.alpha * self.M.data + o.beta * K0.data
+        self.C = self._pattern.matrix(self._Cd)
+        self.t = float(t0)
+        self.n_steps = 0
+        self.cutbacks = 0
+        self.iterations = 0
+        n = b.n_dof
+        self._v = np.zeros(n)
+        self._a = np.zeros(n)
+        h = o.history_dt or o.dt
+        self.states = {name: MuscleState(b, m, self.t, h) for name, m in self.muscle_objects.items()}
+        self._fint, _ = b.internal_forces(b.u.ravel(), tangent=False)
+        self._fext = b.forces.ravel().copy()
+        ff, _ = self._static._maps()
+        r = self._fext - self._fint
+        free = self._static._free
+        if np.linalg.norm(r[free]) > 0.0:
+            self._a[free] = linear_solve(StaticSolver._sub(self.M, ff), r[free], o.newton.permc_spec)
+
+    # --- state ------------------------------------------------------------------------
+    @property
+    def v(self):
+        return self._v.reshape(-1, 3)
+
+    @property
+    def a(self):
+        return self._a.reshape(-1, 3)
+
+    def kinetic_energy(self) -> float:
+        return 0.5 * float(self._v @ (self.M @ self._v))
+
+    def strain_energy(self) -> float:
+        return self.body.strain_energy()
+
+    def reaction(self, nodes, component: int) -> float:
+        """Support reaction (N) on ``nodes``' component: Σ (M a + C v + f_int − f_ext)."""
+        n = self.body._nodes(nodes)
+        r = self.M @ self._a + self.C @ self._v + self._fint - self._fext
+        return float(r[3 * n + component].sum())
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the integrator's time-dependent state (bytes)."""
+        return (self._v.nbytes + self._a.nbytes + self._fint.nbytes + self._fext.nbytes
+                + sum(s.nbytes for s in self.states.values()))
+
+    def detach(self):
+        """Remove the integrator's keys from the muscles' state (back to statics)."""
+        for s in self.states.values():
+            s.detach()
+
+    # --- stepping ---------------------------------------------------------------------
+    def advance(self, t_end: float, *, commands=None, forces=None,
+                callback: Callable[["Dynamics"], None] | None = None):
+        """Integrate to ``t_end`` (s) in nominal steps of ``options.dt``.
+
+        ``commands``: dict {muscle: command} or a callable t -> dict (λ in m for DLM muscles,
+        excitation for Hill muscles), evaluated at each step's end time; ``forces``: nodal
+        external forces (n_nodes, 3) in N, or a callable t -> forces; ``callback(self)`` after
+        every accepted nominal step.
+        """
+        if not (isinstance(t_end, (int, float)) and math.isfinite(t_end)):
+            raise InputError("t_end must be a finite time in s", value=t_end)
+        cmd, frc = _as_callable(commands, "commands"), _as_callable(forces, "forces")
+        dt = self.options.dt
+        eps = 1e-9 * dt
+        while self.t < t_end - eps:
+            t_new = min(self.t + dt, t_end)
+            if t_end - t_new < eps:
+                t_new = t_end
+            self.step_to(t_new, commands=cmd, forces=frc)
+            if callback is not None:
+                callback(self)
+
+    def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
+        """One step to ``t_new``, cut back into halves (recursively) if it fails."""
+        cmd, frc = _as_callable(commands, "commands"), _as_callable(forces, "forces")
+        t0 = self.t
+        iters, cuts = self._advance_interval(t_new, cmd, frc, 0)
+        return StepInfo(t_new, t_new - t0, iters, cuts)
+
+    def _advance_interval(self, t_new, cmd, frc, depth):
+        try:
+            it = self._try_step(t_new, cmd, frc)
+            return it, 0
+        except _StepFailed as e:
+            if depth >= self.options.max_cutbacks:
+                err = InvertedElementError if e.reason.startswith("inverted") else ConvergenceError
+                raise err(f"dynamic step failed: {e.reason}; {depth} cut-backs did not help "
+                          f"(last good state kept at t = {self.t:.6g} s)",
+                          step=self.n_steps + 1, time=t_new, cells=e.cells) from None
+            self.cutbacks += 1
+            t_mid = 0.5 * (self.t + t_new)
+            i1, c1 = self._advance_interval(t_mid, cmd, frc, depth + 1)
+            i2, c2 = self._advance_interval(t_new, cmd, frc, depth + 1)
+            return i1 + i2, 1 + c1 + c2
+
+    def _try_step(self, t_new, cmd, frc) -> int:
+        body, o = self.body, self.options
+        dt = t_new - self.t
+        am, af, gam, bet = o.coefficients
+        commands = cmd(t_new) if cmd is not None else {}
+        for name in commands:
+            if name not in self.states:
+                raise InputError("unknown muscle in commands", value=name, allowed=", ".join(self.states))
+        saved_forces = body.forces.copy()
+        if frc is not None:
+            body.forces[...] = np.asarray(frc(t_new), dtype=float).reshape(-1, 3)
+        for name, s in self.states.items():
+            s.prepare(t_new, dt, commands.get(name))
+        try:
+            u, v, a, fint, iters = self._newton(dt, am, af, gam, bet)
+        except _StepFailed:
+            body.forces[...] = saved_forces
+            for s in self.states.values():
+                s.reject()
+            raise
+        body.u = u.reshape(-1, 3)
+        self._v, self._a, self._fint = v, a, fint
+        self._fext = body.forces.ravel().copy()
+        for s in self.states.values():
+            s.accept(t_new, dt, u)
+        self.t = t_new
+        self.n_steps += 1
+        self.iterations += iters
+        return iters
+
+    def _newton(self, dt, am, af, gam, bet):
+        body, opt = self.body, self.options.newton
+        ff, _ = self._static._maps()
+        free, pres = self._static._free, self._static._pres
+        u0, v0, a0 = body.u.ravel().copy(), self._v, self._a
+        fext = body.forces.ravel()
+        hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
+        u = u0.copy()
+        u[pres] = body.bc_value[pres]
+        c_a = 1.0 / (bet * dt * dt)
+        c_v = gam / (bet * dt)
+        kd = ((1.0 - af) * c_v) * self._Cd + ((1.0 - am) * c_a) * self._Md
+        ffloor = opt.atol * body.force_scale()
+        uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
+        inc, prev = np.inf, None
+        for it in range(1, opt.max_iter + 1):
+            a = c_a * (u - u0 - dt * v0) - (0.5 / bet - 1.0) * a0
+            v = v0 + dt * ((1.0 - gam) * a0 + gam * a)
+            try:
+                fint, K = body.internal_forces(u, tangent=True)
+            except InvertedElementError as e:
+                raise _StepFailed("inverted element", e.cells) from None
+            inert = (1.0 - am) * (self.M @ a)
+            damp = (1.0 - af) * (self.C @ v)
+            R = inert + damp + (1.0 - af) * (fint - fext) + hist
+            rn = np.linalg.norm(R[free])
+            if not np.isfinite(rn):
+                raise _StepFailed("non-finite residual")
+            scale = max(np.linalg.norm(inert[free]), np.linalg.norm(damp[free]), np.linalg.norm(fint[free]),
+                        np.linalg.norm(fext[free]), np.linalg.norm(hist[free]), ffloor / opt.rtol)
+            uscale = max(np.linalg.norm(u - u0), np.linalg.norm(u), uscale_min)
+            if rn <= opt.rtol * scale and (it == 1 or inc <= opt.utol * uscale):
+                return u, v, a, fint, it - 1
+            if prev is not None and rn > 0.5 * prev and rn <= opt.stagnation_rtol * scale \
+                    and inc <= opt.stagnation_rtol * uscale:
+                return u, v, a, fint, it - 1
+            if prev is not None and it > 8 and rn > 1e3 * prev:
+                raise _StepFailed("diverging")
+            prev = rn
+            # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
+            Kff = StaticSolver._sub(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
+            du = np.zeros_like(u)
+            try:
+                du[free] = linear_solve(Kff, -R[free], opt.permc_spec)
+            except RuntimeError as e:
+                raise _StepFailed(f"singular tangent ({e})") from None
+            if not np.all(np.isfinite(du)):
+                raise _StepFailed("non-finite increment")
+            s = 1.0
+            for _ in range(opt.max_line_search):  # back off only from inverting trial steps
+                if all(np.all(np.linalg.det(F) > 0.0) for F in body.deformation_gradient(u + s * du)):
+                    break
+                s *= 0.5
+            u = u + s * du
+            inc = s * np.linalg.norm(du[free])
+        raise _StepFailed(f"no convergence in {opt.max_iter} iterations (relative residual {rn / scale:.3g})")
+
+
+def with_options(options: DynamicsOptions, **changes) -> DynamicsOptions:
+    """A copy of ``options`` with fields replaced (validated)."""
+    return replace(options, **changes)
+
+
+__all__ = ["DYNAMIC_KEYS", "Dynamics", "DynamicsOptions", "MuscleState", "StepInfo", "mass_matrix", "with_options"]
