@@ -3,11 +3,13 @@
     epcontrol run [CONFIG] [--out DIR] [--overwrite] [--set KEY=VALUE ...]
     epcontrol list
     epcontrol mesh PATH [--vtu OUT]
+    epcontrol sweep SWEEP [--out DIR] [--scheduler ADDRESS] [--workers N] [--retry-failed] ...
     epcontrol --version
 
 Exit codes: 0 success; 2 invalid input (one line on stderr, no traceback); 1 numerical
 failure or a failed check (partial results written); 130 interrupted (partial results
-written).
+written).  ``sweep``: 0 when the sweep completed, even with failed points; 1 when every
+point failed; 2 invalid sweep file; 130 interrupted (tables of what finished written).
 """
 
 from __future__ import annotations
@@ -228,6 +230,79 @@ def cmd_mesh(args) -> int:
 
 
 # --------------------------------------------------------------------------------------
+# sweep
+# --------------------------------------------------------------------------------------
+def _check_scheduler(address: str) -> None:
+    import re
+
+    if not re.fullmatch(r"(tcp|tls|ucx|ws|wss|inproc)://\S+|[\w.\-]+:\d+|\[[0-9a-fA-F:]+\]:\d+", address):
+        raise InputError("invalid scheduler address", key="--scheduler", value=address,
+                         allowed="PROTOCOL://HOST:PORT or HOST:PORT, e.g. tcp://127.0.0.1:8786")
+
+
+def cmd_sweep(args) -> int:
+    from . import protocols
+    from .sweeps import load_sweep, run_sweep
+    from .sweeps.plot import default_outputs
+
+    from .sweeps.executors import check_executor
+
+    protocols.load_builtin()
+    if args.workers is not None and args.workers < 1:
+        raise InputError("expected an integer >= 1", key="--workers", value=args.workers)
+    if args.scheduler:
+        _check_scheduler(args.scheduler)
+    check_executor(args.executor, args.scheduler)
+    sweep = load_sweep(args.sweep, tuple(args.set or ()))
+    if args.dry_run:
+        import pandas as pd
+
+        rows = [{"point": p.index, **p.values, "hash": p.hash} for p in sweep.points]
+        print(f"sweep {sweep.name}: base {sweep.base.name} (protocol {sweep.base.protocol}), "
+              f"{len(sweep.points)} point(s), {len(sweep.unique_hashes)} distinct")
+        print(pd.DataFrame(rows).to_string(index=False))
+        return EXIT_OK
+
+    def log(msg):
+        if msg.startswith("warning"):
+            print(f"epcontrol: {msg}", file=sys.stderr, flush=True)
+        else:
+            _progress(args, msg)
+
+    report = run_sweep(sweep, args.out, executor=args.executor, scheduler=args.scheduler,
+                       workers=args.workers, retry_failed=args.retry_failed, plot=not args.no_plot,
+                       progress=not args.quiet, log=log)
+    c = report.counts
+    if not args.quiet and c.get("done"):
+        import pandas as pd
+
+        df = pd.read_csv(report.out_dir / "sweep.csv")
+        shown = ["point", *sweep.keys, "state"] + default_outputs(df, sweep.keys, limit=4)
+        with pd.option_context("display.max_rows", 60, "display.width", 160):
+            print(df[shown].to_string(index=False, max_rows=60))
+        sys.stdout.flush()
+    summary = (f"sweep {sweep.name}: {c.get('done', 0)} done, {c.get('failed', 0)} failed"
+               + (f", {c['pending']} pending" if c.get("pending") else "")
+               + f" ({report.ran} run now, {report.reused} reused) in {report.elapsed:.1f} s -> {report.out_dir}")
+    if report.failures:
+        print(f"epcontrol: {summary}", file=sys.stderr)
+        for i, label, error in report.failures[:10]:
+            print(f"  point {i} ({label}): {error}", file=sys.stderr)
+        if len(report.failures) > 10:
+            print(f"  ... and {len(report.failures) - 10} more (see {report.out_dir / 'status.csv'})",
+                  file=sys.stderr)
+    else:
+        _progress(args, summary)
+    if report.interrupted:
+        print(f"epcontrol: interrupted: sweep {sweep.name} (tables of the finished points written to "
+              f"{report.out_dir})", file=sys.stderr)
+    elif report.exit_code == EXIT_FAILED:
+        _err(f"sweep {sweep.name}: every point failed (see {report.out_dir / 'status.csv'})")
+    sys.stderr.flush()
+    return report.exit_code
+
+
+# --------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
@@ -252,6 +327,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", metavar="PATH")
     p.add_argument("--vtu", metavar="OUT", help="write the mesh as VTU")
     p.set_defaults(func=cmd_mesh)
+
+    p = sub.add_parser("sweep", help="run a parameter sweep (dask.distributed or a local process pool)")
+    p.add_argument("sweep", metavar="SWEEP", help="a sweep .toml file or the name of a shipped sweep")
+    p.add_argument("--out", metavar="DIR", help="results folder (default: results/<sweep name>/); "
+                   "a re-run into it resumes")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing dask scheduler (tcp://host:port); "
+                   "default: a LocalCluster on this machine")
+    p.add_argument("--workers", type=int, metavar="N", help="worker processes (default: the number of cores)")
+    p.add_argument("--executor", choices=("auto", "dask", "processes", "serial"), default="auto",
+                   help="auto: dask if installed, else a process pool")
+    p.add_argument("--retry-failed", action="store_true", help="re-run points that failed before")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
+                   help="override a key of the base config at every point (repeatable)")
+    p.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
+    p.add_argument("--dry-run", action="store_true", help="validate and list the points; run nothing")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=cmd_sweep)
     return parser
 
 
@@ -268,7 +360,7 @@ def main(argv=None) -> int:
     except SystemExit as e:  # --help, --version
         return e.code if isinstance(e.code, int) else (EXIT_OK if e.code is None else EXIT_INPUT)
     if getattr(args, "func", None) is None:
-        _err("a command is required (run, list, mesh); see `epcontrol --help`")
+        _err("a command is required (run, list, mesh, sweep); see `epcontrol --help`")
         return EXIT_INPUT
     try:
         return args.func(args)

@@ -1,0 +1,115 @@
+"""The summary figure of a sweep (``sweep.png``).
+
+One panel per output column ``y``, the swept key ``x`` on the abscissa, one line per
+combination of the other swept keys (``hue`` first), failed points marked by red crosses
+on the x axis.  ``[plot] reference = {y = "col"}`` adds column ``col`` as a dashed line in
+the panel of ``y`` (e.g. a lumped-theory prediction next to the FE result).  Without a
+``[plot]`` table: x = the first swept key, y = up to four numeric outputs that vary.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .worker import RUN_INFO_COLUMNS
+
+__all__ = ["plot_sweep", "default_outputs"]
+
+_OWN = {"point", "state", "hash", "n_rows", *RUN_INFO_COLUMNS}
+
+
+def default_outputs(df: pd.DataFrame, keys, limit: int = 4) -> list:
+    """Numeric output columns of ``df`` (done rows) that vary, in table order (at most ``limit``)."""
+    done = df[df["state"] == "done"]
+    numeric = [c for c in df.columns
+               if c not in _OWN and c not in keys and pd.api.types.is_numeric_dtype(done[c])
+               and not pd.api.types.is_bool_dtype(done[c])]
+    varying = [c for c in numeric if done[c].nunique(dropna=True) > 1]
+    return (varying or numeric)[:limit]
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str = ""):
+    """A matplotlib figure summarising ``df`` (the sweep table), or ``None`` if nothing to plot.
+
+    Returns ``(figure, missing)``: ``missing`` lists requested y columns that the table lacks.
+    """
+    spec = dict(spec or {})
+    keys = list(keys)
+    done = df[df["state"] == "done"]
+    if done.empty or not keys:
+        return None, []
+    x = spec.get("x") or keys[0]
+    hue = spec.get("hue")
+    if hue is None and len(keys) > 1:
+        hue = next(k for k in keys if k != x)
+    group_keys = ([hue] if hue else []) + [k for k in keys if k not in (x, hue)]
+    ys = spec.get("y") or default_outputs(df, keys)
+    missing = [y for y in ys if y not in df.columns]
+    ys = [y for y in ys if y in df.columns]
+    refs = {y: r for y, r in (spec.get("reference") or {}).items() if y in ys and r in df.columns}
+    missing += [r for y, r in (spec.get("reference") or {}).items() if r not in df.columns]
+    if not ys:
+        return None, missing
+
+    numeric_x = pd.api.types.is_numeric_dtype(df[x]) and not pd.api.types.is_bool_dtype(df[x])
+    if numeric_x:
+        xpos = lambda s: s.astype(float).to_numpy()  # noqa: E731
+        ticks = None
+    else:
+        cats = list(dict.fromkeys(df[x].astype(str)))
+        xpos = lambda s: np.array([cats.index(v) for v in s.astype(str)], dtype=float)  # noqa: E731
+        ticks = cats
+
+    plt = _plt()
+    n = len(ys)
+    ncols = 1 if n == 1 else 2
+    nrows = (n + ncols - 1) // ncols
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), squeeze=False)
+    groups = list(done.groupby(group_keys, sort=True)) if group_keys else [((), done)]
+    colors = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    failed = df[df["state"] == "failed"]
+    for i, y in enumerate(ys):
+        ax = axes[i // ncols][i % ncols]
+        for j, (gval, g) in enumerate(groups):
+            gval = gval if isinstance(gval, tuple) else (gval,)
+            g = g.assign(_x=xpos(g[x])).sort_values("_x")
+            label = ", ".join(f"{k} = {_fmt(v)}" for k, v in zip(group_keys, gval)) or None
+            c = colors[j % len(colors)]
+            ax.plot(g["_x"], pd.to_numeric(g[y], errors="coerce"), "o-", color=c, label=label, ms=4)
+            if y in refs:
+                ax.plot(g["_x"], pd.to_numeric(g[refs[y]], errors="coerce"), "--", color=c, lw=1.0)
+        if y in refs:
+            ax.plot([], [], "--", color="0.3", lw=1.0, label=f"dashed: {refs[y]}")
+        if not failed.empty:
+            ax.plot(xpos(failed[x]), np.full(len(failed), 0.03), "x", color="red", ms=7,
+                    transform=ax.get_xaxis_transform(), clip_on=False, label="failed point")
+        ax.set(xlabel=x, ylabel=y)
+        if ticks is not None:
+            ax.set_xticks(range(len(ticks)), ticks)
+        ax.grid(alpha=0.3)
+        if (i == 0 and (len(groups) > 1 or not failed.empty)) or y in refs:
+            handles, labels = ax.get_legend_handles_labels()
+            if len(labels) <= 16:
+                ax.legend(fontsize=7)
+    for k in range(n, nrows * ncols):
+        axes[k // ncols][k % ncols].set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig, missing
