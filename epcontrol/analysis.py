@@ -53,7 +53,7 @@ from .fem.materials.base import stress_and_tangent
 from .fem.solvers import linear_solve
 from .muscles import lambda_model
 
-__all__ = ["CommandSolution", "EquilibriumResult", "Point", "Stiffness", "apparent_stiffness",
+__all__ = ["CommandSolution", "EquilibriumResult", "Point", "Stiffness", "StepResponse", "apparent_stiffness", "step_response",
            "command_sensitivities", "commands_for", "equilibrium", "load_forces", "muscle_forces",
            "pair_lumped_stiffness", "point_displacement", "rc_commands", "resolve_point"]
 
@@ -567,6 +567,68 @@ def apparent_stiffness(model, point, direction="x", *, weights: str = "area") ->
     mode = np.zeros(body.n_dof)
     mode[free] = uf
     return Stiffness(k, ka, kp, mode.reshape(-1, 3), pt.name, d)
+
+
+@dataclass
+class StepResponse:
+    """Dynamic response of a point to a dead step load applied at t = 0 (SI).
+
+    ``time`` (s) and ``displacement`` (m, along the load direction, relative to the start);
+    ``final``: the displacement at the end; ``peak``: its largest value; ``overshoot``:
+    (peak − final)/final; ``stiffness``: load/final (N/m), the dynamic run's apparent
+    stiffness, to compare with :func:`apparent_stiffness`; ``settled``: whether the last
+    quarter of the run stays within 2 % of ``final`` (False: still moving or oscillating, e.g.
+    a delayed reflex that is unstable at low co-activation)."""
+    time: np.ndarray
+    displacement: np.ndarray
+    load: float
+    final: float
+    peak: float
+    overshoot: float
+    stiffness: float
+    settled: bool = True
+
+
+def step_response(model, point, direction="x", *, load: float = 0.1, duration: float = 0.3,
+                  options=None, weights: str = "area") -> StepResponse:
+    """Apply a dead step load (N) on ``point`` along ``direction`` at the current equilibrium
+    and integrate for ``duration`` (s) with :class:`~epcontrol.fem.dynamics.Dynamics`
+    (muscle reflex delays ``Muscle.td``, µ, FV, Rayleigh damping as in ``options``), commands
+    held.  The model is left as it was (state restored, dynamic keys removed)."""
+    from .fem.dynamics import Dynamics
+
+    if not (isinstance(load, (int, float)) and np.isfinite(load) and load != 0.0):
+        raise InputError("the step load must be a finite non-zero force (N)", key="load", value=load)
+    if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0.0):
+        raise InputError("duration must be a finite time > 0 s", key="duration", value=duration)
+    body = model.body
+    pt = resolve_point(model, point, weights)
+    d = _direction(direction)
+    snap = _snapshot(model)
+    state = {n: dict(m.region.state) for n, m in model.muscles.items()}
+    x0 = float(d @ (pt.weights @ body.u[pt.nodes]))
+    forces = body.forces + load * _unit_load(body, pt, d).reshape(-1, 3)
+    ts, xs = [0.0], [0.0]
+    try:
+        dyn = Dynamics(model, options=options)
+
+        def record(dy):
+            ts.append(dy.t)
+            xs.append(float(d @ (pt.weights @ body.u[pt.nodes])) - x0)
+        dyn.advance(duration, forces=forces, callback=record)
+    finally:
+        _restore(model, snap)
+        for n, m in model.muscles.items():
+            m.region.state.clear()
+            m.region.state.update(state[n])
+    xs_ = np.asarray(xs)
+    final = float(xs_[-1])
+    peak = float(xs_[np.argmax(np.sign(load) * xs_)])
+    ts_ = np.asarray(ts)
+    tail = xs_[ts_ >= 0.75 * ts_[-1]]
+    settled = bool(final * load > 0 and np.all(np.abs(tail - final) <= 0.02 * abs(final)))
+    return StepResponse(ts_, xs_, float(load), final, peak,
+                        (peak - final) / final if final else float("nan"), float(load / final), settled)
 
 
 def pair_lumped_stiffness(pair, x: float | None = None) -> float:

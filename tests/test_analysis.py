@@ -14,7 +14,7 @@ from epcontrol import analysis as A
 from epcontrol import cli
 from epcontrol.errors import InputError
 from epcontrol.fem.materials import MooneyRivlin
-from epcontrol.models import FibreBar, MusclePair, pair_theory
+from epcontrol.models import FibreBar, MuscleLaw, MusclePair, pair_theory
 from epcontrol.muscles import lambda_model
 
 L0, LC, FMAX = 0.1, 0.025, 20.0
@@ -337,3 +337,22 @@ def test_unloading_with_tissue_deviates_as_spec_p1(unloading_runs):
     assert np.all(short.rel_dev_ic > 0.0)  # compressed tissue pushes back: longer
     assert np.all(long.rel_dev_ic < 0.0)  # stretched tissue carries load: shorter
     assert long.rel_dev_ic.abs().min() > short.rel_dev_ic.abs().max()  # "strongly" above rest
+
+
+@pytest.mark.parametrize("td", [0.0, 0.025])
+def test_step_load_response_settles_on_the_static_stiffness_and_overshoots_with_delay(td):
+    from epcontrol.analysis import step_response
+    from epcontrol.fem.dynamics import DynamicsOptions
+
+    pair = MusclePair(passive=False, ends="axial", n_length=4, n_width=1, law=MuscleLaw(mu=0.01, td=td))
+    pair.equilibrate({"agonist": 0.08, "antagonist": 0.09})
+    k = A.apparent_stiffness(pair, "junction", "x").total
+    u0 = pair.body.u.copy()
+    r = step_response(pair, "junction", "x", load=0.2, duration=0.4, options=DynamicsOptions(dt=0.0025))
+    assert r.settled and r.stiffness == pytest.approx(k, rel=0.01)
+    np.testing.assert_array_equal(pair.body.u, u0)  # the model is left at its equilibrium
+    assert "delayed_stretch" not in pair.muscles["agonist"].region.state
+    if td > 0:
+        assert r.overshoot > 0.01  # the delayed reflex overshoots the new equilibrium
+    else:
+        assert r.overshoot < 1e-6

@@ -437,6 +437,8 @@ class Dynamics:
                 fint, K = body.internal_forces(u, tangent=True)
             except InvertedElementError as e:
                 raise _StepFailed("inverted element", e.cells) from None
+            except np.linalg.LinAlgError as e:
+                raise _StepFailed(f"singular deformation ({e})") from None
             inert = (1.0 - am) * (self.M @ a)
             damp = (1.0 - af) * (self.C @ v)
             R = inert + damp + (1.0 - af) * (fint - fext) + hist

@@ -63,8 +63,18 @@ class PairStiffnessParams:
     ends: Literal["axial", "clamped"] = "axial"
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
     model: PairModelParams = field(default_factory=PairModelParams)
+    step_load: float = field(default=0.2, metadata={"ge": 0.0, "unit": "N",
+                                                    "doc": "dynamic step load on the junction; 0: off"})
+    step_C: list[float] = field(default_factory=lambda: [0.005, 0.015], metadata={"gt": 0.0, "unit": "m"})
+    step_td: list[float] = field(default_factory=lambda: [0.0, 0.025], metadata={"ge": 0.0, "le": 0.1,
+                                                                                "unit": "s"})
+    step_mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
+    step_duration: float = field(default=0.3, metadata={"gt": 0.0, "unit": "s"})
+    step_dt: float = field(default=0.0025, metadata={"gt": 0.0, "unit": "s"})
 
     def __post_init__(self):
+        if self.step_load and any(0.0 < td < self.step_dt for td in self.step_td):
+            raise ValueError(f"step_dt = {self.step_dt:g} s must not exceed any td > 0 in step_td")
         L0 = self.model.L0
         for R, C in pair_points(self):
             lam = analysis.rc_commands(R, C, L0)
@@ -99,6 +109,47 @@ def pair_rows(p: PairStiffnessParams, rows: list, flush):
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=analysis.pair_lumped_stiffness(pair)))
             flush()
+
+
+STEP_COLUMNS = ["body", "R", "C", "td", "mu", "load", "stiffness_static", "stiffness_dynamic", "overshoot",
+                "peak", "final", "settled"]
+
+
+def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
+    """Dynamic response of the junction to a step load (no passive tissue, R = ``R``): the
+    settled deflection gives the static stiffness back; a reflex delay td makes it overshoot."""
+    from ..fem.dynamics import DynamicsOptions
+    from ..models import MuscleLaw, MusclePair
+
+    m = p.model
+    rows, curves = [], []
+    for C in p.step_C:
+        for td in p.step_td:
+            pair = MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width,
+                              refinement=p.refinement, ends=p.ends, passive=False,
+                              law=MuscleLaw(sigma_max=m.sigma_max, lc=m.lc, mu=p.step_mu, td=td))
+            analysis.equilibrium(pair, analysis.rc_commands(p.R, C, m.L0), n_steps=m.load_steps)
+            k = analysis.apparent_stiffness(pair, "junction", "x").total
+            r = analysis.step_response(pair, "junction", "x", load=p.step_load, duration=p.step_duration,
+                                       options=DynamicsOptions(dt=p.step_dt))
+            rows.append(dict(body="pair", R=p.R, C=C, td=td, mu=p.step_mu, load=p.step_load, stiffness_static=k,
+                             stiffness_dynamic=r.stiffness, overshoot=r.overshoot, peak=r.peak, final=r.final,
+                             settled=r.settled))
+            curves.append((C, td, r))
+            writer.write_csv("step_response.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for C, td, r in curves:
+        ax.plot(r.time, r.displacement * 1e3, label=f"C = {C * 1e3:g} mm, td = {td * 1e3:g} ms")
+    ax.set(xlabel="time (s)", ylabel="junction deflection (mm)",
+           title=f"step load {p.step_load:g} N on the junction (pair, no passive tissue)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    writer.save_figure("step_response.png", fig)
+    return pd.DataFrame(rows, columns=STEP_COLUMNS)
 
 
 #: body name -> (params attribute, row function(params, rows, flush))
@@ -152,6 +203,9 @@ def run(config, writer) -> RunOutcome:
         flush()
     df = pd.DataFrame(rows, columns=COLUMNS)
     _figure(df, p, writer)
+    tables = {}
+    if "pair" in p.bodies and p.pair.step_load:
+        tables["step_response"] = pair_step_rows(p.pair, writer)
     df_show = df.assign(rel_dev=(df.stiffness - df.lumped_prediction) / df.lumped_prediction)
     parts = []
     d = df[(df.body == "pair") & ~df.passive]
@@ -162,7 +216,17 @@ def run(config, writer) -> RunOutcome:
     if len(d):
         share = float((d.stiffness_passive / d.stiffness).mean())
         parts.append(f"with passive tissue: passive share of the stiffness {share * 100:.2f} % on average")
-    return RunOutcome(ok=True, tables={"stiffness": df_show}, summary="stiffness: " + "; ".join(parts))
+    if "step_response" in tables:
+        st = tables["step_response"]
+        ok = st[st.settled]
+        if len(ok):
+            dev = float(((ok.stiffness_dynamic - ok.stiffness_static) / ok.stiffness_static).abs().max())
+            parts.append(f"step load: the settled runs give the static stiffness within {dev * 100:.2f} %, "
+                         f"overshoot {ok.overshoot.min() * 100:.1f}..{ok.overshoot.max() * 100:.1f} %")
+        for _, r in st[~st.settled].iterrows():
+            parts.append(f"C = {r.C * 1e3:g} mm, td = {r.td * 1e3:g} ms does not settle (the delayed reflex "
+                         f"oscillates at this low co-activation)")
+    return RunOutcome(ok=True, tables={"stiffness": df_show, **tables}, summary="stiffness: " + "; ".join(parts))
 
 
 PROTOCOL = register(Protocol("stiffness", StiffnessParams, run,
