@@ -1,0 +1,46 @@
+"""Gymnasium environments over the FE bodies, registered on ``import epcontrol``.
+
+===============================  ==================================  =========================
+id                               class                               max_episode_steps
+===============================  ==================================  =========================
+``epcontrol/MusclePair-v0``      :class:`.pair.MusclePairEnv`        100 (1 s at 10 ms/step)
+===============================  ==================================  =========================
+
+Make one with ``gymnasium.make("epcontrol/MusclePair-v0", action_mode="rc")``; constructor
+arguments are listed in each class's docstring.  This module imports only gymnasium: the
+env classes (and the FE stack) load when an env is made, or on attribute access here.
+"""
+
+from __future__ import annotations
+
+#: (id, entry point, max_episode_steps); other tasks append to this table
+ENVS = [
+    ("epcontrol/MusclePair-v0", "epcontrol.envs.pair:MusclePairEnv", 100),
+]
+ENV_IDS = [e[0] for e in ENVS]
+
+_LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv")}
+
+
+def register_envs() -> list:
+    """Register the envs with gymnasium (idempotent: ids already registered are kept)."""
+    import gymnasium
+
+    added = []
+    for env_id, entry_point, steps in ENVS:
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+            added.append(env_id)
+    return added
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        mod, attr = _LAZY[name]
+        return getattr(importlib.import_module(f"{__name__}.{mod}"), attr)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "MusclePairEnv", "register_envs"]

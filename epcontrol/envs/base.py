@@ -1,0 +1,366 @@
+"""The base gymnasium env over a finite-element muscle model and its implicit dynamics.
+
+:class:`FEMEnv` owns what every task shares (the shape of gymnasium's MuJoCo base env):
+
+* the model (a :class:`~epcontrol.models.bars.MuscleModel`: body + named muscles) and its
+  time integrator (:class:`~epcontrol.fem.dynamics.Dynamics`, generalised-α);
+* the **control step**: one action is held (zero-order hold) for ``frame_skip`` solver steps
+  of ``dt``, so the control period is Δ = frame_skip·dt (s);
+* **reset** to the relaxed initial state: the static equilibrium of the task's relaxed
+  commands is solved once, at construction, and restored (displacement, loads, muscle state)
+  at every reset -- the mesh is never rebuilt; only the integrator's state starts afresh;
+* **seeding**: ``reset(seed=...)`` seeds ``self.np_random``, the only source of randomness;
+* **actions** in SI units (a ``Box``): non-finite components raise
+  :class:`~epcontrol.errors.InputError` (a ``ValueError``) naming the index; components out of
+  the box are clipped and counted in ``info["action_clipped"]`` (this step) and
+  ``info["action_clipped_total"]`` (this episode).  ``normalize_actions=True`` exposes the box
+  as [−1, 1]ⁿ instead (affine map onto the SI box);
+* **numerical failure**: a :class:`~epcontrol.errors.NumericalError` of the integrator (after
+  its cut-backs) or a non-finite observation ends the episode with ``truncated=True``,
+  ``info["failure"]`` (the message) and ``info["failure_type"]``; the observation is that of
+  the last accepted state and the reward carries ``reward_failure = −failure_penalty``;
+* observations outside their (finite, physical) bounds are clipped into the box and
+  counted in ``info["observation_clipped"]``;
+* **rendering**: ``render_mode="rgb_array"`` returns a small matplotlib image (uint8, H×W×3).
+
+A task subclass builds the model and defines the task (cf. MuJoCo's ``reacher``):
+
+=========================  ================================================================
+hook                       returns
+=========================  ================================================================
+``build_model()``          a fresh model (also used by controllers for static solves)
+``relaxed_commands()``     {muscle: command} of the relaxed initial state
+``relaxed_action()``       the SI action of those commands (the command observed at reset)
+``action_names``           names of the action components (attribute, set before base init)
+``action_bounds()``        (low, high) of the SI action box
+``observation_names``      names of the observation components (attribute)
+``observation_bounds()``   (low, high) of the observation box
+``muscle_commands(a)``     {muscle: command} for an SI action ``a`` (clipped, finite)
+``reset_task(options)``    sample the task (targets, loads) with ``self.np_random``
+``external_forces(t)``     nodal loads (n_nodes, 3) in N at time t, or None
+``observe()``              the raw observation (float64)
+``reward_terms(obs, a)``   ({"reward_<name>": value}, extra info); the reward is the sum of the
+                           terms; the extra info must hold ``position_error`` (m)
+``target_range``           (low, high) of the task's target (m; attribute)
+``draw(ax)``               draw the current state into a matplotlib ``Axes``
+=========================  ================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..errors import InputError, NumericalError
+from ..fem.dynamics import Dynamics, DynamicsOptions
+
+#: control steps per episode when the env was not made by ``gymnasium.make`` with a limit
+DEFAULT_HORIZON = 100
+
+
+def _check_positive(name, value, *, integer=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    if integer:
+        ok = ok and int(value) == value
+    if not ok:
+        raise InputError(f"{name} must be a finite {'integer' if integer else 'number'} > 0", key=name, value=value)
+
+
+class FEMEnv(gym.Env):
+    """Base env over an FE muscle model (see the module docstring for the contract).
+
+    ``dt`` (s): solver step; ``frame_skip``: solver steps per control step; ``rho_inf``,
+    ``alpha`` (1/s), ``beta`` (s), ``max_cutbacks``: :class:`DynamicsOptions`;
+    ``failure_penalty``: subtracted from the reward of a step that ends in a numerical
+    failure; ``normalize_actions``: expose the action box as [−1, 1]ⁿ; ``render_mode``:
+    None or "rgb_array".
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    action_names: list = []
+    observation_names: list = []
+
+    def __init__(self, *, dt: float = 0.002, frame_skip: int = 5, rho_inf: float = 0.8, alpha: float = 40.0,
+                 beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
+                 normalize_actions: bool = False, render_mode: str | None = None):
+        _check_positive("dt", dt)
+        _check_positive("frame_skip", frame_skip, integer=True)
+        if not (isinstance(failure_penalty, (int, float)) and math.isfinite(failure_penalty) and failure_penalty >= 0):
+            raise InputError("failure_penalty must be a finite number >= 0", key="failure_penalty",
+                             value=failure_penalty)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise InputError("unknown render mode", key="render_mode", value=render_mode,
+                             allowed=", ".join(["None"] + list(self.metadata["render_modes"])))
+        self.render_mode = render_mode
+        self.frame_skip = int(frame_skip)
+        self.dynamics_options = DynamicsOptions(dt=float(dt), rho_inf=rho_inf, alpha=alpha, beta=beta,
+                                                max_cutbacks=max_cutbacks)
+        self.failure_penalty = float(failure_penalty)
+        self.normalize_actions = bool(normalize_actions)
+        self.metadata = dict(self.metadata, render_fps=1.0 / self.control_dt)
+
+        # spaces (SI box; optionally exposed as [-1, 1]^n)
+        low, high = (np.asarray(b, dtype=np.float64) for b in self.action_bounds())
+        if low.shape != (len(self.action_names),) or high.shape != low.shape or not np.all(high > low):
+            raise InputError("action bounds need low < high, one per action component",
+                             value=f"low={low.tolist()}, high={high.tolist()}", allowed=str(self.action_names))
+        self.physical_action_space = spaces.Box(low, high, dtype=np.float64)
+        if self.normalize_actions:
+            n = len(low)
+            self.action_space = spaces.Box(-np.ones(n), np.ones(n), dtype=np.float64)
+        else:
+            self.action_space = spaces.Box(low.copy(), high.copy(), dtype=np.float64)
+        olow, ohigh = (np.asarray(b, dtype=np.float64) for b in self.observation_bounds())
+        if olow.shape != (len(self.observation_names),) or not np.all(ohigh > olow):
+            raise InputError("observation bounds need low < high, one per observation component",
+                             value=f"low={olow.tolist()}, high={ohigh.tolist()}", allowed=str(self.observation_names))
+        if not (np.all(np.isfinite(olow)) and np.all(np.isfinite(ohigh))):
+            raise InputError("observation bounds must be finite", value=f"low={olow.tolist()}, high={ohigh.tolist()}")
+        self.observation_space = spaces.Box(olow, ohigh, dtype=np.float64)
+
+        # the model and its relaxed static state, solved once
+        self.model = self.build_model()
+        self.model.equilibrate(self.relaxed_commands())
+        self._relaxed = self._snapshot()
+        self.dynamics: Dynamics | None = None
+        self._figure = None
+        self._episode_started = False
+        self._restore_relaxed()
+
+    # --- hooks (task subclasses) --------------------------------------------------------
+    def build_model(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def relaxed_commands(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def action_bounds(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def observation_bounds(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def muscle_commands(self, action: np.ndarray) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset_task(self, options: dict) -> None:
+        """Sample the task for a new episode (use ``self.np_random``)."""
+
+    def external_forces(self, t: float):
+        """Nodal external forces (n_nodes, 3) in N at time t (s), or None (no load)."""
+        return None
+
+    def observe(self) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reward_terms(self, obs: np.ndarray, action: np.ndarray) -> tuple[dict, dict]:  # pragma: no cover
+        raise NotImplementedError
+
+    def draw(self, ax) -> None:
+        """Default drawing: the deformed nodes projected on the x–z plane (mm)."""
+        x = self.model.body.mesh.points + self.model.body.u
+        ax.plot(x[:, 0] * 1e3, x[:, 2] * 1e3, ".", ms=3, color="0.3")
+
+    # --- time and spaces ----------------------------------------------------------------------
+    @property
+    def solver_dt(self) -> float:
+        """Nominal solver step dt (s)."""
+        return self.dynamics_options.dt
+
+    @property
+    def control_dt(self) -> float:
+        """Control period Δ = frame_skip·dt (s): one action is held this long."""
+        return self.frame_skip * self.dynamics_options.dt
+
+    @property
+    def time(self) -> float:
+        """Simulated time since the reset (s)."""
+        return 0.0 if self.dynamics is None else float(self.dynamics.t)
+
+    @property
+    def horizon(self) -> int:
+        """Episode length in control steps: the registered ``max_episode_steps`` when the env was
+        made by ``gymnasium.make``, else :data:`DEFAULT_HORIZON`."""
+        spec = self.spec
+        if spec is not None and spec.max_episode_steps is not None:
+            return int(spec.max_episode_steps)
+        return DEFAULT_HORIZON
+
+    def to_physical(self, action) -> np.ndarray:
+        """An action of ``action_space`` in SI units (the identity unless ``normalize_actions``)."""
+        a = np.asarray(action, dtype=np.float64)
+        if not self.normalize_actions:
+            return a.copy()
+        lo, hi = self.physical_action_space.low, self.physical_action_space.high
+        return lo + 0.5 * (a + 1.0) * (hi - lo)
+
+    def from_physical(self, action) -> np.ndarray:
+        """An SI action expressed in ``action_space`` (the inverse of :meth:`to_physical`)."""
+        a = np.asarray(action, dtype=np.float64)
+        if not self.normalize_actions:
+            return a.copy()
+        lo, hi = self.physical_action_space.low, self.physical_action_space.high
+        return 2.0 * (a - lo) / (hi - lo) - 1.0
+
+    def observation_index(self, name: str) -> int:
+        try:
+            return list(self.observation_names).index(name)
+        except ValueError:
+            raise InputError("unknown observation component", value=name,
+                             allowed=", ".join(self.observation_names)) from None
+
+    # --- state ------------------------------------------------------------------------
+    def _snapshot(self):
+        b = self.model.body
+        regions = [{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in r.state.items()}
+                   for r in b.regions]
+        return (b.u.copy(), b.forces.copy(), b.bc_value.copy(), regions,
+                {n: m.command for n, m in self.model.muscles.items()})
+
+    def _restore_relaxed(self):
+        u, f, bc, regions, commands = self._relaxed
+        b = self.model.body
+        b.u[...] = u
+        b.forces[...] = f
+        b.bc_value[...] = bc
+        for r, st in zip(b.regions, regions):
+            r.state.clear()
+            r.state.update({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in st.items()})
+        for n, c in commands.items():
+            self.model.muscles[n].command = c
+        self._base_forces = f.copy()
+        self.dynamics = Dynamics(self.model, options=self.dynamics_options)
+
+    # --- gymnasium API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._restore_relaxed()
+        self._steps = 0
+        self._clipped_total = 0
+        self._failed = None
+        self._command = self.relaxed_action()
+        self.reset_task(dict(options or {}))
+        obs, n_obs_clip, finite = self._observation()
+        if not finite:  # the relaxed state is finite by construction; guard anyway
+            raise NumericalError("the relaxed initial state has a non-finite observation")
+        self._last_obs = obs
+        self._episode_started = True
+        info = {"time": self.time, "observation_clipped": n_obs_clip}
+        info.update(self.reset_info())
+        return obs.copy(), info
+
+    def relaxed_action(self) -> np.ndarray:
+        """The SI action that reproduces the relaxed commands (the command observed at reset)."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def reset_info(self) -> dict:
+        """Task entries of the reset ``info`` (e.g. the position error)."""
+        return {}
+
+    def check_action(self, action) -> tuple[np.ndarray, int]:
+        """Validate an action: (SI action clipped into the box, number of clipped components).
+
+        Raises :class:`InputError` (a ValueError) for a wrong shape or a non-finite component."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise InputError("action has the wrong shape", key="action", value=a.shape,
+                             allowed=f"{self.action_space.shape} ({', '.join(self.action_names)})")
+        bad = np.nonzero(~np.isfinite(a))[0]
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(f"action component {i} ({self.action_names[i]}) is not finite", key=f"action[{i}]",
+                             value=float(a[i]), allowed="finite numbers")
+        lo, hi = self.action_space.low, self.action_space.high
+        clipped = np.clip(a, lo, hi)
+        n = int(np.count_nonzero(clipped != a))
+        return self.to_physical(clipped), n
+
+    def step(self, action):
+        if not self._episode_started:
+            raise RuntimeError("call reset() before step()")
+        if self._failed is not None:
+            raise RuntimeError(f"the episode ended by a numerical failure ({self._failed}); call reset()")
+        a, n_clip = self.check_action(action)
+        self._clipped_total += n_clip
+        commands = self.muscle_commands(a)
+        self._command = a
+        t_end = (self._steps + 1) * self.control_dt
+        dyn = self.dynamics
+        it0, cut0, n0 = dyn.iterations, dyn.cutbacks, dyn.n_steps
+        failure = None
+        forces = self._forces_callable()
+        try:
+            dyn.advance(t_end, commands=commands, forces=forces)
+        except NumericalError as e:
+            failure = e
+        self._steps += 1
+        obs, n_obs_clip, finite = self._observation()
+        if not finite and failure is None:
+            failure = NumericalError("non-finite observation (the state blew up)", step=dyn.n_steps, time=dyn.t)
+        if not finite:
+            obs = self._last_obs.copy()
+        self._last_obs = obs
+        terms, extra = self.reward_terms(obs, a)
+        info: dict[str, Any] = {"time": self.time}
+        info.update(extra)
+        if failure is not None:
+            terms["reward_failure"] = -self.failure_penalty
+            self._failed = str(failure)
+            info["failure"] = str(failure)
+            info["failure_type"] = type(failure).__name__
+        reward = float(sum(terms.values()))
+        info.update(terms)
+        info.update(action_clipped=n_clip, action_clipped_total=self._clipped_total,
+                    observation_clipped=n_obs_clip, substeps=dyn.n_steps - n0,
+                    newton_iterations=dyn.iterations - it0, cutbacks=dyn.cutbacks - cut0)
+        return obs.copy(), reward, False, failure is not None, info
+
+    def _forces_callable(self):
+        if not self.has_loads():
+            return None
+        base = self._base_forces
+
+        def forces(t):
+            f = self.external_forces(t)
+            return base if f is None else base + f
+        return forces
+
+    def has_loads(self) -> bool:
+        """True when the episode has time-dependent external loads."""
+        return False
+
+    def _observation(self):
+        raw = np.asarray(self.observe(), dtype=np.float64)
+        finite = bool(np.all(np.isfinite(raw)))
+        lo, hi = self.observation_space.low, self.observation_space.high
+        obs = np.clip(np.where(np.isfinite(raw), raw, 0.0), lo, hi)
+        n = int(np.count_nonzero(obs != raw))
+        return obs, n, finite
+
+    # --- rendering -------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            return None
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        if self._figure is None:
+            self._figure = Figure(figsize=(4.0, 2.0), dpi=80)
+            FigureCanvasAgg(self._figure)
+        fig = self._figure
+        fig.clear()
+        ax = fig.add_subplot(1, 1, 1)
+        self.draw(ax)
+        ax.set_title(f"t = {self.time:.3f} s", fontsize=8)
+        ax.tick_params(labelsize=6)
+        fig.tight_layout(pad=0.3)
+        fig.canvas.draw()
+        return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+    def close(self):
+        self._figure = None
+        super().close()

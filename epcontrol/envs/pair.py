@@ -1,0 +1,314 @@
+"""``epcontrol/MusclePair-v0``: reach and hold a junction position with the agonist–antagonist pair.
+
+The body is :class:`~epcontrol.models.bars.MusclePair` (agonist x ∈ [−L0, 0], antagonist
+x ∈ [0, L0], junction at x = 0; a displacement towards the agonist is negative) in the
+implicit dynamics of :mod:`epcontrol.fem.dynamics`.  Each episode starts relaxed (λ = L0,
+or zero activation: no active force, junction at rest at 0) and samples a target junction
+displacement x* uniformly from ``target_range``; optional random dead-load pulses push the
+junction along x.
+
+Reward per control step (its terms are in ``info``)::
+
+    reward_position = −w_pos·|x − x*|                       (w_pos in 1/m)
+    reward_effort   = −w_eff·mean_m (F_m / Fmax)²           (F_m: muscle m's axial force, Fmax = σmax·width²)
+    reward_failure  = −failure_penalty                      (only on a step ending in a numerical failure)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..controllers.sequence import rc_to_lambda
+from ..errors import InputError
+from ..models.bars import ENDS, MuscleLaw, MusclePair, PassiveTissue
+from ..muscles import lambda_model
+from .base import FEMEnv
+
+ACTION_MODES = ("lambda", "rc", "activation")
+MUSCLES = ("agonist", "antagonist")
+ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "C"],
+                "activation": ["excitation_agonist", "excitation_antagonist"]}
+
+
+def _finite(name, value, *, lo=None, strict=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and lo is not None:
+        ok = value > lo if strict else value >= lo
+    if not ok:
+        bound = "" if lo is None else f" {'>' if strict else '>='} {lo:g}"
+        raise InputError(f"{name} must be a finite number{bound}", key=name, value=value)
+    return float(value)
+
+
+def _interval(name, value, *, inside=None):
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a (low, high) pair", key=name, value=value) from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise InputError(f"{name} needs finite low < high", key=name, value=(lo, hi))
+    if inside is not None and not (inside[0] < lo and hi < inside[1]):
+        raise InputError(f"{name} must lie inside ({inside[0]:g}, {inside[1]:g})", key=name, value=(lo, hi))
+    return lo, hi
+
+
+class MusclePairEnv(FEMEnv):
+    """Agonist–antagonist pair: reach and hold a target junction displacement (SI units).
+
+    ``action_mode`` selects the muscles and the command: "lambda" (DLM muscles, action
+    [λ_ag, λ_ant] in m), "rc" (DLM muscles, action [R, C] in m, λ_ag = L0 − C + R,
+    λ_ant = L0 − C − R) or "activation" (Hill muscles, action = the neural excitations
+    [u_ag, u_ant] ∈ [0, 1]; the activations follow first-order dynamics).
+
+    Observation (flat ``Box``, names in ``observation_names``): ``displacement`` (m) and
+    ``velocity`` (m/s) of the junction (mean over its nodes, along x); ``stretch_agonist``,
+    ``stretch_antagonist`` (volume-mean fibre stretch, 1); ``force_agonist``,
+    ``force_antagonist`` (each muscle's total axial force, N); ``target`` (m); the current
+    command (the clipped last action, SI: the action names); and in "activation" mode
+    ``activation_agonist``, ``activation_antagonist``.
+
+    ======================  =====================  ==========================================================
+    argument                default                meaning
+    ======================  =====================  ==========================================================
+    ``action_mode``         "lambda"               "lambda" | "rc" | "activation" (see above)
+    ``L0``                  0.1                    rest length of each muscle (m)
+    ``width``               0.01                   side of the square section (m)
+    ``n_length``            4                      cells along each muscle (mesh resolution)
+    ``n_width``             1                      cells across the section
+    ``refinement``          1                      multiplies both cell counts
+    ``ends``                "clamped"              "clamped" | "axial" end faces
+    ``passive``             True                   passive tissue (Mooney–Rivlin, Blemker fibre, shear) on/off
+    ``sigma_max``           2e5                    peak active stress σmax (Pa)
+    ``lc``                  0.025                  DLM characteristic length (m)
+    ``mu``                  0.01                   DLM damping coefficient µ (s)
+    ``td``                  0.0                    DLM reflex delay (s; SPEC: 0.01–0.025; needs dt <= td; see below)
+    ``dt``                  0.002                  solver time step (s)
+    ``frame_skip``          5                      solver steps per control step (control period 10 ms)
+    ``target_range``        (-0.01, 0.01)          target displacement range (m), sampled uniformly at reset
+    ``lambda_range``        (0.6·L0, 1.1·L0)       action box of each λ (m), "lambda" mode
+    ``R_range``             (-0.2·L0, 0.2·L0)      action box of R (m), "rc" mode
+    ``C_range``             (-0.1·L0, 0.3·L0)      action box of C (m), "rc" mode
+    ``load_pulses``         0                      random dead-load pulses on the junction per episode
+    ``load_amplitude``      1.0                    pulse force drawn from [−a, a] (N, along x)
+    ``load_duration``       0.1                    pulse duration (s); starts uniform over the horizon
+    ``position_weight``     100.0                  w_pos (1/m)
+    ``effort_weight``       0.01                   w_eff (1)
+    ``failure_penalty``     100.0                  reward_failure on a numerical failure
+    ``rho_inf``             0.8                    generalised-α spectral radius
+    ``alpha``, ``beta``     40.0, 0.03             Rayleigh damping (1/s on M, s on K0)
+    ``max_cutbacks``        8                      step halvings before a step counts as failed
+    ``normalize_actions``   False                  expose the action box as [−1, 1]² (affine map)
+    ``render_mode``         None                   None | "rgb_array"
+    ======================  =====================  ==========================================================
+
+    Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
+    state, so the observation is no longer Markov), and during td a sudden large command jump
+    acts on the soft tissue like a dead load: the integrator then cuts its steps back many
+    times (seconds per control step for random actions from rest).  Hence the default td = 0;
+    the Hill muscles ("activation") have no reflex.
+
+    The horizon is ``gymnasium.make(..., max_episode_steps=N)`` (registered default 100
+    control steps = 1 s); load pulses are placed within it.  ``reset(options=...)`` accepts
+    ``{"target": x}`` (m, inside ``target_range``) and ``{"loads": [(t_start, duration,
+    force), ...]}`` (s, s, N) to replace the sampled ones.
+    """
+
+    def __init__(self, action_mode: str = "lambda", *, L0: float = 0.1, width: float = 0.01, n_length: int = 4,
+                 n_width: int = 1, refinement: int = 1, ends: str = "clamped", passive: bool = True,
+                 sigma_max: float = 2.0e5, lc: float = lambda_model.LC_3D, mu: float = 0.01, td: float = 0.0,
+                 dt: float = 0.002, frame_skip: int = 5, target_range=(-0.01, 0.01), lambda_range=None,
+                 R_range=None, C_range=None, load_pulses: int = 0, load_amplitude: float = 1.0,
+                 load_duration: float = 0.1, position_weight: float = 100.0, effort_weight: float = 0.01,
+                 failure_penalty: float = 100.0, rho_inf: float = 0.8, alpha: float = 40.0, beta: float = 0.03,
+                 max_cutbacks: int = 8, normalize_actions: bool = False, render_mode: str | None = None):
+        if action_mode not in ACTION_MODES:
+            raise InputError("unknown action mode", key="action_mode", value=action_mode,
+                             allowed=", ".join(ACTION_MODES))
+        if ends not in ENDS:
+            raise InputError("unknown end condition", key="ends", value=ends, allowed=", ".join(ENDS))
+        for k, v in (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise InputError(f"{k} must be an integer >= 1", key=k, value=v)
+        if isinstance(load_pulses, bool) or not isinstance(load_pulses, int) or load_pulses < 0:
+            raise InputError("load_pulses must be an integer >= 0", key="load_pulses", value=load_pulses)
+        self.action_mode = action_mode
+        self.muscle_model = "hill" if action_mode == "activation" else "dlm"
+        self.L0 = _finite("L0", L0, lo=0.0, strict=True)
+        self.width = _finite("width", width, lo=0.0, strict=True)
+        self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
+        self.passive = bool(passive)
+        self.sigma_max = _finite("sigma_max", sigma_max, lo=0.0, strict=True)
+        self.lc = _finite("lc", lc, lo=0.0, strict=True)
+        self.mu = _finite("mu", mu, lo=0.0)
+        self.td = _finite("td", td, lo=0.0) if self.muscle_model == "dlm" else 0.0
+        self.fmax = self.sigma_max * self.width**2
+        self.target_range = _interval("target_range", target_range, inside=(-self.L0, self.L0))
+        L = self.L0
+        self.lambda_range = _interval("lambda_range", (0.6 * L, 1.1 * L) if lambda_range is None else lambda_range)
+        if self.lambda_range[0] <= 0.0:
+            raise InputError("lambda_range must be > 0 m", key="lambda_range", value=self.lambda_range)
+        self.R_range = _interval("R_range", (-0.2 * L, 0.2 * L) if R_range is None else R_range)
+        self.C_range = _interval("C_range", (-0.1 * L, 0.3 * L) if C_range is None else C_range)
+        if self.action_mode == "rc" and L - self.C_range[1] - max(abs(r) for r in self.R_range) <= 0.0:
+            raise InputError("R_range and C_range allow λ = L0 − C ± R <= 0", key="C_range",
+                             value=(self.R_range, self.C_range), allowed="C + |R| < L0")
+        self.load_pulses = load_pulses
+        self.load_amplitude = _finite("load_amplitude", load_amplitude, lo=0.0)
+        self.load_duration = _finite("load_duration", load_duration, lo=0.0, strict=True)
+        self.position_weight = _finite("position_weight", position_weight, lo=0.0)
+        self.effort_weight = _finite("effort_weight", effort_weight, lo=0.0)
+        self.action_names = list(ACTION_NAMES[action_mode])
+        names = ["displacement", "velocity", "stretch_agonist", "stretch_antagonist", "force_agonist",
+                 "force_antagonist", "target"] + self.action_names
+        if self.muscle_model == "hill":
+            names += ["activation_agonist", "activation_antagonist"]
+        self.observation_names = names
+        self.target = 0.0
+        self.loads: list = []
+        super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
+                         max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
+                         normalize_actions=normalize_actions, render_mode=render_mode)
+        self._load_unit = self.model.junction_load_forces(1.0)
+
+    # --- model ---------------------------------------------------------------------------
+    def build_model(self) -> MusclePair:
+        """A fresh pair with this env's parameters (relaxed, at rest)."""
+        return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
+                          refinement=self.refinement, ends=self.ends, passive=self.passive, model=self.muscle_model,
+                          law=MuscleLaw(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu, td=self.td),
+                          tissue=PassiveTissue())
+
+    def relaxed_commands(self) -> dict:
+        c = self.L0 if self.muscle_model == "dlm" else 0.0
+        return {m: c for m in MUSCLES}
+
+    def relaxed_action(self) -> np.ndarray:
+        return {"lambda": np.array([self.L0, self.L0]), "rc": np.zeros(2),
+                "activation": np.zeros(2)}[self.action_mode]
+
+    # --- spaces ----------------------------------------------------------------------------
+    def action_bounds(self):
+        if self.action_mode == "lambda":
+            r = [self.lambda_range, self.lambda_range]
+        elif self.action_mode == "rc":
+            r = [self.R_range, self.C_range]
+        else:
+            r = [(0.0, 1.0), (0.0, 1.0)]
+        return np.array([a for a, _ in r]), np.array([b for _, b in r])
+
+    #: velocity bound (m/s): 100 rest lengths per second, far above any muscle's shortening
+    #: speed (~10 L0/s); force bound: 50·Fmax (the mesh inverts long before)
+    VELOCITY_LIMIT_L0 = 100.0
+    FORCE_LIMIT_FMAX = 50.0
+
+    def observation_bounds(self):
+        L, vmax, fmax = self.L0, self.VELOCITY_LIMIT_L0 * self.L0, self.FORCE_LIMIT_FMAX * self.fmax
+        alow, ahigh = self.action_bounds()
+        low = [-L, -vmax, 0.0, 0.0, -fmax, -fmax, self.target_range[0]] + list(alow)
+        high = [L, vmax, 3.0, 3.0, fmax, fmax, self.target_range[1]] + list(ahigh)
+        if self.muscle_model == "hill":
+            low += [0.0, 0.0]
+            high += [1.0, 1.0]
+        return np.array(low), np.array(high)
+
+    # --- task ------------------------------------------------------------------------------
+    def muscle_commands(self, action: np.ndarray) -> dict:
+        if self.action_mode == "rc":
+            return rc_to_lambda(float(action[0]), float(action[1]), self.L0)
+        return {m: float(a) for m, a in zip(MUSCLES, action)}
+
+    def reset_task(self, options: dict) -> None:
+        unknown = set(options) - {"target", "loads"}
+        if unknown:
+            raise InputError("unknown reset option", key="options", value=sorted(unknown), allowed="target, loads")
+        lo, hi = self.target_range
+        if "target" in options:
+            x = options["target"]
+            if not (isinstance(x, (int, float)) and math.isfinite(x) and lo <= x <= hi):
+                raise InputError("the target must lie in target_range (m)", key="options.target", value=x,
+                                 allowed=f"[{lo:g}, {hi:g}]")
+            self.target = float(x)
+        else:
+            self.target = float(self.np_random.uniform(lo, hi))
+        if "loads" in options:
+            loads = []
+            for i, p in enumerate(options["loads"] or []):
+                try:
+                    t0, d, f = (float(v) for v in p)
+                except (TypeError, ValueError):
+                    raise InputError("a load is (t_start, duration, force) in s, s, N", key=f"options.loads[{i}]",
+                                     value=p) from None
+                if not (math.isfinite(t0) and math.isfinite(d) and math.isfinite(f) and t0 >= 0 and d > 0):
+                    raise InputError("a load needs finite t_start >= 0 s, duration > 0 s and force (N)",
+                                     key=f"options.loads[{i}]", value=p)
+                loads.append((t0, d, f))
+            self.loads = loads
+        else:
+            t_max = max(self.horizon * self.control_dt - self.load_duration, 0.0)
+            self.loads = [(float(self.np_random.uniform(0.0, t_max)), self.load_duration,
+                           float(self.np_random.uniform(-self.load_amplitude, self.load_amplitude)))
+                          for _ in range(self.load_pulses)]
+
+    def load(self, t: float) -> float:
+        """External axial force on the junction at time t (N, +x)."""
+        return float(sum(f for t0, d, f in self.loads if t0 <= t < t0 + d))
+
+    def has_loads(self) -> bool:
+        return bool(self.loads)
+
+    def external_forces(self, t: float):
+        f = self.load(t)
+        return None if f == 0.0 else f * self._load_unit
+
+    # --- observation and reward -------------------------------------------------------------
+    def junction_velocity(self) -> float:
+        return float(self.dynamics.v[self.model.junction, 0].mean())
+
+    def observe(self) -> np.ndarray:
+        pair, dyn = self.model, self.dynamics
+        f = pair.muscle_forces()
+        obs = [pair.displacement(), self.junction_velocity(),
+               dyn.states["agonist"].mean_stretch(), dyn.states["antagonist"].mean_stretch(),
+               f["agonist"], f["antagonist"], self.target] + [float(c) for c in self._command]
+        if self.muscle_model == "hill":
+            obs += [dyn.states[m].activation for m in MUSCLES]
+        return np.array(obs, dtype=np.float64)
+
+    def _position_error(self, obs) -> float:
+        return abs(float(obs[0]) - self.target)
+
+    def reward_terms(self, obs: np.ndarray, action: np.ndarray):
+        err = self._position_error(obs)
+        forces = obs[4:6] / self.fmax
+        effort = float(np.mean(forces**2))
+        terms = {"reward_position": -self.position_weight * err, "reward_effort": -self.effort_weight * effort}
+        return terms, {"position_error": err, "effort": effort, "target": self.target, "load": self.load(self.time)}
+
+    def reset_info(self) -> dict:
+        obs = self._last_obs
+        return {"position_error": self._position_error(obs), "target": self.target, "load": self.load(0.0),
+                "loads": [tuple(p) for p in self.loads]}
+
+    # --- rendering ----------------------------------------------------------------------------
+    def draw(self, ax):
+        pair = self.model
+        X = pair.body.mesh.points
+        x = X + pair.body.u
+        face = np.isclose(X[:, 1], X[:, 1].min())  # side view of the y = min face, deformed (mm)
+        bottom = face & np.isclose(X[:, 2], X[:, 2].min())
+        top = face & np.isclose(X[:, 2], X[:, 2].max())
+        for sign, color in ((-1.0, "tab:red"), (1.0, "tab:blue")):
+            side = sign * X[:, 0] >= -1e-12 * self.L0
+            b = np.nonzero(bottom & side)[0]
+            t = np.nonzero(top & side)[0]
+            b, t = b[np.argsort(X[b, 0])], t[np.argsort(-X[t, 0])]
+            ring = np.concatenate([b, t, b[:1]])
+            ax.fill(x[ring, 0] * 1e3, x[ring, 2] * 1e3, color=color, alpha=0.5, lw=0.8, ec=color)
+        ax.axvline(pair.displacement() * 1e3, color="k", lw=1.5)
+        ax.axvline(self.target * 1e3, color="tab:green", ls="--", lw=1.0)
+        L, w = self.L0 * 1e3, self.width * 1e3
+        ax.set_xlim(-1.1 * L, 1.1 * L)
+        ax.set_ylim(-1.5 * w, 2.5 * w)
+        ax.set_xlabel("x (mm)", fontsize=6)
