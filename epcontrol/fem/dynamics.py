@@ -91,7 +91,9 @@ class DynamicsOptions:
                 raise InputError(f"dynamics option {name} is out of range", key=name, value=v, allowed=rng)
         if self.history_dt is not None and not (math.isfinite(self.history_dt) and self.history_dt > 0):
             raise InputError("dynamics option history_dt must be > 0 s", key="history_dt", value=self.history_dt)
-        if int(self.max_cutbacks) != self.max_cutbacks or self.max_cutbacks < 0:
+        mc = self.max_cutbacks
+        if (isinstance(mc, bool) or not isinstance(mc, (int, float)) or not math.isfinite(mc)
+                or int(mc) != mc or mc < 0):
             raise InputError("dynamics option max_cutbacks must be an integer >= 0", key="max_cutbacks",
                              value=self.max_cutbacks)
 
@@ -456,8 +458,12 @@ class Dynamics:
             if prev is not None and it > 8 and rn > 1e3 * prev:
                 raise _StepFailed("diverging")
             prev = rn
-            # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
-            Kff = StaticSolver._sub(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
+            if K.nnz == kd.size and np.array_equal(K.indptr, self._pattern.indptr):
+                # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
+                Kff = StaticSolver._sub(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
+            else:  # a body whose tangent has extra couplings (e.g. contact): sparse arithmetic
+                Keff = ((1.0 - af) * K + ((1.0 - af) * c_v) * self.C + ((1.0 - am) * c_a) * self.M).tocsr()
+                Kff = Keff[free][:, free]
             du = np.zeros_like(u)
             try:
                 du[free] = linear_solve(Kff, -R[free], opt.permc_spec)
