@@ -14,6 +14,14 @@ the volumetric energy uses the cell's volume ratio J̄ = v/V, so p = U'(J̄) is 
 cell; S_vol = p·J·C⁻¹ at each point, ℂ_vol = p·J·(C⁻¹⊗C⁻¹ − 2 C⁻¹⊙C⁻¹), and the cell
 matrix gains U''(J̄)/V · b bᵀ with b_a = Σ_q J F⁻ᵀ∇N_a dV.  ``formulation="displacement"``
 uses J at every point instead (locks when K ≫ µ; kept to show it).
+
+Two implementations of the same equations: :class:`Assembler` (used by every body) works in
+chunks of ~4 096 points, builds S and the 6×6 Voigt 𝔻 directly, components first
+(:class:`~epcontrol.fem.kinematics.VoigtKinematics`,
+:func:`~epcontrol.fem.materials.base.add_voigt_response`), and forms K_e with batched
+matmuls; :class:`ReferenceAssembler` is the plain version on full fourth-order tensors and
+einsums, kept as the reference the fast one is tested against (equal to round-off,
+tests/test_fast_core.py).  Measured (benchmarks/): ~10× faster tangent assembly.
 """
 
 from __future__ import annotations
@@ -25,8 +33,9 @@ import scipy.sparse as sp
 
 from ..errors import InvertedElementError, MeshError
 from . import elements as el
-from .kinematics import Kinematics
-from .materials.base import stress_and_tangent
+from .kinematics import (Kinematics, VoigtKinematics, cofactor3_cf, det3_cf, voigt_full,
+                         voigt_to_tensor)
+from .materials.base import VoigtResponse, add_voigt_response, stress_and_tangent
 from .tensor import outer, sym_odot
 
 VOIGT = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [1, 2], [0, 2]])
@@ -137,8 +146,11 @@ def region_state_for_block(state: dict, sel: np.ndarray, block_index: int, nq: i
     return out
 
 
-class Assembler:
-    """Residual and tangent of a :class:`~epcontrol.fem.body.Body`."""
+class ReferenceAssembler:
+    """Residual and tangent of a :class:`~epcontrol.fem.body.Body`: the straightforward
+    reference (full fourth-order ℂ from :func:`stress_and_tangent`, einsums over (cells,
+    points)); :class:`Assembler` computes the same to round-off, ~10× faster.  Kept to
+    cross-check the fast kernels (tests/test_fast_core.py)."""
 
     def __init__(self, body):
         self.body = body
@@ -232,5 +244,205 @@ class Assembler:
                 b = np.einsum("cq,cqJi,cqaJ,cq->cai", J, Finv, geo.dNdX, geo.dV).reshape(nc, 3 * nn)
                 Ke = Ke + (kappa / geo.V)[:, None, None] * b[:, :, None] * b[:, None, :]
             data += np.bincount(self.pattern.slots[bi], weights=Ke.ravel(), minlength=self.pattern.nnz)
+        K = self.pattern.matrix(data) if tangent else None
+        return f, K
+
+
+# ----------------------------------------------------------------------------------------
+# Fast assembler (components-first material kernels, Voigt tangent, batched matmuls).
+# ----------------------------------------------------------------------------------------
+
+#: Voigt rows of B: δE_p = Σ_(a,i) B_p,ai δu_ai (engineering shears),
+#: B_p,ai = Σ_I N_p,aI F_iI  with  N_p,aI = h_p (δ_{I I_p} ∂N_a/∂X_{J_p} + δ_{I J_p} ∂N_a/∂X_{I_p}), h = ½ on normal rows.
+_H = np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])
+#: quadrature points per chunk of cells: the work arrays of a chunk stay in cache
+CHUNK_POINTS = 4096
+
+
+class _BlockKernel:
+    """Reference-configuration arrays of one block laid out for the fast kernels."""
+
+    def __init__(self, geo: BlockGeometry, pattern_slots):
+        nc, nq, nn, _ = geo.dNdX.shape
+        self.nc, self.nq, self.nn = nc, nq, nn
+        #: ∇N as (nc, nn, nq·3): F, f and b are batched matmuls with it
+        self.dN_t = np.ascontiguousarray(geo.dNdX.transpose(0, 2, 1, 3)).reshape(nc, nn, nq * 3)
+        self.dNdX = geo.dNdX
+        self.dV = geo.dV
+        self._N = None
+        step = max(1, CHUNK_POINTS // nq)
+        self.chunks = [(c0, min(c0 + step, nc)) for c0 in range(0, nc, step)]
+        #: per chunk: its entries' CSR slots lie in lo:hi (cells are numbered locally, so the
+        #: chunk's bincount runs over a short range of the data vector)
+        m = (3 * nn) ** 2
+        self.slots = pattern_slots
+        self.slot_range = []
+        for c0, c1 in self.chunks:
+            sl = pattern_slots[c0 * m:c1 * m]
+            self.slot_range.append((c0 * m, c1 * m, int(sl.min()), int(sl.max()) + 1))
+
+    @property
+    def N(self):
+        """N_p,aI of B = N F (nc, nq, 6·nn, 3), built on first use."""
+        if self._N is None:
+            nc, nq, nn = self.nc, self.nq, self.nn
+            N = np.zeros((nc, nq, 6, nn, 3))
+            for p in range(6):
+                I, J = VOIGT[p]
+                N[:, :, p, :, I] += _H[p] * self.dNdX[..., J]
+                N[:, :, p, :, J] += _H[p] * self.dNdX[..., I]
+            self._N = N.reshape(nc, nq, 6 * nn, 3)
+        return self._N
+
+
+def _chunk_state(st: dict, m, n_pos):
+    """Restrict per-region-cell state arrays (aligned with the region's block positions) to a mask."""
+    out = {}
+    for k, v in st.items():
+        a = np.asarray(v)
+        out[k] = a[m] if (a.ndim >= 1 and a.shape[0] == n_pos) else a
+    return out
+
+
+class Assembler:
+    """Residual and tangent of a :class:`~epcontrol.fem.body.Body`.
+
+    Per block, in chunks of cells: F from one batched matmul; the laws' S and 𝔻 (6×6 Voigt),
+    components first (:func:`~epcontrol.fem.materials.base.add_voigt_response`) with one
+    kinematics shared by every region covering the chunk; f_a = Σ_q P·∇N_a dV and
+    K_e = Σ_q Bᵀ(𝔻 dV)B + (∇Nᵀ S ∇N dV) ⊗ I (+ the mean-dilatation rank one) as batched
+    matmuls ((nc, 6·nq, 24)ᵀ (nc, 6·nq, 24) for the material part); scatter by ``np.bincount``
+    into the fixed CSR pattern.
+    """
+
+    def __init__(self, body):
+        self.body = body
+        self.pattern = SparsityPattern(body.geometry, 3 * body.mesh.n_nodes)
+        self.kernels = [_BlockKernel(g, s) for g, s in zip(body.geometry, self.pattern.slots, strict=True)]
+
+    def _response(self, bi, u, tangent, passive_only, c0, c1):
+        """Kinematics and material response of cells c0:c1 of block ``bi``."""
+        body = self.body
+        geo, kr = body.geometry[bi], self.kernels[bi]
+        nq = kr.nq
+        ue = u[geo.cells[c0:c1]]  # (n, nn, 3)
+        n = c1 - c0
+        Gr = (np.swapaxes(ue, 1, 2) @ kr.dN_t[c0:c1]).reshape(n, 3, nq, 3)  # (c, i, q, J) = ∂u_i/∂X_J
+        Fcf = np.ascontiguousarray(Gr.transpose(1, 3, 0, 2))
+        for i in range(3):
+            Fcf[i, i] += 1.0
+        J = det3_cf(Fcf)
+        if not np.all(J > 0.0):
+            bad = np.nonzero(~(J > 0.0).all(axis=1))[0] + geo.offset + c0
+            raise InvertedElementError("inverted element (det F <= 0)", cells=bad)
+        md = body.formulation == "mean_dilatation"
+        a0_all = None
+        kins = {}
+        acc = VoigtResponse((n, nq), tangent)
+        p = np.zeros(n)
+        kappa = np.zeros(n)
+        dV = geo.dV[c0:c1]
+        Jbar = (J * dV).sum(axis=1) / geo.V[c0:c1] if md else None
+        for region in body.regions:
+            if passive_only and region.material.active:
+                continue
+            pos, sel = region.block_cells[bi]
+            if len(pos) == 0:
+                continue
+            m = (pos >= c0) & (pos < c1)
+            lp = pos[m] - c0
+            if len(lp) == 0:
+                continue
+            full = len(lp) == n and np.array_equal(lp, np.arange(n))
+            key = "all" if full else (len(lp), lp.tobytes())
+            kin = kins.get(key)
+            if kin is None:
+                kin = VoigtKinematics(Fcf if full else Fcf[:, :, lp], None, J=J if full else J[lp])
+                kins[key] = kin
+            if region.material.uses_fibres and kin.a0 is None:
+                if a0_all is None:
+                    a0_all = np.ascontiguousarray(np.moveaxis(body.fibres_qp[bi][c0:c1], -1, 0))
+                kin.a0 = a0_all if full else a0_all[:, lp]
+            st = region_state_for_block(region.state, sel, bi, nq)
+            if not m.all():
+                st = _chunk_state(st, m, len(pos))
+            racc = acc if full else VoigtResponse((len(lp), nq), tangent)
+            add_voigt_response(region.material, kin, st, racc)
+            vol = region.material.volumetric
+            if vol is not None:
+                if md:
+                    p[lp] += vol.dU(Jbar[lp])
+                    kappa[lp] += vol.d2U(Jbar[lp])
+                else:
+                    Jr = kin.J
+                    pJ = vol.dU(Jr) * Jr
+                    racc.add_volumetric(kin, pJ, Jr**2 * vol.d2U(Jr) + pJ)
+            if not full:
+                acc.add(racc, lp)
+        kin_all = kins.get("all") or VoigtKinematics(Fcf, None, J=J)
+        has_md = md and (np.any(p != 0.0) or np.any(kappa != 0.0))
+        if has_md:
+            pJ = p[:, None] * J
+            acc.add_volumetric(kin_all, pJ, pJ)
+        D = acc.tangent_voigt(kin_all) if tangent else None
+        return Fcf, J, acc.S6, D, p, kappa, has_md
+
+    def block_response(self, bi, u, *, tangent=True, passive_only=False):
+        """Stress and tangent of block ``bi`` at displacement ``u`` (n_nodes, 3).
+
+        Returns a dict with F, J, S (total, incl. volumetric; (nc, nq, 3, 3)), D (Voigt tangent
+        (nc, nq, 6, 6)) and CC (the full (nc, nq, 3, 3, 3, 3) tangent) or None, and for the
+        mean-dilatation term kappa = Σ U''(J̄) per cell, the cell pressure and Finv.
+        """
+        nc = self.kernels[bi].nc
+        Fcf, J, S6, D, p, kappa, has_md = self._response(bi, u.reshape(-1, 3), tangent, passive_only, 0, nc)
+        F = np.ascontiguousarray(Fcf.transpose(2, 3, 0, 1))
+        S = np.ascontiguousarray(voigt_full(S6).transpose(2, 3, 0, 1))
+        Dt = None if D is None else np.ascontiguousarray(D.transpose(2, 3, 0, 1))
+        Finv = np.linalg.inv(F) if has_md else None
+        return {"F": F, "J": J, "S": S, "D": Dt, "CC": None if Dt is None else voigt_to_tensor(Dt),
+                "kappa": kappa, "Finv": Finv, "pressure": p}
+
+    def internal_forces(self, u, *, tangent=True, passive_only=False):
+        """Return (f_int (n_dof,), K (CSR) or None); ``passive_only`` skips active laws."""
+        body = self.body
+        n_dof = 3 * body.mesh.n_nodes
+        f = np.zeros(n_dof)
+        data = np.zeros(self.pattern.nnz) if tangent else None
+        u = u.reshape(-1, 3)
+        for bi, geo in enumerate(body.geometry):
+            kr = self.kernels[bi]
+            nq, nn = kr.nq, kr.nn
+            fe_all = np.empty((kr.nc, nn, 3))
+            for ci, (c0, c1) in enumerate(kr.chunks):
+                n = c1 - c0
+                Fcf, J, S6, D, p, kappa, has_md = self._response(bi, u, tangent, passive_only, c0, c1)
+                dV = kr.dV[c0:c1]
+                dN_t = kr.dN_t[c0:c1]
+                # f_ai = Σ_qJ ∂N_a/∂X_J P_iJ dV,  P = F S
+                SdV = voigt_full(S6 * dV)  # (I, J, c, q)
+                P = np.einsum("iIcq,IJcq->cqJi", Fcf, SdV)
+                fe_all[c0:c1] = dN_t @ P.reshape(n, nq * 3, 3)
+                if not tangent:
+                    continue
+                FT = np.ascontiguousarray(Fcf.transpose(2, 3, 1, 0))  # (c, q, I, i) = F_iI
+                B = (kr.N[c0:c1] @ FT).reshape(n, nq, 6, 3 * nn)
+                Dt = np.ascontiguousarray(D.transpose(2, 3, 0, 1))
+                Dt *= dV[..., None, None]
+                G = Dt @ B
+                Ke = np.swapaxes(B.reshape(n, nq * 6, 3 * nn), 1, 2) @ G.reshape(n, nq * 6, 3 * nn)
+                # geometric part: Kg_ab = Σ_q ∇N_a·(S dV)·∇N_b, times δ_ik
+                Kg = np.einsum("cqaI,IJcq,cqbJ->cab", kr.dNdX[c0:c1], SdV, kr.dNdX[c0:c1], optimize=True)
+                K5 = Ke.reshape(n, nn, 3, nn, 3)
+                for i in range(3):
+                    K5[:, :, i, :, i] += Kg
+                if has_md and np.any(kappa != 0.0):
+                    cof = cofactor3_cf(Fcf)  # J F⁻ᵀ, (i, J, c, q)
+                    Bv = np.einsum("iJcq,cq->cqJi", cof, dV)
+                    b = (dN_t @ Bv.reshape(n, nq * 3, 3)).reshape(n, 3 * nn)
+                    Ke += np.einsum("ci,cj->cij", (kappa / geo.V[c0:c1])[:, None] * b, b)
+                e0, e1, lo, hi = kr.slot_range[ci]
+                data[lo:hi] += np.bincount(kr.slots[e0:e1] - lo, weights=Ke.ravel(), minlength=hi - lo)
+            f += np.bincount(geo.dofs.ravel(), weights=fe_all.ravel(), minlength=n_dof)
         K = self.pattern.matrix(data) if tangent else None
         return f, K

@@ -67,25 +67,122 @@ class _StepFailed(Exception):
         self.reason, self.cells = reason, cells
 
 
-def linear_solve(K, b, permc_spec="MMD_AT_PLUS_A"):
-    """Sparse direct solve K x = b (SuperLU).
+def linear_solve(K, b, permc_spec="MMD_AT_PLUS_A", solver=None):
+    """Sparse direct solve K x = b (b: (n,) or (n, m)).
 
-    Measured on the 3-D meshes of this project (benchmarks/): SuperLU's minimum-degree
-    ordering on A + Aᵀ in *symmetric mode* (diagonal pivots) is 2–10× faster than the
-    default COLAMD and ~50× faster than minimum degree with partial pivoting.  Stiffness
-    matrices are symmetric, so symmetric mode is the default; if the factorisation fails or
-    the solution's residual is poor, the solve is repeated with COLAMD and partial pivoting.
+    ``solver``: "superlu" (scipy, the default), "pardiso" (Intel MKL PARDISO through the
+    optional ``pypardiso`` package) or "auto" (PARDISO where installed and n ≥ 2000, else
+    SuperLU: the measured crossover on 3-D hex8 bars); None reads the environment variable
+    ``EPCONTROL_LINEAR_SOLVER`` (default "superlu").
+
+    SuperLU: measured on the 3-D meshes of this project (benchmarks/), minimum-degree ordering
+    on A + Aᵀ in *symmetric mode* (diagonal pivots) is 2–10× faster than the default COLAMD and
+    ~50× faster than minimum degree with partial pivoting.  The CSR arrays of K are handed to
+    SuperLU as the CSC matrix Kᵀ (no conversion) and solved transposed.  Reusing the ordering
+    across Newton iterations saves under 10 % (the numeric factorisation dominates), so it is
+    recomputed.  If the factorisation fails or the solution's residual is poor, the solve is
+    repeated with COLAMD and partial pivoting.
+
+    PARDISO: symmetric-indefinite (mtype −2, upper triangle) when K is numerically symmetric,
+    else general (mtype 11); the symbolic analysis is kept while the sparsity pattern is
+    unchanged (Newton iterations, load steps).  3–5× faster than SuperLU at 10⁴–10⁵ DOFs on
+    2 cores, but its threaded factorisation is not bitwise reproducible between runs, which
+    is why it is not the default.
     """
-    A = K.tocsc()
+    import os
+
+    import scipy.sparse as sp
+
+    choice = (solver or os.environ.get("EPCONTROL_LINEAR_SOLVER") or "superlu").lower()
+    if choice not in ("superlu", "pardiso", "auto"):
+        from ..errors import ConfigError
+        raise ConfigError("unknown linear solver", key="solver", value=choice,
+                          allowed="'superlu', 'pardiso', 'auto'")
+    K = sp.csr_matrix(K)
+    b = np.asarray(b, dtype=float)
+    nb = np.linalg.norm(b)
+    if choice == "pardiso" or (choice == "auto" and K.shape[0] >= 2000):
+        cache = linear_solve.__dict__.setdefault("_pardiso", {})
+        if "module" not in cache:
+            try:
+                import pypardiso
+                cache["module"] = pypardiso
+            except ImportError:
+                cache["module"] = None
+        if cache["module"] is None and choice == "pardiso":
+            from ..errors import ConfigError
+            raise ConfigError("linear solver 'pardiso' needs the optional package pypardiso "
+                              "(pip install pypardiso)", key="solver", value=choice)
+        if cache["module"] is not None:
+            x = _pardiso_solve(cache, K, b)
+            if x is not None and np.all(np.isfinite(x)) and np.linalg.norm(K @ x - b) <= 1e-6 * max(nb, 1e-300):
+                return x
+    K.sort_indices()
+    At = sp.csc_matrix((K.data, K.indices, K.indptr), shape=K.shape[::-1])  # = Kᵀ in CSC
     try:
-        lu = spla.splu(A, permc_spec=permc_spec, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        x = lu.solve(b)
-        nb = np.linalg.norm(b)
-        if np.all(np.isfinite(x)) and np.linalg.norm(A @ x - b) <= 1e-6 * max(nb, 1e-300):
+        lu = spla.splu(At, permc_spec=permc_spec, diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        x = lu.solve(b, trans="T")
+        if np.all(np.isfinite(x)) and np.linalg.norm(K @ x - b) <= 1e-6 * max(nb, 1e-300):
             return x
     except RuntimeError:
         pass
-    return spla.splu(A, permc_spec="COLAMD").solve(b)
+    return spla.splu(At, permc_spec="COLAMD").solve(b, trans="T")
+
+
+def _pardiso_solve(cache, K, b, keep=4):
+    """PARDISO solve with the analysis (phase 11) kept per sparsity pattern (the ``keep`` most
+    recently used patterns, e.g. a stiffness and a mass matrix); None on failure."""
+    import scipy.sparse as sp
+
+    n = K.shape[0]
+    patterns = cache.setdefault("patterns", [])
+    entry = next((e for e in patterns if e["shape"] == K.shape and np.array_equal(e["indptr"], K.indptr)
+                  and np.array_equal(e["indices"], K.indices)), None)
+    if entry is None:
+        T = K.copy()
+        T.data = np.arange(K.nnz, dtype=float)
+        T = T.T.tocsr()
+        T.sort_indices()
+        # data slot of K_ji for every K_ij, where the pattern is symmetric
+        tmap = (T.data.astype(np.int64) if np.array_equal(T.indptr, K.indptr) and np.array_equal(T.indices, K.indices)
+                else None)
+        row = np.repeat(np.arange(n), np.diff(K.indptr))
+        upper = K.indices >= row
+        entry = {"shape": K.shape, "indptr": K.indptr.copy(), "indices": K.indices.copy(), "tmap": tmap,
+                 "upper": upper, "solvers": {},
+                 "u_ptr": np.concatenate([[0], np.cumsum(np.bincount(row[upper], minlength=n))]).astype(np.int32),
+                 "u_idx": K.indices[upper].astype(np.int32)}
+        patterns.insert(0, entry)
+        for old in patterns[keep:]:
+            for ps in old["solvers"].values():
+                try:
+                    ps.free_memory(everything=True)
+                except Exception:  # noqa: BLE001
+                    pass
+        del patterns[keep:]
+    else:  # most recently used first
+        patterns.insert(0, patterns.pop(next(i for i, e in enumerate(patterns) if e is entry)))
+    tmap, upper = entry["tmap"], entry["upper"]
+    sym = tmap is not None and np.allclose(K.data, K.data[tmap], rtol=1e-10, atol=1e-14 * np.abs(K.data).max())
+    mtype = -2 if sym else 11
+    A = (sp.csr_matrix((K.data[upper], entry["u_idx"], entry["u_ptr"]), shape=K.shape) if sym
+         else sp.csr_matrix((K.data, K.indices.astype(np.int32), K.indptr.astype(np.int32)), shape=K.shape))
+    ps = entry["solvers"].get(mtype)
+    rhs = np.asfortranarray(b.reshape(n, -1))
+    try:
+        if ps is None:
+            ps = cache["module"].PyPardisoSolver(mtype=mtype)
+            ps.set_phase(11)
+            ps._check_A(A)
+            ps._call_pardiso(A, np.zeros((n, 1), order="F"))
+            entry["solvers"][mtype] = ps
+        ps._check_A(A)
+        ps.set_phase(23)
+        x = ps._call_pardiso(A, rhs)
+    except Exception:  # noqa: BLE001 -- any PARDISO failure falls back to SuperLU
+        entry["solvers"].pop(mtype, None)
+        return None
+    return x.reshape(b.shape)
 
 
 class StaticSolver:
@@ -131,6 +228,8 @@ class StaticSolver:
                 fint, K = body.internal_forces(u, tangent=True)
             except InvertedElementError as e:
                 raise _StepFailed("inverted element", e.cells) from None
+            except np.linalg.LinAlgError as e:  # a singular F or C at a nearly collapsed point
+                raise _StepFailed(f"singular deformation ({e})") from None
             R = fint - fext
             res_norm = np.linalg.norm(R[free])
             du = np.zeros_like(u)
@@ -175,6 +274,8 @@ class StaticSolver:
             return self.body.internal_forces(u, tangent=False)
         except InvertedElementError as e:
             raise _StepFailed("inverted element", e.cells) from None
+        except np.linalg.LinAlgError as e:
+            raise _StepFailed(f"singular deformation ({e})") from None
 
     def _line_search(self, u, du, fext, free, r0, predictor, R0=None):
         """Line search along Δu.
@@ -193,7 +294,7 @@ class StaticSolver:
         for _ in range(self.options.max_line_search):
             try:
                 f, _ = self.body.internal_forces(u + alpha * du, tangent=False)
-            except InvertedElementError:
+            except (InvertedElementError, np.linalg.LinAlgError):
                 alpha *= 0.5 if hi is None else 1.0
                 if hi is not None:  # inside a bracket: move towards its lower end
                     hi, alpha = alpha, 0.5 * (lo + alpha)

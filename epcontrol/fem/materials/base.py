@@ -21,7 +21,7 @@ from typing import ClassVar
 import numpy as np
 
 from ...errors import ParameterError
-from ..kinematics import Kinematics
+from ..kinematics import Kinematics, VoigtKinematics, voigt_odot
 from ..tensor import outer
 
 
@@ -98,6 +98,97 @@ def stress_and_tangent(material: Material, kin: Kinematics, state: dict, tangent
     for (a, b), w in d2W.items():
         CC += 4.0 * np.asarray(w)[..., None, None, None, None] * outer(invs[a].d1, invs[b].d1)
     return S, CC
+
+
+# ----------------------------------------------------------------------------------------
+# Fast path: the same S and ℂ in Voigt form, components first (see
+# :class:`epcontrol.fem.kinematics.VoigtKinematics`).  The isochoric invariants Ĩ = g I
+# (g = J^(−2k)) are expanded by the chain rule,
+#     ∂²Ĩ/∂C∂C = g [∂²I/∂C∂C − k (C⁻¹⊗D + D⊗C⁻¹) + k² I C⁻¹⊗C⁻¹ + k I C⁻¹⊙C⁻¹],   D = ∂I/∂C,
+# and the C⁻¹ terms of all laws (and of the volumetric part) are summed into three fields
+# E, c_cc, c_oo before one final  𝔻 += −(C⁻¹⊗E + E⊗C⁻¹) + c_cc C⁻¹⊗C⁻¹ + c_oo C⁻¹⊙C⁻¹.
+# ----------------------------------------------------------------------------------------
+
+class VoigtResponse:
+    """Accumulated S (Voigt, (6, *batch)) and 𝔻 ((6, 6, *batch)) of several laws at a batch of points."""
+
+    def __init__(self, batch_shape, tangent=True):
+        self.batch_shape = tuple(batch_shape)
+        self.tangent = tangent
+        self.S6 = np.zeros((6,) + self.batch_shape)
+        if tangent:
+            self.D = np.zeros((6, 6) + self.batch_shape)
+            self.E = np.zeros((6,) + self.batch_shape)
+            self.cc = np.zeros(self.batch_shape)
+            self.oo = np.zeros(self.batch_shape)
+
+    def add(self, other: "VoigtResponse", pos=None):
+        """Add another response, on the batch positions ``pos`` along the first batch axis."""
+        idx = (Ellipsis,) if pos is None else (Ellipsis, pos, slice(None))
+        if pos is not None and len(self.batch_shape) != 2:
+            raise ValueError("sub-batch addition needs a (cells, points) batch")
+        self.S6[idx] += other.S6
+        if self.tangent:
+            self.D[idx] += other.D
+            self.E[idx] += other.E
+            self.cc[idx] += other.cc
+            self.oo[idx] += other.oo
+
+    def add_volumetric(self, kin, pJ, cc):
+        """S += pJ C⁻¹, 𝔻 += cc C⁻¹⊗C⁻¹ − 2 pJ C⁻¹⊙C⁻¹ (pJ = p·J, Pa)."""
+        self.S6 += pJ * kin.Ci6
+        if self.tangent:
+            self.cc += cc
+            self.oo -= 2.0 * pJ
+
+    def tangent_voigt(self, kin):
+        """The total 𝔻 (6, 6, *batch) (consumes the C⁻¹ accumulators)."""
+        ci = kin.Ci6
+        Q = 0.5 * self.cc * ci - self.E
+        D = self.D
+        D += ci[:, None] * Q[None, :]
+        D += Q[:, None] * ci[None, :]
+        if np.any(self.oo):
+            D += self.oo * voigt_odot(kin.Ci, kin.Ci)
+        return D
+
+
+def add_voigt_response(material: Material, kin: VoigtKinematics, state: dict, acc: VoigtResponse):
+    """acc += S and ℂ of ``material`` at the points of ``kin`` (fast path of :func:`stress_and_tangent`)."""
+    tangent = acc.tangent
+    names = material.invariants
+    values = {n: kin.value(n) for n in names}
+    dW, d2W = material.coefficients(values, state, tangent)
+    for n, w in dW.items():
+        acc.S6 += (2.0 * np.asarray(w)) * kin.d1(n)
+    if not tangent:
+        return acc
+    for n, w in dW.items():
+        w4 = 4.0 * np.asarray(w)
+        iso = kin.iso_factor(n)
+        if iso is None:
+            kin.add_base_d2(n, w4, acc.D)
+            continue
+        base, k, g = iso
+        om = w4 * g
+        kin.add_base_d2(base, om, acc.D)
+        I, Db = kin.invariant(base)
+        acc.E += (om * k) * Db
+        acc.cc += om * (k * k) * I
+        acc.oo += om * k * I
+    rows: dict[str, np.ndarray] = {}
+    for (a, b), w in d2W.items():
+        t = (4.0 * np.asarray(w)) * kin.d1(b)
+        rows[a] = rows[a] + t if a in rows else t
+    for a, u in rows.items():
+        acc.D += kin.d1(a)[:, None] * u[None, :]
+    return acc
+
+
+def stress_and_voigt_tangent(material: Material, kin: VoigtKinematics, state: dict, tangent: bool = True):
+    """(S in Voigt form (6, *batch), 𝔻 (6, 6, *batch) or None) of one law, components first."""
+    acc = add_voigt_response(material, kin, state, VoigtResponse(kin.batch_shape, tangent))
+    return acc.S6, (acc.tangent_voigt(kin) if tangent else None)
 
 
 def stretch_to_invariant(dW_dlam, d2W_dlam2, lam):

@@ -1,0 +1,466 @@
+"""epcontrol benchmark suite, side by side with sfepy (the peer) where the peer can run the case.
+
+    python benchmarks/run.py [--quick] [--json OUT] [--cases a,b] [--results-md FILE]
+
+Prints a table and writes JSON (default ``benchmarks/results/latest.json``): a list of records
+with keys ``case``, ``size`` (DOFs, or env copies), ``metric``, ``value``, ``peer`` (name or
+null), ``peer_value``, ``ratio`` (peer_value / value for times, value / peer_value for
+throughputs: > 1 means epcontrol is faster) and the extra keys ``solver``, ``peer_solver`` and
+``note``.  ``--results-md`` also writes a markdown report with the machine it ran on
+(``benchmarks/RESULTS.md`` is made this way).  Cases (see benchmarks/README.md):
+``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``.  Timings are wall
+clock, best of the repeats where a case repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import problems as P  # noqa: E402
+
+TIP_TOLERANCE = 0.005  # relative tip-displacement agreement required before a ratio is reported
+TIME_METRICS = {"time_per_load_step_s", "factorisation_s", "time_per_solve_s", "time_per_step_s",
+                "newton_iterations"}
+
+
+def record(case, size, metric, value, peer=None, peer_value=None, *, solver=None, peer_solver=None,
+           note=None, comparable=True):
+    ratio = None
+    if peer_value is not None and value is not None and comparable and value > 0 and peer_value > 0:
+        ratio = peer_value / value if metric in TIME_METRICS else value / peer_value
+    return {"case": case, "size": size, "metric": metric, "value": value, "peer": peer,
+            "peer_value": peer_value, "ratio": ratio, "solver": solver, "peer_solver": peer_solver,
+            "note": note}
+
+
+def have(module):
+    try:
+        __import__(module)
+    except Exception:  # noqa: BLE001
+        return False
+    return True
+
+
+#: the size above which PARDISO beats SuperLU (measured: ~1 500 DOFs on the fibre bar);
+#: epcontrol's linear_solve(solver="auto") uses the same rule
+PARDISO_MIN_DOFS = 2000
+
+
+def best_solver():
+    """epcontrol's best available linear solver ("auto": PARDISO from 2 000 DOFs if installed)."""
+    return "auto" if have("pypardiso") else "superlu"
+
+
+def sfepy_best_solver(n_dofs):
+    """sfepy's best available linear solver at this size, by the same rule."""
+    return "pypardiso" if (have("pypardiso") and n_dofs >= PARDISO_MIN_DOFS) else "superlu_mmd"
+
+
+def log(msg):
+    print(msg, flush=True)
+
+
+# --------------------------------------------------------------------------------------- bar_static
+def case_bar_static(quick):
+    """Fibre bar, 4 load steps: wall time per load step and Newton iterations, vs sfepy."""
+    targets = [600, 3000] if quick else [600, 3000, 20000, 100000]
+    peer_max = 3000 if quick else 20000  # sfepy at 10⁵ DOFs takes too long for this suite
+    out = []
+    sf = P.sfepy_available()
+    peer = f"sfepy {P.sfepy_version()}" if sf else None
+    for target in targets:
+        shape = P.bar_shape(target)
+        n_dofs = 3 * (shape[0] + 1) * (shape[1] + 1) * (shape[2] + 1)
+        runs = [("same", "superlu", "superlu_mmd")]
+        if have("pypardiso") and n_dofs >= PARDISO_MIN_DOFS:
+            runs.append(("best", best_solver(), sfepy_best_solver(n_dofs)))
+        if target >= 100000:
+            runs = [("best", best_solver(), sfepy_best_solver(n_dofs))]
+        for label, es, ss in runs:
+            e = P.epcontrol_bar(shape, solver=es)
+            s = P.sfepy_bar(shape, solver=ss) if (sf and target <= peer_max) else None
+            agree, note = True, f"{label} solver; mesh {shape[0]}x{shape[1]}x{shape[2]} hex8"
+            if s is not None:
+                rel = abs(s.tip - e.tip) / abs(e.tip)
+                agree = rel <= TIP_TOLERANCE
+                note += f"; tip {e.tip:.6e} m vs sfepy {s.tip:.6e} m (rel. diff {rel:.1e})"
+                if not agree:
+                    note += " -- NOT THE SAME ANSWER: no ratio"
+            log(f"  bar_static {e.n_dofs:>7d} DOFs {label:>4s}: epcontrol {e.time_per_step:.3f} s/step "
+                f"({e.iterations} it, {es})" + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})"
+                                                 if s else ""))
+            kw = dict(peer=peer if s else None, solver=es, peer_solver=ss if s else None, comparable=agree)
+            out.append(record("bar_static", e.n_dofs, "time_per_load_step_s", e.time_per_step,
+                              peer_value=s.time_per_step if s else None, note=note, **kw))
+            out.append(record("bar_static", e.n_dofs, "newton_iterations", e.iterations,
+                              peer_value=s.iterations if s else None, note=f"{label} solver; 4 load steps", **kw))
+    return out
+
+
+# --------------------------------------------------------------------------------------- assembly
+def _amg_solve_time(body, ss, Kff, b, tol=1e-8):
+    """Set-up + solve time of CG preconditioned by smoothed-aggregation AMG (pyamg) with the six
+    rigid-body modes of the free DOFs as near-null space, to a relative residual ``tol``."""
+    import pyamg
+
+    X = body.mesh.points
+    c = X - X.mean(axis=0)
+    B = np.zeros((3 * len(X), 6))
+    for i in range(3):
+        B[i::3, i] = 1.0
+    B[0::3, 3], B[1::3, 3] = -c[:, 1], c[:, 0]
+    B[1::3, 4], B[2::3, 4] = -c[:, 2], c[:, 1]
+    B[0::3, 5], B[2::3, 5] = c[:, 2], -c[:, 0]
+    t = time.perf_counter()
+    ml = pyamg.smoothed_aggregation_solver(Kff.tocsr(), B=B[ss._free], max_coarse=1000)
+    res = []
+    x = ml.solve(b, tol=tol, accel="cg", residuals=res, maxiter=2000)
+    dt = time.perf_counter() - t
+    rel = np.linalg.norm(Kff @ x - b) / np.linalg.norm(b)
+    log(f"    cg+sa-amg: {dt:.2f} s, {len(res) - 1} iterations, relative residual {rel:.1e}")
+    return dt if rel <= 10 * tol else None
+
+
+def case_assembly(quick):
+    """Residual + tangent assembly throughput (quadrature points per second), its share of a Newton
+    iteration, and the time of one factorisation + solve of the same matrix (the floor)."""
+    from epcontrol.fem.assembly import ReferenceAssembler
+    from epcontrol.fem.solvers import StaticSolver, linear_solve
+
+    targets = [20000] if quick else [3000, 20000, 100000]
+    out = []
+    sf = P.sfepy_available()
+    for target in targets:
+        shape = P.bar_shape(target)
+        body, act = P.epcontrol_bar_body(shape)
+        act.state["activation"] = 0.5
+        rng = np.random.default_rng(0)
+        u = 1e-5 * rng.normal(size=body.n_dof)
+        u[body.bc_mask] = 0.0
+        n_qp = sum(g.n_cells * g.element.n_qp for g in body.geometry)
+        repeats = 3
+        body.internal_forces(u, tangent=True)
+        t_asm = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            body.internal_forces(u, tangent=True)
+            t_asm = min(t_asm, time.perf_counter() - t)
+        t_res = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            body.internal_forces(u, tangent=False)
+            t_res = min(t_res, time.perf_counter() - t)
+        # the same matrix, reduced to the free DOFs, as the Newton iteration factorises it
+        ss = StaticSolver(body)
+        ff, _ = ss._maps()
+        _, K = body.internal_forces(u, tangent=True)
+        Kff = ss._sub(K, ff)
+        b = np.ones(Kff.shape[0])
+        floors = {}
+        for solver in (["superlu"] + (["pardiso"] if have("pypardiso") else [])):
+            if solver == "superlu" and target > 50000:
+                continue  # minutes per factorisation at 10⁵ DOFs
+            linear_solve(Kff, b, solver=solver)  # warm-up (PARDISO: load + symbolic analysis)
+            t = time.perf_counter()
+            linear_solve(Kff, b, solver=solver)
+            floors[solver] = time.perf_counter() - t
+        if not quick and have("pyamg") and target >= 20000:  # CG+AMG diverged at 3 000 DOFs
+            # CG needs an SPD matrix: at the perturbed state the soft bending modes of the
+            # clamped bar are slightly indefinite (smallest eigenvalue ~ −1e−7 of the largest),
+            # so AMG gets the SPD passive tangent of the reference state
+            _, K0 = body.internal_forces(np.zeros_like(u), tangent=True, passive_only=True)
+            t_amg = _amg_solve_time(body, ss, ss._sub(K0, ff), b)
+            if t_amg is not None:  # else CG failed (reported in the log)
+                floors["cg+sa-amg"] = t_amg
+        n = body.n_dof
+        peer_rate = None
+        if sf and target <= (3000 if quick else 20000):
+            peer_rate = n_qp / P.sfepy_assembly_time(shape, repeats)
+        rate = n_qp / t_asm
+        for solver, tf in floors.items():
+            iteration = t_asm + t_res + tf
+            what = ("CG + smoothed-aggregation AMG (rigid-body modes) set-up + solve to 1e-8 "
+                    "(of the passive tangent at u = 0, which is SPD)"
+                    if solver.startswith("cg") else "one factorisation + solve")
+            out.append(record("assembly", n, "factorisation_s", tf, solver=solver,
+                              note=f"{what} of K_ff ({Kff.shape[0]} free DOFs); assembly "
+                                   f"(residual + tangent) {t_asm:.3f} s = {t_asm / tf:.2f}x of it and "
+                                   f"{100 * (t_asm + t_res) / iteration:.0f} % of a Newton iteration "
+                                   f"(tangent + line-search residual + solve)"))
+        out.append(record("assembly", n, "assembly_qp_per_s", rate,
+                          peer=f"sfepy {P.sfepy_version()}" if peer_rate else None, peer_value=peer_rate,
+                          note=f"residual + tangent, {n_qp} points; residual alone {n_qp / t_res:.3g} qp/s"))
+        if target <= 20000:
+            ref = ReferenceAssembler(body)
+            ref.internal_forces(u, tangent=True)
+            t = time.perf_counter()
+            ref.internal_forces(u, tangent=True)
+            t_ref = time.perf_counter() - t
+            out.append(record("assembly", n, "assembly_qp_per_s", rate, peer="epcontrol ReferenceAssembler",
+                              peer_value=n_qp / t_ref,
+                              note="the previous kernels (full 4th-order tangent, einsums), kept as the "
+                                   "test reference: ratio = speed-up of the fast kernels"))
+        log(f"  assembly {n:>7d} DOFs: {rate:,.0f} qp/s (tangent {t_asm:.3f} s, residual {t_res:.3f} s), "
+            + ", ".join(f"{k} {v:.3f} s" for k, v in floors.items())
+            + (f"; sfepy {peer_rate:,.0f} qp/s" if peer_rate else ""))
+    return out
+
+
+# --------------------------------------------------------------------------------------- scaling
+def case_scaling(quick):
+    """Time per static solve (the 4-step fibre-bar solve) vs DOFs, the mesh refined uniformly in
+    x, y and z (cells 5r × r × r); fitted exponent of time ∝ DOFs^p."""
+    levels = [3, 4, 6, 9] if quick else [3, 4, 6, 9, 13, 18]
+    out = []
+    for solver in dict.fromkeys([best_solver()] + ([] if quick else ["superlu"])):
+        sizes, times = [], []
+        for r in levels:
+            shape = (5 * r, r, r)
+            if solver == "superlu" and r > 13:
+                continue
+            e = P.epcontrol_bar(shape, solver=solver)
+            t = e.time_per_step * e.n_steps
+            sizes.append(e.n_dofs)
+            times.append(t)
+            log(f"  scaling {e.n_dofs:>7d} DOFs ({solver}): {t:.3f} s per solve ({e.iterations} it)")
+        p = float(np.polyfit(np.log(sizes), np.log(times), 1)[0]) if len(sizes) > 1 else float("nan")
+        log(f"  scaling ({solver}): time ∝ DOFs^{p:.2f} over {sizes[0]}..{sizes[-1]} DOFs")
+        for n, t in zip(sizes, times, strict=True):
+            out.append(record("scaling", n, "time_per_solve_s", t, solver=solver,
+                              note=f"fitted exponent {p:.3f} ({sizes[0]}..{sizes[-1]} DOFs)"))
+    return out
+
+
+# --------------------------------------------------------------------------------------- env_step
+ENV_ID = "epcontrol/MusclePair-v0"
+ACTION_MODES = ("lambda", "rc", "activation")
+
+
+def _env_available():
+    try:
+        import gymnasium
+
+        import epcontrol  # noqa: F401  (registers the envs)
+        from epcontrol import envs
+        if hasattr(envs, "register_envs"):
+            envs.register_envs()
+        if ENV_ID not in gymnasium.registry:
+            return False, f"{ENV_ID} is not registered"
+        envs.MusclePairEnv  # noqa: B018 -- the class must import
+    except Exception as e:  # noqa: BLE001
+        return False, f"{type(e).__name__}: {e}"
+    return True, ""
+
+
+def case_env_step(quick):
+    """MusclePair-v0 steps per second per action mode, single env and 4-env async."""
+    ok, why = _env_available()
+    if not ok:
+        log(f"  env_step: skipped: not available ({why})")
+        return []
+    import gymnasium
+
+    n_steps, budget = (20, 5.0) if quick else (200, 30.0)  # steps, seconds per measurement at most
+    out = []
+    for mode in ACTION_MODES:
+        try:
+            env = gymnasium.make(ENV_ID, action_mode=mode)
+        except Exception as e:  # noqa: BLE001
+            log(f"  env_step {mode}: skipped: not available ({type(e).__name__}: {e})")
+            continue
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        t = time.perf_counter()
+        done = 0
+        while done < n_steps and (done < 3 or time.perf_counter() - t < budget):
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            done += 1
+            if term or trunc:
+                env.reset()
+        rate = done / (time.perf_counter() - t)
+        floor = _env_factorisation(env)
+        env.close()
+        note = f"action_mode={mode}" + (f"; one factorisation + solve of its system {floor:.2e} s" if floor else "")
+        out.append(record("env_step", 1, "steps_per_s", rate, note=note))
+        log(f"  env_step {mode}: {rate:.0f} steps/s (1 env)" + (f", factorisation + solve {floor:.2e} s" if floor else ""))
+        try:
+            venv = gymnasium.vector.AsyncVectorEnv([lambda m=mode: gymnasium.make(ENV_ID, action_mode=m)] * 4)
+            venv.reset(seed=0)
+            t = time.perf_counter()
+            done = 0
+            while done < n_steps // 2 and (done < 3 or time.perf_counter() - t < budget):
+                venv.step(venv.action_space.sample())
+                done += 1
+            rate4 = 4 * done / (time.perf_counter() - t)
+            venv.close()
+            out.append(record("env_step", 4, "steps_per_s", rate4, note=f"action_mode={mode}; AsyncVectorEnv, "
+                              "env steps per second summed over the 4 copies"))
+            log(f"  env_step {mode}: {rate4:.0f} steps/s (4 async envs)")
+        except Exception as e:  # noqa: BLE001
+            log(f"  env_step {mode} (4 async): skipped: {type(e).__name__}: {e}")
+    return out
+
+
+def _env_factorisation(env):
+    """Time of one factorisation + solve of the env's (static) tangent, if its body can be found."""
+    from epcontrol.fem.solvers import StaticSolver, linear_solve
+    u = env.unwrapped
+    body = None
+    for path in (("model", "body"), ("body",), ("pair", "body")):
+        obj = u
+        for a in path:
+            obj = getattr(obj, a, None)
+        if obj is not None and hasattr(obj, "internal_forces"):
+            body = obj
+            break
+    if body is None:
+        return None
+    ss = StaticSolver(body)
+    ff, _ = ss._maps()
+    _, K = body.internal_forces(body.u.ravel(), tangent=True)
+    Kff = ss._sub(K, ff)
+    b = np.ones(Kff.shape[0])
+    linear_solve(Kff, b)
+    t = time.perf_counter()
+    linear_solve(Kff, b)
+    return time.perf_counter() - t
+
+
+# --------------------------------------------------------------------------------------- face_step
+def case_face_step(quick):
+    """Face model: time per implicit step and per simulated second of lip protrusion."""
+    try:
+        from epcontrol.models import face  # noqa: F401
+        from epcontrol.models.lips import parametric_lips  # noqa: F401
+        runner = getattr(face, "benchmark_protrusion", None)
+    except Exception as e:  # noqa: BLE001
+        log(f"  face_step: skipped: not available ({type(e).__name__}: {e})")
+        return []
+    if runner is None:
+        log("  face_step: skipped: not available (no face dynamics runner: "
+            "epcontrol.models.face.benchmark_protrusion(quick) -> (n_dofs, time_per_step_s, s_per_simulated_s))")
+        return []
+    n, t_step, t_sim = runner(quick)
+    log(f"  face_step {n} DOFs: {t_step:.3f} s per implicit step, {t_sim:.1f} s per simulated second")
+    return [record("face_step", n, "time_per_step_s", t_step, note="one implicit step of lip protrusion"),
+            record("face_step", n, "time_per_solve_s", t_sim, note="wall time per simulated second")]
+
+
+CASES = {
+    "bar_static": case_bar_static,
+    "assembly": case_assembly,
+    "scaling": case_scaling,
+    "env_step": case_env_step,
+    "face_step": case_face_step,
+}
+
+
+# --------------------------------------------------------------------------------------- output
+def machine():
+    info = {"python": platform.python_version(), "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(), "cores": os.cpu_count()}
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    info["cpu"] = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    import numpy
+    import scipy
+    info["numpy"], info["scipy"] = numpy.__version__, scipy.__version__
+    info["sfepy"] = P.sfepy_version() if P.sfepy_available() else None
+    for mod in ("pypardiso", "pyamg"):
+        info[mod] = have(mod)
+    try:
+        info["load_average"] = os.getloadavg()[0]
+    except OSError:
+        pass
+    return info
+
+
+def fmt(v):
+    if v is None:
+        return "-"
+    if isinstance(v, (int, np.integer)):
+        return str(v)
+    if abs(v) >= 1e4:
+        return f"{v:,.0f}"
+    return f"{v:.4g}"
+
+
+def table(records):
+    head = ("case", "size", "metric", "value", "peer", "peer_value", "ratio", "solver")
+    rows = [[str(r["case"]), fmt(r["size"]), r["metric"], fmt(r["value"]), r["peer"] or "-",
+             fmt(r["peer_value"]), fmt(r["ratio"]), str(r.get("solver") or "-")
+             + (f" / {r['peer_solver']}" if r.get("peer_solver") else "")] for r in records]
+    w = [max(len(h), *(len(x[i]) for x in rows)) if rows else len(h) for i, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * x for x in w)]
+    lines += ["  ".join(x[i].ljust(w[i]) for i in range(len(head))) for x in rows]
+    return "\n".join(lines)
+
+
+def markdown(records, info, args, elapsed):
+    lines = ["# Benchmark results", "",
+             f"Generated by `python benchmarks/run.py{' --quick' if args.quick else ''}` on "
+             f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC in {elapsed:.0f} s.", "",
+             "Machine: " + ", ".join(f"{k} {v}" for k, v in info.items()), "",
+             "ratio = peer / epcontrol for times, epcontrol / peer for throughputs (> 1: epcontrol faster).",
+             "", "| case | size | metric | value | peer | peer value | ratio | solver | note |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        solver = (r.get("solver") or "-") + (f" / {r['peer_solver']}" if r.get("peer_solver") else "")
+        lines.append(f"| {r['case']} | {fmt(r['size'])} | {r['metric']} | {fmt(r['value'])} | {r['peer'] or '-'} "
+                     f"| {fmt(r['peer_value'])} | {fmt(r['ratio'])} | {solver} | {r.get('note') or ''} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes only (about 2 minutes)")
+    ap.add_argument("--json", default=str(HERE / "results" / "latest.json"), help="output JSON file")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
+    ap.add_argument("--results-md", default=None, help="also write a markdown report (e.g. benchmarks/RESULTS.md)")
+    args = ap.parse_args(argv)
+    names = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {unknown}; known: {', '.join(CASES)}")
+    info = machine()
+    log("machine: " + ", ".join(f"{k}={v}" for k, v in info.items()))
+    t0 = time.perf_counter()
+    records = []
+    for name in names:
+        log(f"[{name}]")
+        t = time.perf_counter()
+        records += CASES[name](args.quick)
+        log(f"  ({time.perf_counter() - t:.0f} s)")
+    elapsed = time.perf_counter() - t0
+    print()
+    print(table(records))
+    print(f"\n{len(records)} records in {elapsed:.0f} s")
+    out = Path(args.json)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(records, indent=1, default=float) + "\n")
+    print(f"wrote {out}")
+    if args.results_md:
+        Path(args.results_md).write_text(markdown(records, info, args, elapsed))
+        print(f"wrote {args.results_md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
