@@ -79,6 +79,9 @@ class DynamicsOptions:
     history_dt: float | None = None
     max_cutbacks: int = 8
     newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iter=25))
+    #: first Newton guess: "constant" (u_n) or "velocity" (u_n + Δt·v_n; ~20 % fewer iterations
+    #: on smooth motion, measured on the pair; none on the env's random command jumps)
+    predictor: str = "constant"
 
     def __post_init__(self):
         checks = (("dt", self.dt, 0.0, None, False), ("rho_inf", self.rho_inf, 0.0, 1.0, True),
@@ -424,7 +427,7 @@ class Dynamics:
         u0, v0, a0 = body.u.ravel().copy(), self._v, self._a
         fext = body.forces.ravel()
         hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
-        u = u0.copy()
+        u = u0 + dt * v0 if self.options.predictor == "velocity" else u0.copy()
         u[pres] = body.bc_value[pres]
         c_a = 1.0 / (bet * dt * dt)
         c_v = gam / (bet * dt)
