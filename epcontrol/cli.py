@@ -7,8 +7,9 @@
     epcontrol --version
 
 Exit codes: 0 success; 2 invalid input (one line on stderr, no traceback); 1 numerical
-failure or a failed check (partial results written); 130 interrupted (partial results
-written).  ``sweep``: 0 when the sweep completed, even with failed points; 1 when every
+failure, a failed check or an internal error (partial results written; an internal error's
+traceback goes to ``error.txt`` unless ``EPCONTROL_TRACEBACK=1``); 130 interrupted -- Ctrl-C
+or SIGTERM (partial results written).  ``sweep``: 0 when the sweep completed, even with failed points; 1 when every
 point failed; 2 invalid sweep file; 130 interrupted (tables of what finished written).
 """
 
@@ -24,6 +25,8 @@ from . import __version__
 from .errors import InputError, NumericalError
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: set to 1 to let unexpected exceptions of ``run`` end in a traceback (debugging)
+DEBUG_ENV = "EPCONTROL_TRACEBACK"
 
 
 class _UsageError(Exception):
@@ -60,6 +63,17 @@ def _print_outcome(outcome) -> None:
     sys.stdout.flush()
 
 
+def _internal_error(cfg, e: BaseException, out_dir: Path) -> int:
+    """A bug or a resource failure inside a protocol: one line (the traceback is in error.txt)."""
+    if isinstance(e, MemoryError):
+        _err(f"{cfg.name}: out of memory (partial results written to {out_dir}); "
+             "use a coarser mesh or a shorter run")
+    else:
+        _err(f"{cfg.name}: internal error: {type(e).__name__}: {e} (partial results and the traceback "
+             f"in {out_dir / 'error.txt'}; set {DEBUG_ENV}=1 to see it here)")
+    return EXIT_FAILED
+
+
 def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> int:
     from . import protocols
     from .config import write_resolved
@@ -67,11 +81,12 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
 
     protocol = protocols.get(cfg.protocol, file=str(cfg.source) if cfg.source else None)
     protect = [cfg.source.parent] if cfg.source is not None else []
-    writer = ResultWriter(out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect)
+    writer = ResultWriter(out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect,
+                          job="default" if replace_ok else "run")
     _progress(args, f"{cfg.name}: started (protocol {cfg.protocol}) -> {out_dir}")
     t0 = time.perf_counter()
     try:
-        with writer:
+        with writer, _one_line_warnings(), _sigterm_as_interrupt():
             write_resolved(cfg, writer.path("config.toml"))
             outcome = protocol.run(cfg, writer)
             if outcome is None:
@@ -88,6 +103,10 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     except InputError as e:
         _err(e)
         return EXIT_INPUT
+    except Exception as e:  # noqa: BLE001 -- a bug must not end in a traceback either
+        if os.environ.get(DEBUG_ENV):
+            raise
+        return _internal_error(cfg, e, out_dir)
     elapsed = time.perf_counter() - t0
     _print_outcome(outcome)
     state = "finished" if outcome.ok else "FAILED"
@@ -95,12 +114,77 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     return EXIT_OK if outcome.ok else EXIT_FAILED
 
 
+class _one_line_warnings:
+    """Print each warning (numpy overflow, ...) as one ``epcontrol: warning:`` line, once per
+    message, instead of Python's two-line form with a source line."""
+
+    def __enter__(self):
+        import warnings
+
+        self._cm = warnings.catch_warnings()
+        self._cm.__enter__()
+        seen = set()
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            text = f"{category.__name__}: {' '.join(str(message).split())} ({Path(filename).name}:{lineno})"
+            if text not in seen:
+                seen.add(text)
+                print(f"epcontrol: warning: {text}", file=sys.stderr, flush=True)
+
+        warnings.showwarning = show
+        return self
+
+    def __exit__(self, *exc):
+        return self._cm.__exit__(*exc)
+
+
+class _sigterm_as_interrupt:
+    """SIGTERM (a batch system ending the job) takes the Ctrl-C path: partial results are
+    committed, exit code 130."""
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        self._old = None
+        if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGTERM"):
+            def handler(signum, frame):
+                raise KeyboardInterrupt
+            try:
+                self._old = signal.signal(signal.SIGTERM, handler)
+            except (ValueError, OSError):
+                self._old = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, self._old)
+        return False
+
+
 def cmd_run(args) -> int:
+    """``epcontrol run``: every failure ends in one line and an exit code (never a traceback)."""
+    try:
+        return _cmd_run(args)
+    except (InputError, NumericalError, KeyboardInterrupt):
+        raise  # main() reports them (exit 2, 1, 130)
+    except Exception as e:  # noqa: BLE001 -- a bug in loading/validation: still one line
+        if os.environ.get(DEBUG_ENV):
+            raise
+        _err(f"internal error: {type(e).__name__}: {e} (set {DEBUG_ENV}=1 for the traceback)")
+        return EXIT_FAILED
+
+
+def _cmd_run(args) -> int:
     from . import protocols
     from .config import load_config
     from .results import ResultWriter
 
     protocols.load_builtin()
+    if args.out is not None and not args.out.strip():
+        raise InputError("empty output folder", key="--out", allowed="a folder path, e.g. results/mine")
     overrides = tuple(args.set or ())
     if args.config is None:
         replace_ok = True
@@ -116,7 +200,8 @@ def cmd_run(args) -> int:
     for cfg, out in jobs:  # refuse early, before anything runs
         protocols.get(cfg.protocol)
         ResultWriter.check_target(out, overwrite=args.overwrite, replace_ok=replace_ok,
-                                  protect=[cfg.source.parent] if cfg.source else [])
+                                  protect=[cfg.source.parent] if cfg.source else [],
+                                  job="default" if replace_ok else "run")
     code = EXIT_OK
     for cfg, out in jobs:
         rc = _run_one(cfg, out, overwrite=args.overwrite, replace_ok=replace_ok, args=args)

@@ -13,8 +13,9 @@ A config file looks like::
     epcontrol_version = "0.1.0"        # ignored on load
 
 The protocol's ``config_class`` is a frozen dataclass (tables map to nested dataclasses).
-Supported field types: ``float`` (an int is accepted; NaN and +-inf are always rejected),
-``int`` (not bool), ``bool``, ``str``, ``Literal[...]``, ``list[T]`` / ``tuple[T, ...]`` /
+Supported field types: ``float`` (an int is accepted; NaN and +-inf, and integers beyond the
+float range, are always rejected), ``int`` (not bool; |value| <= 2**31 - 1 whatever the field's
+own bounds, :data:`INT_LIMIT`), ``bool``, ``str``, ``Literal[...]``, ``list[T]`` / ``tuple[T, ...]`` /
 ``tuple[T1, T2]``, ``dict[str, T]``, ``X | None``, a nested dataclass and ``pathlib.Path``
 (relative to the config file's folder).  Per-field checks go in the field's metadata::
 
@@ -60,6 +61,7 @@ __all__ = [
     "load_config",
     "parse_override",
     "read_toml",
+    "run_environment",
     "shipped_configs",
     "to_dict",
     "write_resolved",
@@ -69,6 +71,10 @@ __all__ = [
 META_KEYS = ("protocol", "name", "description")
 #: Top-level keys a protocol's config class may not use.
 RESERVED_KEYS = frozenset(META_KEYS + ("run",))
+
+#: Largest magnitude of an ``int`` field (int32) whatever its own bounds: a count or size
+#: beyond it can only overflow or never finish.
+INT_LIMIT = 2**31 - 1
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 _TOML_POS_RE = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
@@ -302,12 +308,19 @@ def _convert(tp, value, *, file, key, meta, base_dir):
         if isinstance(value, bool) or not isinstance(value, int):
             raise _TypeMismatch("expected an integer", file=file, key=key, value=_shown(value))
         _check_range(value, meta, file=file, key=key)
+        if not -INT_LIMIT <= value <= INT_LIMIT:  # counts and sizes: 2**62 cells never finish
+            raise ConfigError("integer too large", file=file, key=key, value=_shown(value),
+                              allowed=_range_text(meta) or f"|value| <= {INT_LIMIT}")
         return value
 
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise _TypeMismatch("expected a float", file=file, key=key, value=_shown(value))
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range (TOML integers are unbounded here)
+            raise ConfigError("number too large", file=file, key=key, value=_shown(value),
+                              allowed=_range_text(meta) or "finite floats") from None
         if not math.isfinite(value):
             raise ConfigError(
                 "expected a finite number", file=file, key=key, value=value,
@@ -332,7 +345,12 @@ def _convert(tp, value, *, file, key, meta, base_dir):
         if not p.is_absolute():
             p = Path(base_dir) / p
         p = Path(os.path.abspath(p))
-        if meta.get("exists") and not p.exists():
+        try:
+            exists = p.exists()
+        except OSError as e:  # e.g. a file name too long for the file system
+            raise ConfigError(f"invalid path ({e.strerror or e})", file=file, key=key, value=_shown(value),
+                              allowed="a path the file system accepts") from None
+        if meta.get("exists") and not exists:
             raise ConfigError(
                 f"path does not exist: {p}", file=file, key=key, value=value,
                 allowed="an existing path (relative paths are resolved against the config file's folder)",
@@ -607,8 +625,34 @@ def dumps_toml(data: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
+def run_environment() -> dict:
+    """What makes a run reproducible bit for bit besides the config: the linear-solver
+    back-end (``EPCONTROL_LINEAR_SOLVER``, default SuperLU), the BLAS/OpenMP thread counts and
+    the numerical library versions (same seed + same back-end + same threads => identical
+    results; other thread counts agree to round-off)."""
+    import platform
+
+    import numpy
+    import scipy
+
+    out = {"linear_solver": (os.environ.get("EPCONTROL_LINEAR_SOLVER") or "superlu").lower(),
+           "numpy": numpy.__version__, "scipy": scipy.__version__, "python": platform.python_version(),
+           "cpu_count": os.cpu_count() or 0}
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        if os.environ.get(var):
+            out[var] = os.environ[var]
+    try:
+        from threadpoolctl import threadpool_info
+
+        out["blas_threads"] = [f"{p.get('internal_api')} {p.get('num_threads')}" for p in threadpool_info()]
+    except Exception:  # noqa: BLE001 -- optional: threadpoolctl missing or failing
+        pass
+    return out
+
+
 def write_resolved(config: ExperimentConfig, path) -> Path:
-    """Write the fully resolved ``config`` (defaults included) as TOML, plus a ``[run]`` table."""
+    """Write the fully resolved ``config`` (defaults included) as TOML, plus a ``[run]`` table
+    (version, source, overrides, time and :func:`run_environment`)."""
     from . import __version__
 
     data = to_dict(config)
@@ -617,6 +661,7 @@ def write_resolved(config: ExperimentConfig, path) -> Path:
         "source": str(config.source) if config.source is not None else "",
         "overrides": list(config.overrides),
         "timestamp": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        **run_environment(),
     }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -681,7 +726,11 @@ def _resolve_source(path_or_name) -> Path:
         return Path(path_or_name)
     text = str(path_or_name)
     p = Path(text)
-    looks_like_path = text.endswith(".toml") or "/" in text or os.sep in text or p.is_file()
+    try:
+        is_file = p.is_file()
+    except OSError as e:  # e.g. a name too long for the file system
+        raise ConfigError(f"invalid config path ({e.strerror or e})", value=_shown(text)) from None
+    looks_like_path = text.endswith(".toml") or "/" in text or os.sep in text or is_file
     if looks_like_path:
         return p
     shipped = shipped_configs()

@@ -41,6 +41,17 @@ def _unique_sibling(parent: Path, stem: str) -> Path:
     return candidate
 
 
+def _recorded_job(status_file: Path) -> str | None:
+    """The ``job:`` recorded in an earlier ``status.txt`` (None if untagged or unreadable)."""
+    try:
+        for line in status_file.read_text(encoding="utf-8", errors="replace").splitlines():
+            if line.startswith("job:"):
+                return line[len("job:"):].strip() or None
+    except OSError:
+        return None
+    return None
+
+
 class ResultWriter:
     """Writes one run's result files into ``out_dir``.
 
@@ -49,26 +60,37 @@ class ResultWriter:
     out_dir : path
         The results folder.  If it exists and is not empty it is refused unless
         ``overwrite`` (replace whatever is there) or ``replace_ok`` (replace it if it holds
-        earlier epcontrol results, i.e. a ``status.txt``) is given.
+        earlier epcontrol results, i.e. a ``status.txt``, written by the same ``job``) is given.
+    job : str, optional
+        What wrote the results (``"default"`` for the CLI's no-argument job, ``"run"`` for
+        ``epcontrol run CONFIG``); recorded in ``status.txt`` as ``job: ...``.  With
+        ``replace_ok``, results recorded under another job are refused (so the default job
+        never silently replaces the results of an explicit run); untagged results are replaced.
     protect : paths
         Folders that must survive: ``out_dir`` may not be one of them or contain one
         (the current folder and the home folder are always protected).
     """
 
-    def __init__(self, out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=()):
+    def __init__(self, out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=(),
+                 job: str | None = None):
         self.out_dir = Path(out_dir)
-        self.check_target(self.out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect)
+        self.job = job
+        self.check_target(self.out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect, job=job)
         target = Path(os.path.abspath(self.out_dir))
         self._target = target
-        target.parent.mkdir(parents=True, exist_ok=True)
         base = f".{target.name}.partial-{os.getpid()}"
-        while True:
-            staging = _unique_sibling(target.parent, base)
-            try:
-                staging.mkdir()
-                break
-            except FileExistsError:  # raced with another writer
-                continue
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            while True:
+                staging = _unique_sibling(target.parent, base)
+                try:
+                    staging.mkdir()
+                    break
+                except FileExistsError:  # raced with another writer
+                    continue
+        except OSError as e:  # a parent that is a file, a read-only or virtual file system, ...
+            raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(self.out_dir),
+                             allowed="a folder you can write to") from None
         self.staging = staging
         self.status: str | None = None
         self.written: list[str] = []
@@ -76,10 +98,19 @@ class ResultWriter:
 
     # ------------------------------------------------------------------ checks
     @staticmethod
-    def check_target(out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=()) -> None:
+    def check_target(out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=(),
+                     job: str | None = None) -> None:
         """Raise :class:`InputError` if ``out_dir`` may not receive (or be replaced by) results."""
         out_dir = Path(out_dir)
         shown = str(out_dir)
+        try:
+            return ResultWriter._check_target(out_dir, shown, overwrite, replace_ok, protect, job)
+        except OSError as e:  # e.g. a name too long for the file system
+            raise InputError(f"invalid output folder ({e.strerror or e})", file=shown[:200],
+                             allowed="a folder you can write to") from None
+
+    @staticmethod
+    def _check_target(out_dir: Path, shown: str, overwrite, replace_ok, protect, job) -> None:
         if out_dir.exists() and not out_dir.is_dir():
             raise InputError("output path exists and is not a folder", file=shown,
                              allowed="a new or empty folder, or one holding earlier results (--overwrite)")
@@ -100,10 +131,13 @@ class ResultWriter:
         if out_dir.is_dir() and any(out_dir.iterdir()):
             if overwrite:
                 return
-            if replace_ok and (out_dir / STATUS_FILE).is_file():
+            status = out_dir / STATUS_FILE
+            earlier = _recorded_job(status) if status.is_file() else None
+            if replace_ok and status.is_file() and earlier in (None, job):
                 return
-            what = ("already holds results" if (out_dir / STATUS_FILE).is_file()
-                    else "is not empty")
+            what = ("already holds results" if status.is_file() else "is not empty")
+            if replace_ok and status.is_file():
+                what += f" of another job ({earlier!r}, not {job!r})"
             raise InputError(f"output folder {what}; pass --overwrite to replace it "
                              "(or choose another folder with --out)", file=shown)
 
@@ -191,6 +225,8 @@ class ResultWriter:
         self._check_open()
         self.status = status
         lines = [f"status: {status}", f"finished: {_now()}"]
+        if self.job:
+            lines.append(f"job: {self.job}")
         if message:
             lines.append("message: " + " ".join(str(message).split()))
         if error is not None:

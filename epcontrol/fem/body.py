@@ -28,6 +28,46 @@ class Region:
     block_cells: list = field(default_factory=list)  # per block: (local positions, region positions)
 
 
+def _finite(name, value, *, gt=None, unit=""):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number", value=value) from None
+    if not np.isfinite(v) or (gt is not None and not v > gt):
+        allowed = f"a finite number > {gt} {unit}".rstrip() if gt is not None else "a finite number"
+        raise InputError(f"{name} out of range", value=value, allowed=allowed)
+    return v
+
+
+def _finite_array(name, value, shape, *, unit=""):
+    """``value`` broadcast to ``shape`` as floats; InputError if it does not fit or is not finite."""
+    try:
+        a = np.asarray(value, dtype=float)
+        out = np.broadcast_to(a, shape)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} has the wrong shape or is not numeric",
+                         value=getattr(np.asarray(value, dtype=object), "shape", None),
+                         allowed=f"a scalar or an array broadcastable to {shape} ({unit})") from None
+    if not np.all(np.isfinite(out)):
+        raise InputError(f"{name} is not finite", value=a.ravel()[~np.isfinite(a.ravel())][0].item(),
+                         allowed=f"finite numbers ({unit})")
+    return out
+
+
+def _check_state(key, value):
+    """Region state: numbers (or per-block arrays) that must be finite -- a NaN λ* or α would
+    surface many solver cut-backs later as a 'non-finite residual'."""
+    parts = value if isinstance(value, list) else [value]
+    for p in parts:
+        try:
+            a = np.asarray(p, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError("region state values must be numbers", key=key, value=type(p).__name__) from None
+        if not np.all(np.isfinite(a)):
+            raise InputError("region state is not finite", key=key, value=a.ravel()[~np.isfinite(a.ravel())][0].item(),
+                             allowed="finite numbers")
+
+
 class Body:
     """Finite-element body in total-Lagrangian form (SI units).
 
@@ -38,6 +78,11 @@ class Body:
     def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0):
         if formulation not in FORMULATIONS:
             raise InputError("unknown formulation", value=formulation, allowed=", ".join(FORMULATIONS))
+        if not all(hasattr(mesh, a) for a in ("points", "blocks", "n_cells", "cell_sets")):
+            raise InputError("a Body needs an epcontrol.fem.mesh.Mesh", value=type(mesh).__name__)
+        if mesh.n_cells == 0:
+            raise MeshError("mesh has no cells", file=getattr(mesh, "source", None))
+        density = _finite("density", density, gt=0.0, unit="kg/m³")
         self.mesh = mesh
         self.formulation = formulation
         self.density = float(density)
@@ -53,6 +98,11 @@ class Body:
         self.fibres_qp = [np.zeros((g.n_cells, g.element.n_qp, 3)) for g in self.geometry]
         self._fibres_set = np.zeros(mesh.n_cells, dtype=bool)
         self._assembler = None
+        #: nodes no cell uses: no stiffness, no mass -- their DOFs are held at 0 (else the
+        #: system is singular) and loads on them are refused
+        self.stray_nodes = np.asarray(mesh.unreferenced_nodes(), dtype=np.int64)
+        if self.stray_nodes.size:
+            self.bc_mask[(3 * self.stray_nodes[:, None] + np.arange(3)).ravel()] = True
 
     # --- geometry helpers --------------------------------------------------------------
     @property
@@ -87,6 +137,14 @@ class Body:
             raise InputError("node index out of range", value=int(n.max()), allowed=f"0..{self.mesh.n_nodes - 1}")
         return n
 
+    def _no_stray(self, nodes, what):
+        if self.stray_nodes.size:
+            hit = np.intersect1d(nodes, self.stray_nodes)
+            if hit.size:
+                raise InputError(f"{what} on node(s) that belong to no cell", file=getattr(self.mesh, "source", None),
+                                 value=int(self.mesh.node_ids[hit[0]]) if hasattr(self.mesh, "node_ids") else int(hit[0]),
+                                 allowed="nodes of the mesh's cells")
+
     def split_by_block(self, cells):
         """For global cell indices: per block (positions in the block, positions in ``cells``)."""
         out = []
@@ -99,13 +157,18 @@ class Body:
     # --- materials and fibres ---------------------------------------------------------
     def add_material(self, material: Material, cells="all", *, state=None, name=None) -> Region:
         """Apply ``material`` on ``cells`` (set name, indices or "all"); laws add up where regions overlap."""
+        if not isinstance(material, Material):
+            raise InputError("not a material law (epcontrol.fem.materials)", value=type(material).__name__)
         c = self._cells(cells)
+        state = dict(state or {})
+        for k, v in state.items():
+            _check_state(k, v)
         if material.uses_fibres and not self._fibres_set[c].all():
             missing = c[~self._fibres_set[c]]
             raise MeshError(f"{type(material).__name__} needs fibre directions, missing on "
                             f"{len(missing)} cell(s), e.g. cell {int(missing[0])}: call set_fibres first")
         region = Region(name or (cells if isinstance(cells, str) else type(material).__name__),
-                        c, material, dict(state or {}))
+                        c, material, state)
         region.block_cells = self.split_by_block(c)
         self.regions.append(region)
         return region
@@ -150,8 +213,9 @@ class Body:
         if comps.size and (comps.min() < 0 or comps.max() > 2):
             raise InputError("displacement component out of range", value=comps.tolist(), allowed="0, 1, 2")
         dofs = (3 * n[:, None] + comps[None, :])
+        vals = _finite_array("prescribed displacement", values, dofs.shape, unit="m")
         self.bc_mask[dofs.ravel()] = True
-        self.bc_value[dofs.ravel()] = np.broadcast_to(np.asarray(values, dtype=float), dofs.shape).ravel()
+        self.bc_value[dofs.ravel()] = vals.ravel()
 
     def set_prescribed(self, nodes, components, values):
         """Change the values of already prescribed components (same as :meth:`fix`)."""
@@ -160,7 +224,9 @@ class Body:
     def add_nodal_force(self, nodes, force):
         """Add a dead force (N) to each node of ``nodes`` ((3,) or (n, 3))."""
         n = self._nodes(nodes)
-        np.add.at(self.forces, n, np.broadcast_to(np.asarray(force, dtype=float), (len(n), 3)))
+        f = _finite_array("nodal force", force, (len(n), 3), unit="N")
+        self._no_stray(n, "a nodal force")
+        np.add.at(self.forces, n, f)
 
     def traction_forces(self, nodes, traction) -> np.ndarray:
         """Consistent nodal forces (n_nodes, 3) of a dead traction (Pa, reference area) on the
@@ -168,7 +234,7 @@ class Body:
         nodes = self._nodes(nodes)
         inset = np.zeros(self.mesh.n_nodes, dtype=bool)
         inset[nodes] = True
-        t = np.asarray(traction, dtype=float)
+        t = _finite_array("traction", traction, (3,), unit="Pa")
         faces = []
         for g in self.geometry:
             for f in g.element.faces:

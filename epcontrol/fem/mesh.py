@@ -13,6 +13,12 @@ Conventions (the FE core relies on them):
   VTK "wedge" uses the other winding: internal <-> VTK is ``[0, 2, 1, 3, 5, 4]``.
 
 Readers and writers live in :mod:`epcontrol.fem.mesh_io` and are re-exported here.
+
+Validation: the :class:`Mesh` constructor rejects malformed data (indices out of range,
+repeated nodes in a cell, non-finite coordinates, duplicate ids, sets naming cells or nodes
+that do not exist); :meth:`Mesh.validate` (called by every reader) also rejects stray and
+duplicate nodes, inverted, collapsed and duplicated cells; the generators refuse meshes of
+more than :data:`MAX_CELLS` cells.
 """
 
 from __future__ import annotations
@@ -50,6 +56,9 @@ __all__ = [
 ]
 
 CELL_TYPES = ("hex8", "wedge6")
+#: Largest mesh the generators build (cells): beyond it a 2-core machine runs out of memory
+#: or time long before a solve ends.  Raise it here for a bigger machine.
+MAX_CELLS = 2_000_000
 NODES_PER_CELL = {"hex8": 8, "wedge6": 6}
 
 #: Reference coordinates of the nodes, per cell type (views of :mod:`epcontrol.fem.elements`).
@@ -362,6 +371,79 @@ class Mesh:
             blocks.append((b.cell_type, cells))
         return self._like(blocks=blocks), n_flipped
 
+    # ------------------------------------------------------------------ validation
+    def validate(self, *, allow_unreferenced: bool = False, allow_coincident: bool = False,
+                 tol: float | None = None) -> "Mesh":
+        """Check the mesh for defects a solve would trip over; return ``self`` (chainable).
+
+        Raises :class:`MeshError` (naming ``source`` and the file ids) for: no cells; nodes no
+        cell uses (their DOFs have no stiffness: a singular system) unless
+        ``allow_unreferenced``; duplicate nodes (two nodes closer than ``tol``, default
+        1e-9 × the bounding-box diagonal: the mesh is cut there) unless ``allow_coincident``
+        (a slit on purpose, e.g. the closed lips of :mod:`epcontrol.models.lips`); cells that are inverted or
+        have zero volume (a non-positive corner Jacobian, or one below 1e-10 of the median,
+        i.e. collapsed to round-off); two cells on the same nodes.  The constructor already
+        rejects out-of-range indices, repeated nodes within a cell, non-finite coordinates,
+        duplicate ids and sets naming cells or nodes that do not exist.  The readers call it.
+        """
+        src = self.source
+        if self.n_cells == 0:
+            raise MeshError("mesh has no cells", file=src, allowed="at least one hex8 or wedge6 cell")
+        if not allow_unreferenced:
+            stray = self.unreferenced_nodes()
+            if stray.size:
+                shown = ", ".join(str(int(i)) for i in self.node_ids[stray[:5]])
+                raise MeshError(
+                    f"{stray.size} node(s) belong to no cell (node ids {shown}"
+                    f"{', ...' if stray.size > 5 else ''}): their displacement is undefined",
+                    file=src, value=int(self.node_ids[stray[0]]),
+                    allowed="nodes used by some cell (drop the others: mesh.submesh(all cells))")
+        if not allow_coincident:
+            self._check_duplicate_nodes(tol)
+        jac = self.min_corner_jacobians()
+        if jac.size:
+            ref = float(np.median(np.abs(jac)))
+            if not ref > 0.0:  # most cells flat: measure against the mesh's size
+                ref = (self.size / 2.0) ** 3 / max(self.n_cells, 1)
+            bad = np.flatnonzero(jac <= 1e-10 * ref)
+            if bad.size:
+                e = int(bad[0])
+                what = "inverted" if jac[e] < -1e-10 * ref else "of zero volume (collapsed)"
+                raise MeshError(
+                    f"cell {int(self.cell_ids[e])} ({self.cell_type_of([e])[0]}) is {what}: smallest "
+                    f"corner Jacobian {jac[e]:.3g} ({bad.size} such cells)", file=src, value=float(jac[e]),
+                    allowed="positively oriented cells of positive volume (Mesh.oriented() mirrors inverted ones)")
+        for b in self.blocks:
+            if b.n_cells < 2:
+                continue
+            key = np.sort(b.cells, axis=1)
+            _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+            inverse = inverse.reshape(-1)
+            dup = np.flatnonzero(counts[inverse] > 1)
+            if dup.size:
+                a, bb = (int(v) for v in np.flatnonzero(inverse == inverse[dup[0]])[:2])
+                raise MeshError(
+                    f"cells {int(self.cell_ids[b.offset + a])} and {int(self.cell_ids[b.offset + bb])} "
+                    f"({b.cell_type}) use the same nodes (a duplicated cell)", file=src,
+                    value=self.node_ids[b.cells[a]].tolist(), allowed="each cell once")
+        return self
+
+    def _check_duplicate_nodes(self, tol):
+        if self.n_nodes < 2:
+            return
+        if tol is None:
+            tol = 1e-9 * self.size
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(self.points).query_pairs(max(float(tol), 0.0), output_type="ndarray")
+        if len(pairs):
+            i, j = (int(v) for v in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))][0])
+            raise MeshError(
+                f"nodes {int(self.node_ids[i])} and {int(self.node_ids[j])} coincide (duplicate node, "
+                f"{len(pairs)} such pair(s)): the mesh is cut there", file=self.source,
+                value=self.points[i].tolist(),
+                allowed=f"distinct nodes (> {tol:.3g} m apart): merge them, or allow_coincident=True for a slit")
+
     # ------------------------------------------------------------------ lookups
     def cell_block_index(self, global_cells) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """Map global cell indices to blocks.
@@ -586,13 +668,17 @@ def _structured_cells(nx: int, ny: int, nz: int, cell_type: str) -> tuple[np.nda
     raise MeshError("unknown cell type", key="cell_type", value=cell_type, allowed=", ".join(CELL_TYPES))
 
 
-def _check_shape(shape) -> tuple[int, int, int]:
+def _check_shape(shape, cells_per_hex: int = 1) -> tuple[int, int, int]:
     try:
         s = tuple(int(v) for v in shape)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise MeshError("shape must be three positive integers", key="shape", value=shape) from None
     if len(s) != 3 or min(s) < 1 or any(int(a) != a for a in shape):
         raise MeshError("shape must be three positive integers", key="shape", value=shape)
+    n = s[0] * s[1] * s[2] * cells_per_hex
+    if n > MAX_CELLS:
+        raise MeshError(f"mesh too large: {n} cells", key="shape", value=list(s),
+                        allowed=f"at most {MAX_CELLS} cells (epcontrol.fem.mesh.MAX_CELLS)")
     return s  # type: ignore[return-value]
 
 
@@ -602,7 +688,7 @@ def box(lengths=(1.0, 1.0, 1.0), shape=(1, 1, 1), origin=(0.0, 0.0, 0.0), cell_t
     ``cell_type="wedge6"`` splits every hex into two positive prisms along z.  Node sets
     ``xmin, xmax, ymin, ymax, zmin, zmax``; cell set ``all``.
     """
-    nx, ny, nz = _check_shape(shape)
+    nx, ny, nz = _check_shape(shape, 2 if cell_type == "wedge6" else 1)
     lengths = np.asarray(lengths, dtype=float).reshape(-1)
     origin = np.asarray(origin, dtype=float).reshape(-1)
     if lengths.shape != (3,) or not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):

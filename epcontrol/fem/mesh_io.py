@@ -1,7 +1,9 @@
 """Mesh readers (ANSYS .node/.elem, anything meshio reads) and VTU / PVD writers.
 
 Re-exported by :mod:`epcontrol.fem.mesh`.  Coordinates are taken as metres (no scaling).
-Every reader returns positively oriented cells (see :func:`epcontrol.fem.mesh.orient_cells`).
+Every reader returns positively oriented cells (see :func:`epcontrol.fem.mesh.orient_cells`)
+and a mesh that passed :meth:`epcontrol.fem.mesh.Mesh.validate` (no stray or duplicate nodes,
+no collapsed or duplicated cells).
 """
 
 from __future__ import annotations
@@ -103,7 +105,7 @@ def _first_duplicate(ids: np.ndarray) -> tuple[int, int] | None:
 
 
 # ====================================================================== ANSYS
-def read_ansys(node_file, elem_file) -> Mesh:
+def read_ansys(node_file, elem_file, *, allow_coincident: bool = False) -> Mesh:
     """Read an ANSYS ``.node`` (``id x y z`` [m], ids in any order) / ``.elem`` pair.
 
     ``.elem`` lines hold 14 integers ``I J K L M N O P MAT TYPE REAL SECNUM ESYS ELEM_ID``.  A
@@ -111,7 +113,8 @@ def read_ansys(node_file, elem_file) -> Mesh:
     node lists are rejected.  Cells with a negative Jacobian get the mirror permutation, and a cell
     still not positive at every corner is an error.  Blocks: hex8 then wedge6 (file order within
     each); ``cell_ids`` = ELEM_ID, ``node_ids`` = file ids; cell sets ``mat_<MAT>``.
-    Raises :class:`MeshError` naming the file and line for any defect.
+    Raises :class:`MeshError` naming the file and line for any defect, and the defects of
+    :meth:`~epcontrol.fem.mesh.Mesh.validate` (``allow_coincident``: a slit on purpose).
     """
     node_path, elem_path = Path(node_file), Path(elem_file)
     for p in (node_path, elem_path):
@@ -196,7 +199,7 @@ def read_ansys(node_file, elem_file) -> Mesh:
     mat_g = mat[rows_all]
     cell_sets = {f"mat_{int(m)}": np.flatnonzero(mat_g == m) for m in np.unique(mat_g)}
     return Mesh(xyz, blocks, cell_sets=cell_sets, node_ids=node_ids,
-                cell_ids=elem_ids[rows_all], source=str(elem_path))
+                cell_ids=elem_ids[rows_all], source=str(elem_path)).validate(allow_coincident=allow_coincident)
 
 
 def _partner(path: Path, suffix: str) -> Path:
@@ -206,19 +209,23 @@ def _partner(path: Path, suffix: str) -> Path:
     return path.with_suffix(suffix)
 
 
-def read(path, elem_path=None) -> Mesh:
+def read(path, elem_path=None, *, allow_coincident: bool = False) -> Mesh:
     """Read a mesh file.
 
     ``.node`` / ``.elem``: ANSYS pair via :func:`read_ansys`; the partner file is ``elem_path``
     if given, else the same name with the other suffix.  Anything else goes through
-    ``meshio.read`` and :func:`from_meshio` (hexahedron and wedge cells only).
+    ``meshio.read`` and :func:`from_meshio` (hexahedron and wedge cells only).  Every mesh is
+    checked by :meth:`~epcontrol.fem.mesh.Mesh.validate`; ``allow_coincident`` accepts nodes at
+    the same place (a slit cut on purpose, e.g. closed lips).
     """
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix == ".node":
-        return read_ansys(p, Path(elem_path) if elem_path is not None else _partner(p, ".elem"))
+        return read_ansys(p, Path(elem_path) if elem_path is not None else _partner(p, ".elem"),
+                          allow_coincident=allow_coincident)
     if suffix == ".elem":
-        return read_ansys(Path(elem_path) if elem_path is not None else _partner(p, ".node"), p)
+        return read_ansys(Path(elem_path) if elem_path is not None else _partner(p, ".node"), p,
+                          allow_coincident=allow_coincident)
     if not p.is_file():
         raise MeshError("file not found", file=p)
     import meshio
@@ -229,11 +236,11 @@ def read(path, elem_path=None) -> Mesh:
         why = ("parse error" if isinstance(exc, SystemExit)
                else f"{type(exc).__name__}: {' '.join(str(exc).split())}")
         raise MeshError(f"meshio cannot read it ({why})", file=p) from None
-    return from_meshio(m, source=p)
+    return from_meshio(m, source=p, allow_coincident=allow_coincident)
 
 
 # ====================================================================== meshio bridge
-def from_meshio(m, source=None) -> Mesh:
+def from_meshio(m, source=None, *, allow_coincident: bool = False) -> Mesh:
     """Convert a ``meshio.Mesh`` (hexahedron / wedge cells) to a positively oriented :class:`Mesh`.
 
     VTK wedges are permuted to the internal order; ``cell_sets`` / ``point_sets`` become cell /
@@ -280,7 +287,7 @@ def from_meshio(m, source=None) -> Mesh:
 
     mesh = Mesh(pts, blocks, node_sets=node_sets, cell_sets=cell_sets, node_ids=node_ids,
                 cell_ids=cell_ids, source=src)
-    return mesh.oriented()[0]
+    return mesh.oriented()[0].validate(allow_coincident=allow_coincident)
 
 
 def _as_vtk_array(name: str, values, n: int, where: str, what: str) -> np.ndarray:

@@ -39,7 +39,7 @@ HOLD_COLUMNS = ["condition", "target", "t_end", "R", "C", "x_eq", "x_end", "delt
 
 @dataclass(frozen=True)
 class DynamicsParams:
-    dt: float = field(default=0.002, metadata={"gt": 0.0, "le": 0.05, "unit": "s"})
+    dt: float = field(default=0.002, metadata={"ge": 1e-5, "le": 0.05, "unit": "s"})
     rho_inf: float = field(default=0.8, metadata={"ge": 0.0, "le": 1.0})
     alpha: float = field(default=40.0, metadata={"ge": 0.0, "unit": "1/s", "doc": "Rayleigh, on the mass"})
     beta: float = field(default=0.03, metadata={"ge": 0.0, "unit": "s", "doc": "Rayleigh, on K0"})
@@ -60,16 +60,16 @@ class EPMovementParams:
                                                         "doc": "R/C or λ script (TOML/CSV); else the R list below"})
     R: list[float] = field(default_factory=lambda: [0.0, -0.005, 0.003], metadata={"unit": "m"})
     C: list[float] = field(default_factory=lambda: [0.015, 0.025], metadata={"unit": "m"})
-    shift: float = field(default=0.1, metadata={"ge": 0.0, "unit": "s"})
-    hold: float = field(default=0.3, metadata={"gt": 0.0, "unit": "s"})
-    first_hold: float = field(default=0.05, metadata={"ge": 0.0, "unit": "s"})
+    shift: float = field(default=0.1, metadata={"ge": 0.0, "le": 100.0, "unit": "s"})
+    hold: float = field(default=0.3, metadata={"gt": 0.0, "le": 100.0, "unit": "s"})
+    first_hold: float = field(default=0.05, metadata={"ge": 0.0, "le": 100.0, "unit": "s"})
     td: float = field(default=0.025, metadata={"ge": 0.0, "le": 0.2, "unit": "s"})
     mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
     compare_no_delay: bool = True
     load: float = field(default=1.0, metadata={"unit": "N", "doc": "pulse on the junction, +x"})
-    load_hold: float = field(default=0.3, metadata={"gt": 0.0, "unit": "s",
+    load_hold: float = field(default=0.3, metadata={"gt": 0.0, "le": 100.0, "unit": "s",
                                                     "doc": "extra hold at the last target for the pulse"})
-    load_duration: float = field(default=0.1, metadata={"gt": 0.0, "unit": "s"})
+    load_duration: float = field(default=0.1, metadata={"gt": 0.0, "le": 100.0, "unit": "s"})
     tolerance: float = field(default=0.02, metadata={"gt": 0.0, "doc": "|x - x_eq| / |dR| at each hold end"})
     passive: bool = True
     ends: Literal["clamped", "axial"] = "clamped"
@@ -86,6 +86,11 @@ class EPMovementParams:
                 raise ValueError("R needs at least one value (m)")
             if not self.C:
                 raise ValueError("C needs at least one value (m)")
+            for C in self.C:  # λ_ag = L0 − C + R, λ_ant = L0 − C − R (SPEC §2): both > 0
+                for R in self.R:
+                    if not self.model.L0 - C - abs(R) > 0.0:
+                        raise ValueError(f"R = {R:g} m with C = {C:g} m gives λ = {self.model.L0 - C - abs(R):g} m: "
+                                         f"every λ = L0 - C ± R must be > 0 (check the R and C lists)")
         if self.load and self.load_duration >= self.load_hold:
             raise ValueError(f"load_duration = {self.load_duration:g} s must be shorter than load_hold = "
                              f"{self.load_hold:g} s (the pair must recover before the hold ends)")
@@ -327,7 +332,7 @@ def run_ep_movement(config, writer) -> RunOutcome:
             if pu:
                 pulses.append(pu)
             write()
-    except NumericalError:
+    except (NumericalError, KeyboardInterrupt):  # a failure or Ctrl-C: keep the trajectory so far
         write()
         raise
     write()

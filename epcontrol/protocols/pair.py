@@ -31,8 +31,8 @@ class PairModelParams:
     """The pair body (SI): two bars of rest length L0 and a square section ``width``."""
     L0: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
-    n_length: int = field(default=10, metadata={"ge": 1, "doc": "cells along each bar at refinement 1"})
-    n_width: int = field(default=2, metadata={"ge": 1})
+    n_length: int = field(default=10, metadata={"ge": 1, "le": 1000, "doc": "cells along each bar at refinement 1"})
+    n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa"})
     lc: float = field(default=0.025, metadata={"gt": 0.0, "unit": "m"})
     c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
@@ -40,7 +40,7 @@ class PairModelParams:
     bulk_ratio: float = field(default=1000.0, metadata={"ge": 10.0, "doc": "K / c10"})
     G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
     G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
-    load_steps: int = field(default=4, metadata={"ge": 1})
+    load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000})
 
     @property
     def fmax(self) -> float:

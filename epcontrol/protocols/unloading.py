@@ -63,14 +63,14 @@ class UnloadingParams:
     sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa", "doc": "Fmax = sigma_max width²"})
     lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
     stretch: Literal["full", "isochoric"] = "full"
-    n_length: int = field(default=10, metadata={"ge": 1})
-    n_width: int = field(default=2, metadata={"ge": 1})
+    n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})
+    n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
     tissue: P1.TissueParams = field(default_factory=P1.TissueParams)
-    load_steps: int = field(default=4, metadata={"ge": 1, "doc": "load steps to the held state"})
+    load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000, "doc": "load steps to the held state"})
     tolerance: float = field(default=0.01, metadata={"gt": 0.0, "doc": "|rel_dev_static| allowed"})
-    max_iter: int = field(default=30, metadata={"ge": 1})
-    max_cutbacks: int = field(default=10, metadata={"ge": 0})
+    max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
+    max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
 
 def fmax(p: UnloadingParams) -> float:

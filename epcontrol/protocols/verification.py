@@ -41,8 +41,8 @@ class UniaxialMR:
     c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
     c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
     bulk_ratio: float = field(default=1e4, metadata={"ge": 1000.0, "doc": "K / c10"})
-    cells: int = field(default=2, metadata={"ge": 1})
-    load_steps: int = field(default=5, metadata={"ge": 1})
+    cells: int = field(default=2, metadata={"ge": 1, "le": 50})
+    load_steps: int = field(default=5, metadata={"ge": 1, "le": 10000})
     tolerance: float = field(default=0.01, metadata={"gt": 0.0})
 
 
@@ -55,8 +55,8 @@ class DLMBarIC:
     lc: float = field(default=0.025, metadata={"gt": 0.0, "unit": "m"})
     length: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
-    n_length: int = field(default=10, metadata={"ge": 1})
-    n_width: int = field(default=2, metadata={"ge": 1})
+    n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})
+    n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     matrix_c10: float = field(default=1.0, metadata={"gt": 0.0, "le": 1.0, "unit": "Pa",
                                                      "doc": "vanishing matrix for the cross-fibre directions"})
     matrix_K: float = field(default=1000.0, metadata={"gt": 0.0, "le": 1000.0, "unit": "Pa"})
@@ -74,7 +74,7 @@ class TangentFD:
 @dataclass(frozen=True)
 class PatchTest:
     """Distorted patch, boundary moved by a homogeneous deformation; interior error / max |u|."""
-    cells: int = field(default=3, metadata={"ge": 2})
+    cells: int = field(default=3, metadata={"ge": 2, "le": 50})
     distortion: float = field(default=0.25, metadata={"ge": 0.0, "lt": 0.4})
     strain: float = field(default=0.1, metadata={"gt": 0.0, "le": 0.3})
     tolerance: float = field(default=1e-8, metadata={"gt": 0.0})
@@ -85,15 +85,15 @@ class Objectivity:
     """‖S(QF) − S(F)‖ / scale per law; and a 90° rigid rotation of a passive body."""
     tolerance: float = field(default=1e-10, metadata={"gt": 0.0})
     rotation_degrees: float = field(default=90.0, metadata={"gt": 0.0, "le": 180.0})
-    rotation_steps: int = field(default=6, metadata={"ge": 1})
+    rotation_steps: int = field(default=6, metadata={"ge": 1, "le": 10000})
     rotation_tolerance: float = field(default=1e-8, metadata={"gt": 0.0})
 
 
 @dataclass(frozen=True)
 class Locking:
     """Cook's membrane, near-incompressible: tip deflection on the coarse vs the fine mesh."""
-    coarse: int = field(default=16, metadata={"ge": 2})
-    fine: int = field(default=64, metadata={"ge": 2})
+    coarse: int = field(default=16, metadata={"ge": 2, "le": 256})
+    fine: int = field(default=64, metadata={"ge": 2, "le": 256})
     bulk_ratio: float = field(default=1e4, metadata={"ge": 1e4, "doc": "K / µ"})
     load_ratio: float = field(default=0.01, metadata={"gt": 0.0, "le": 0.05, "doc": "shear traction / µ"})
     c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})

@@ -1,0 +1,367 @@
+"""Regenerate RELIABILITY.md: what was tried to break epcontrol, and what happened.
+
+    python scripts/reliability_report.py [--run-sample N] [--soak JSON | --run-soak [--soak-steps N]]
+                                         [--no-pytest] [--out RELIABILITY.md]
+
+Sections, each computed now (nothing is copied from an earlier run except the soak JSON):
+
+1. Config fuzzing: every shipped config mutated key by key (tests/test_fuzz.py's engine):
+   counts per config and per mutation kind, and how each was judged (refused with exit 2 and
+   a one-line error naming the key / accepted); the ``--set`` overrides the same way; a
+   random sample of the accepted mutations run for real on small meshes (exit codes, time,
+   never a traceback or a hang).
+2. Failure cases: tests/test_reliability.py run under pytest (numerical failures, atomic
+   writes, interrupts, overwrites, bad meshes/scripts), with the outcome of each, and the
+   property tests of tests/test_properties.py (how many, which laws).
+3. Soak: the figures of ``benchmarks/soak.py`` (read from its JSON, or run with
+   ``--run-soak``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import importlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TESTS = ROOT / "tests"
+SOAK_JSON = ROOT / "benchmarks" / "results" / "soak.json"
+SOAK_HEAP_JSON = ROOT / "benchmarks" / "results" / "soak_heap.json"
+
+
+def _fuzz_module():
+    sys.path.insert(0, str(TESTS))
+    try:
+        return importlib.import_module("test_fuzz")
+    finally:
+        sys.path.remove(str(TESTS))
+
+
+def _table(header, rows) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------------------
+# 1. fuzzing
+# --------------------------------------------------------------------------------------
+def fuzz_section(run_sample: int, log) -> str:
+    T = _fuzz_module()
+    t0 = time.perf_counter()
+    outs = T.run_all()
+    t_load = time.perf_counter() - t0
+    ovr = T.run_overrides()
+    states = collections.Counter(o.state for o in outs)
+    per_cfg = collections.defaultdict(collections.Counter)
+    per_kind = collections.defaultdict(collections.Counter)
+    for o in outs:
+        per_cfg[o.mutation.config][o.state] += 1
+        per_kind[o.mutation.kind][o.state] += 1
+    o_states = collections.Counter(o.state for o in ovr)
+    lines = ["## 1. Config fuzzing", "",
+             f"Every shipped config (`epcontrol/experiments/*.toml`, {len(per_cfg)} files) mutated one leaf at "
+             "a time -- every key and every list item at every depth: dropped, given another type (string, "
+             "boolean, integer, float, list, table, empty list/string), NaN / ±inf, negated, zero, a huge "
+             "integer (2⁶², 10³⁰), a huge or tiny float (1e±300), a missing file; plus an unknown key in "
+             "every table and garbled `protocol` / `name`.  Each mutated config is validated the way "
+             "`epcontrol run` does before anything runs (`config_from_dict`).  A mutation is **refused** "
+             "when it raises an `InputError` whose one-line message names the key (or, for a check "
+             "across the keys of one table, that table), **accepted** when it loads, and **bad** "
+             "otherwise (any other exception, a multi-line message, a message not naming the key).", "",
+             f"**{len(outs)} mutations: {states.get('rejected', 0)} refused, {states.get('accepted', 0)} "
+             f"accepted, {states.get('bad', 0)} bad** (validated in {t_load:.1f} s; the slowest "
+             f"{max(o.seconds for o in outs) * 1e3:.1f} ms).  Every NaN / ±inf mutation is refused; "
+             "every huge integer in an integer field is refused.", "",
+             _table(["config", "mutations", "refused", "accepted", "bad"],
+                    [(c, sum(v.values()), v["rejected"], v["accepted"], v["bad"]) for c, v in sorted(per_cfg.items())]),
+             "", _table(["mutation", "tried", "refused", "accepted", "bad"],
+                        [(k, sum(v.values()), v["rejected"], v["accepted"], v["bad"])
+                         for k, v in sorted(per_kind.items())]),
+             "", "Accepted mutations are valid input by the configs' own rules: a dropped key with a default, an "
+             "integer where a float goes, a float inside a declared range (tiny forces, zero shear "
+             "moduli, negative R), a new string for a free-text field, an empty list where the "
+             "protocol allows one.", "",
+             f"`--set KEY=VALUE` overrides ({len(ovr)} cases: every key × {len(T.OVERRIDE_VALUES)} values "
+             f"{', '.join('`' + v + '`' for v in T.OVERRIDE_VALUES if v)}, and an empty value): "
+             f"{o_states.get('rejected', 0)} refused, {o_states.get('accepted', 0)} accepted, "
+             f"{o_states.get('bad', 0)} bad.  A non-finite value is accepted only by string fields, which "
+             "take the text literally (`--set description=nan`)."]
+    if run_sample > 0:
+        lines += ["", run_sample_section(T, outs, run_sample, log)]
+    bad = [o for o in outs if o.state == "bad"] + [o for o in ovr if o.state == "bad"]
+    if bad:
+        lines += ["", "Bad cases:", ""] + [f"- {getattr(o, 'mutation', o)}: {o.detail}" for o in bad[:30]]
+    return "\n".join(lines)
+
+
+def run_sample_section(T, outs, n, log) -> str:
+    from epcontrol.config import read_toml
+
+    raws = {name: read_toml(p) for name, p in T.shipped().items()}
+    cands = [o for o in outs if o.state == "accepted" and o.mutation.config not in T.NOT_RUN]
+    refused = [o for o in outs if o.state == "rejected"]
+    picked = T.sample(cands, n, seed=11)
+    picked_ref = T.sample(refused, max(5, n // 8), seed=12)
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, o in enumerate(picked + picked_ref):
+            log(f"run {i + 1}/{len(picked) + len(picked_ref)}: {o.mutation.config} {o.mutation.key} <- {o.mutation.kind}")
+            results.append((o, T.run_mutation(o.mutation, raws[o.mutation.config], Path(tmp), i, timeout=300)))
+    codes = collections.Counter(r.code for _, r in results[:len(picked)])
+    codes_ref = collections.Counter(r.code for _, r in results[len(picked):])
+    bad = [(o, r) for o, r in results if not r.ok]
+    slowest = max(r.seconds for _, r in results)
+    rows = [(o.mutation.config, f"`{o.mutation.key}`", o.mutation.kind, r.code, f"{r.seconds:.1f}")
+            for o, r in results[:len(picked)]]
+    text = [f"**Real runs** (`epcontrol run` in a subprocess, small meshes and short sequences through "
+            f"`CHEAP` overrides where the mutation does not touch them; the face models are left out): "
+            f"{len(picked)} accepted mutations drawn at random -- exit codes "
+            f"{dict(sorted(codes.items(), key=lambda kv: str(kv[0])))} (0: ran; 1: numerical failure or a "
+            f"failed check, partial results written; 2: invalid input found while building the model); "
+            f"{len(picked_ref)} refused ones -- exit codes {dict(codes_ref)}.  "
+            f"{len(bad)} with a traceback, a hang (timeout 300 s) or a malformed error; the slowest took "
+            f"{slowest:.1f} s.", "", "<details><summary>the accepted mutations that were run</summary>", "",
+            _table(["config", "key", "mutation", "exit", "s"], rows), "", "</details>"]
+    if bad:
+        text += ["", "Misbehaving runs:", ""] + [f"- {o.mutation.config} {o.mutation.key} {o.mutation.kind}: "
+                                                 f"code {r.code}: {r.stderr[-200:]!r}" for o, r in bad]
+    return "\n".join(text)
+
+
+# --------------------------------------------------------------------------------------
+# 2. failure cases (pytest)
+# --------------------------------------------------------------------------------------
+def pytest_section(log) -> str:
+    sys.path.insert(0, str(TESTS))
+    try:
+        R = importlib.import_module("test_reliability")
+    finally:
+        sys.path.remove(str(TESTS))
+    results, durations, summary = {}, {}, {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("test_reliability.py", "test_properties.py", "test_fuzz.py"):
+            xml = Path(tmp) / f"{name}.xml"
+            log(f"pytest tests/{name}")
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-W",
+                            "ignore::RuntimeWarning", f"--junitxml={xml}", str(TESTS / name)],
+                           cwd=ROOT, capture_output=True, text=True)
+            summary[name] = time.perf_counter() - t0
+            if not xml.exists():
+                continue
+            for case in ET.parse(xml).getroot().iter("testcase"):
+                test = case.get("name")
+                base = test.split("[")[0]
+                failed = case.find("failure") is not None or case.find("error") is not None
+                skipped = case.find("skipped") is not None
+                state = "failed" if failed else ("skipped" if skipped else "passed")
+                results.setdefault((name, base), []).append(state)
+                durations[(name, base)] = durations.get((name, base), 0.0) + float(case.get("time") or 0)
+    rows = []
+    for title, test, expected in R.CASES:
+        states = results.get(("test_reliability.py", test), ["not run"])
+        state = "passed" if all(s == "passed" for s in states) else ", ".join(sorted(set(states)))
+        rows.append((title, expected, f"{state} ({len(states)})"))
+    per_file = {}
+    for (f, _), states in results.items():
+        c = per_file.setdefault(f, collections.Counter())
+        c.update(states)
+    prop = [k[1] for k in results if k[0] == "test_properties.py"]
+    lines = ["## 2. Failure cases and property tests", "",
+             "`tests/test_reliability.py` (run now):", "",
+             _table(["case", "expected", "result (parametrisations)"], rows), "",
+             "Test files run now: " + "; ".join(f"`{f}` {dict(c)} in {summary.get(f, 0):.0f} s"
+                                                for f, c in sorted(per_file.items())) + ".", "",
+             "`tests/test_properties.py` (hypothesis, derandomised, no example database): for every law -- "
+             "Mooney–Rivlin (5 parameters), Blemker passive fibre (exponential and linear pieces), Criscione "
+             "shear, DLM active (full and isochoric stretch, with the integrator's stretch-rate gain, with "
+             "reflex delay), Hill active (with and without FV) -- and random parameters: S and ℂ symmetric "
+             "(minor and major), the assembler's Voigt kernels equal to the tensor reference, ℂ = 2∂S/∂C "
+             "by differences away from the kinks, objectivity under random rotations, S = 0 at the "
+             "identity (passive; active without command), W ≥ 0 and S = 2∂W/∂C (passive), U(J) ≥ 0 and "
+             "its derivatives; the assembled hex8/wedge6 element with every passive law + U(J) in both "
+             "volumetric formulations (f = ∂E/∂u, K = ∂f/∂u, K symmetric, Σf = 0, f(Qx) = Q f(x)) and with "
+             f"the DLM.  {len(prop)} test functions."]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------
+# 3. soak
+# --------------------------------------------------------------------------------------
+def _every(rows, n):
+    if len(rows) <= n:
+        return rows
+    idx = sorted({round(i * (len(rows) - 1) / (n - 1)) for i in range(n)})
+    return [rows[i] for i in idx]
+
+
+#: what broke when it was tried (issue 8), how it holds now, and the test that guards it
+FOUND = [
+    ("an integer count of 2⁶² (`model.n_length`, `load_steps`, ...)", "IndexError traceback in the mesh generator, "
+     "or a run that never ends", "every `int` field limited to 2³¹−1, counts bounded in the protocol configs, "
+     "generators refuse > `MAX_CELLS` cells: exit 2 naming the key", "test_fuzz::test_huge_integers_are_refused"),
+    ("an integer beyond the float range (10⁴⁰⁰) in a float field", "OverflowError traceback", "exit 2 naming the key",
+     "test_fuzz::test_integers_beyond_the_float_range_are_refused_everywhere"),
+    ("a path too long for the file system (config, `script`, `--out`)", "OSError traceback", "exit 2",
+     "test_fuzz::test_bad_command_lines_exit_2_with_one_line"),
+    ("`--out` under a file, in /proc or /sys; `--out \"\"`", "traceback; an empty `--out` silently meant the default",
+     "exit 2, nothing written", "test_fuzz::test_bad_command_lines_exit_2_with_one_line"),
+    ("ep_movement `dynamics.dt = 1e-300`; durations of 10³⁰ s", "ValueError traceback; a run that never ends",
+     "exit 2 (dt ≥ 10 µs, durations ≤ 100 s)", "test_fuzz::test_every_mutation_is_rejected_cleanly_or_accepted"),
+    ("ep_movement R/C giving λ ≤ 0", "refused only mid-run, naming a key (`target[0]`) that is not in the file",
+     "refused at load naming R and C", "test_fuzz::test_every_mutation_is_rejected_cleanly_or_accepted"),
+    ("Ctrl-C during ep_movement", "the whole trajectory lost (only numerical failures flushed it)",
+     "exit 130 with the trajectory so far", "test_reliability::test_ctrl_c_of_a_dynamic_run_keeps_the_trajectory"),
+    ("SIGTERM (a batch system ending the job)", "killed: nothing committed, results left in a hidden staging folder",
+     "the Ctrl-C path: exit 130, partial results committed",
+     "test_reliability::test_interrupting_a_static_run_exits_130_with_partial_results"),
+    ("the no-argument default job over the results of an explicit run", "replaced them silently",
+     "refused unless `--overwrite` (status.txt records the job)",
+     "test_reliability::test_default_job_replaces_only_its_own_earlier_output"),
+    ("a bug inside a protocol", "a traceback", "one line, exit 1, traceback in error.txt",
+     "test_reliability::test_internal_error_is_one_line_exit_1_with_traceback_in_error_txt"),
+    ("a mesh with a node no cell uses", "'singular tangent' numerical failure (exit 1) after 10 cut-backs",
+     "readers: exit 2 naming the node ids; Body: its DOFs held, loads on it refused",
+     "test_reliability::test_body_holds_stray_nodes_and_refuses_loads_on_them"),
+    ("coincident nodes, a duplicated cell, a collapsed cell in a mesh file", "accepted silently (a cut mesh, double "
+     "stiffness, a singular cell)", "readers refuse them naming the ids (`allow_coincident` for a slit on purpose)",
+     "test_reliability::test_mesh_defects_are_named"),
+    ("NaN loads, prescribed values, region state; density ≤ 0 or NaN", "accepted; 10 cut-backs later a "
+     "'non-finite residual' (exit 1), or a singular mass matrix", "InputError at the call",
+     "test_reliability::test_body_input_checks"),
+    ("`DynamicsOptions(max_cutbacks=nan / 'x' / None)` (env constructor fuzz)", "ValueError / TypeError / "
+     "OverflowError", "InputError naming max_cutbacks",
+     "test_reliability::test_env_constructor_refuses_non_finite_and_mistyped_arguments"),
+]
+
+
+#: found while trying, left to the code's owners (reported to the lead)
+OPEN = [
+    "The static solver closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) by "
+    "repeated cut-backs and may accept a nearly collapsed state (det F ≈ 1e-37 at the Gauss points) "
+    "before it gives up; a minimum step and a floor on det F would stop it earlier.",
+    "Inversion is checked at the Gauss points only: a hex folded at a corner (negative corner Jacobian, "
+    "positive Gauss-point det F) is accepted as an equilibrium when one node is pushed through its element.",
+    "The static solver's 'no convergence' message divides by |f_ext|, which is 0 under prescribed "
+    "displacements ('relative residual inf' and a numpy overflow warning).",
+    "The sweep engine writes some point files with a plain `write_bytes` into the staging folder, and "
+    "`TrajectoryLogger` saves with a plain `to_csv`: a file torn by an interrupt could be committed.",
+    "lip_protrusion's counts (`load_steps`, `max_iter`, `calibration_max_iter`, `max_cutbacks`) and "
+    "stiffness's `step_dt` have no upper bound of their own (only the 2³¹−1 integer limit): a huge value runs "
+    "for ever; their durations have none either.",
+    "`epcontrol mesh` reads with full validation, so a mesh with a slit on purpose (coincident nodes) is "
+    "refused there.",
+    "Physically absurd but finite values inside the declared ranges (a 10³⁰ m width, a 10³⁰ Pa σmax) are "
+    "accepted and run; range checks are each protocol's business.",
+    "Mooney–Rivlin accepts c11 < −2√(c20·c02), where W can turn negative (the property tests draw c11 "
+    "in the copositive range).",
+    "RSS creeps up slowly in long env runs (a few hundred bytes per step) while the Python heap, numpy "
+    "buffers included, stays flat: allocator or native-library caching, not a Python-level leak.",
+]
+
+
+def found_section() -> str:
+    return "\n".join(["## 4. Found while trying, and fixed", "",
+                      _table(["input", "before", "now", "guarded by"], FOUND), "",
+                      "## 5. Found, not fixed here (other code owners)", ""] + [f"- {t}" for t in OPEN])
+
+
+def soak_section(path: Path, heading: bool = True) -> str:
+    if not path.is_file():
+        return ("## 3. Soak\n\nNo soak results found (" + str(path) + "): run `python benchmarks/soak.py` "
+                "(or this script with `--run-soak`).")
+    d = json.loads(path.read_text())
+    m, det = d.get("memory", {}), d.get("determinism", {})
+    pools = (d.get("threads") or {}).get("threadpools") or []
+    threads = ", ".join(f"{p.get('internal_api')} {p.get('num_threads')}" for p in pools) or "unknown"
+    lines = (["## 3. Soak (`benchmarks/soak.py`)", ""] if heading else
+             [f"A second run{' with the Python heap traced (tracemalloc)' if m.get('heap_start_mb') is not None else ''} "
+              f"(`{path.name}`):", ""])
+    lines += [f"{d['steps']} steps of `{d.get('env_id') or 'the pair through Dynamics'}` (driver `{d['driver']}`, "
+             f"action mode `{d['action_mode']}`, {d.get('load_pulses', 0)} random load pulse(s) per episode) with "
+             f"random actions, {d['edge_prob']:.0%} of the components at a bound of the box; seed {d['seed']}; "
+             f"started {d['started']}.", "",
+             _table(["figure", "value"], [
+                 ("wall time", f"{d['elapsed_s']} s ({d['steps_per_s']} steps/s)"),
+                 ("episodes", d["episodes"]),
+                 ("episodes ended by a numerical failure", d["failures"] or 0),
+                 ("non-finite observations / rewards / info", "{observation} / {reward} / {info}".format(**d["nonfinite"])),
+                 ("RSS start → end (max)", f"{m.get('rss_start_mb')} → {m.get('rss_end_mb')} MB ({m.get('rss_max_mb')} MB)"),
+                 ("RSS growth over the second half", f"{m.get('rss_growth_second_half_mb')} MB "
+                                                      f"(slope {m.get('rss_slope_bytes_per_step')} B/step)"),
+                 ("Python heap (tracemalloc) second half", "not traced" if m.get("heap_growth_second_half_mb") is None
+                  else f"{m.get('heap_growth_second_half_mb')} MB (peak {d.get('tracemalloc_peak_mb')} MB)"),
+                 ("memory bounded (< " + str(m.get("growth_limit_mb")) + " MB growth)", m.get("bounded")),
+                 ("linear solver / BLAS threads", f"{d['linear_solver']} / {threads}"),
+             ] + ([] if not det else [
+                 ("determinism: same seed, two fresh processes", f"{det.get('steps')} steps, bit-identical: "
+                                                                 f"{det.get('bit_identical_same_threads')}"),
+                 ("determinism: one BLAS thread instead", f"bit-identical: {det.get('bit_identical_one_thread')}, "
+                                                          f"max rel. diff {det.get('max_rel_diff_one_thread')}"),
+             ])), "",
+             "RSS (MB) over the run: " + ", ".join(f"{r[0]}: {r[1]:.2f}" for r in _every(d.get("memory_samples") or [], 8))
+             + ".", "",
+             f"Versions: {', '.join(f'{k} {v}' for k, v in (d.get('versions') or {}).items())}.  "
+             "The full soak is `python benchmarks/soak.py --steps 100000`."]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "RELIABILITY.md"))
+    ap.add_argument("--run-sample", type=int, default=40, help="accepted mutations to run for real (0: none)")
+    ap.add_argument("--soak", action="append", default=None,
+                    help="soak JSON to report (repeatable; default benchmarks/results/soak.json and, "
+                         "if present, soak_heap.json -- a --tracemalloc run)")
+    ap.add_argument("--run-soak", action="store_true", help="run benchmarks/soak.py first")
+    ap.add_argument("--soak-steps", type=int, default=1000)
+    ap.add_argument("--no-pytest", action="store_true")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("MPLBACKEND", "Agg")
+
+    def log(msg):
+        print(f"[reliability] {msg}", file=sys.stderr, flush=True)
+
+    soaks = args.soak or [str(SOAK_JSON)] + ([str(SOAK_HEAP_JSON)] if SOAK_HEAP_JSON.is_file() else [])
+    if args.run_soak:
+        log(f"soak: {args.soak_steps} steps")
+        subprocess.run([sys.executable, str(ROOT / "benchmarks" / "soak.py"), "--steps", str(args.soak_steps),
+                        "--json", soaks[0], "-q"], check=True)
+    parts = ["# Reliability: what was tried", "",
+             "Generated by `python scripts/reliability_report.py` on "
+             f"{datetime.now(timezone.utc).isoformat(timespec='minutes')} ({platform.platform()}, "
+             f"{os.cpu_count()} cores).  Do not edit by hand.", "",
+             "Contract (ARCHITECTURE.md): invalid input exits 2 with one line naming the file, key, value and "
+             "what is allowed, before any computation; a numerical failure exits 1 after writing what was "
+             "computed, naming the step, time and cells; Ctrl-C (or SIGTERM) exits 130 with the partial "
+             "results; result files are written whole (temporary file + rename) into a staging folder that "
+             "replaces the output folder only at the end; a re-run into a folder holding results is refused "
+             "without `--overwrite`.", "",
+             fuzz_section(args.run_sample, log), ""]
+    if not args.no_pytest:
+        parts += [pytest_section(log), ""]
+    parts += [soak_section(Path(soaks[0])), ""]
+    for extra in soaks[1:]:
+        parts += [soak_section(Path(extra), heading=False), ""]
+    parts += [found_section(), ""]
+    out = Path(args.out)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text("\n".join(parts), encoding="utf-8")
+    os.replace(tmp, out)
+    log(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
