@@ -1,0 +1,588 @@
+"""P5 lip protrusion by the orbicularis oris peripheralis (OOP): DLM against Hill (SPEC P5).
+
+``epcontrol run lip_protrusion`` (the parametric lips, no data needed) and
+``epcontrol run lip_protrusion_badin --set model.data_dir=...`` (the Badin face).
+
+For each activation level a (``levels``, e.g. 0.3 and 1.0):
+
+* **Hill**: the OOP activation ramps linearly 0 → a over ``ramp_time`` (0.4 s), then holds,
+  until ``duration``.
+* **DLM**: the OOP threshold λ ramps linearly from l0 (the rest length of the OOP fibre loop:
+  no active force at rest) to λ_a over the same ramp, then holds.  λ_a is **calibrated** so
+  that both models reach the same final lip shape, measured by the objective
+
+      protrusion = −(dx_upper_lip + dx_lower_lip)/2   at t = duration   (m, > 0 forward)
+
+  (mean forward displacement of the upper- and lower-lip landmarks): a bracketed 1-D root
+  search (Illinois regula falsi) on λ until |objective_dlm − objective_hill| ≤
+  ``calibration_rtol``·objective_hill (default 0.5 %, inside the 1 % of the issue).
+
+**Time integration -- read this.**  The trajectories come from :func:`simulate`, which
+advances the body between output times through ONE function, the *stepper* (the seam):
+``stepper(model, command_at, t0, t1)``.  The only stepper today is
+:func:`quasi_static_stepper`: the command is taken at t1 and the body put into static
+equilibrium there (``MuscleModel.equilibrate``; no mass, no damping, no reflex delay, µ and
+FV play no role).  The implicit dynamic integrator (``epcontrol.fem.dynamics``, with reflex
+delay, mass and Rayleigh damping) plugs in as another entry of :data:`STEPPERS`
+(``integrator = "..."``).  Until then the time courses are sequences of static equilibria:
+the "Hill moves faster early in the movement" result of SPEC P5 needs the dynamics and is
+**not** claimed by this protocol (the quasi-static curves differ early on only because the
+commands differ: the IC's exponential against Hill's linear activation).
+
+Outputs (SI units):
+
+* ``landmarks.csv``: ``model, level, time, node, von_mises_stress, von_mises_strain, dx, dy, dz``
+  (ARCHITECTURE.md); node ∈ {lip_corner, upper_lip, lower_lip}.  von_mises_stress (Pa) is
+  that of the Cauchy stress; von_mises_strain that of the Hencky (logarithmic) strain
+  ½ ln(F Fᵀ) by default (``strain_measure = "green_lagrange"``: of E = ½(FᵀF − I)); nodal
+  values from the volume-weighted mean tensors of the cells sharing the node
+  (:mod:`epcontrol.models.face`).
+* ``calibration.csv``: ``level, hill_activation, dlm_lambda, objective_hill, objective_dlm``.
+* ``lip_gap.csv``: ``model, level, time, min_gap`` -- the smallest signed lip–lip gap (m; < 0
+  = the lips overlap), measured on the lip surfaces independently of the contact model.
+* ``summary.csv``: per level and landmark the final displacements of both models and their
+  relative gap |u_dlm − u_hill|/|u_hill|, the final von Mises stress and strain, the largest
+  relative gap between the two stress–strain curves, the fraction of the final displacement
+  reached at t ≈ ramp_time/4 (``early_fraction_*``; quasi-statically it reflects only the
+  command shapes), the smallest lip gap and whether the level is kept.
+* figures: ``shapes_level_<a>.png`` (rest and final shapes of both models, sagittal and
+  frontal views, displacements magnified), ``stress_strain_time.png``,
+  ``stress_vs_strain.png``, ``displacement_time.png``; VTU series ``vtu/<model>_level_<a>.pvd``.
+
+Lip–lip contact (SPEC P5: "the lips touch at rest and OOP closes them further"):
+``model.contact = "penalty"`` (default) adds frictionless small-sliding penalty contact
+between the upper and lower lip surfaces (:class:`epcontrol.models.face.LipContact`); "none"
+leaves it out.  Either way the smallest lip gap is reported, and a level at which either
+model's gap falls below −``gap_tolerance`` (0.1 mm; with the penalty the lips overlap by
+the penalty's compliance, ~0.01 mm) is flagged as interpenetrating: with
+``drop_interpenetrating = true`` (default) its rows are left out of ``landmarks.csv`` and the
+comparison figures (calibration, gaps and summary keep them); ``false`` keeps them.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+from ..errors import ConfigError, NumericalError
+from ..fem.mesh_io import write_vtu_series
+from ..fem.solvers import NewtonOptions
+from ..models.face import LANDMARKS, OOP, FaceModel, FaceTissue, OOPLaw, load_badin
+from ..models.lips import LipGeometry, lip_geometry
+from . import Protocol, RunOutcome, register
+
+LANDMARK_COLUMNS = ["model", "level", "time", "node", "von_mises_stress", "von_mises_strain", "dx", "dy", "dz"]
+CALIBRATION_COLUMNS = ["level", "hill_activation", "dlm_lambda", "objective_hill", "objective_dlm"]
+GAP_COLUMNS = ["model", "level", "time", "min_gap"]
+MODELS = ("hill", "dlm")
+
+
+# ====================================================================== configuration
+@dataclass(frozen=True)
+class LipModelParams:
+    """The face body: ``kind`` "parametric" (made by code, :mod:`epcontrol.models.lips`) or
+    "badin" (read from ``data_dir``, laid out like the upstream data)."""
+    kind: Literal["parametric", "badin"] = "parametric"
+    data_dir: Path | None = field(default=None, metadata={"doc": "Badin data folder (kind = 'badin')"})
+    mesh_name: str = "badinface_oop_csa_midsagittal"
+    oop_list: str = field(default="7M", metadata={"doc": "OOP element list <name>_elements.txt (Badin)"})
+    hold_lips: Literal["x", "free"] = "x"
+    contact: Literal["penalty", "none"] = "penalty"
+    contact_penalty: float = field(default=100.0, metadata={"gt": 0.0, "doc": "k = penalty·E·A/h"})
+    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
+    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=100.0, metadata={"ge": 1.0, "doc": "K / c10"})
+    density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
+    geometry: LipGeometry = field(default_factory=LipGeometry)
+
+
+@dataclass(frozen=True)
+class OOPParams:
+    sigma_max: float = field(default=1.0e5, metadata={"gt": 0.0, "unit": "Pa"})
+    lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m", "doc": "DLM lc; default l0/4"})
+    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
+    stretch: Literal["full", "isochoric"] = "full"
+    passive_fibre: bool = True
+
+
+@dataclass(frozen=True)
+class LipProtrusionParams:
+    model: LipModelParams = field(default_factory=LipModelParams)
+    oop: OOPParams = field(default_factory=OOPParams)
+    levels: list[float] = field(default_factory=lambda: [0.3, 1.0],
+                                metadata={"gt": 0.0, "le": 1.0, "min_len": 1, "doc": "Hill activation levels"})
+    ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "unit": "s"})
+    duration: float = field(default=0.6, metadata={"gt": 0.0, "unit": "s"})
+    output_dt: float = field(default=0.025, metadata={"gt": 0.0, "unit": "s"})
+    integrator: Literal["quasi_static"] = "quasi_static"
+    strain_measure: Literal["hencky", "green_lagrange"] = "hencky"
+    calibration_rtol: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.01})
+    calibration_max_iter: int = field(default=25, metadata={"ge": 2})
+    gap_tolerance: float = field(default=1e-4, metadata={"ge": 0.0, "unit": "m"})
+    drop_interpenetrating: bool = True
+    write_vtu: bool = True
+    shape_magnification: float = field(default=3.0, metadata={"gt": 0.0})
+    load_steps: int = field(default=1, metadata={"ge": 1, "doc": "static load steps per output interval"})
+    newton_rtol: float = field(default=1e-8, metadata={"gt": 0.0, "lt": 1.0})
+    max_iter: int = field(default=30, metadata={"ge": 1})
+    max_cutbacks: int = field(default=10, metadata={"ge": 0})
+    progress: bool = True
+    frame_progress: bool = field(default=False, metadata={"doc": "a progress line per output time"})
+
+    def __post_init__(self):
+        if self.ramp_time > self.duration:
+            raise ValueError(f"ramp_time ({self.ramp_time:g} s) must not exceed duration ({self.duration:g} s)")
+        if self.output_dt > self.duration:
+            raise ValueError(f"output_dt ({self.output_dt:g} s) must not exceed duration ({self.duration:g} s)")
+
+    def output_times(self) -> np.ndarray:
+        n = max(int(math.ceil(self.duration / self.output_dt - 1e-9)), 1)
+        t = np.linspace(0.0, self.duration, n + 1)
+        # make sure the end of the ramp is an output time
+        return np.unique(np.round(np.append(t, self.ramp_time), 12))
+
+
+# ====================================================================== commands
+def ramp(start: float, end: float, ramp_time: float):
+    """Command schedule c(t) = start + (end − start)·min(t/ramp_time, 1)."""
+    def command_at(t: float) -> float:
+        return float(start + (end - start) * min(max(t / ramp_time, 0.0), 1.0))
+    return command_at
+
+
+# ====================================================================== the time-stepping seam
+def quasi_static_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1) -> None:
+    """Advance ``model`` from t0 to t1 QUASI-STATICALLY: static equilibrium at the command
+    ``command_at(t1)`` (ramped from the current one over ``n_steps`` load steps).
+
+    No inertia, damping, reflex delay or velocity terms.  If the command has not changed
+    since t0 the equilibrium is unchanged and no solve is made.  This is the seam where the
+    implicit dynamic integrator will plug in (same signature, see :data:`STEPPERS`).
+    """
+    c0, c1 = command_at(t0), command_at(t1)
+    if c1 == model.muscles[OOP].command and c1 == c0:
+        return None
+    if model.contact is not None:
+        model.contact.refresh(model.body.u)  # lip contact pairs of the current state
+    return model.equilibrate({OOP: c1}, n_steps=n_steps)
+
+
+#: A stepper advances a model's body from t0 to t1 under ``command_at(t)``.  ``history_free``
+#: steppers (statics) depend on the final command only, so the calibration may warm-start.
+STEPPERS = {"quasi_static": quasi_static_stepper}
+HISTORY_FREE = {"quasi_static": True}
+
+
+@dataclass
+class Trajectory:
+    times: list = field(default_factory=list)
+    landmarks: list = field(default_factory=list)  # rows for landmarks.csv
+    gaps: list = field(default_factory=list)  # (time, min_gap)
+    frames: list = field(default_factory=list)  # VTU frames (time, point_data, cell_data)
+    final_u: np.ndarray | None = None
+
+
+def simulate(model: FaceModel, command_at, times, *, stepper, label: str, level: float,
+             strain_measure: str = "hencky", n_steps: int = 1, vtu: bool = False, log=None) -> Trajectory:
+    """Run ``model`` from rest through ``times`` (s) under ``command_at``; record the outputs
+    (``log``: optional progress callback, one line per output time)."""
+    model.reset()
+    traj = Trajectory()
+    t_prev = float(times[0])
+    for k, t in enumerate(times):
+        t = float(t)
+        rep = None
+        if k > 0:
+            try:
+                rep = stepper(model, command_at, t_prev, t, n_steps=n_steps)
+            except NumericalError as e:
+                raise type(e)(f"{label} model, level {level:g}, t = {t:g} s: {e}") from e
+        t_prev = t
+        tensors = model.cell_measures(strain_measure)
+        meas = model.landmark_measures(strain_measure, tensors)
+        disp = model.landmark_displacements()
+        for n in LANDMARKS:
+            s, e = meas[n]
+            d = disp[n]
+            traj.landmarks.append(dict(zip(LANDMARK_COLUMNS, (label, level, t, n, s, e, d[0], d[1], d[2]))))
+        traj.gaps.append((t, model.lip_gap()))
+        traj.times.append(t)
+        if log:
+            its = f", {rep.iterations} Newton iterations, {rep.cutbacks} cut-backs" if rep is not None else ""
+            log(f"  {label} level {level:g}: t = {t:.3f} s, protrusion {model.protrusion() * 1e3:.4f} mm{its}")
+        if vtu:
+            svm, evm = model.cell_von_mises(strain_measure, tensors)
+            traj.frames.append((t, {"displacement": model.body.u.copy()},
+                                {"von_mises_stress": svm, "von_mises_strain": evm,
+                                 "oop": np.isin(np.arange(model.body.mesh.n_cells), model.geometry.oop_cells)}))
+    traj.final_u = model.body.u.copy()
+    return traj
+
+
+# ====================================================================== calibration
+def final_objective(model: FaceModel, command: float, *, stepper, duration: float, warm: bool, n_steps: int) -> float:
+    """Protrusion objective at t = duration for a constant final command (the schedule's
+    ramp is irrelevant for a history-free stepper; otherwise it is re-run from rest)."""
+    if not warm:
+        model.reset()
+    start = model.muscles[OOP].command
+    stepper(model, ramp(start, command, duration), 0.0, duration, n_steps=n_steps)
+    return model.protrusion()
+
+
+def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, duration: float, warm: bool,
+                  rtol: float, max_iter: int, n_steps: int, log=None):
+    """λ (m) with protrusion(λ) = target, |mismatch| ≤ rtol·target: Illinois regula falsi
+    on [λ_lo, λ_hi], starting from protrusion(l0) = 0 and the guess λ = l0·(1 − (lc/l0)·ln(1 + a))
+    (the DLM stress at rest equal to a·σmax); while the protrusion is short of the target, λ_lo
+    moves down along the secant of the last two points (1.5× its step, at most 1.6× as far from
+    l0)."""
+    l0, lc = model.l0, model.lc
+    if not target > 0:
+        raise NumericalError(f"calibration: the Hill model did not protrude the lips at level {level:g} "
+                             f"(objective {target:.3g} m)")
+    hi, f_hi = l0, -target  # f(λ) = protrusion(λ) − target
+    lam = l0 * (1.0 - (lc / l0) * math.log1p(level))
+    evals = 0
+
+    def f(x):
+        nonlocal evals
+        evals += 1
+        v = final_objective(model, x, stepper=stepper, duration=duration, warm=warm, n_steps=n_steps)
+        if log:
+            log(f"  calibration level {level:g}: λ = {x * 1e3:.4f} mm -> protrusion {v * 1e3:.4f} mm "
+                f"(target {target * 1e3:.4f} mm)")
+        return v - target, v
+
+    f_lo, obj = f(lam)
+    lo = lam
+    while f_lo < 0:  # not enough protrusion yet: move λ down (more activation)
+        if evals >= max_iter:
+            raise NumericalError(f"calibration: no bracket for level {level:g} after {evals} evaluations "
+                                 f"(λ = {lo:.6g} m gives protrusion {obj:.4g} m < target {target:.4g} m)")
+        # secant through the last two points, overshooting by half; at most 1.6× as far from l0
+        slope = (f_lo - f_hi) / (hi - lo)  # d(protrusion)/d(−λ) > 0
+        step = 1.5 * (-f_lo) / slope if slope > 0 else 0.6 * (l0 - lo)
+        new = max(lo - step, l0 - 1.6 * (l0 - lo))
+        hi, f_hi = lo, f_lo
+        lo = new
+        if lo <= 0:
+            raise NumericalError(f"calibration: λ would become <= 0 for level {level:g}")
+        f_lo, obj = f(lo)
+    best = (lo, obj, abs(f_lo))
+    side = 0
+    while abs(f_lo) > rtol * target:
+        if evals >= max_iter:
+            raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g} "
+                                 f"in {evals} evaluations (best λ = {best[0]:.6g} m, mismatch "
+                                 f"{best[2] / target:.3g})")
+        x = hi - f_hi * (lo - hi) / (f_lo - f_hi)
+        fx, ox = f(x)
+        if abs(fx) < best[2]:
+            best = (x, ox, abs(fx))
+        if abs(fx) <= rtol * target:
+            lo, f_lo, obj = x, fx, ox
+            break
+        if fx > 0:  # too much protrusion: x is a new lower end (λ too small)
+            lo, f_lo = x, fx
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
+        else:
+            hi, f_hi = x, fx
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+        obj = ox
+    lam_best, obj_best, _ = best
+    return lam_best, obj_best, evals
+
+
+# ====================================================================== building the models
+def _geometry(p: LipModelParams, source=None):
+    if p.kind == "parametric":
+        return lip_geometry(p.geometry)
+    if p.data_dir is None:
+        from ..models.face import default_badin_dir
+
+        d = default_badin_dir()
+        if d is None:
+            raise ConfigError("the Badin face needs its data folder: set model.data_dir "
+                              "(e.g. --set model.data_dir=/path/to/badinface)", file=source, key="model.data_dir")
+    else:
+        d = p.data_dir
+    if not Path(d).is_dir():
+        raise ConfigError("Badin face data folder not found", file=source, key="model.data_dir", value=str(d),
+                          allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
+    return load_badin(d, mesh_name=p.mesh_name, oop=p.oop_list)
+
+
+def build_models(p: LipProtrusionParams, source=None) -> dict:
+    g = _geometry(p.model, source)
+    m = p.model
+    tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
+    law = OOPLaw(sigma_max=p.oop.sigma_max, lc=p.oop.lc, mu=p.oop.mu, stretch=p.oop.stretch,
+                 passive_fibre=p.oop.passive_fibre)
+    opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
+    return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
+                            contact_penalty=m.contact_penalty, options=opts)
+            for name in MODELS}
+
+
+# ====================================================================== analysis
+def _level_tag(level: float) -> str:
+    return f"{level:g}".replace(".", "p")
+
+
+def stress_strain_gap(hill: pd.DataFrame, dlm: pd.DataFrame) -> float:
+    """Largest |σ_dlm(ε) − σ_hill(ε)| over the common strain range, relative to max σ_hill
+    (curves as recorded over time; the DLM curve interpolated at the Hill strains)."""
+    eh, sh = hill.von_mises_strain.to_numpy(), hill.von_mises_stress.to_numpy()
+    ed, sd = dlm.von_mises_strain.to_numpy(), dlm.von_mises_stress.to_numpy()
+    od = np.argsort(ed, kind="stable")
+    lo, hi = max(eh.min(), ed.min()), min(eh.max(), ed.max())
+    sel = (eh >= lo) & (eh <= hi)
+    if not sel.any() or not (np.abs(sh).max() > 0):
+        return float("nan")
+    sdi = np.interp(eh[sel], ed[od], sd[od])
+    return float(np.abs(sdi - sh[sel]).max() / np.abs(sh).max())
+
+
+def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> pd.DataFrame:
+    rows = []
+    t_end = df.time.max()
+    times = np.sort(df.time.unique())
+    t_early = float(times[np.argmin(np.abs(times - 0.25 * p.ramp_time))])
+    for level in dict.fromkeys(float(x) for x in p.levels):
+        g = gaps[gaps.level == level]
+        min_gap = float(g.min_gap.min()) if len(g) else float("nan")
+        inter = bool(min_gap < -p.gap_tolerance)
+        for node in LANDMARKS:
+            d = df[(df.level == level) & (df.node == node)]
+            fin = {m: d[(d.model == m) & (d.time == t_end)][["dx", "dy", "dz"]].to_numpy().reshape(-1)
+                   for m in MODELS}
+            uh, ud = fin["hill"], fin["dlm"]
+            rel = float(np.linalg.norm(ud - uh) / np.linalg.norm(uh)) if np.linalg.norm(uh) > 0 else float("nan")
+            ss = stress_strain_gap(d[d.model == "hill"], d[d.model == "dlm"])
+            fs = {m: d[(d.model == m) & (d.time == t_end)] for m in MODELS}
+            early = {m: float(np.linalg.norm(d[(d.model == m) & (d.time == t_early)][["dx", "dy", "dz"]]
+                                             .to_numpy().reshape(-1)) / max(np.linalg.norm(fin[m]), 1e-300))
+                     for m in MODELS}
+            rows.append(dict(level=level, node=node,
+                             dx_hill=uh[0], dy_hill=uh[1], dz_hill=uh[2],
+                             dx_dlm=ud[0], dy_dlm=ud[1], dz_dlm=ud[2],
+                             displacement_rel_gap=rel,
+                             stress_hill=float(fs["hill"].von_mises_stress.iloc[0]),
+                             stress_dlm=float(fs["dlm"].von_mises_stress.iloc[0]),
+                             strain_hill=float(fs["hill"].von_mises_strain.iloc[0]),
+                             strain_dlm=float(fs["dlm"].von_mises_strain.iloc[0]),
+                             stress_strain_rel_gap=ss,
+                             early_time=t_early, early_fraction_hill=early["hill"], early_fraction_dlm=early["dlm"],
+                             min_lip_gap=min_gap, interpenetrates=inter,
+                             kept=not (inter and p.drop_interpenetrating)))
+    return pd.DataFrame(rows)
+
+
+# ====================================================================== figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+_STYLE = {"hill": dict(color="tab:red", ls="-"), "dlm": dict(color="tab:blue", ls="--")}
+
+
+def _edges_where(g, mask_nodes):
+    from ..models.face import mesh_edges
+
+    e = mesh_edges(g.mesh)
+    return e[mask_nodes[e].all(axis=1)]
+
+
+def fig_shapes(writer, g, finals: dict, level: float, mag: float):
+    """Rest and final shapes of both models: sagittal (midsagittal section) and frontal
+    (skin) views around the mouth, displacements × ``mag``."""
+    plt = _plt()
+    from matplotlib.collections import LineCollection
+
+    P = g.mesh.points
+    tol = 1e-4 * g.mesh.size
+    lm = g.landmarks
+    centre = 0.5 * (P[lm["upper_lip"]] + P[lm["lower_lip"]])
+    half = 1.5 * abs(P[lm["lip_corner"], 1] - centre[1])
+    near = np.linalg.norm(P - centre, axis=1) < 1.6 * half
+    mid = (np.abs(P[:, 1]) <= tol) & near
+    skin = (g.layer == g.layer.max()) & near
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    for ax, mask, (a, b), title in ((axes[0], mid, (0, 2), "sagittal (y = 0)"),
+                                    (axes[1], skin, (1, 2), "frontal (skin)")):
+        e = _edges_where(g, mask)
+        ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.75", lw=0.6, label="rest"))
+        for name, u in finals.items():
+            X = P + mag * u
+            st = _STYLE[name]
+            ax.add_collection(LineCollection(X[e][:, :, [a, b]] * 1e3, colors=st["color"], linestyles=st["ls"],
+                                             lw=0.7, label=f"{name} final"))
+            for k in LANDMARKS:
+                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=3)
+        for k in LANDMARKS:
+            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=3)
+        ax.autoscale()
+        ax.set_aspect("equal")
+        ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g})")
+    fig.tight_layout()
+    writer.save_figure(f"shapes_level_{_level_tag(level)}.png", fig)
+
+
+def fig_time(writer, df: pd.DataFrame, levels):
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+    shades = dict(zip(levels, np.linspace(0.45, 1.0, len(levels))))
+    for j, node in enumerate(LANDMARKS):
+        for level in levels:
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                kw = dict(color=st["color"], ls=st["ls"], alpha=shades[level], label=f"{m}, level {level:g}")
+                axes[0, j].plot(d.time, d.von_mises_stress, **kw)
+                axes[1, j].plot(d.time, d.von_mises_strain, **kw)
+        axes[0, j].set(title=node, ylabel="von Mises stress (Pa)")
+        axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
+    fig.tight_layout()
+    writer.save_figure("stress_strain_time.png", fig)
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True)
+    for j, node in enumerate(LANDMARKS):
+        for level in levels:
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                axes[j].plot(d.time, np.sqrt(d.dx**2 + d.dy**2 + d.dz**2) * 1e3, color=st["color"], ls=st["ls"],
+                             alpha=shades[level], label=f"{m}, level {level:g}")
+        axes[j].set(title=node, xlabel="time (s)", ylabel="|displacement| (mm)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    writer.save_figure("displacement_time.png", fig)
+
+
+def fig_stress_strain(writer, df: pd.DataFrame, levels):
+    plt = _plt()
+    shown = [min(levels), max(levels)] if len(levels) > 1 else list(levels)
+    fig, axes = plt.subplots(len(shown), 3, figsize=(13, 3.8 * len(shown)), squeeze=False)
+    for i, level in enumerate(shown):
+        for j, node in enumerate(LANDMARKS):
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                axes[i, j].plot(d.von_mises_strain, d.von_mises_stress, marker=".", ms=3, color=st["color"],
+                                ls=st["ls"], label=m)
+            axes[i, j].set(title=f"{node}, level {level:g}", xlabel="von Mises strain",
+                           ylabel="von Mises stress (Pa)")
+            axes[i, j].legend(fontsize=7)
+    fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
+    fig.tight_layout()
+    writer.save_figure("stress_vs_strain.png", fig)
+
+
+# ====================================================================== the protocol
+def run_lip_protrusion(config, writer) -> RunOutcome:
+    p: LipProtrusionParams = config.params
+    source = str(config.source) if config.source is not None else None
+    t_start = _time.perf_counter()
+
+    def log(msg):
+        if p.progress:
+            print(f"[epcontrol] {config.name}: {msg} ({_time.perf_counter() - t_start:.0f} s)",
+                  file=sys.stderr, flush=True)
+
+    models = build_models(p, source)
+    g = models["hill"].geometry
+    stepper = STEPPERS[p.integrator]
+    warm = HISTORY_FREE[p.integrator]
+    times = p.output_times()
+    levels = list(dict.fromkeys(float(x) for x in p.levels))
+    log(f"{g.name} face: {g.mesh.n_nodes} nodes, {g.mesh.n_cells} cells, OOP {len(g.oop_cells)} cells, "
+        f"l0 = {g.l0 * 1e3:.2f} mm, lc = {models['dlm'].lc * 1e3:.2f} mm; {len(times)} output times")
+    lm_rows, gap_rows, cal_rows, finals = [], [], [], {}
+
+    def flush():
+        writer.write_csv("landmarks.csv", pd.DataFrame(lm_rows, columns=LANDMARK_COLUMNS))
+        writer.write_csv("lip_gap.csv", pd.DataFrame(gap_rows, columns=GAP_COLUMNS))
+        writer.write_csv("calibration.csv", pd.DataFrame(cal_rows, columns=CALIBRATION_COLUMNS))
+
+    try:
+        for level in levels:
+            hill = models["hill"]
+            tr_h = simulate(hill, ramp(0.0, level, p.ramp_time), times, stepper=stepper, label="hill",
+                            level=level, strain_measure=p.strain_measure, n_steps=p.load_steps, vtu=p.write_vtu,
+                            log=log if p.frame_progress else None)
+            target = hill.protrusion()
+            log(f"level {level:g}: hill protrusion {target * 1e3:.4f} mm")
+            dlm = models["dlm"]
+            dlm.reset()
+            lam, obj, n_eval = calibrate_dlm(dlm, target, level=level, stepper=stepper, duration=p.duration,
+                                             warm=warm, rtol=p.calibration_rtol, max_iter=p.calibration_max_iter,
+                                             n_steps=max(p.load_steps, 2), log=log)
+            log(f"level {level:g}: dlm λ = {lam * 1e3:.4f} mm after {n_eval} evaluations")
+            tr_d = simulate(dlm, ramp(dlm.l0, lam, p.ramp_time), times, stepper=stepper, label="dlm",
+                            level=level, strain_measure=p.strain_measure, n_steps=p.load_steps, vtu=p.write_vtu,
+                            log=log if p.frame_progress else None)
+            cal_rows.append(dict(level=level, hill_activation=level, dlm_lambda=lam, objective_hill=target,
+                                 objective_dlm=dlm.protrusion()))
+            for name, tr in (("hill", tr_h), ("dlm", tr_d)):
+                lm_rows.extend(tr.landmarks)
+                gap_rows.extend(dict(model=name, level=level, time=t, min_gap=v) for t, v in tr.gaps)
+                if p.write_vtu:
+                    write_vtu_series(writer.path("vtu"), f"{name}_level_{_level_tag(level)}", g.mesh, tr.frames)
+            finals[level] = {"hill": tr_h.final_u, "dlm": tr_d.final_u}
+            flush()
+    finally:
+        flush()
+
+    df = pd.DataFrame(lm_rows, columns=LANDMARK_COLUMNS)
+    gaps = pd.DataFrame(gap_rows, columns=GAP_COLUMNS)
+    summary = summarise(df, gaps, p)
+    writer.write_csv("summary.csv", summary)
+    kept = [lv for lv in levels if bool(summary[summary.level == lv].kept.iloc[0])]
+    dropped = [lv for lv in levels if lv not in kept]
+    if dropped:
+        writer.write_csv("landmarks.csv", df[df.level.isin(kept)])
+    for level in levels:
+        fig_shapes(writer, g, finals[level], level, p.shape_magnification)
+    shown = df[df.level.isin(kept)]
+    if kept:
+        fig_time(writer, shown, kept)
+        fig_stress_strain(writer, shown, kept)
+    cal = pd.DataFrame(cal_rows, columns=CALIBRATION_COLUMNS)
+    cal_err = float((abs(cal.objective_dlm - cal.objective_hill) / cal.objective_hill).max())
+    table = summary[["level", "node", "dx_hill", "dx_dlm", "displacement_rel_gap", "stress_hill", "stress_dlm",
+                     "stress_strain_rel_gap", "min_lip_gap", "kept"]]
+    lines = [f"lip protrusion ({g.name}, integrator {p.integrator}): calibrated objective mismatch "
+             f"{cal_err * 100:.3f} % (max over levels)",
+             f"largest displacement gap DLM vs Hill {summary.displacement_rel_gap.max() * 100:.2f} %, "
+             f"largest stress-strain gap {summary.stress_strain_rel_gap.max() * 100:.2f} %"]
+    if dropped:
+        lines.append(f"levels {dropped} dropped: the lips interpenetrate (smallest gap "
+                     f"{summary[summary.level.isin(dropped)].min_lip_gap.min() * 1e3:.3f} mm; "
+                     f"contact {p.model.contact})")
+    if p.integrator == "quasi_static":
+        lines.append("time courses are quasi-static (no dynamics yet): 'Hill moves faster early on' is not tested")
+    return RunOutcome(ok=True, tables={"calibration": cal, "summary": table}, summary="\n".join(lines))
+
+
+register(Protocol("lip_protrusion", LipProtrusionParams, run_lip_protrusion,
+                  "P5: lip protrusion by the OOP, DLM vs Hill, calibrated to the same final lip shape"))
