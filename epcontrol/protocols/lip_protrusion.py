@@ -19,15 +19,17 @@ For each activation level a (``levels``, e.g. 0.3 and 1.0):
 
 **Time integration -- read this.**  The trajectories come from :func:`simulate`, which
 advances the body between output times through ONE function, the *stepper* (the seam):
-``stepper(model, command_at, t0, t1)``.  The only stepper today is
-:func:`quasi_static_stepper`: the command is taken at t1 and the body put into static
-equilibrium there (``MuscleModel.equilibrate``; no mass, no damping, no reflex delay, µ and
-FV play no role).  The implicit dynamic integrator (``epcontrol.fem.dynamics``, with reflex
-delay, mass and Rayleigh damping) plugs in as another entry of :data:`STEPPERS`
-(``integrator = "..."``).  Until then the time courses are sequences of static equilibria:
-the "Hill moves faster early in the movement" result of SPEC P5 needs the dynamics and is
-**not** claimed by this protocol (the quasi-static curves differ early on only because the
-commands differ: the IC's exponential against Hill's linear activation).
+``stepper(model, command_at, t0, t1)``.  The default stepper is :func:`quasi_static_stepper`:
+the command is taken at t1 and the body put into static equilibrium there
+(``MuscleModel.equilibrate``; no mass, no damping, no reflex delay, µ and FV play no role).
+``integrator = "dynamic"`` uses :func:`dynamic_stepper` instead: the implicit dynamics of
+``epcontrol.fem.dynamics`` (mass, face Rayleigh damping, activation dynamics for Hill).  It
+runs, but it is slow (about 5 min per level on the parametric lips) and the calibration,
+which then re-runs the whole ramp per evaluation, stopped at an 8 % objective mismatch in the
+one run made so far; in that run the DLM moved *ahead* of the Hill model early on (upper lip
+−0.24 mm against −0.07 mm at 75 ms).  So the "Hill moves faster early in the movement" result
+of SPEC P5 is **not** claimed (see the issue notes); the quasi-static curves differ early on
+only because the commands differ: the IC's exponential against Hill's linear activation.
 
 Outputs (SI units):
 
@@ -121,7 +123,7 @@ class LipProtrusionParams:
     ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "unit": "s"})
     duration: float = field(default=0.6, metadata={"gt": 0.0, "unit": "s"})
     output_dt: float = field(default=0.025, metadata={"gt": 0.0, "unit": "s"})
-    integrator: Literal["quasi_static"] = "quasi_static"
+    integrator: Literal["quasi_static", "dynamic"] = "quasi_static"
     strain_measure: Literal["hencky", "green_lagrange"] = "hencky"
     calibration_rtol: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.01})
     calibration_max_iter: int = field(default=25, metadata={"ge": 2})
@@ -169,15 +171,40 @@ def quasi_static_stepper(model: FaceModel, command_at, t0: float, t1: float, *, 
     c0, c1 = command_at(t0), command_at(t1)
     if c1 == model.muscles[OOP].command and c1 == c0:
         return None
-    if model.contact is not None:
-        model.contact.refresh(model.body.u)  # lip contact pairs of the current state
     return model.equilibrate({OOP: c1}, n_steps=n_steps)
+
+
+@dataclass
+class _DynamicReport:
+    iterations: int
+    cutbacks: int
+
+
+def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1,
+                    dt: float = 0.005) -> _DynamicReport:
+    """Advance ``model`` from t0 to t1 with the implicit dynamics (:mod:`epcontrol.fem.dynamics`:
+    mass 1040 kg/m³, Rayleigh damping with the face values α = 19 /s, β = 0.055 s of SPEC §1.3,
+    generalised-α, steps of at most ``dt``), the OOP command ``command_at(t)`` at every step
+    (λ for the DLM; for the Hill model the excitation, which the activation follows with its
+    first-order dynamics).  A run that starts at t0 = 0 starts from rest."""
+    from ..fem.dynamics import Dynamics, DynamicsOptions
+
+    dyn = getattr(model, "_dynamics", None)
+    if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
+        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=19.0, beta=0.055),
+                       t0=t0)
+        model._dynamics = dyn
+    it0, cut0 = dyn.iterations, dyn.cutbacks
+    if model.contact is not None:
+        model.contact.refresh(model.body.u)
+    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)})
+    return _DynamicReport(dyn.iterations - it0, dyn.cutbacks - cut0)
 
 
 #: A stepper advances a model's body from t0 to t1 under ``command_at(t)``.  ``history_free``
 #: steppers (statics) depend on the final command only, so the calibration may warm-start.
-STEPPERS = {"quasi_static": quasi_static_stepper}
-HISTORY_FREE = {"quasi_static": True}
+STEPPERS = {"quasi_static": quasi_static_stepper, "dynamic": dynamic_stepper}
+HISTORY_FREE = {"quasi_static": True, "dynamic": False}
 
 
 @dataclass
