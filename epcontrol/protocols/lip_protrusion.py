@@ -607,7 +607,7 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
                      f"{summary[summary.level.isin(dropped)].min_lip_gap.min() * 1e3:.3f} mm; "
                      f"contact {p.model.contact})")
     if p.integrator == "quasi_static":
-        lines.append("time courses are quasi-static (no dynamics yet): 'Hill moves faster early on' is not tested")
+        lines.append("time courses are quasi-static: 'Hill moves faster early on' is not tested here (integrator = \"dynamic\" runs the implicit dynamics)")
     return RunOutcome(ok=True, tables={"calibration": cal, "summary": table}, summary="\n".join(lines))
 
 
