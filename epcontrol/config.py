@@ -678,11 +678,13 @@ def _experiments_dir():
     return resources.files("epcontrol") / "experiments"
 
 
-def shipped_configs() -> dict[str, Any]:
-    """Names of the configs shipped in ``epcontrol/experiments`` -> their resource."""
+def shipped_configs(subfolder: str | None = None) -> dict[str, Any]:
+    """Names of the TOML files shipped in ``epcontrol/experiments`` (or its ``subfolder``, e.g.
+    "sweeps") -> their resource."""
     out = {}
+    folder = _experiments_dir() if subfolder is None else _experiments_dir() / subfolder
     try:
-        entries = list(_experiments_dir().iterdir())
+        entries = list(folder.iterdir())
     except (FileNotFoundError, NotADirectoryError, OSError):
         return out
     for entry in sorted(entries, key=lambda e: e.name):

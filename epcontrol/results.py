@@ -52,6 +52,22 @@ def _recorded_job(status_file: Path) -> str | None:
     return None
 
 
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp)`` to a temporary file beside ``path``, then rename it onto ``path`` (atomic
+    on POSIX); the temporary file is removed if writing fails or is interrupted."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+
+
 class ResultWriter:
     """Writes one run's result files into ``out_dir``.
 
@@ -165,16 +181,7 @@ class ResultWriter:
 
     def _atomic(self, name: str, write) -> Path:
         p = self.path(name)
-        tmp = p.with_name(f".{p.name}.tmp")
-        try:
-            write(tmp)
-            os.replace(tmp, p)
-        except BaseException:
-            try:
-                tmp.unlink()
-            except OSError:
-                pass
-            raise
+        atomic_write(p, write)
         return p
 
     # ------------------------------------------------------------------ writers

@@ -18,7 +18,7 @@ Criscione shear (G1 = G2 = 500 Pa).  Without it, a matrix of vanishing stiffness
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

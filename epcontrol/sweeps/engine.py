@@ -31,7 +31,7 @@ from pathlib import Path
 from .. import __version__
 from ..config import to_dict
 from ..errors import InputError
-from ..results import STATUS_FILE, ResultWriter
+from ..results import STATUS_FILE, ResultWriter, atomic_write
 from .executors import check_executor, make_executor
 from .spec import Sweep, toml_value
 from .worker import RUN_INFO_COLUMNS, flatten_outputs
@@ -70,17 +70,6 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-        raise
 
 
 # --------------------------------------------------------------------------------------
@@ -231,8 +220,8 @@ def _import_pyarrow():
 def write_tables(out: Path, sweep: Sweep, records: dict, *, log=None, final=True):
     """Write status.csv, sweep.csv (and sweep.parquet when ``final``); returns the sweep table."""
     df, status = build_tables(sweep, records)
-    _atomic_write(out / "status.csv", lambda t: status.to_csv(t, index=False))
-    _atomic_write(out / "sweep.csv", lambda t: df.to_csv(t, index=False))
+    atomic_write(out / "status.csv", lambda t: status.to_csv(t, index=False))
+    atomic_write(out / "sweep.csv", lambda t: df.to_csv(t, index=False))
     if final:
         parquet = out / "sweep.parquet"
         try:
@@ -242,7 +231,7 @@ def write_tables(out: Path, sweep: Sweep, records: dict, *, log=None, final=True
         else:
             try:
                 frame = _parquet_frame(df)
-                _atomic_write(parquet, lambda t: frame.to_parquet(t, index=False))
+                atomic_write(parquet, lambda t: frame.to_parquet(t, index=False))
             except Exception as e:
                 parquet.unlink(missing_ok=True)
                 if log:
@@ -266,7 +255,7 @@ def write_figure(out: Path, sweep: Sweep, df, *, log=None) -> Path | None:
     import matplotlib.pyplot as plt
 
     try:
-        _atomic_write(path, lambda t: fig.savefig(t, format="png", dpi=130, bbox_inches="tight"))
+        atomic_write(path, lambda t: fig.savefig(t, format="png", dpi=130, bbox_inches="tight"))
     finally:
         plt.close(fig)
     return path
@@ -305,7 +294,7 @@ def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: 
     t_start = time.perf_counter()
     lock = _prepare(out)
     try:
-        _atomic_write(out / "sweep.toml", lambda t: Path(t).write_text(sweep.text, encoding="utf-8"))
+        atomic_write(out / "sweep.toml", lambda t: Path(t).write_text(sweep.text, encoding="utf-8"))
         records = {}
         for h in sweep.unique_hashes:
             rec = read_record(out, h)

@@ -360,21 +360,11 @@ def _random_values(random: dict, sweep_file) -> tuple[list, dict, int | None]:
 # --------------------------------------------------------------------------------------
 # Finding sweep files
 # --------------------------------------------------------------------------------------
-def _sweeps_dir():
-    return resources.files("epcontrol") / "experiments" / "sweeps"
-
-
 def shipped_sweeps() -> dict:
     """Names of the sweeps shipped in ``epcontrol/experiments/sweeps`` -> their resource."""
-    out = {}
-    try:
-        entries = list(_sweeps_dir().iterdir())
-    except (FileNotFoundError, NotADirectoryError, OSError):
-        return out
-    for e in sorted(entries, key=lambda e: e.name):
-        if e.name.endswith(".toml") and not e.name.startswith("."):
-            out[e.name[: -len(".toml")]] = e
-    return out
+    from ..config import shipped_configs
+
+    return shipped_configs("sweeps")
 
 
 def resolve_sweep_path(path_or_name) -> Path:
