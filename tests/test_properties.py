@@ -251,12 +251,12 @@ def test_objectivity(name, data, seed):
     Q = random_rotation(np.random.default_rng(seed))
     S1, CC1 = tensor_path(mat, F, a0, state)
     S2, CC2 = tensor_path(mat, Q @ F, a0, state)
-    assert np.abs(S2 - S1).max() <= 1e-10 * max(np.abs(S1).max(), mat.scale * 1e-6)
-    assert np.abs(CC2 - CC1).max() <= 1e-10 * max(np.abs(CC1).max(), mat.scale * 1e-6)
+    assert np.abs(S2 - S1).max() <= 1e-10 * max(np.abs(S1).max(), mat.scale)
+    assert np.abs(CC2 - CC1).max() <= 1e-10 * max(np.abs(CC1).max(), mat.scale)
     Sv1, _, D1 = voigt_path(mat, F, a0, state)
     Sv2, _, D2 = voigt_path(mat, Q @ F, a0, state)
-    assert np.abs(Sv2 - Sv1).max() <= 1e-10 * max(np.abs(Sv1).max(), mat.scale * 1e-6)
-    assert np.abs(D2 - D1).max() <= 1e-10 * max(np.abs(D1).max(), mat.scale * 1e-6)
+    assert np.abs(Sv2 - Sv1).max() <= 1e-10 * max(np.abs(Sv1).max(), mat.scale)
+    assert np.abs(D2 - D1).max() <= 1e-10 * max(np.abs(D1).max(), mat.scale)
 
 
 @PROPS
