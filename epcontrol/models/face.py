@@ -481,17 +481,19 @@ class LipContact:
     the tangent plane of the other lip at its nearest node.
 
     Two passes (each surface is once the slave): every slave node a (commissure nodes shared by
-    both surfaces excluded) is paired with the nearest node b of the other surface; the pairs
-    are formed at rest and formed again by :meth:`refresh` -- the lip-protrusion stepper calls
-    it at the start of every output interval (a time integrator should call it once per
-    step) -- and stay fixed within a solve, so the tangent is exact and a step cut-back
-    restores a consistent state.  The gap is the signed distance from a to the other lip's
+    both surfaces excluded) is paired with the nearest node b of the other surface, pairs
+    farther apart than ``max_pair_distance`` (the mean edge length h) left out.  The pairs are
+    formed at rest and again by :meth:`refresh`, which the lip-protrusion steppers call at the
+    start of every output interval (and :meth:`FaceModel.reset` at rest); within a solve they
+    are fixed, so the tangent is exact, Newton converges as for a smooth law and a step
+    cut-back restores a consistent state.  (Pairing at every evaluation chatters on the Badin
+    mesh: measured, Newton stalls.)  The gap is the signed distance from a to the other lip's
     tangent plane at b,
 
         g = (x_a − x_b)·n_b      (n_b: the other lip's outward unit node normal at b, rest value),
 
     with energy ½ k_a ⟨−g⟩²: a is pushed along +n_b and b along −n_b, and the tangent
-    k_a·H(−g)·[n_b; −n_b][n_b; −n_b]ᵀ is exact for fixed pairs.  k_a = penalty · E ·
+    k_a·H(−g)·[n_b; −n_b][n_b; −n_b]ᵀ is exact for the fixed pairs.  k_a = penalty · E ·
     (A_a/2) / h (N/m): E = 6·c10 the tissue's small-strain Young's modulus, A_a the node's
     share of its surface's area (each node acts in both passes, with half its area), h the
     mean edge length of the lip surfaces.  The sparsity pattern holds every (upper, lower)
@@ -534,6 +536,8 @@ class LipContact:
         order = np.lexsort((self.b, self.a))
         self.a, self.b = self.a[order], self.b[order]
         self._key = self.a * self.n_nodes + self.b
+        #: a slave node and its nearest node farther apart than this (m) are not a contact pair
+        self.max_pair_distance = self.h
         self.refresh()
 
     @property
@@ -548,18 +552,19 @@ class LipContact:
 
     def refresh(self, u=None):
         """Pair every slave node with the nearest node of the other surface at displacement ``u``
-        (default: zero); the pairs then stay fixed until the next refresh."""
+        (default: zero); pairs farther apart than ``max_pair_distance`` are left out (the tangent
+        plane is no stand-in for the surface there).  The pairs then stay fixed until the next
+        refresh."""
         from scipy.spatial import cKDTree
 
-        u = np.zeros_like(self.X) if u is None else np.asarray(u).reshape(-1, 3)
-        x = self.X + u
+        x = self.X + (0.0 if u is None else np.asarray(u).reshape(-1, 3))
         self._pairs = []
         for side, (slave, master, normals, k) in enumerate(self.passes):
-            _, j = cKDTree(x[master]).query(x[slave])
+            d, j = cKDTree(x[master]).query(x[slave])
             b, n = master[j], normals[j]
             key = slave * self.n_nodes + b if side == 0 else b * self.n_nodes + slave
             pos = np.minimum(np.searchsorted(self._key, key), len(self._key) - 1)
-            ok = self._key[pos] == key
+            ok = (self._key[pos] == key) & (d <= self.max_pair_distance)
             self._pairs.append((slave[ok], b[ok], n[ok], k[ok]))
 
     def _evaluate(self, u):
@@ -720,9 +725,17 @@ class FaceModel(MuscleModel):
         return self.l0 if self.model == "dlm" else 0.0
 
     def reset(self):
-        """Back to the rest state (u = 0, rest command)."""
+        """Back to the rest state: u = 0, the rest command, and no time history -- the muscle
+        regions keep only their command state (λ* or α; rates and delayed values a time
+        integrator stored there are dropped) and a cached integrator (``_dynamics``) is
+        discarded, so a new run starts from rest."""
         self.body.u[...] = 0.0
-        self.muscles[OOP].set_command(self.rest_command)
+        m = self.muscles[OOP]
+        for key in [k for k in m.region.state if k != m.key]:
+            del m.region.state[key]
+        m.set_command(self.rest_command)
+        if getattr(self, "_dynamics", None) is not None:
+            self._dynamics = None
         if self.contact is not None:
             self.contact.refresh()
 
