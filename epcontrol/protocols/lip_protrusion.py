@@ -171,6 +171,8 @@ def quasi_static_stepper(model: FaceModel, command_at, t0: float, t1: float, *, 
     c0, c1 = command_at(t0), command_at(t1)
     if c1 == model.muscles[OOP].command and c1 == c0:
         return None
+    if model.contact is not None:
+        model.contact.refresh(model.body.u)  # lip contact pairs of the current state
     return model.equilibrate({OOP: c1}, n_steps=n_steps)
 
 
