@@ -266,7 +266,7 @@ def find_landmarks(mesh: Mesh, layer: np.ndarray, lip_faces: dict, midline_tol=N
         if len(start) != 1:
             raise MeshError(f"{name}: expected one outer midsagittal node on the lip's slit surface, "
                             f"found {len(start)}", file=mesh.source)
-        prev, cur = -1, int(start[0])
+        cur = int(start[0])
         visited = {cur}
         while True:
             nb = [int(j) for j in A[cur].indices if midline[j] and j not in visited and j not in other]
@@ -275,7 +275,7 @@ def find_landmarks(mesh: Mesh, layer: np.ndarray, lip_faces: dict, midline_tol=N
             nxt = min(nb, key=lambda j: P[j, 0])
             if P[nxt, 0] >= P[cur, 0]:
                 break
-            prev, cur = cur, nxt
+            cur = nxt
             visited.add(cur)
         lm[name] = cur
     return lm
