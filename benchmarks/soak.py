@@ -385,7 +385,7 @@ def main(argv=None) -> int:
 
     every = args.sample_every or max(1, args.steps // 50)
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    rec, digest, arrays = run(args.steps, args.seed, args.action_mode, args.edge_prob, every, driver=args.driver,
+    rec, digest, _ = run(args.steps, args.seed, args.action_mode, args.edge_prob, every, driver=args.driver,
                               heap=args.tracemalloc, load_pulses=args.load_pulses, log=log)
     rec["memory"] = memory_summary(rec["memory_samples"], args.growth_limit_mb)
     rec["trajectory_sha256"] = digest

@@ -47,6 +47,10 @@ def _fuzz_module():
         sys.path.remove(str(TESTS))
 
 
+def _shown_value(v: str) -> str:
+    return f"`{v}`" if len(v) < 25 else f"a {len(v)}-digit integer"
+
+
 def _table(header, rows) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -73,7 +77,7 @@ def fuzz_section(run_sample: int, log) -> str:
              f"Every shipped config (`epcontrol/experiments/*.toml`, {len(per_cfg)} files) mutated one leaf at "
              "a time -- every key and every list item at every depth: dropped, given another type (string, "
              "boolean, integer, float, list, table, empty list/string), NaN / ±inf, negated, zero, a huge "
-             "integer (2⁶², 10³⁰), a huge or tiny float (1e±300), a missing file; plus an unknown key in "
+             "integer (2⁶², 10³⁰, 10⁴⁰⁰: TOML integers are unbounded), a huge or tiny float (1e±300), a missing file; plus an unknown key in "
              "every table and garbled `protocol` / `name`.  Each mutated config is validated the way "
              "`epcontrol run` does before anything runs (`config_from_dict`).  A mutation is **refused** "
              "when it raises an `InputError` whose one-line message names the key (or, for a check "
@@ -93,7 +97,7 @@ def fuzz_section(run_sample: int, log) -> str:
              "moduli, negative R), a new string for a free-text field, an empty list where the "
              "protocol allows one.", "",
              f"`--set KEY=VALUE` overrides ({len(ovr)} cases: every key × {len(T.OVERRIDE_VALUES)} values "
-             f"{', '.join('`' + v + '`' for v in T.OVERRIDE_VALUES if v)}, and an empty value): "
+             f"{', '.join(_shown_value(v) for v in T.OVERRIDE_VALUES if v)}, and an empty value): "
              f"{o_states.get('rejected', 0)} refused, {o_states.get('accepted', 0)} accepted, "
              f"{o_states.get('bad', 0)} bad.  A non-finite value is accepted only by string fields, which "
              "take the text literally (`--set description=nan`)."]
@@ -266,8 +270,6 @@ OPEN = [
     "accepted and run; range checks are each protocol's business.",
     "Mooney–Rivlin accepts c11 < −2√(c20·c02), where W can turn negative (the property tests draw c11 "
     "in the copositive range).",
-    "RSS creeps up slowly in long env runs (a few hundred bytes per step) while the Python heap, numpy "
-    "buffers included, stays flat: allocator or native-library caching, not a Python-level leak.",
 ]
 
 
@@ -312,8 +314,10 @@ def soak_section(path: Path, heading: bool = True) -> str:
              ])), "",
              "RSS (MB) over the run: " + ", ".join(f"{r[0]}: {r[1]:.2f}" for r in _every(d.get("memory_samples") or [], 8))
              + ".", "",
-             f"Versions: {', '.join(f'{k} {v}' for k, v in (d.get('versions') or {}).items())}.  "
-             "The full soak is `python benchmarks/soak.py --steps 100000`."]
+             ]
+    if heading:
+        lines += [f"Versions: {', '.join(f'{k} {v}' for k, v in (d.get('versions') or {}).items())}.  "
+                  "The full soak is `python benchmarks/soak.py --steps 100000` (about 3 h at 10 steps/s)."]
     return "\n".join(lines)
 
 

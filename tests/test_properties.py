@@ -388,8 +388,7 @@ def test_element_tangent_with_active_dlm(params, seed, amplitude, A):
     body = element_body("hex8", "mean_dilatation", params, a0,
                         active=(dlm, {"threshold": dlm.l0 * (1.0 - 0.05) - A * dlm.lc}))
     u = random_u(body, rng, amplitude).ravel()
-    f, K = body.internal_forces(u, tangent=True)
-    K = K.toarray()
+    K = body.internal_forces(u, tangent=True)[1].toarray()
     h = 1e-9
     fd_K = np.empty_like(K)
     for d in range(u.size):

@@ -29,7 +29,7 @@ import pandas as pd
 import pytest
 
 from epcontrol.cli import main
-from epcontrol.errors import ConvergenceError, InputError, InvertedElementError, MeshError, NumericalError
+from epcontrol.errors import InputError, InvertedElementError, MeshError, NumericalError
 from epcontrol.fem import mesh as meshes
 from epcontrol.fem.body import Body
 from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
@@ -199,7 +199,7 @@ def test_a_write_interrupted_mid_file_leaves_the_previous_version(tmp_path, monk
             w.write_csv("table.csv", pd.DataFrame({"a": [1, 2, 3, 4]}))
     monkeypatch.undo()
     assert (out / "table.csv").read_bytes() == first  # the complete earlier version
-    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    assert sorted(p.name for p in out.iterdir()) == ["error.txt", "status.txt", "table.csv"]  # no temporary file
     status = (out / "status.txt").read_text()
     assert status.startswith("status: " + ("interrupted" if failure is KeyboardInterrupt else "error"))
 
@@ -235,7 +235,7 @@ def test_every_writer_method_goes_through_the_atomic_path(tmp_path, monkeypatch)
     w = ResultWriter(tmp_path / "res")
     w.write_csv("t.csv", pd.DataFrame({"x": [1]}))
     w.write_text("n.txt", "x")
-    fig, ax = plt.subplots()
+    fig, _ = plt.subplots()
     w.save_figure("f.png", fig)
     write_resolved(load_config("isometric"), w.path("config.toml"))
     w.commit()
@@ -599,7 +599,7 @@ def test_env_constructor_refuses_non_finite_and_mistyped_arguments():
 
     flags = {"passive", "normalize_actions"}  # booleans: any value is truthy or not
     tried = 0
-    for name, p in inspect.signature(MusclePairEnv.__init__).parameters.items():
+    for name in inspect.signature(MusclePairEnv.__init__).parameters:
         if name == "self" or name in flags:
             continue
         for v in (np.nan, np.inf, -np.inf, "x", (1, 2, 3)):
