@@ -262,7 +262,15 @@ def final_objective(model: FaceModel, command: float, *, stepper, duration: floa
     if not warm:
         model.reset()
     start = model.muscles[OOP].command
-    stepper(model, ramp(start, command, duration), 0.0, duration, n_steps=n_steps)
+    try:
+        stepper(model, ramp(start, command, duration), 0.0, duration, n_steps=n_steps)
+    except NumericalError:
+        if not warm:
+            raise
+        # a warm start from a distant command failed: statics is path-independent, so retry
+        # from rest with twice the load steps
+        model.reset()
+        stepper(model, ramp(model.muscles[OOP].command, command, duration), 0.0, duration, n_steps=2 * n_steps)
     return model.protrusion()
 
 
