@@ -122,22 +122,26 @@ class TrajectoryLogger(gym.Wrapper):
         self._rows.clear()
 
     def save(self, path) -> Path:
-        """Write the table to ``path``: ``.csv``, or ``.parquet`` (needs pyarrow: the ``parquet`` extra)."""
+        """Write the table to ``path``: ``.csv``, or ``.parquet`` (needs pyarrow: the ``parquet`` extra),
+        atomically (a temporary file beside it, then a rename: an interrupted save leaves any
+        earlier file at ``path`` intact)."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix not in (".csv", ".parquet"):
             raise InputError("unknown trajectory file type", file=str(path), value=path.suffix or "(none)",
                              allowed=".csv, .parquet")
+        from .results import atomic_write
+
         df = self.to_dataframe()
         if suffix == ".csv":
-            df.to_csv(path, index=False)
+            atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
         else:
             try:
                 import pyarrow  # noqa: F401
             except ImportError:
                 raise ImportError(f"{path}: writing parquet needs pyarrow (pip install 'epcontrol[parquet]'), "
                                   "or save as .csv") from None
-            df.to_parquet(path, index=False, engine="pyarrow")
+            atomic_write(path, lambda tmp: df.to_parquet(tmp, index=False, engine="pyarrow"))
         return path
 
 

@@ -1,6 +1,7 @@
 """TrajectoryLogger (a gymnasium wrapper -> tidy pandas) and epcontrol.rollout (issue 5)."""
 
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -103,6 +104,25 @@ def test_save_csv_and_parquet(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "pyarrow", None)  # as if pyarrow were not installed
     with pytest.raises(ImportError, match="pyarrow"):
         env.save(tmp_path / "other.parquet")
+
+
+def test_interrupted_save_keeps_the_earlier_file(tmp_path, monkeypatch):
+    env = TrajectoryLogger(gym.make("CartPole-v1"))
+    env.reset(seed=0)
+    env.step(0)
+    path = env.save(tmp_path / "traj.csv")
+    before = path.read_bytes()
+    env.step(1)
+
+    def broken(self, tmp, **kw):  # dies half-way through writing
+        Path(tmp).write_text("partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", broken)
+    with pytest.raises(KeyboardInterrupt):
+        env.save(path)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["traj.csv"]  # no temporary left behind
 
 
 def test_rollout_with_a_callable_stops_at_max_steps_and_the_time_limit():
