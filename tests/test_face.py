@@ -261,7 +261,8 @@ def test_protocol_short_run(tmp_path):
     out = tmp_path / "lips"
     args = ["run", "lip_protrusion", "--out", str(out), "-q",
             "--set", "levels=[0.2]", "--set", "duration=0.15", "--set", "ramp_time=0.1",
-            "--set", "output_dt=0.05", "--set", "write_vtu=true", "--set", "progress=false"]
+            "--set", "output_dt=0.05", "--set", "write_vtu=true", "--set", "progress=false",
+            "--set", "integrator=\"quasi_static\""]
     assert cli.main(args) == 0
     lm = pd.read_csv(out / "landmarks.csv")
     assert list(lm.columns) == lp.LANDMARK_COLUMNS
@@ -280,6 +281,46 @@ def test_protocol_short_run(tmp_path):
     for f in ("lip_gap.csv", "summary.csv", "stress_strain_time.png", "stress_vs_strain.png",
               "shapes_level_0p2.png", "vtu/hill_level_0p2.pvd", "vtu/dlm_level_0p2.pvd"):
         assert (out / f).is_file(), f
+
+
+def test_protocol_short_dynamic_run(tmp_path):
+    """The implicit-dynamics protocol on a short ramp: the DLM calibration (secant on whole
+    dynamic runs from the static λ) matches the Hill objective within 1 %; the overdamped lips
+    lag their static equilibrium (the dynamic protrusion at the end of the ramp is below the
+    static one of the same command and still grows during the hold); rise times are reported."""
+    out = tmp_path / "dyn"
+    args = ["run", "lip_protrusion", "--out", str(out), "-q",
+            "--set", "levels=[0.3]", "--set", "duration=0.15", "--set", "ramp_time=0.1",
+            "--set", "output_dt=0.025", "--set", "write_vtu=false", "--set", "progress=false",
+            "--set", "integrator=\"dynamic\"", "--set", "dt=0.005"]
+    coarse = dict(n_rings=6, n_around=16, n_layers=2, oop_ring=2, lip_rings=4)
+    args += [x for k, v in coarse.items() for x in ("--set", f"model.geometry.{k}={v}")]
+    assert cli.main(args) == 0
+    cal = pd.read_csv(out / "calibration.csv")
+    assert (abs(cal.objective_dlm - cal.objective_hill) <= 0.01 * cal.objective_hill).all()
+    lm = pd.read_csv(out / "landmarks.csv")
+    up = lm[(lm.node == "upper_lip")]
+    for m in ("hill", "dlm"):
+        x = up[up.model == m].set_index("time").dx
+        assert x[0.15] < x[0.1] < 0  # still moving forward after the ramp ended
+    s = pd.read_csv(out / "summary.csv")
+    for q in lp.RISE_FRACTIONS:
+        for m in ("hill", "dlm"):
+            t = s[f"rise_time_{round(q * 100)}_{m}"]
+            assert ((t > 0) & (t <= 0.15)).all()
+    # the static equilibrium of the final Hill command protrudes more than the dynamic run
+    static = FaceModel(lip_geometry(LipGeometry(**coarse)), model="hill")
+    static.equilibrate({"OOP": 0.3}, n_steps=2)
+    assert static.protrusion() > cal.objective_hill.iloc[0] > 0
+
+
+def test_rise_time_of_a_ramp():
+    t = np.linspace(0.0, 1.0, 11)
+    u = np.zeros((11, 3))
+    u[:, 0] = -np.minimum(t / 0.5, 1.0) * 2e-3  # ramp to -2 mm at t = 0.5 s, then hold
+    assert lp.rise_time(t, u, 0.5) == pytest.approx(0.25)
+    assert lp.rise_time(t, u, 0.9) == pytest.approx(0.45)
+    assert np.isnan(lp.rise_time(t, np.zeros((11, 3)), 0.5))
 
 
 def test_protocol_bad_data_dir(tmp_path, capsys):
@@ -377,6 +418,20 @@ def test_badin_missing_list_is_a_clear_error(tmp_path):
         shutil.copytree(BADIN / sub, tmp_path / sub)
     with pytest.raises(MeshError, match="inner-surface node list"):
         load_badin(tmp_path)
+
+
+@needs_badin
+def test_badin_static_protrusion_coarse_check(badin):
+    """The test-suite Badin check: one static solve at Hill activation 0.1 with lip contact
+    (26 160 DOFs, one load step, Newton to 1e-6): both lips forward, the corners forward and
+    towards the midline (the lips round), the contact pairs held at the penalty's compliance."""
+    from epcontrol.fem.solvers import NewtonOptions
+    face = FaceModel(badin, model="hill", options=NewtonOptions(rtol=1e-6, utol=1e-6))
+    face.equilibrate({"OOP": 0.1}, n_steps=1)
+    d = face.landmark_displacements()
+    assert d["upper_lip"][0] < 0 and d["lower_lip"][0] < 0
+    assert d["lip_corner"][0] < 0 and d["lip_corner"][1] > 0
+    assert face.contact.gaps(face.body.u).min() > -2e-5
 
 
 @needs_badin

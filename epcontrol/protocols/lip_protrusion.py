@@ -13,23 +13,33 @@ For each activation level a (``levels``, e.g. 0.3 and 1.0):
 
       protrusion = −(dx_upper_lip + dx_lower_lip)/2   at t = duration   (m, > 0 forward)
 
-  (mean forward displacement of the upper- and lower-lip landmarks): a bracketed 1-D root
-  search (Illinois regula falsi) on λ until |objective_dlm − objective_hill| ≤
+  (mean forward displacement of the upper- and lower-lip landmarks), matched within
   ``calibration_rtol``·objective_hill (default 0.5 %, inside the 1 % of the issue).
 
-**Time integration -- read this.**  The trajectories come from :func:`simulate`, which
-advances the body between output times through ONE function, the *stepper* (the seam):
-``stepper(model, command_at, t0, t1)``.  The default stepper is :func:`quasi_static_stepper`:
-the command is taken at t1 and the body put into static equilibrium there
-(``MuscleModel.equilibrate``; no mass, no damping, no reflex delay, µ and FV play no role).
-``integrator = "dynamic"`` uses :func:`dynamic_stepper` instead: the implicit dynamics of
-``epcontrol.fem.dynamics`` (mass, face Rayleigh damping, activation dynamics for Hill).  It
-runs, but it is slow (about 5 min per level on the parametric lips) and the calibration,
-which then re-runs the whole ramp per evaluation, stopped at an 8 % objective mismatch in the
-one run made so far; in that run the DLM moved *ahead* of the Hill model early on (upper lip
-−0.24 mm against −0.07 mm at 75 ms).  So the "Hill moves faster early in the movement" result
-of SPEC P5 is **not** claimed (see the issue notes); the quasi-static curves differ early on
-only because the commands differ: the IC's exponential against Hill's linear activation.
+**Time integration.**  The trajectories come from :func:`simulate`, which advances the body
+between output times through ONE function, the *stepper*: ``stepper(model, command_at, t0, t1)``.
+``integrator = "dynamic"`` (default) uses :func:`dynamic_stepper`: the implicit dynamics of
+:mod:`epcontrol.fem.dynamics` (generalised-α, steps of at most ``dt``, mass 1040 kg/m³,
+Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s, β = 0.055 s of SPEC §1.3;
+Hill: first-order activation dynamics, τact = 10 ms, τdeact = 40 ms; DLM: µ and FV act
+through the fibre stretch rate, td = 0).  The dynamic objective needs a whole run per
+evaluation, so :func:`calibrate_dlm_dynamic` starts from the quasi-static λ and iterates a
+secant on whole dynamic runs (1–2 runs per level on the parametric lips).
+``integrator = "quasi_static"`` uses :func:`quasi_static_stepper`: the command taken at t1
+and the body put into static equilibrium there (no mass, damping or rates; the calibration
+is a bracketed 1-D root search, Illinois regula falsi, on the final state alone).
+
+**Speed of the movement.**  ``summary.csv`` gives, per landmark and model, the time at which
+|u| reaches 10, 25, 50 and 90 % of its final value (``rise_time_<q>_<model>``; linear
+interpolation between output times) and the fraction of the final displacement reached at
+t ≈ ramp_time/4 (``early_fraction_<model>``).  Two effects compete: the DLM's exponential IC
+makes its force grow slower than Hill's linear activation ramp early on (Hill ahead), while
+Hill's activation dynamics delay its force by τact and the DLM's reflex stiffness (missing from
+the damping, which is proportional to the passive K0) shortens its relaxation (DLM ahead).
+Measured on the default parametric lips (dynamic): at activation 1.0 Hill reaches 25 % / 50 %
+of the final protrusion 8 / 12 ms before the DLM, the DLM reaches 10 % about together and 90 %
+22 ms earlier; at 0.3 the DLM is ahead throughout (by 10–30 ms).  The quasi-static time courses
+show only the first effect (Hill ahead).
 
 Outputs (SI units):
 
@@ -67,6 +77,7 @@ import math
 import sys
 import time as _time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Literal
 
@@ -109,7 +120,9 @@ class LipModelParams:
 class OOPParams:
     sigma_max: float = field(default=1.0e5, metadata={"gt": 0.0, "unit": "Pa"})
     lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m", "doc": "DLM lc; default l0/4"})
-    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
+    mu: float = field(default=0.01, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
+    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 0.1, "unit": "s",
+                                             "doc": "DLM reflex delay (dynamic integrator; needs dt <= td)"})
     stretch: Literal["full", "isochoric"] = "full"
     passive_fibre: bool = True
 
@@ -123,18 +136,24 @@ class LipProtrusionParams:
     ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "unit": "s"})
     duration: float = field(default=0.6, metadata={"gt": 0.0, "unit": "s"})
     output_dt: float = field(default=0.025, metadata={"gt": 0.0, "unit": "s"})
-    integrator: Literal["quasi_static", "dynamic"] = "quasi_static"
+    integrator: Literal["quasi_static", "dynamic"] = "dynamic"
+    dt: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.025, "unit": "s",
+                                               "doc": "largest implicit time step (integrator = 'dynamic')"})
+    damping_alpha: float = field(default=19.0, metadata={"ge": 0.0, "le": 1e3, "unit": "1/s",
+                                                         "doc": "Rayleigh mass factor (face, SPEC §1.3)"})
+    damping_beta: float = field(default=0.055, metadata={"ge": 0.0, "le": 1.0, "unit": "s",
+                                                         "doc": "Rayleigh stiffness factor (face, SPEC §1.3)"})
     strain_measure: Literal["hencky", "green_lagrange"] = "hencky"
     calibration_rtol: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.01})
-    calibration_max_iter: int = field(default=25, metadata={"ge": 2})
+    calibration_max_iter: int = field(default=25, metadata={"ge": 2, "le": 200})
     gap_tolerance: float = field(default=1e-4, metadata={"ge": 0.0, "unit": "m"})
     drop_interpenetrating: bool = True
     write_vtu: bool = True
     shape_magnification: float = field(default=3.0, metadata={"gt": 0.0})
-    load_steps: int = field(default=1, metadata={"ge": 1, "doc": "static load steps per output interval"})
+    load_steps: int = field(default=1, metadata={"ge": 1, "le": 1000, "doc": "static load steps per output interval"})
     newton_rtol: float = field(default=1e-8, metadata={"gt": 0.0, "lt": 1.0})
-    max_iter: int = field(default=30, metadata={"ge": 1})
-    max_cutbacks: int = field(default=10, metadata={"ge": 0})
+    max_iter: int = field(default=30, metadata={"ge": 1, "le": 500})
+    max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
     progress: bool = True
     frame_progress: bool = field(default=False, metadata={"doc": "a progress line per output time"})
 
@@ -183,17 +202,18 @@ class _DynamicReport:
 
 
 def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1,
-                    dt: float = 0.005) -> _DynamicReport:
+                    dt: float = 0.005, alpha: float = 19.0, beta: float = 0.055) -> _DynamicReport:
     """Advance ``model`` from t0 to t1 with the implicit dynamics (:mod:`epcontrol.fem.dynamics`:
-    mass 1040 kg/m³, Rayleigh damping with the face values α = 19 /s, β = 0.055 s of SPEC §1.3,
-    generalised-α, steps of at most ``dt``), the OOP command ``command_at(t)`` at every step
-    (λ for the DLM; for the Hill model the excitation, which the activation follows with its
-    first-order dynamics).  A run that starts at t0 = 0 starts from rest."""
+    mass 1040 kg/m³, Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s,
+    β = 0.055 s of SPEC §1.3 by default, generalised-α, steps of at most ``dt``), the OOP command
+    ``command_at(t)`` at every step (λ for the DLM; for the Hill model the excitation, which the
+    activation follows with its first-order dynamics).  A run that starts at t0 = 0 starts from
+    rest; ``n_steps`` (static load steps) is not used."""
     from ..fem.dynamics import Dynamics, DynamicsOptions
 
     dyn = getattr(model, "_dynamics", None)
     if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
-        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=19.0, beta=0.055),
+        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=alpha, beta=beta),
                        t0=t0)
         model._dynamics = dyn
     it0, cut0 = dyn.iterations, dyn.cutbacks
@@ -342,6 +362,57 @@ def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, dur
     return lam_best, obj_best, evals
 
 
+def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run, rtol: float, max_iter: int,
+                          n_steps: int, duration: float, log=None):
+    """λ (m) whose *dynamic* run ends at protrusion(t = duration) = target within rtol·target.
+
+    The dynamic objective needs a whole run from rest per evaluation, so the search starts
+    where statics puts it: (1) :func:`calibrate_dlm` with the quasi-static stepper gives λ_qs
+    (cheap, warm-started) and the static slope s = dP/dλ there (one more static solve);
+    (2) secant iterations on the dynamic objective f(λ) = P_dyn(λ) − target from λ_qs, the
+    first step λ_qs − f(λ_qs)/s.  ``run(λ)`` simulates the DLM from rest and returns its
+    :class:`Trajectory`; the trajectory of the accepted λ is returned, so the calibrated run
+    is not repeated.  Returns (λ, objective, evaluations, trajectory); evaluations counts the
+    dynamic runs."""
+    lam, _, n_qs = calibrate_dlm(model, target, level=level, stepper=quasi_static_stepper, duration=duration,
+                                 warm=True, rtol=min(rtol, 1e-3), max_iter=max_iter, n_steps=n_steps)
+    dlam = 0.01 * (model.l0 - lam)
+    p_a = final_objective(model, lam, stepper=quasi_static_stepper, duration=duration, warm=True, n_steps=n_steps)
+    p_b = final_objective(model, lam - dlam, stepper=quasi_static_stepper, duration=duration, warm=True,
+                          n_steps=n_steps)
+    slope = (p_a - p_b) / dlam  # dP/dλ < 0: less λ, more protrusion
+    if log:
+        log(f"  calibration level {level:g}: quasi-static λ = {lam * 1e3:.4f} mm ({n_qs} static evaluations), "
+            f"dP/dλ = {slope:.4g}")
+    if not slope < 0:
+        raise NumericalError(f"calibration: the static protrusion does not grow as λ falls at level {level:g} "
+                             f"(dP/dλ = {slope:.3g})")
+    best = None
+    prev = None
+    for k in range(1, max_iter + 1):
+        traj = run(lam)
+        obj = model.protrusion()
+        f = obj - target
+        if log:
+            log(f"  calibration level {level:g}: dynamic run {k}: λ = {lam * 1e3:.4f} mm -> protrusion "
+                f"{obj * 1e3:.4f} mm (target {target * 1e3:.4f} mm, mismatch {f / target * 100:+.3f} %)")
+        if best is None or abs(f) < abs(best[1] - target):
+            best = (lam, obj, traj)
+        if abs(f) <= rtol * target:
+            return lam, obj, k, traj
+        if prev is not None and prev[0] != lam:
+            sec = (f - prev[1]) / (lam - prev[0])
+            if sec < 0:
+                slope = sec
+        prev = (lam, f)
+        lam = lam - f / slope
+        if not 0 < lam < model.l0:
+            break
+    raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g} in "
+                         f"{max_iter} dynamic runs (best λ = {best[0]:.6g} m, mismatch "
+                         f"{abs(best[1] - target) / target:.3g})")
+
+
 # ====================================================================== building the models
 def _geometry(p: LipModelParams, source=None):
     if p.kind == "parametric":
@@ -366,7 +437,7 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
     m = p.model
     tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
     law = OOPLaw(sigma_max=p.oop.sigma_max, lc=p.oop.lc, mu=p.oop.mu, stretch=p.oop.stretch,
-                 passive_fibre=p.oop.passive_fibre)
+                 passive_fibre=p.oop.passive_fibre, td=p.oop.td)
     opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
     return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
                             contact_penalty=m.contact_penalty, options=opts)
@@ -392,6 +463,22 @@ def stress_strain_gap(hill: pd.DataFrame, dlm: pd.DataFrame) -> float:
     return float(np.abs(sdi - sh[sel]).max() / np.abs(sh).max())
 
 
+def rise_time(t: np.ndarray, u: np.ndarray, fraction: float) -> float:
+    """First time (s) at which |u(t)| reaches ``fraction`` of its final value |u(t_end)|
+    (linear interpolation between output times; u: (n, 3) displacements); NaN if never."""
+    mag = np.linalg.norm(np.asarray(u, dtype=float).reshape(len(t), -1), axis=1)
+    goal = fraction * mag[-1]
+    if not goal > 0:
+        return float("nan")
+    k = int(np.argmax(mag >= goal))
+    if k == 0:
+        return float(t[0])
+    return float(t[k - 1] + (goal - mag[k - 1]) * (t[k] - t[k - 1]) / (mag[k] - mag[k - 1]))
+
+
+RISE_FRACTIONS = (0.1, 0.25, 0.5, 0.9)
+
+
 def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> pd.DataFrame:
     rows = []
     t_end = df.time.max()
@@ -412,6 +499,12 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
             early = {m: float(np.linalg.norm(d[(d.model == m) & (d.time == t_early)][["dx", "dy", "dz"]]
                                              .to_numpy().reshape(-1)) / max(np.linalg.norm(fin[m]), 1e-300))
                      for m in MODELS}
+            rise = {}
+            for m in MODELS:
+                dm = d[d.model == m].sort_values("time")
+                for q in RISE_FRACTIONS:
+                    rise[f"rise_time_{round(q * 100)}_{m}"] = rise_time(dm.time.to_numpy(),
+                                                                        dm[["dx", "dy", "dz"]].to_numpy(), q)
             rows.append(dict(level=level, node=node,
                              dx_hill=uh[0], dy_hill=uh[1], dz_hill=uh[2],
                              dx_dlm=ud[0], dy_dlm=ud[1], dz_dlm=ud[2],
@@ -422,6 +515,7 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
                              strain_dlm=float(fs["dlm"].von_mises_strain.iloc[0]),
                              stress_strain_rel_gap=ss,
                              early_time=t_early, early_fraction_hill=early["hill"], early_fraction_dlm=early["dlm"],
+                             **rise,
                              min_lip_gap=min_gap, interpenetrates=inter,
                              kept=not (inter and p.drop_interpenetrating)))
     return pd.DataFrame(rows)
@@ -549,6 +643,8 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
     models = build_models(p, source)
     g = models["hill"].geometry
     stepper = STEPPERS[p.integrator]
+    if p.integrator == "dynamic":
+        stepper = partial(dynamic_stepper, dt=p.dt, alpha=p.damping_alpha, beta=p.damping_beta)
     warm = HISTORY_FREE[p.integrator]
     times = p.output_times()
     levels = list(dict.fromkeys(float(x) for x in p.levels))
@@ -571,13 +667,24 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
             log(f"level {level:g}: hill protrusion {target * 1e3:.4f} mm")
             dlm = models["dlm"]
             dlm.reset()
-            lam, obj, n_eval = calibrate_dlm(dlm, target, level=level, stepper=stepper, duration=p.duration,
-                                             warm=warm, rtol=p.calibration_rtol, max_iter=p.calibration_max_iter,
-                                             n_steps=max(p.load_steps, 2), log=log)
+
+            def run_dlm(lam, dlm=dlm, level=level):
+                return simulate(dlm, ramp(dlm.l0, lam, p.ramp_time), times, stepper=stepper, label="dlm",
+                                level=level, strain_measure=p.strain_measure, n_steps=p.load_steps,
+                                vtu=p.write_vtu, log=log if p.frame_progress else None)
+
+            if warm:  # statics: calibrate on the final state alone, then run the schedule once
+                lam, obj, n_eval = calibrate_dlm(dlm, target, level=level, stepper=stepper, duration=p.duration,
+                                                 warm=warm, rtol=p.calibration_rtol,
+                                                 max_iter=p.calibration_max_iter, n_steps=max(p.load_steps, 2),
+                                                 log=log)
+                tr_d = run_dlm(lam)
+            else:
+                lam, obj, n_eval, tr_d = calibrate_dlm_dynamic(
+                    dlm, target, level=level, run=run_dlm, rtol=p.calibration_rtol,
+                    max_iter=min(p.calibration_max_iter, 12), n_steps=max(p.load_steps, 2), duration=p.duration,
+                    log=log)
             log(f"level {level:g}: dlm λ = {lam * 1e3:.4f} mm after {n_eval} evaluations")
-            tr_d = simulate(dlm, ramp(dlm.l0, lam, p.ramp_time), times, stepper=stepper, label="dlm",
-                            level=level, strain_measure=p.strain_measure, n_steps=p.load_steps, vtu=p.write_vtu,
-                            log=log if p.frame_progress else None)
             cal_rows.append(dict(level=level, hill_activation=level, dlm_lambda=lam, objective_hill=target,
                                  objective_dlm=dlm.protrusion()))
             for name, tr in (("hill", tr_h), ("dlm", tr_d)):
@@ -617,7 +724,15 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
                      f"{summary[summary.level.isin(dropped)].min_lip_gap.min() * 1e3:.3f} mm; "
                      f"contact {p.model.contact})")
     if p.integrator == "quasi_static":
-        lines.append("time courses are quasi-static: 'Hill moves faster early on' is not tested here (integrator = \"dynamic\" runs the implicit dynamics)")
+        lines.append("time courses are quasi-static: 'Hill moves faster early on' is not tested here "
+                     "(integrator = \"dynamic\" runs the implicit dynamics)")
+    else:
+        for level in kept:
+            r = summary[(summary.level == level) & (summary.node == "upper_lip")].iloc[0]
+            lines.append(f"level {level:g}, upper lip: time to 10/25/50/90 % of the final displacement "
+                         + ", ".join(f"{r[f'rise_time_{round(q * 100)}_hill'] * 1e3:.0f}/"
+                                     f"{r[f'rise_time_{round(q * 100)}_dlm'] * 1e3:.0f}"
+                                     for q in RISE_FRACTIONS) + " ms (Hill/DLM)")
     return RunOutcome(ok=True, tables={"calibration": cal, "summary": table}, summary="\n".join(lines))
 
 

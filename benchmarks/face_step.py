@@ -1,0 +1,106 @@
+"""The ``face_step`` benchmark: implicit dynamics of lip protrusion on a face model.
+
+    python benchmarks/face_step.py [--quick] [--json OUT]       (or through run.py --cases face_step)
+
+For each face (the parametric lips at their protocol resolution; with ``--quick`` a coarse
+variant; the Badin face too when its data folder is found and not ``--quick``) and each OOP
+model (Hill, DLM), the lip-protrusion schedule of ``epcontrol run lip_protrusion`` (command
+ramped over 0.4 s, level 1.0 / its static DLM match) is integrated with the protocol's
+dynamic stepper (generalised-α, dt = 5 ms, face Rayleigh damping) over ``t_end``:
+
+* ``time_per_step_s``: wall time per implicit step (peer: one factorisation + solve of the same
+  body's static tangent, the linear-algebra floor of one Newton iteration; ratio = floor/step);
+* ``time_per_solve_s``: wall time per simulated second;
+* ``newton_iterations``: Newton iterations per implicit step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _floor(body):
+    """Wall time of one factorisation + solve of the body's static tangent (free block)."""
+    from epcontrol.fem.solvers import StaticSolver, linear_solve
+
+    ss = StaticSolver(body)
+    ff, _ = ss._maps()
+    _, K = body.internal_forces(body.u.ravel(), tangent=True)
+    Kff = ss._sub(K, ff)
+    b = np.ones(Kff.shape[0])
+    best = np.inf
+    for _ in range(2):
+        t = time.perf_counter()
+        linear_solve(Kff, b)
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _faces(quick):
+    from epcontrol.models.face import default_badin_dir, load_badin
+    from epcontrol.models.lips import LipGeometry, lip_geometry
+
+    if quick:
+        yield "lips_coarse", lip_geometry(LipGeometry(n_rings=6, n_around=16, n_layers=2, oop_ring=2, lip_rings=4))
+        return
+    yield "lips", lip_geometry(LipGeometry())
+    d = default_badin_dir()
+    if d is not None:
+        yield "badin", load_badin(d)
+
+
+def run(quick: bool = False, t_end: float | None = None, log=print):
+    """Records (dicts) of the face_step case."""
+    from epcontrol.models.face import FaceModel
+    from epcontrol.protocols.lip_protrusion import dynamic_stepper, ramp
+
+    records = []
+    for name, g in _faces(quick):
+        te = t_end if t_end is not None else (0.1 if quick else (0.2 if name == "lips" else 0.02))
+        for model in ("hill", "dlm"):
+            face = FaceModel(g, model=model)
+            if model == "hill":
+                cmd = ramp(0.0, 1.0, 0.4)
+            else:  # λ whose static protrusion is about Hill's at level 1.0 (λ ≈ 0.72·l0)
+                cmd = ramp(face.l0, 0.72 * face.l0, 0.4)
+            n_dofs = 3 * g.mesh.n_nodes
+            floor = _floor(face.body)
+            t0 = time.perf_counter()
+            dynamic_stepper(face, cmd, 0.0, te)
+            wall = time.perf_counter() - t0
+            dyn = face._dynamics
+            per_step = wall / max(dyn.n_steps, 1)
+            iters = dyn.iterations / max(dyn.n_steps, 1)
+            note = (f"{name}, {model}: {dyn.n_steps} steps of 5 ms to {te:g} s, protrusion "
+                    f"{face.protrusion() * 1e3:.3f} mm, {dyn.cutbacks} cut-backs")
+            log(f"  face_step {name} {model} ({n_dofs} DOFs): {per_step:.4f} s per step, {iters:.1f} Newton "
+                f"iterations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s")
+            base = dict(case="face_step", size=n_dofs, solver="superlu")
+            records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
+                                peer_value=floor, ratio=floor / per_step, note=note))
+            records.append(dict(base, metric="time_per_solve_s", value=wall / te, peer=None, peer_value=None,
+                                ratio=None, note=f"{name}, {model}: wall time per simulated second"))
+            records.append(dict(base, metric="newton_iterations", value=iters, peer=None, peer_value=None,
+                                ratio=None, note=f"{name}, {model}: per implicit step"))
+    return records
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="coarse lips, 0.1 s")
+    ap.add_argument("--json", type=Path, default=None, help="write the records here")
+    a = ap.parse_args(argv)
+    recs = run(a.quick)
+    if a.json:
+        a.json.write_text(json.dumps(recs, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
