@@ -26,8 +26,11 @@ driven by one command: λ in m for the DLM, the activation α for the Hill model
 
 Points.  A *point* is a weighted mean of nodes, x_p = Σ w_i x_i (Σ w_i = 1).  It is named by
 a landmark of the model (``model.landmarks``: name -> nodes or (nodes, weights), if the
-model defines them), a node set of the mesh, a node index, an array of node indices, a
-(nodes, weights) pair or a :class:`Point`.  The weights of a node set are the tributary
+model defines them, e.g. ``"upper_lip"`` of a :class:`~epcontrol.models.face.FaceModel`), a
+node set of the mesh, a node index, an array of node indices, a (nodes, weights) pair, a
+:class:`Point`, or a dict {point: c_k} of such points: their weighted mean Σ c_k x_k / Σ c_k
+(e.g. ``{"upper_lip": 1, "lower_lip": 1}``: the mean of both lip landmarks, whose −x
+displacement is the lip-protrusion objective).  The weights of a node set are the tributary
 areas of the element faces it spans (so a load F·w_i on the nodes is a uniform traction
 and the point is the face's mean), else equal weights.  A load F on a point is the nodal
 force F·w_i on each node: the work conjugate of x_p, which makes k = 1/(e·K⁻¹e) the
@@ -53,9 +56,24 @@ from .fem.materials.base import stress_and_tangent
 from .fem.solvers import linear_solve
 from .muscles import lambda_model
 
-__all__ = ["CommandSolution", "EquilibriumResult", "Point", "Stiffness", "StepResponse", "apparent_stiffness", "step_response",
-           "command_sensitivities", "commands_for", "equilibrium", "load_forces", "muscle_forces",
-           "pair_lumped_stiffness", "point_displacement", "rc_commands", "resolve_point"]
+__all__ = [
+    "CommandSolution",
+    "EquilibriumResult",
+    "Point",
+    "StepResponse",
+    "Stiffness",
+    "apparent_stiffness",
+    "command_sensitivities",
+    "commands_for",
+    "equilibrium",
+    "load_forces",
+    "muscle_forces",
+    "pair_lumped_stiffness",
+    "point_displacement",
+    "rc_commands",
+    "resolve_point",
+    "step_response",
+]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -112,6 +130,8 @@ def resolve_point(model, point, weights: str = "area") -> Point:
     body = model.body
     if isinstance(point, Point):
         return point
+    if isinstance(point, dict):
+        return _combined_point(model, point, weights)
     if isinstance(point, str):
         marks = getattr(model, "landmarks", None) or {}
         if point in marks:
@@ -147,13 +167,35 @@ def resolve_point(model, point, weights: str = "area") -> Point:
     return Point(name, spec_nodes, w)
 
 
+def _combined_point(model, spec: dict, weights: str) -> Point:
+    """The weighted mean Σ c_k x_k / Σ c_k of the points of ``spec`` (point -> c_k)."""
+    if not spec:
+        raise InputError("a combined point needs at least one point", value=spec)
+    c = np.array([float(v) if isinstance(v, (int, float, np.number)) and not isinstance(v, bool) else np.nan
+                  for v in spec.values()])
+    if not (np.all(np.isfinite(c)) and c.sum() > 0.0):
+        raise InputError("the coefficients of a combined point must be finite numbers with a positive sum",
+                         value={str(k): v for k, v in spec.items()})
+    parts = [resolve_point(model, k, weights) for k in spec]
+    nodes = np.concatenate([q.nodes for q in parts])
+    w = np.concatenate([ck * q.weights for ck, q in zip(c, parts)]) / c.sum()
+    un, inv = np.unique(nodes, return_inverse=True)
+    wu = np.bincount(inv, weights=w, minlength=len(un))
+    name = " + ".join(f"{ck / c.sum():g}·{q.name}" for ck, q in zip(c, parts))
+    return Point(name, un, wu)
+
+
 def _direction(direction) -> np.ndarray:
-    """A unit 3-vector from "x" / "y" / "z", an axis index 0..2 or a 3-vector."""
+    """A unit 3-vector from "x" / "y" / "z" (optionally signed: "-x", "+y"), an axis index
+    0..2 or a 3-vector."""
     if isinstance(direction, str):
-        if direction.lower() not in _AXES:
-            raise InputError("unknown direction", value=direction, allowed="x, y, z or a 3-vector")
+        d = direction.strip().lower()
+        sign = -1.0 if d.startswith("-") else 1.0
+        d = d[1:] if d[:1] in "+-" and len(d) > 1 else d
+        if d not in _AXES:
+            raise InputError("unknown direction", value=direction, allowed="x, y, z, -x, -y, -z or a 3-vector")
         e = np.zeros(3)
-        e[_AXES[direction.lower()]] = 1.0
+        e[_AXES[d]] = sign
         return e
     if isinstance(direction, (int, np.integer)) and not isinstance(direction, bool):
         if not 0 <= int(direction) <= 2:
@@ -398,7 +440,9 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
     """Commands whose static equilibrium puts ``point`` at displacement ``target`` along ``axis``.
 
     ``target``: a displacement (m) or one per point; ``point``: a point spec or a list of them
-    (default "junction"); ``axis``: "x"/"y"/"z"/3-vector, or one per point.  Unknowns: s in
+    (default "junction"; a landmark name, or a dict {point: c_k} for a weighted mean of points,
+    see :func:`resolve_point`); ``axis``: "x"/"y"/"z" (or "-x" …)/3-vector, or a list of one per
+    point when there are several points.  Unknowns: s in
     c(s) = ``base`` + Σ_j s_j·``along``[j] (``along``: a dict muscle -> coefficient, or a list of
     them; default one direction per muscle, i.e. the commands themselves, if there are as many
     muscles as targets).  ``C`` (pair): base λ = L0 − C for both, along = {agonist: 1,
@@ -406,6 +450,9 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
     ``along``).  ``weights``: of a
     node-set point (:func:`resolve_point`; "equal" measures as :meth:`MusclePair.displacement`).
     ``loads``: dead external loads held during the search (:func:`load_forces`).
+    Face models (one muscle, the OOP): ``commands_for(face, 0.5e-3, point={"upper_lip": 1,
+    "lower_lip": 1}, axis="-x")`` is the DLM λ of a 0.5 mm protrusion (started from the current
+    λ, e.g. l0 at rest).
 
     Newton (Gauss–Newton if over-determined): J_ij = e_i·dx_i/ds_j from
     :func:`command_sensitivities`; a step is halved until the commands stay in range, the
@@ -430,7 +477,8 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
                 raise InputError("commands_for needs a point for this model", key="point", value=None)
             p = "junction"
         pts.append(resolve_point(model, p, weights))
-    axes = list(axis) if isinstance(axis, list) else [axis] * len(pts)
+    # a list is one axis per point when there are several points, else one 3-vector
+    axes = list(axis) if isinstance(axis, list) and len(pts) > 1 else [axis] * len(pts)
     if len(axes) != len(pts):
         raise InputError("one axis per point", value=f"{len(axes)} axes, {len(pts)} points")
     E = [_direction(a) for a in axes]

@@ -268,7 +268,7 @@ def test_stiffness_bad_input():
 
 def test_stiffness_protocol(tmp_path):
     out = tmp_path / "stiffness"
-    code = cli.main(["run", "stiffness", "--out", str(out), "-q",
+    code = cli.main(["run", "stiffness", "--out", str(out), "-q", "--set", 'bodies=["pair"]',
                      "--set", "pair.C_values=[0.005, 0.01, 0.02]", "--set", "pair.R_values=[0.005]"])
     assert code == 0
     df = pd.read_csv(out / "stiffness.csv")
@@ -298,6 +298,28 @@ def test_stiffness_protocol_bad_config(tmp_path, capsys):
                      "--set", "pair.R_values=[0.03]"])
     assert code == 2
     assert "λ" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("config, override, key", [
+    ("stiffness", "pair.step_dt=1e-300", "pair.step_dt"),  # would never finish
+    ("stiffness", "pair.step_dt=1.0", "pair.step_dt"),
+    ("stiffness", "pair.step_duration=1e9", "pair.step_duration"),
+    ("stiffness", "pair.step_load=1e300", "pair.step_load"),
+    ("stiffness", "pair.R=1e300", "pair.R"),
+    ("stiffness", "pair.step_C=[0.2]", "pair"),  # λ = L0 − C ± R ≤ 0 in the step runs
+    ("stiffness", "lips.lambda_ratios=[1.5]", "lips.lambda_ratios[0]"),
+    ("stiffness", "lips.lambda_ratios=[0.01]", "lips.lambda_ratios[0]"),
+    ("stiffness", 'lips.points=["nose"]', "lips.points[0]"),
+    ("unloading", "load=1e300", "load"),
+    ("unloading", "lambdas=[1e300]", "lambdas[0]"),
+    ("unloading", "sigma_max=1e300", "sigma_max"),
+    ("unloading", "tolerance=1e300", "tolerance"),
+])
+def test_stiffness_and_unloading_numeric_keys_are_bounded(tmp_path, capsys, config, override, key):
+    code = cli.main(["run", config, "--out", str(tmp_path / "x"), "-q", "--set", override])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"'{key}'" in err, err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 

@@ -2,7 +2,8 @@
 
 ``epcontrol run stiffness`` writes ``stiffness.csv`` with the columns
 ``body, passive, R, C, point, direction, stiffness, stiffness_active, stiffness_passive,
-lumped_prediction`` (m, N/m) and ``stiffness.png``.
+lumped_prediction`` (m, N/m; + ``lambda`` (m) when the lips are run) and ``stiffness.png``
+(a panel per pair sweep, one for the lips).
 
 Stiffness (:func:`epcontrol.analysis.apparent_stiffness`): at the static equilibrium of the
 commands, a unit load e on the point along the direction, one solve K u = e of the condensed
@@ -27,21 +28,44 @@ R = 0 puts both bars at their rest length, where Blemker's passive fibre law has
 depends on which side round-off puts each point (measured: 32–43 N/m jitter instead of a smooth
 curve).  The default sweeps avoid R = 0 (the C sweep runs at the P2 state R = −5 mm).
 
-The face (stiffness of the lip landmarks against the OOP command) plugs in the same way: a
-``"face"`` entry in ``bodies``, a ``[face]`` table and a row function in :data:`BODIES`
-(``body = "face"``, ``point`` = a landmark name, R = C = NaN, ``lumped_prediction`` = NaN).
+``lips``
+    The face's lips against the OOP command (``[lips]``): the parametric lips by default
+    (:mod:`epcontrol.models.lips`; ``model.kind = "badin"`` reads the Badin face from
+    ``model.data_dir``), the DLM OOP at λ = ``lambda_ratios``·l0 (l0: the rest length of the
+    OOP fibre loop; from 1, the rest state, down: more activation), each static equilibrium
+    reached from the previous one.  Rows: ``body = "lips"``, ``point`` = a landmark
+    (``points``), direction ``x`` (antero-posterior) for each, and ``y`` (medio-lateral) for
+    the commissures; ``passive`` = True (the face tissue), R = C = NaN, ``lumped_prediction`` =
+    NaN (no lumped theory for a ring muscle seen from a landmark), and an extra column
+    ``lambda`` (m) -- present only when the lips are run.  The passive part includes the
+    lip–lip contact (a passive penalty); the active part is the OOP's reflex (IC slope) and
+    the geometric stiffness of its tension.  At λ = l0 the active part is zero (the IC is
+    silent at its threshold: one-sided slope 0).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import pandas as pd
 
 from .. import analysis
+from ..errors import ConfigError
+from ..models.face import (
+    LANDMARKS,
+    OOP,
+    FaceModel,
+    FaceTissue,
+    OOPLaw,
+    default_badin_dir,
+    load_badin,
+)
+from ..models.lips import lip_geometry
 from . import Protocol, RunOutcome, register
+from .lip_protrusion import LipModelParams, OOPParams
 from .pair import PairModelParams
 
 COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stiffness_active",
@@ -52,31 +76,37 @@ COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stif
 class PairStiffnessParams:
     """The pair's sweeps (m)."""
     C_values: list[float] = field(default_factory=lambda: [0.0025, 0.005, 0.0075, 0.01, 0.0125, 0.015, 0.02],
-                                  metadata={"gt": 0.0, "min_len": 1, "unit": "m",
+                                  metadata={"gt": 0.0, "le": 1.0, "min_len": 1, "max_len": 100, "unit": "m",
                                             "doc": "co-activation C of the sweep at R = R"})
-    R: float = field(default=-0.005, metadata={"unit": "m", "doc": "R of the C sweep"})
+    R: float = field(default=-0.005, metadata={"ge": -1.0, "le": 1.0, "unit": "m", "doc": "R of the C sweep"})
     R_values: list[float] = field(default_factory=lambda: [-0.01, -0.0075, -0.005, -0.0025, 0.0025, 0.005,
                                                            0.0075, 0.01],
-                                  metadata={"unit": "m", "doc": "R of the sweep at C = C"})
-    C: float = field(default=0.015, metadata={"gt": 0.0, "unit": "m", "doc": "C of the R sweep"})
-    passive: list[bool] = field(default_factory=lambda: [False, True], metadata={"min_len": 1})
+                                  metadata={"ge": -1.0, "le": 1.0, "max_len": 100, "unit": "m",
+                                            "doc": "R of the sweep at C = C"})
+    C: float = field(default=0.015, metadata={"gt": 0.0, "le": 1.0, "unit": "m", "doc": "C of the R sweep"})
+    passive: list[bool] = field(default_factory=lambda: [False, True], metadata={"min_len": 1, "max_len": 10})
     ends: Literal["axial", "clamped"] = "axial"
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
     model: PairModelParams = field(default_factory=PairModelParams)
-    step_load: float = field(default=0.2, metadata={"ge": 0.0, "unit": "N",
+    step_load: float = field(default=0.2, metadata={"ge": 0.0, "le": 100.0, "unit": "N",
                                                     "doc": "dynamic step load on the junction; 0: off"})
-    step_C: list[float] = field(default_factory=lambda: [0.005, 0.015], metadata={"gt": 0.0, "unit": "m"})
+    step_C: list[float] = field(default_factory=lambda: [0.005, 0.015], metadata={"gt": 0.0, "le": 1.0,
+                                                                                 "max_len": 20, "unit": "m"})
     step_td: list[float] = field(default_factory=lambda: [0.0, 0.025], metadata={"ge": 0.0, "le": 0.1,
-                                                                                "unit": "s"})
-    step_mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
-    step_duration: float = field(default=0.3, metadata={"gt": 0.0, "unit": "s"})
-    step_dt: float = field(default=0.0025, metadata={"gt": 0.0, "unit": "s"})
+                                                                                "max_len": 20, "unit": "s"})
+    step_mu: float = field(default=0.01, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
+    step_duration: float = field(default=0.3, metadata={"gt": 0.0, "le": 10.0, "unit": "s"})
+    step_dt: float = field(default=0.0025, metadata={"ge": 1e-5, "le": 0.05, "unit": "s"})
 
     def __post_init__(self):
+        if self.step_load and self.step_dt > self.step_duration:
+            raise ValueError(f"step_dt = {self.step_dt:g} s must not exceed step_duration = "
+                             f"{self.step_duration:g} s")
         if self.step_load and any(0.0 < td < self.step_dt for td in self.step_td):
             raise ValueError(f"step_dt = {self.step_dt:g} s must not exceed any td > 0 in step_td")
         L0 = self.model.L0
-        for R, C in pair_points(self):
+        step = [(float(self.R), float(C)) for C in self.step_C] if self.step_load else []
+        for R, C in pair_points(self) + step:
             lam = analysis.rc_commands(R, C, L0)
             if min(lam.values()) <= 0.0:
                 raise ValueError(f"R = {R:g} m, C = {C:g} m gives λ = {min(lam.values()):g} m: "
@@ -84,9 +114,25 @@ class PairStiffnessParams:
 
 
 @dataclass(frozen=True)
+class LipsStiffnessParams:
+    """The lips' sweep: λ/l0 of the DLM OOP, the landmarks, the face body and the OOP law."""
+    lambda_ratios: list[float] = field(default_factory=lambda: [1.0, 0.95, 0.9, 0.85, 0.8],
+                                       metadata={"ge": 0.5, "le": 1.0, "min_len": 1, "max_len": 50,
+                                                 "doc": "OOP thresholds λ/l0 (1: rest, smaller: more activation)"})
+    points: list[Literal["lip_corner", "upper_lip", "lower_lip", "lip_corner_right"]] = field(
+        default_factory=lambda: list(LANDMARKS), metadata={"min_len": 1, "doc": "landmarks loaded"})
+    corner_y: bool = field(default=True, metadata={"doc": "also the y stiffness of the commissures"})
+    load_steps: int = field(default=2, metadata={"ge": 1, "le": 100,
+                                                 "doc": "static load steps from one λ to the next"})
+    model: LipModelParams = field(default_factory=LipModelParams)
+    oop: OOPParams = field(default_factory=OOPParams)
+
+
+@dataclass(frozen=True)
 class StiffnessParams:
-    bodies: list[Literal["pair"]] = field(default_factory=lambda: ["pair"], metadata={"min_len": 1})
+    bodies: list[Literal["pair", "lips"]] = field(default_factory=lambda: ["pair"], metadata={"min_len": 1})
     pair: PairStiffnessParams = field(default_factory=PairStiffnessParams)
+    lips: LipsStiffnessParams = field(default_factory=LipsStiffnessParams)
 
 
 def pair_points(p: PairStiffnessParams) -> list:
@@ -152,21 +198,97 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=STEP_COLUMNS)
 
 
+def build_lips(p: LipsStiffnessParams):
+    """The DLM face model of ``p.model`` / ``p.oop`` (:class:`~epcontrol.models.face.FaceModel`)."""
+    m = p.model
+    if m.kind == "parametric":
+        g = lip_geometry(m.geometry)
+    else:
+        d = m.data_dir if m.data_dir is not None else default_badin_dir()
+        if d is None or not Path(d).is_dir():
+            raise ConfigError("the Badin face needs its data folder", key="lips.model.data_dir",
+                              value=None if d is None else str(d),
+                              allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
+        g = load_badin(d, mesh_name=m.mesh_name, oop=m.oop_list)
+    tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
+    o = p.oop
+    law = OOPLaw(sigma_max=o.sigma_max, lc=o.lc, mu=o.mu, stretch=o.stretch, passive_fibre=o.passive_fibre)
+    return FaceModel(g, model="dlm", tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
+                     contact_penalty=m.contact_penalty)
+
+
+def lips_loads(p: LipsStiffnessParams) -> list:
+    """(landmark, direction) of the rows: x for every point, y also for the commissures."""
+    out = []
+    for n in dict.fromkeys(p.points):
+        out.append((n, "x"))
+        if p.corner_y and n.startswith("lip_corner"):
+            out.append((n, "y"))
+    return out
+
+
+def lips_rows(p: LipsStiffnessParams, rows: list, flush):
+    """Stiffness of the lip landmarks at the static equilibria λ = ratio·l0 of the DLM OOP."""
+    face = build_lips(p)
+    l0 = face.l0
+    for ratio in p.lambda_ratios:
+        lam = float(ratio) * l0
+        if face.contact is not None:
+            face.contact.refresh(face.body.u)  # lip contact pairs of the current state
+        analysis.equilibrium(face, {OOP: lam}, n_steps=p.load_steps, points=[])
+        for point, direction in lips_loads(p):
+            k = analysis.apparent_stiffness(face, point, direction)
+            rows.append(dict(body="lips", passive=True, R=np.nan, C=np.nan, point=point, direction=direction,
+                             stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
+                             lumped_prediction=np.nan, **{"lambda": lam}))
+        flush()
+    return l0
+
+
 #: body name -> (params attribute, row function(params, rows, flush))
-BODIES = {"pair": ("pair", pair_rows)}
+BODIES = {"pair": ("pair", pair_rows), "lips": ("lips", lips_rows)}
 
 
-def _figure(df: pd.DataFrame, p: StiffnessParams, writer):
+def _lips_panel(ax, d: pd.DataFrame, l0: float):
+    """Lips: total stiffness (left axis, solid) and its active part (right axis, dotted) against λ/l0."""
+    ax2 = ax.twinx()
+    for i, ((point, direction), g) in enumerate(d.groupby(["point", "direction"], sort=False)):
+        g = g.sort_values("lambda")
+        r = g["lambda"] / l0
+        c = f"C{i}"
+        style = "x--" if point == "lower_lip" else "o-"  # the parametric lips' lower lip mirrors the upper one
+        ax.plot(r, g.stiffness, style, color=c, label=f"{point} {direction}: total")
+        ax2.plot(r, g.stiffness_active, "s:", color=c, ms=4, mfc="none", label=f"{point} {direction}: active")
+    ax.invert_xaxis()  # more activation to the right
+    ax.set(xlabel="OOP threshold λ/l0 (more activation →)", ylabel="landmark stiffness (N/m)",
+           title=f"lips, DLM OOP (l0 = {l0 * 1e3:.1f} mm)")
+    ax2.set_ylabel("active (reflex) part (N/m)")
+    ax2.set_ylim(bottom=0.0)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=6, loc="center left")
+
+
+def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     d = df[df.body == "pair"]
+    lips = df[df.body == "lips"]
+    n = (2 if len(d) else 0) + (1 if len(lips) else 0)
+    if n == 0:
+        return
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), squeeze=False)
+    axes = list(axes[0])
+    if len(lips):
+        _lips_panel(axes[-1], lips, l0_lips)
     if d.empty:
+        fig.tight_layout()
+        writer.save_figure("stiffness.png", fig)
         return
     pp = p.pair
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, (sel, xkey, xlabel, title) in zip(axes, (
             (np.isclose(d.R, pp.R), "C", "co-activation C (mm)", f"R = {pp.R * 1e3:g} mm"),
             (np.isclose(d.C, pp.C), "R", "referent position R (mm)", f"C = {pp.C * 1e3:g} mm"))):
@@ -191,18 +313,20 @@ def _figure(df: pd.DataFrame, p: StiffnessParams, writer):
 def run(config, writer) -> RunOutcome:
     p: StiffnessParams = config.params
     rows: list[dict] = []
+    columns = COLUMNS + (["lambda"] if "lips" in p.bodies else [])
+    extra = {}
 
     def flush():
-        writer.write_csv("stiffness.csv", pd.DataFrame(rows, columns=COLUMNS))
+        writer.write_csv("stiffness.csv", pd.DataFrame(rows, columns=columns))
 
     try:
         for body in dict.fromkeys(p.bodies):
             attr, fn = BODIES[body]
-            fn(getattr(p, attr), rows, flush)
+            extra[body] = fn(getattr(p, attr), rows, flush)
     finally:
         flush()
-    df = pd.DataFrame(rows, columns=COLUMNS)
-    _figure(df, p, writer)
+    df = pd.DataFrame(rows, columns=columns)
+    _figure(df, p, writer, extra.get("lips"))
     tables = {}
     if "pair" in p.bodies and p.pair.step_load:
         tables["step_response"] = pair_step_rows(p.pair, writer)
@@ -216,6 +340,16 @@ def run(config, writer) -> RunOutcome:
     if len(d):
         share = float((d.stiffness_passive / d.stiffness).mean())
         parts.append(f"with passive tissue: passive share of the stiffness {share * 100:.2f} % on average")
+    d = df[df.body == "lips"]
+    if len(d):
+        l0 = extra["lips"]
+        lo, hi = float(d["lambda"].min()), float(d["lambda"].max())
+        share = float((d.stiffness_active / d.stiffness).max())
+        parts.append(f"lips: landmark stiffness at λ/l0 = {hi / l0:.3g} … {lo / l0:.3g}: "
+                     + ", ".join(f"{pt} {dr} {g.sort_values('lambda').stiffness.iloc[-1]:.4g} → "
+                                 f"{g.sort_values('lambda').stiffness.iloc[0]:.4g} N/m"
+                                 for (pt, dr), g in d.groupby(["point", "direction"], sort=False))
+                     + f"; active (reflex) share at most {share * 100:.2f} %")
     if "step_response" in tables:
         st = tables["step_response"]
         ok = st[st.settled]

@@ -51,24 +51,26 @@ COMPARISON_COLUMNS = ["lambda", "load_after", "length", "ic_length", "static_len
 @dataclass(frozen=True)
 class UnloadingParams:
     lambdas: list[float] = field(default_factory=lambda: [0.08, 0.09, 0.10, 0.11],
-                                 metadata={"gt": 0.0, "min_len": 1, "unit": "m", "doc": "thresholds λ (held fixed)"})
-    load: float = field(default=16.0, metadata={"gt": 0.0, "unit": "N", "doc": "load held before unloading"})
+                                 metadata={"gt": 0.0, "le": 10.0, "min_len": 1, "max_len": 100, "unit": "m",
+                                           "doc": "thresholds λ (held fixed)"})
+    load: float = field(default=16.0, metadata={"gt": 0.0, "le": 1e4, "unit": "N", "doc": "load held before unloading"})
     fractions: list[float] = field(default_factory=lambda: [0.2, 0.4, 0.6, 0.8, 0.9],
-                                   metadata={"gt": 0.0, "lt": 1.0, "min_len": 1,
+                                   metadata={"gt": 0.0, "lt": 1.0, "min_len": 1, "max_len": 100,
                                              "doc": "fractions of the load removed"})
     passive: bool = False
     ends: Literal["axial", "clamped"] = "axial"
-    length: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m", "doc": "rest length l0"})
-    width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
-    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa", "doc": "Fmax = sigma_max width²"})
-    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
+    length: float = field(default=0.1, metadata={"gt": 0.0, "le": 10.0, "unit": "m", "doc": "rest length l0"})
+    width: float = field(default=0.01, metadata={"gt": 0.0, "le": 1.0, "unit": "m"})
+    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "le": 1e8, "unit": "Pa",
+                                                      "doc": "Fmax = sigma_max width²"})
+    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "le": 10.0, "unit": "m"})
     stretch: Literal["full", "isochoric"] = "full"
     n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})
     n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
     tissue: P1.TissueParams = field(default_factory=P1.TissueParams)
     load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000, "doc": "load steps to the held state"})
-    tolerance: float = field(default=0.01, metadata={"gt": 0.0, "doc": "|rel_dev_static| allowed"})
+    tolerance: float = field(default=0.01, metadata={"gt": 0.0, "le": 1.0, "doc": "|rel_dev_static| allowed"})
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
