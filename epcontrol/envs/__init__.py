@@ -4,6 +4,7 @@
 id                               class                               max_episode_steps
 ===============================  ==================================  =========================
 ``epcontrol/MusclePair-v0``      :class:`.pair.MusclePairEnv`        100 (1 s at 10 ms/step)
+``epcontrol/LipProtrusion-v0``   :class:`.lips.LipProtrusionEnv`     50 (0.5 s at 10 ms/step)
 ===============================  ==================================  =========================
 
 Make one with ``gymnasium.make("epcontrol/MusclePair-v0", action_mode="rc")``; constructor
@@ -16,10 +17,12 @@ from __future__ import annotations
 #: (id, entry point, max_episode_steps); other tasks append to this table
 ENVS = [
     ("epcontrol/MusclePair-v0", "epcontrol.envs.pair:MusclePairEnv", 100),
+    ("epcontrol/LipProtrusion-v0", "epcontrol.envs.lips:LipProtrusionEnv", 50),
 ]
 ENV_IDS = [e[0] for e in ENVS]
 
-_LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv")}
+_LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv"),
+         "LipProtrusionEnv": ("lips", "LipProtrusionEnv")}
 
 
 def register_envs() -> list:
@@ -43,4 +46,4 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "MusclePairEnv", "register_envs"]
+__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "register_envs"]

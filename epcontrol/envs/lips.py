@@ -1,0 +1,300 @@
+"""``epcontrol/LipProtrusion-v0``: protrude the lips to a target with the orbicularis oris (OOP).
+
+The body is a :class:`~epcontrol.models.face.FaceModel` (SPEC P5): by default the parametric
+lips of :mod:`epcontrol.models.lips` at a coarse resolution (:data:`COARSE_GEOMETRY`), or the
+protocol's default lips (``geometry="protocol"``), any :class:`~epcontrol.models.lips.LipGeometry`,
+or the Badin face (``data_dir=``), in the implicit dynamics of :mod:`epcontrol.fem.dynamics`
+with the face's Rayleigh damping (α = 19 /s, β = 0.055 s, SPEC §1.3) and upper–lower lip
+penalty contact.  Frame: x posterior (anterior = −x), z up, y = 0 midsagittal.
+
+One muscle, ``"OOP"``: with ``muscle_model="dlm"`` the action is its threshold λ (m, in
+``lambda_range``, default [0.6·l0, l0], l0 = the rest length of the OOP fibre loop: λ = l0
+is relaxed, smaller λ contracts); with ``"hill"`` it is the neural excitation u ∈ [0, 1],
+which the activation follows with first-order dynamics.  Each episode starts relaxed (at
+rest, u = 0) and samples a target protrusion p* uniformly from ``target_range``; the
+protrusion is :meth:`~epcontrol.models.face.FaceModel.protrusion`, the mean forward (−x)
+displacement of the upper- and lower-lip landmarks,
+
+    p = −(u_x(upper_lip) + u_x(lower_lip)) / 2        (m, > 0 forward).
+
+Reward per control step (its terms are in ``info``)::
+
+    reward_position = −w_pos·|p − p*|                  (w_pos in 1/m)
+    reward_effort   = −w_eff·e,  e = ((l0 − λ)/(l0 − λ_min))²  (DLM)  or  u²  (Hill), e ∈ [0, 1]
+    reward_failure  = −failure_penalty                 (only on a step ending in a numerical failure)
+
+Lip contact: the penalty pairs (:class:`~epcontrol.models.face.LipContact`) are re-formed at the
+start of every control step (and at rest on reset), as the protocol re-forms them per output
+interval; within a control step they are fixed.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..models.face import (
+    CONTACT,
+    HOLD_LIPS,
+    LANDMARKS,
+    OOP,
+    FaceGeometry,
+    FaceModel,
+    FaceTissue,
+    OOPLaw,
+    load_badin,
+)
+from ..models.lips import LipGeometry, lip_geometry
+from .base import FEMEnv
+from .pair import _finite, _interval
+
+MUSCLE_MODELS = ("dlm", "hill")
+
+#: the env's default lips: the protocol's slab (LipGeometry defaults) at 6 rings × 16 cells
+#: round × 2 layers (336 nodes, 200 cells, 16 OOP cells) instead of 8 × 32 × 3 (1152 nodes):
+#: ~6× faster per step; under a strong OOP command the lips still protrude and round (upper
+#: and lower lip forward, corners towards the midline; tests/test_env_lips.py)
+COARSE_GEOMETRY = LipGeometry(n_rings=6, n_around=16, n_layers=2)
+GEOMETRIES = ("coarse", "protocol")
+
+#: observation bounds: each landmark within ±POSITION_MARGIN (m) of its rest position per
+#: component, velocities within ±VELOCITY_LIMIT (m/s), the protrusion within ±POSITION_MARGIN
+#: (the lips move a few mm; their elements invert long before 2 cm)
+POSITION_MARGIN = 0.02
+VELOCITY_LIMIT = 10.0
+AXES = ("x", "y", "z")
+
+
+class LipProtrusionEnv(FEMEnv):
+    """Lips driven by the OOP: reach and hold a target protrusion (SI units).
+
+    Action (``Box``, names in ``action_names``): ``lambda_OOP`` (m, DLM) or ``excitation_OOP``
+    (1, Hill).  Observation (flat ``Box``, names in ``observation_names``): the positions
+    ``<landmark>_x|y|z`` (m, face frame) and velocities ``<landmark>_vx|vy|vz`` (m/s) of the
+    landmarks lip_corner, upper_lip, lower_lip; ``protrusion`` p (m); ``target`` p* (m); the
+    current command (the clipped last action, SI); and for Hill ``activation_OOP``.
+
+    ======================  =====================  ==========================================================
+    argument                default                meaning
+    ======================  =====================  ==========================================================
+    ``muscle_model``        "dlm"                  "dlm" (action λ, m) | "hill" (action = excitation in [0, 1])
+    ``geometry``            "coarse"               "coarse" (:data:`COARSE_GEOMETRY`) | "protocol" (the
+                                                   protocol's LipGeometry()) | a LipGeometry | a FaceGeometry
+    ``data_dir``            None                   a Badin face data folder (then ``geometry`` must stay default)
+    ``hold_lips``           "x"                    "x" (lips' inner surface slides on the teeth) | "free"
+    ``contact``             "penalty"              "penalty" (upper–lower lip contact) | "none"
+    ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h)
+    ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, SPEC P5)
+    ``lc``                  None                   DLM characteristic length (m; None: l0/4)
+    ``mu``                  0.01                   DLM damping coefficient µ (s)
+    ``lambda_range``        (0.6·l0, l0)           action box of λ (m), DLM
+    ``target_range``        (2e-4, 2e-3)           target protrusion range (m), sampled uniformly at reset;
+                                                   reachable by both models on both lips (see below)
+    ``position_weight``     1000.0                 w_pos (1/m)
+    ``effort_weight``       0.01                   w_eff (1)
+    ``dt``                  0.005                  solver time step (s)
+    ``frame_skip``          2                      solver steps per control step (control period 10 ms)
+    ``rho_inf``             0.8                    generalised-α spectral radius
+    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values, SPEC §1.3)
+    ``max_cutbacks``        8                      step halvings before a step counts as failed
+    ``failure_penalty``     100.0                  reward_failure on a numerical failure
+    ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)
+    ``render_mode``         None                   None | "rgb_array"
+    ======================  =====================  ==========================================================
+
+    Reachable protrusion (static equilibrium of the strongest command, measured): coarse lips
+    DLM λ = 0.6·l0 4.3 mm, Hill u = 1 3.5 mm; the protocol's lips 3.3 mm and 2.3 mm (the coarse
+    slab is softer: 2 layers, the OOP in the deep one).  The default targets, up to 2 mm, are
+    reachable by both models on both; on the Badin face set ``target_range`` to what it reaches.
+
+    The horizon is ``gymnasium.make(..., max_episode_steps=N)`` (registered default 50 control
+    steps = 0.5 s: the lips settle within ~0.3 s of a command step).  ``reset(options=...)``
+    accepts ``{"target": p}`` (m, inside ``target_range``).
+    """
+
+    def __init__(self, muscle_model: str = "dlm", *, geometry="coarse", data_dir=None, hold_lips: str = "x",
+                 contact: str = "penalty", contact_penalty: float = 100.0, sigma_max: float = 1.0e5, lc=None,
+                 mu: float = 0.01, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
+                 effort_weight: float = 0.01, dt: float = 0.005, frame_skip: int = 2, rho_inf: float = 0.8,
+                 alpha: float = 19.0, beta: float = 0.055, max_cutbacks: int = 8, failure_penalty: float = 100.0,
+                 normalize_actions: bool = False, render_mode: str | None = None):
+        if muscle_model not in MUSCLE_MODELS:
+            raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
+                             allowed=", ".join(MUSCLE_MODELS))
+        if hold_lips not in HOLD_LIPS:
+            raise InputError("unknown hold_lips", key="hold_lips", value=hold_lips, allowed=", ".join(HOLD_LIPS))
+        if contact not in CONTACT:
+            raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
+        self.muscle_model = muscle_model
+        self.hold_lips, self.contact = hold_lips, contact
+        self.contact_penalty = _finite("contact_penalty", contact_penalty, lo=0.0, strict=True)
+        self.sigma_max = _finite("sigma_max", sigma_max, lo=0.0, strict=True)
+        self.lc = None if lc is None else _finite("lc", lc, lo=0.0, strict=True)
+        self.mu = _finite("mu", mu, lo=0.0)
+        self.face_geometry = self._face_geometry(geometry, data_dir)
+        self.l0 = float(self.face_geometry.l0)
+        l0 = self.l0
+        self.lambda_range = _interval("lambda_range", (0.6 * l0, l0) if lambda_range is None else lambda_range)
+        if self.lambda_range[0] <= 0.0:
+            raise InputError("lambda_range must be > 0 m", key="lambda_range", value=self.lambda_range,
+                             allowed=f"0 < low < high (l0 = {l0:.6g} m)")
+        if self.lambda_range[0] >= l0:
+            raise InputError("lambda_range must reach below l0 (λ < l0 contracts the OOP)", key="lambda_range",
+                             value=self.lambda_range, allowed=f"low < l0 = {l0:.6g} m")
+        self.target_range = _interval("target_range", target_range, inside=(-POSITION_MARGIN, POSITION_MARGIN))
+        if self.target_range[0] < 0.0:
+            raise InputError("target_range must be >= 0 m (the OOP protrudes the lips, p > 0)", key="target_range",
+                             value=self.target_range, allowed=f"0 <= low < high < {POSITION_MARGIN:g} m")
+        self.position_weight = _finite("position_weight", position_weight, lo=0.0)
+        self.effort_weight = _finite("effort_weight", effort_weight, lo=0.0)
+        self.action_names = ["lambda_OOP" if muscle_model == "dlm" else "excitation_OOP"]
+        names = [f"{n}_{a}" for n in LANDMARKS for a in AXES] + [f"{n}_v{a}" for n in LANDMARKS for a in AXES]
+        names += ["protrusion", "target"] + self.action_names
+        if muscle_model == "hill":
+            names.append("activation_OOP")
+        self.observation_names = names
+        lm = self.face_geometry.landmarks
+        self._landmark_nodes = np.array([lm[n] for n in LANDMARKS], dtype=np.int64)
+        self._rest_positions = self.face_geometry.mesh.points[self._landmark_nodes].ravel()
+        self.target = 0.0
+        super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
+                         max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
+                         normalize_actions=normalize_actions, render_mode=render_mode)
+
+    @staticmethod
+    def _face_geometry(geometry, data_dir) -> FaceGeometry:
+        if data_dir is not None:
+            if not (isinstance(geometry, str) and geometry == "coarse"):
+                raise InputError("give either geometry or data_dir (the Badin face), not both", key="geometry",
+                                 value=repr(geometry), allowed="the default 'coarse' when data_dir is set")
+            d = Path(data_dir).expanduser()
+            if not d.is_dir():
+                raise InputError("Badin face data folder not found", key="data_dir", value=str(d),
+                                 allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
+            return load_badin(d)
+        if isinstance(geometry, FaceGeometry):
+            return geometry
+        if isinstance(geometry, LipGeometry):
+            return lip_geometry(geometry)
+        if isinstance(geometry, str) and geometry in GEOMETRIES:
+            return lip_geometry(COARSE_GEOMETRY if geometry == "coarse" else LipGeometry())
+        raise InputError("unknown geometry", key="geometry", value=repr(geometry),
+                         allowed=", ".join(GEOMETRIES) + ", a LipGeometry or a FaceGeometry")
+
+    # --- model ---------------------------------------------------------------------------
+    def build_model(self) -> FaceModel:
+        """A fresh face model with this env's parameters (relaxed, at rest)."""
+        law = OOPLaw(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu)
+        return FaceModel(self.face_geometry, model=self.muscle_model, tissue=FaceTissue(), law=law,
+                         hold_lips=self.hold_lips, contact=self.contact, contact_penalty=self.contact_penalty)
+
+    def relaxed_commands(self) -> dict:
+        return {OOP: self.l0 if self.muscle_model == "dlm" else 0.0}
+
+    def relaxed_action(self) -> np.ndarray:
+        return np.array([self.l0 if self.muscle_model == "dlm" else 0.0])
+
+    # --- spaces ----------------------------------------------------------------------------
+    def action_bounds(self):
+        lo, hi = self.lambda_range if self.muscle_model == "dlm" else (0.0, 1.0)
+        return np.array([lo]), np.array([hi])
+
+    def observation_bounds(self):
+        rest = self._rest_positions
+        n = len(rest)
+        alow, ahigh = self.action_bounds()
+        low = list(rest - POSITION_MARGIN) + [-VELOCITY_LIMIT] * n + [-POSITION_MARGIN, self.target_range[0]]
+        high = list(rest + POSITION_MARGIN) + [VELOCITY_LIMIT] * n + [POSITION_MARGIN, self.target_range[1]]
+        low, high = low + list(alow), high + list(ahigh)
+        if self.muscle_model == "hill":
+            low.append(0.0)
+            high.append(1.0)
+        return np.array(low), np.array(high)
+
+    # --- task ------------------------------------------------------------------------------
+    def muscle_commands(self, action: np.ndarray) -> dict:
+        return {OOP: float(action[0])}
+
+    def reset_task(self, options: dict) -> None:
+        unknown = set(options) - {"target"}
+        if unknown:
+            raise InputError("unknown reset option", key="options", value=sorted(unknown), allowed="target")
+        lo, hi = self.target_range
+        if "target" in options:
+            p = options["target"]
+            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and math.isfinite(p) and lo <= p <= hi):
+                raise InputError("the target must lie in target_range (m)", key="options.target", value=p,
+                                 allowed=f"[{lo:g}, {hi:g}]")
+            self.target = float(p)
+        else:
+            self.target = float(self.np_random.uniform(lo, hi))
+        if self.model.contact is not None:
+            self.model.contact.refresh(self.model.body.u)  # the rest pairs
+
+    def step(self, action):
+        if self._episode_started and self._failed is None and self.model.contact is not None:
+            self.model.contact.refresh(self.model.body.u)  # contact pairs of the current state
+        return super().step(action)
+
+    # --- observation and reward -------------------------------------------------------------
+    def protrusion(self) -> float:
+        """p = mean forward (−x) displacement of the upper- and lower-lip landmarks (m)."""
+        return self.model.protrusion()
+
+    def observe(self) -> np.ndarray:
+        nodes = self._landmark_nodes
+        x = (self.model.body.mesh.points[nodes] + self.model.body.u[nodes]).ravel()
+        v = self.dynamics.v[nodes].ravel()
+        obs = list(x) + list(v) + [self.protrusion(), self.target] + [float(c) for c in self._command]
+        if self.muscle_model == "hill":
+            obs.append(self.dynamics.states[OOP].activation)
+        return np.array(obs, dtype=np.float64)
+
+    def effort(self, action: np.ndarray) -> float:
+        """e ∈ [0, 1]: ((l0 − λ)/(l0 − λ_min))² clipped at 0 for λ > l0 (DLM) or u² (Hill)."""
+        a = float(action[0])
+        if self.muscle_model == "hill":
+            return a * a
+        return max(self.l0 - a, 0.0) ** 2 / (self.l0 - self.lambda_range[0]) ** 2
+
+    def _position_error(self, obs) -> float:
+        i = self.observation_index("protrusion")
+        return abs(float(obs[i]) - self.target)
+
+    def reward_terms(self, obs: np.ndarray, action: np.ndarray):
+        err = self._position_error(obs)
+        effort = self.effort(action)
+        terms = {"reward_position": -self.position_weight * err, "reward_effort": -self.effort_weight * effort}
+        return terms, {"position_error": err, "effort": effort, "target": self.target,
+                       "protrusion": float(obs[self.observation_index("protrusion")])}
+
+    def reset_info(self) -> dict:
+        obs = self._last_obs
+        return {"position_error": self._position_error(obs), "target": self.target,
+                "protrusion": float(obs[self.observation_index("protrusion")])}
+
+    # --- rendering ----------------------------------------------------------------------------
+    def draw(self, ax):
+        """Sagittal view (x–z, mm; anterior to the left): all nodes, the landmarks, the target."""
+        X = self.model.body.mesh.points
+        x = X + self.model.body.u
+        ax.plot(X[:, 0] * 1e3, X[:, 2] * 1e3, ".", ms=1.5, color="0.8")
+        ax.plot(x[:, 0] * 1e3, x[:, 2] * 1e3, ".", ms=2, color="0.35")
+        nodes = self._landmark_nodes
+        ax.plot(x[nodes, 0] * 1e3, x[nodes, 2] * 1e3, "o", ms=4, color="tab:red")
+        lips = nodes[1:]  # upper_lip, lower_lip
+        x_target = float(X[lips, 0].mean()) - self.target
+        ax.axvline(x_target * 1e3, color="tab:green", ls="--", lw=1.0)
+        zc = float(X[lips, 2].mean()) * 1e3
+        x_lo = min(float(x[:, 0].min()), x_target) * 1e3
+        ax.set_xlim(x_lo - 3.0, float(x[:, 0].max()) * 1e3 + 3.0)
+        ax.set_ylim(zc - 20.0, zc + 20.0)  # the lips: ±20 mm about the mouth
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x (mm; anterior to the left)", fontsize=6)
+        ax.set_ylabel("z (mm)", fontsize=6)
+
+
+__all__ = ["COARSE_GEOMETRY", "MUSCLE_MODELS", "LipProtrusionEnv"]
