@@ -17,7 +17,10 @@ so the tip displacements agree to the Newton tolerance.
 Newton tolerances: epcontrol ``rtol = utol = 1e-8`` (‖R‖ relative to max(‖f_ext‖, ‖f_int‖)
 and ‖Δu‖ relative to ‖u‖); sfepy ``eps_r = 1e-8`` (‖R‖ relative to the step's first
 residual) and ``eps_a = 1e-8 · f_max · W²``.  Both stop in the quadratic phase, so the
-iteration counts are comparable; they are reported for both.
+iteration counts are comparable; they are reported for both.  epcontrol's
+``tangent_reuse="krylov"`` (inexact Newton, GMRES preconditioned by a kept factorisation)
+changes how each Newton direction is computed, not the convergence test: it stops at the
+same tolerance on the true residual.
 """
 
 from __future__ import annotations
@@ -98,8 +101,11 @@ class Result:
     n_steps: int
     n_dofs: int
     solver: str
-    assembly_s: float = float("nan")
-    linear_s: float = float("nan")
+    assembly_s: float = float("nan")  # residual + tangent assembly (s, all steps)
+    linear_s: float = float("nan")  # the rest: linear algebra and solver overhead (s, all steps)
+    factorisations: int = 0
+    krylov_iterations: int = 0
+    reuse: str = "off"
 
 
 # ----------------------------------------------------------------------------------------- epcontrol
@@ -114,23 +120,21 @@ def epcontrol_bar_body(shape, formulation="displacement"):
     return body, act
 
 
-def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement", timers=False) -> Result:
-    """Solve the fibre bar with epcontrol (time per load step excludes the set-up)."""
-    import epcontrol.fem.solvers as S
-
+def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement", reuse="off") -> Result:
+    """Solve the fibre bar with epcontrol; the time per load step excludes building the mesh and
+    body, and includes everything ``StaticSolver.solve`` does (sparsity pattern, scatter maps,
+    symbolic analyses).  ``solver``: NewtonOptions.linear_solver; ``reuse``:
+    NewtonOptions.tangent_reuse ("off": a fresh factorisation every Newton iteration, "krylov",
+    "modified").  The Newton tolerances are the same for every ``reuse``."""
     body, act = epcontrol_bar_body(shape, formulation)
     m = body.mesh
-    solver_obj = StaticSolver(body, NewtonOptions(rtol=RTOL, utol=RTOL))
+    if solver != "superlu":
+        try:  # as sfepy imports its PARDISO binding before its timed solve
+            import pypardiso  # noqa: F401
+        except ImportError:
+            pass
+    solver_obj = StaticSolver(body, NewtonOptions(rtol=RTOL, utol=RTOL, linear_solver=solver, tangent_reuse=reuse))
     ramp = ramp_between(body, states=[(act, "activation", 1.0)])
-    tl = [0.0]
-    orig = S.linear_solve
-
-    def ls(K, b, permc_spec="MMD_AT_PLUS_A"):
-        t = time.perf_counter()
-        x = orig(K, b, permc_spec, solver=solver)
-        tl[0] += time.perf_counter() - t
-        return x
-
     ta = [0.0]
     orig_if = body.internal_forces
 
@@ -140,16 +144,13 @@ def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement"
         ta[0] += time.perf_counter() - t
         return r
 
-    S.linear_solve = ls
     body.internal_forces = inf
-    try:
-        t0 = time.perf_counter()
-        rep = solver_obj.solve(ramp, n_steps=n_steps)
-        dt = time.perf_counter() - t0
-    finally:
-        S.linear_solve = orig
+    t0 = time.perf_counter()
+    rep = solver_obj.solve(ramp, n_steps=n_steps)
+    dt = time.perf_counter() - t0
     tip = float(body.u[m.node_sets["xmax"], 0].mean())
-    return Result(tip, dt / n_steps, rep.iterations, n_steps, body.n_dof, solver, ta[0], tl[0])
+    return Result(tip, dt / n_steps, rep.iterations, n_steps, body.n_dof, solver, ta[0], dt - ta[0],
+                  rep.factorisations, rep.krylov_iterations, reuse)
 
 
 # ----------------------------------------------------------------------------------------- sfepy

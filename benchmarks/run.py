@@ -73,9 +73,22 @@ def log(msg):
 
 
 # --------------------------------------------------------------------------------------- bar_static
+#: bar_static sizes (target DOFs) from --bar-sizes; None: the defaults
+BAR_SIZES = None
+
+#: epcontrol's fastest Newton variant (NewtonOptions.tangent_reuse): inexact Newton, GMRES on the
+#: current tangent preconditioned by the last factorisation (same convergence test as full Newton)
+BEST_REUSE = "krylov"
+
+
 def case_bar_static(quick):
-    """Fibre bar, 4 load steps: wall time per load step and Newton iterations, vs sfepy."""
-    targets = [600, 3000] if quick else [600, 3000, 20000, 100000]
+    """Fibre bar, 4 load steps: wall time per load step and Newton iterations, vs sfepy.
+
+    Runs per size: both codes on the same linear solver (SuperLU, minimum degree, symmetric mode)
+    and each at its best available solver (PARDISO from 2 000 DOFs); epcontrol with its best Newton
+    variant (``BEST_REUSE``) and with full Newton (a fresh factorisation every iteration, as sfepy),
+    both against the same sfepy run."""
+    targets = BAR_SIZES or ([600, 3000] if quick else [600, 3000, 20000, 100000])
     peer_max = 3000 if quick else 20000  # sfepy at 10⁵ DOFs takes too long for this suite
     out = []
     sf = P.sfepy_available()
@@ -83,29 +96,39 @@ def case_bar_static(quick):
     for target in targets:
         shape = P.bar_shape(target)
         n_dofs = 3 * (shape[0] + 1) * (shape[1] + 1) * (shape[2] + 1)
-        runs = [("same", "superlu", "superlu_mmd")]
+        runs = [("same", "superlu", "superlu_mmd", BEST_REUSE), ("same", "superlu", "superlu_mmd", "off")]
         if have("pypardiso") and n_dofs >= PARDISO_MIN_DOFS:
-            runs.append(("best", best_solver(), sfepy_best_solver(n_dofs)))
+            runs += [("best", best_solver(), sfepy_best_solver(n_dofs), BEST_REUSE),
+                     ("best", best_solver(), sfepy_best_solver(n_dofs), "off")]
         if target >= 100000:
-            runs = [("best", best_solver(), sfepy_best_solver(n_dofs))]
-        for label, es, ss in runs:
-            e = P.epcontrol_bar(shape, solver=es)
-            s = P.sfepy_bar(shape, solver=ss) if (sf and target <= peer_max) else None
-            agree, note = True, f"{label} solver; mesh {shape[0]}x{shape[1]}x{shape[2]} hex8"
+            runs = [("best", best_solver(), sfepy_best_solver(n_dofs), BEST_REUSE)]
+        peer_runs = {}
+        for label, es, ss, reuse in runs:
+            e = P.epcontrol_bar(shape, solver=es, reuse=reuse)
+            s = None
+            if sf and target <= peer_max:
+                if ss not in peer_runs:
+                    peer_runs[ss] = P.sfepy_bar(shape, solver=ss)
+                s = peer_runs[ss]
+            newton = "full Newton" if reuse == "off" else f"tangent_reuse={reuse}"
+            agree, note = True, f"{label} solver, {newton}; mesh {shape[0]}x{shape[1]}x{shape[2]} hex8"
             if s is not None:
                 rel = abs(s.tip - e.tip) / abs(e.tip)
                 agree = rel <= TIP_TOLERANCE
                 note += f"; tip {e.tip:.6e} m vs sfepy {s.tip:.6e} m (rel. diff {rel:.1e})"
                 if not agree:
                     note += " -- NOT THE SAME ANSWER: no ratio"
-            log(f"  bar_static {e.n_dofs:>7d} DOFs {label:>4s}: epcontrol {e.time_per_step:.3f} s/step "
-                f"({e.iterations} it, {es})" + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})"
-                                                 if s else ""))
+            log(f"  bar_static {e.n_dofs:>7d} DOFs {label:>4s} {reuse:>8s}: epcontrol {e.time_per_step:.3f} s/step "
+                f"({e.iterations} it, {e.factorisations} factorisations, {e.krylov_iterations} GMRES it, {es}; "
+                f"assembly {e.assembly_s:.2f} s, rest {e.linear_s:.2f} s)"
+                + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})" if s else ""))
             kw = dict(peer=peer if s else None, solver=es, peer_solver=ss if s else None, comparable=agree)
             out.append(record("bar_static", e.n_dofs, "time_per_load_step_s", e.time_per_step,
                               peer_value=s.time_per_step if s else None, note=note, **kw))
             out.append(record("bar_static", e.n_dofs, "newton_iterations", e.iterations,
-                              peer_value=s.iterations if s else None, note=f"{label} solver; 4 load steps", **kw))
+                              peer_value=s.iterations if s else None,
+                              note=f"{label} solver, {newton}; 4 load steps; epcontrol {e.factorisations} "
+                                   f"factorisations, {e.krylov_iterations} GMRES iterations", **kw))
     return out
 
 
@@ -137,7 +160,7 @@ def case_assembly(quick):
     """Residual + tangent assembly throughput (quadrature points per second), its share of a Newton
     iteration, and the time of one factorisation + solve of the same matrix (the floor)."""
     from epcontrol.fem.assembly import ReferenceAssembler
-    from epcontrol.fem.solvers import StaticSolver, linear_solve
+    from epcontrol.fem.solvers import Factorisation, StaticSolver, linear_solve
 
     targets = [20000] if quick else [3000, 20000, 100000]
     out = []
@@ -168,7 +191,7 @@ def case_assembly(quick):
         _, K = body.internal_forces(u, tangent=True)
         Kff = ss._sub(K, ff)
         b = np.ones(Kff.shape[0])
-        floors = {}
+        floors, kept = {}, {}
         for solver in (["superlu"] + (["pardiso"] if have("pypardiso") else [])):
             if solver == "superlu" and target > 50000:
                 continue  # minutes per factorisation at 10⁵ DOFs
@@ -176,6 +199,11 @@ def case_assembly(quick):
             t = time.perf_counter()
             linear_solve(Kff, b, solver=solver)
             floors[solver] = time.perf_counter() - t
+            fac = Factorisation(Kff, solver)  # a kept factorisation: one solve = one GMRES iteration
+            fac.solve(b)
+            t = time.perf_counter()
+            fac.solve(b)
+            kept[solver] = time.perf_counter() - t
         if not quick and have("pyamg") and target >= 20000:  # CG+AMG diverged at 3 000 DOFs
             # CG needs an SPD matrix: at the perturbed state the soft bending modes of the
             # clamped bar are slightly indefinite (smallest eigenvalue ~ −1e−7 of the largest),
@@ -198,7 +226,9 @@ def case_assembly(quick):
                               note=f"{what} of K_ff ({Kff.shape[0]} free DOFs); assembly "
                                    f"(residual + tangent) {t_asm:.3f} s = {t_asm / tf:.2f}x of it and "
                                    f"{100 * (t_asm + t_res) / iteration:.0f} % of a Newton iteration "
-                                   f"(tangent + line-search residual + solve)"))
+                                   f"(tangent + line-search residual + solve)"
+                                   + (f"; a solve with the factorisation kept {kept[solver]:.4f} s"
+                                      if solver in kept else "")))
         out.append(record("assembly", n, "assembly_qp_per_s", rate,
                           peer=f"sfepy {P.sfepy_version()}" if peer_rate else None, peer_value=peer_rate,
                           note=f"residual + tangent, {n_qp} points; residual alone {n_qp / t_res:.3g} qp/s"))
@@ -220,8 +250,8 @@ def case_assembly(quick):
 
 # --------------------------------------------------------------------------------------- scaling
 def case_scaling(quick):
-    """Time per static solve (the 4-step fibre-bar solve) vs DOFs, the mesh refined uniformly in
-    x, y and z (cells 5r × r × r); fitted exponent of time ∝ DOFs^p."""
+    """Time per static solve (the 4-step fibre-bar solve, epcontrol's best Newton variant) vs DOFs,
+    the mesh refined uniformly in x, y and z (cells 5r × r × r); fitted exponent of time ∝ DOFs^p."""
     levels = [3, 4, 6, 9] if quick else [3, 4, 6, 9, 13, 18]
     out = []
     for solver in dict.fromkeys([best_solver()] + ([] if quick else ["superlu"])):
@@ -230,7 +260,7 @@ def case_scaling(quick):
             shape = (5 * r, r, r)
             if solver == "superlu" and r > 13:
                 continue
-            e = P.epcontrol_bar(shape, solver=solver)
+            e = P.epcontrol_bar(shape, solver=solver, reuse=BEST_REUSE)
             t = e.time_per_step * e.n_steps
             sizes.append(e.n_dofs)
             times.append(t)
@@ -239,7 +269,8 @@ def case_scaling(quick):
         log(f"  scaling ({solver}): time ∝ DOFs^{p:.2f} over {sizes[0]}..{sizes[-1]} DOFs")
         for n, t in zip(sizes, times, strict=True):
             out.append(record("scaling", n, "time_per_solve_s", t, solver=solver,
-                              note=f"fitted exponent {p:.3f} ({sizes[0]}..{sizes[-1]} DOFs)"))
+                              note=f"fitted exponent {p:.3f} ({sizes[0]}..{sizes[-1]} DOFs); "
+                                   f"tangent_reuse={BEST_REUSE}"))
     return out
 
 
@@ -315,7 +346,7 @@ def case_env_step(quick):
 
 def _env_factorisation(env):
     """Time of one factorisation + solve of the env's (static) tangent, if its body can be found."""
-    from epcontrol.fem.solvers import StaticSolver, linear_solve
+    from epcontrol.fem.solvers import Factorisation, StaticSolver, linear_solve
     u = env.unwrapped
     body = None
     for path in (("model", "body"), ("body",), ("pair", "body")):
@@ -434,7 +465,15 @@ def main(argv=None):
     ap.add_argument("--json", default=str(HERE / "results" / "latest.json"), help="output JSON file")
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ", ".join(CASES))
     ap.add_argument("--results-md", default=None, help="also write a markdown report (e.g. benchmarks/RESULTS.md)")
+    ap.add_argument("--bar-sizes", default=None,
+                    help="comma-separated target DOFs of the bar_static case (default 600,3000,20000,100000)")
     args = ap.parse_args(argv)
+    global BAR_SIZES
+    if args.bar_sizes:
+        try:
+            BAR_SIZES = [int(float(v)) for v in args.bar_sizes.split(",") if v.strip()]
+        except ValueError:
+            ap.error(f"--bar-sizes: not a comma-separated list of integers: {args.bar_sizes!r}")
     names = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in names if c not in CASES]
     if unknown:
