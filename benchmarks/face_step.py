@@ -81,7 +81,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
                     f"{face.protrusion() * 1e3:.3f} mm, {dyn.cutbacks} cut-backs")
             log(f"  face_step {name} {model} ({n_dofs} DOFs): {per_step:.4f} s per step, {iters:.1f} Newton "
                 f"iterations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s")
-            base = dict(case="face_step", size=n_dofs, solver="superlu")
+            base = dict(case="face_step", size=n_dofs, solver="superlu", peer_solver=None)
             records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
                                 peer_value=floor, ratio=floor / per_step, note=note))
             records.append(dict(base, metric="time_per_solve_s", value=wall / te, peer=None, peer_value=None,

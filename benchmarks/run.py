@@ -371,22 +371,11 @@ def _env_factorisation(env):
 
 # --------------------------------------------------------------------------------------- face_step
 def case_face_step(quick):
-    """Face model: time per implicit step and per simulated second of lip protrusion."""
-    try:
-        from epcontrol.models import face  # noqa: F401
-        from epcontrol.models.lips import parametric_lips  # noqa: F401
-        runner = getattr(face, "benchmark_protrusion", None)
-    except Exception as e:  # noqa: BLE001
-        log(f"  face_step: skipped: not available ({type(e).__name__}: {e})")
-        return []
-    if runner is None:
-        log("  face_step: skipped: not available (no face dynamics runner: "
-            "epcontrol.models.face.benchmark_protrusion(quick) -> (n_dofs, time_per_step_s, s_per_simulated_s))")
-        return []
-    n, t_step, t_sim = runner(quick)
-    log(f"  face_step {n} DOFs: {t_step:.3f} s per implicit step, {t_sim:.1f} s per simulated second")
-    return [record("face_step", n, "time_per_step_s", t_step, note="one implicit step of lip protrusion"),
-            record("face_step", n, "time_per_solve_s", t_sim, note="wall time per simulated second")]
+    """Face model: time per implicit step and per simulated second of lip protrusion
+    (benchmarks/face_step.py), beside one factorisation + solve of the same body."""
+    import face_step
+
+    return face_step.run(quick, log=log)
 
 
 CASES = {
