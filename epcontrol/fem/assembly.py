@@ -295,6 +295,21 @@ class _BlockKernel:
         return self._N
 
 
+_PATHS: dict = {}
+
+
+def _einsum_path(dN, SdV):
+    """The contraction order of the geometric-stiffness einsum, chosen once per shape
+    (``optimize=True`` re-plans it on every call: ~0.1–0.4 ms of pure Python per assembly)."""
+    key = (dN.shape, SdV.shape)
+    path = _PATHS.get(key)
+    if path is None:
+        if len(_PATHS) > 256:
+            _PATHS.clear()
+        path = _PATHS[key] = np.einsum_path("cqaI,IJcq,cqbJ->cab", dN, SdV, dN, optimize=True)[0]
+    return path
+
+
 def _chunk_state(st: dict, m, n_pos):
     """Restrict per-region-cell state arrays (aligned with the region's block positions) to a mask."""
     out = {}
@@ -319,6 +334,25 @@ class Assembler:
         self.body = body
         self.pattern = SparsityPattern(body.geometry, 3 * body.mesh.n_nodes)
         self.kernels = [_BlockKernel(g, s) for g, s in zip(body.geometry, self.pattern.slots, strict=True)]
+        self._chunk_cache: dict = {}
+
+    def _region_chunk(self, region, bi, pos, c0, c1):
+        """(mask of the region's block positions inside cells c0:c1, their chunk-local indices,
+        whether they are the whole chunk, a kinematics cache key, mask.all()); mesh-only, cached."""
+        ck = (id(region), bi, c0, c1)
+        hit = self._chunk_cache.get(ck)
+        if hit is not None and hit[0] is pos:
+            return hit[1]
+        m = (pos >= c0) & (pos < c1)
+        lp = pos[m] - c0
+        n = c1 - c0
+        full = len(lp) == n and np.array_equal(lp, np.arange(n))
+        key = "all" if full else (len(lp), lp.tobytes())
+        out = (m, lp, full, key, bool(m.all()))
+        if len(self._chunk_cache) > 4096:  # bodies whose regions are rebuilt many times
+            self._chunk_cache.clear()
+        self._chunk_cache[ck] = (pos, out, region)  # the region is kept so that its id stays unique
+        return out
 
     def _response(self, bi, u, tangent, passive_only, c0, c1):
         """Kinematics and material response of cells c0:c1 of block ``bi``."""
@@ -349,22 +383,22 @@ class Assembler:
             pos, sel = region.block_cells[bi]
             if len(pos) == 0:
                 continue
-            m = (pos >= c0) & (pos < c1)
-            lp = pos[m] - c0
+            m, lp, full, key, m_all = self._region_chunk(region, bi, pos, c0, c1)
             if len(lp) == 0:
                 continue
-            full = len(lp) == n and np.array_equal(lp, np.arange(n))
-            key = "all" if full else (len(lp), lp.tobytes())
             kin = kins.get(key)
             if kin is None:
-                kin = VoigtKinematics(Fcf if full else Fcf[:, :, lp], None, J=J if full else J[lp])
+                kin_all = kins.get("all")
+                if kin_all is None:
+                    kin_all = kins["all"] = VoigtKinematics(Fcf, None, J=J)
+                kin = kin_all if full else kin_all.subset(lp)
                 kins[key] = kin
             if region.material.uses_fibres and kin.a0 is None:
                 if a0_all is None:
                     a0_all = np.ascontiguousarray(np.moveaxis(body.fibres_qp[bi][c0:c1], -1, 0))
                 kin.a0 = a0_all if full else a0_all[:, lp]
             st = region_state_for_block(region.state, sel, bi, nq)
-            if not m.all():
+            if not m_all:
                 st = _chunk_state(st, m, len(pos))
             racc = acc if full else VoigtResponse((len(lp), nq), tangent)
             add_voigt_response(region.material, kin, st, racc)
@@ -432,7 +466,8 @@ class Assembler:
                 G = Dt @ B
                 Ke = np.swapaxes(B.reshape(n, nq * 6, 3 * nn), 1, 2) @ G.reshape(n, nq * 6, 3 * nn)
                 # geometric part: Kg_ab = Σ_q ∇N_a·(S dV)·∇N_b, times δ_ik
-                Kg = np.einsum("cqaI,IJcq,cqbJ->cab", kr.dNdX[c0:c1], SdV, kr.dNdX[c0:c1], optimize=True)
+                dNc = kr.dNdX[c0:c1]
+                Kg = np.einsum("cqaI,IJcq,cqbJ->cab", dNc, SdV, dNc, optimize=_einsum_path(dNc, SdV))
                 K5 = Ke.reshape(n, nn, 3, nn, 3)
                 for i in range(3):
                     K5[:, :, i, :, i] += Kg

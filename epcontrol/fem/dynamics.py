@@ -60,6 +60,11 @@ from .solvers import NewtonOptions, StaticSolver, linear_solve
 
 #: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
 DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "delayed_stretch_rate")
+#: free DOFs up to which the effective matrix is solved dense (LAPACK): below this a dense
+#: solve beats SuperLU's per-call overhead (measured, 2 shared cores: 84 free DOFs 0.07 against
+#: 0.33 ms, 125: 0.4–0.9 against 0.8–2.9 ms; from ~180 on, multi-threaded OpenBLAS on a loaded
+#: machine makes the dense solve several times slower than SuperLU)
+DENSE_MAX = 150
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,9 @@ class DynamicsOptions:
     predictor: str = "constant"
 
     def __post_init__(self):
+        if self.predictor not in ("constant", "velocity"):
+            raise InputError("unknown dynamics option predictor", key="predictor", value=self.predictor,
+                             allowed="constant, velocity")
         checks = (("dt", self.dt, 0.0, None, False), ("rho_inf", self.rho_inf, 0.0, 1.0, True),
                   ("alpha", self.alpha, 0.0, None, True), ("beta", self.beta, 0.0, None, True))
         for name, v, lo, hi, closed in checks:
@@ -295,6 +303,7 @@ class Dynamics:
         self._pattern = b.assembler.pattern
         self._Md, self._Cd = self.M.data, o.alpha * self.M.data + o.beta * K0.data
         self.C = self._pattern.matrix(self._Cd)
+        self._kd_key = self._dense_key = None
         self.t = float(t0)
         self.n_steps = 0
         self.cutbacks = 0
@@ -420,7 +429,75 @@ class Dynamics:
         self.iterations += iters
         return iters
 
+    # --- Newton on the effective system -------------------------------------------------
+    def _effective_parts(self, dt, am, af, gam, bet):
+        """(c_a, c_v, kd) for step dt: kd = (1−αf)c_v·C + (1−αm)c_a·M on the CSR pattern (cached per dt)."""
+        key = (dt, am, af, gam, bet)
+        if self._kd_key != key:
+            c_a = 1.0 / (bet * dt * dt)
+            c_v = gam / (bet * dt)
+            self._kd = ((1.0 - af) * c_v) * self._Cd + ((1.0 - am) * c_a) * self._Md
+            self._kd_key = key
+            self._c = (c_a, c_v)
+        return self._c[0], self._c[1], self._kd
+
+    def _effective_solver(self, K, af, am, c_a, c_v, kd, free, ff):
+        """A solve function b ↦ K_eff,ff⁻¹ b for K_eff = (1−αf)K + kd on the free DOFs.
+
+        Up to :data:`DENSE_MAX` free DOFs the free block is scattered into a dense array and
+        solved by LAPACK (``numpy.linalg.solve``: no ordering, no sparse-matrix objects; 84 free
+        DOFs of MusclePair-v0: 0.07 ms against 0.33 ms for SuperLU); above, by
+        :func:`~epcontrol.fem.solvers.linear_solve`."""
+        same = K.nnz == kd.size and np.array_equal(K.indptr, self._pattern.indptr)
+        if same:  # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
+            data = (1.0 - af) * K.data + kd
+        else:  # a body whose tangent has extra couplings (e.g. contact): sparse arithmetic
+            Keff = ((1.0 - af) * K + ((1.0 - af) * c_v) * self.C + ((1.0 - am) * c_a) * self.M).tocsr()
+        nf = len(free)
+        if nf <= DENSE_MAX:
+            if same:
+                sel, flat = self._dense_map(ff, nf)
+                A = np.zeros(nf * nf)
+                A[flat] = data[sel]
+                A = A.reshape(nf, nf)
+            else:
+                A = Keff[free][:, free].toarray()
+            return lambda b, _A=A: np.linalg.solve(_A, b)
+        Kff = StaticSolver._sub(self._pattern.matrix(data), ff) if same else Keff[free][:, free]
+        permc = self.options.newton.permc_spec
+        return lambda b, _K=Kff: linear_solve(_K, b, permc)
+
+    def _dense_map(self, ff, nf):
+        """(positions in the CSR data, flat positions in the dense nf × nf free block), cached."""
+        if self._dense_key is not ff:
+            sel, idx, ptr, _ = ff
+            rows = np.repeat(np.arange(nf), np.diff(ptr))
+            self._dense = (sel, rows * nf + idx)
+            self._dense_key = ff  # held, so the identity test cannot see a recycled id
+        return self._dense
+
     def _newton(self, dt, am, af, gam, bet):
+        """Newton iterations of one step; returns (u, v, a, f_int, linear solves).
+
+        Converged when ‖R_free‖ ≤ rtol·scale and the last increment ≤ utol·max(‖u − u_n‖,
+        ‖u‖, 10⁻³·size) (or stagnation at the round-off floor).  Trial increments that invert
+        an element are halved (up to ``max_line_search`` times); the inversion is detected by
+        the next evaluation itself (det F ≤ 0 at a quadrature point: the same test as a
+        separate det F check of every trial, without computing F twice).
+
+        Measured and not kept (issue 7):
+
+        * accepting u when the Newton correction −K⁻¹R(u) (one more dense solve) is already
+          within utol: saves the confirming evaluation, ~20 % more env steps/s, but it also
+          accepts steps the plain test rejects at the round-off floor (relative residual
+          ~1e-15, increments not settling), which turns the deliberate failures of
+          tests/test_envs.py and tests/test_reliability.py into converged steps;
+        * a modified Newton keeping the factorised effective matrix across iterations and steps
+          (refreshed when ‖R‖ contracts by less than 4× in an iteration; dense inverse improved
+          by Broyden updates): ~9–10 residual-only evaluations per step on MusclePair-v0's
+          random actions instead of ~5.4 with a tangent, 16 against 20 env steps/s, although a
+          residual costs only ~50 % of residual + tangent.
+        """
         body, opt = self.body, self.options.newton
         ff, _ = self._static._maps()
         free, pres = self._static._free, self._static._pres
@@ -429,29 +506,40 @@ class Dynamics:
         hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
         u = u0 + dt * v0 if self.options.predictor == "velocity" else u0.copy()
         u[pres] = body.bc_value[pres]
-        c_a = 1.0 / (bet * dt * dt)
-        c_v = gam / (bet * dt)
-        kd = ((1.0 - af) * c_v) * self._Cd + ((1.0 - am) * c_a) * self._Md
+        c_a, c_v, kd = self._effective_parts(dt, am, af, gam, bet)
+        fext_n = np.linalg.norm(fext[free])
         ffloor = opt.atol * body.force_scale()
         uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
         inc, prev = np.inf, None
-        for it in range(1, opt.max_iter + 1):
+        base = du = None  # line search: the trial is u = base + s·du
+        s, ls_left = 1.0, 0
+        it = 0
+        while it < opt.max_iter:
+            it += 1
             a = c_a * (u - u0 - dt * v0) - (0.5 / bet - 1.0) * a0
             v = v0 + dt * ((1.0 - gam) * a0 + gam * a)
             try:
                 fint, K = body.internal_forces(u, tangent=True)
             except InvertedElementError as e:
+                if base is not None and ls_left > 0:  # back off only from inverting trial steps
+                    ls_left -= 1
+                    s *= 0.5
+                    u = base + s * du
+                    inc = s * np.linalg.norm(du[free])
+                    it -= 1
+                    continue
                 raise _StepFailed("inverted element", e.cells) from None
             except np.linalg.LinAlgError as e:
                 raise _StepFailed(f"singular deformation ({e})") from None
             inert = (1.0 - am) * (self.M @ a)
             damp = (1.0 - af) * (self.C @ v)
             R = inert + damp + (1.0 - af) * (fint - fext) + hist
-            rn = np.linalg.norm(R[free])
+            Rf = R[free]
+            rn = np.linalg.norm(Rf)
             if not np.isfinite(rn):
                 raise _StepFailed("non-finite residual")
             scale = max(np.linalg.norm(inert[free]), np.linalg.norm(damp[free]), np.linalg.norm(fint[free]),
-                        np.linalg.norm(fext[free]), np.linalg.norm(hist[free]), ffloor / opt.rtol)
+                        fext_n, np.linalg.norm(hist[free]), ffloor / opt.rtol)
             uscale = max(np.linalg.norm(u - u0), np.linalg.norm(u), uscale_min)
             if rn <= opt.rtol * scale and (it == 1 or inc <= opt.utol * uscale):
                 return u, v, a, fint, it - 1
@@ -461,26 +549,16 @@ class Dynamics:
             if prev is not None and it > 8 and rn > 1e3 * prev:
                 raise _StepFailed("diverging")
             prev = rn
-            if K.nnz == kd.size and np.array_equal(K.indptr, self._pattern.indptr):
-                # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
-                Kff = StaticSolver._sub(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
-            else:  # a body whose tangent has extra couplings (e.g. contact): sparse arithmetic
-                Keff = ((1.0 - af) * K + ((1.0 - af) * c_v) * self.C + ((1.0 - am) * c_a) * self.M).tocsr()
-                Kff = Keff[free][:, free]
             du = np.zeros_like(u)
             try:
-                du[free] = linear_solve(Kff, -R[free], opt.permc_spec)
-            except RuntimeError as e:
+                du[free] = self._effective_solver(K, af, am, c_a, c_v, kd, free, ff)(-Rf)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
                 raise _StepFailed(f"singular tangent ({e})") from None
             if not np.all(np.isfinite(du)):
                 raise _StepFailed("non-finite increment")
-            s = 1.0
-            for _ in range(opt.max_line_search):  # back off only from inverting trial steps
-                if all(np.all(np.linalg.det(F) > 0.0) for F in body.deformation_gradient(u + s * du)):
-                    break
-                s *= 0.5
-            u = u + s * du
-            inc = s * np.linalg.norm(du[free])
+            inc = np.linalg.norm(du[free])
+            base, s, ls_left = u, 1.0, opt.max_line_search
+            u = u + du
         raise _StepFailed(f"no convergence in {opt.max_iter} iterations (relative residual {rn / scale:.3g})")
 
 

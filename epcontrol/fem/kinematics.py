@@ -241,6 +241,14 @@ class VoigtKinematics:
         self._ci = None
         self._cache: dict[str, tuple] = {}
 
+    def subset(self, idx):
+        """The kinematics of the points ``idx`` along the first batch axis (sliced, not
+        recomputed: the same numbers as a kinematics built from ``F[:, :, idx]``); no fibres."""
+        k = VoigtKinematics.__new__(VoigtKinematics)
+        k.F, k.C6, k.J, k.Ci6 = self.F[:, :, idx], self.C6[:, idx], self.J[idx], self.Ci6[:, idx]
+        k.a0, k._ci, k._cache = None, None, {}
+        return k
+
     @property
     def batch_shape(self):
         return self.J.shape
