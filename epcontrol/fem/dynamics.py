@@ -57,6 +57,7 @@ from ..muscles import hill
 from .history import DelayLine
 from .kinematics import Kinematics
 from .solvers import NewtonOptions, StaticSolver, linear_solve
+from .solvers import _norm as _solver_norm
 
 #: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
 DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "delayed_stretch_rate")
@@ -507,7 +508,7 @@ class Dynamics:
         u = u0 + dt * v0 if self.options.predictor == "velocity" else u0.copy()
         u[pres] = body.bc_value[pres]
         c_a, c_v, kd = self._effective_parts(dt, am, af, gam, bet)
-        fext_n = np.linalg.norm(fext[free])
+        fext_n = _norm(fext[free])
         ffloor = opt.atol * body.force_scale()
         uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
         inc, prev = np.inf, None
@@ -525,7 +526,7 @@ class Dynamics:
                     ls_left -= 1
                     s *= 0.5
                     u = base + s * du
-                    inc = s * np.linalg.norm(du[free])
+                    inc = s * _norm(du[free])
                     it -= 1
                     continue
                 raise _StepFailed("inverted element", e.cells) from None
@@ -535,12 +536,12 @@ class Dynamics:
             damp = (1.0 - af) * (self.C @ v)
             R = inert + damp + (1.0 - af) * (fint - fext) + hist
             Rf = R[free]
-            rn = np.linalg.norm(Rf)
+            rn = _norm(Rf)
             if not np.isfinite(rn):
                 raise _StepFailed("non-finite residual")
-            scale = max(np.linalg.norm(inert[free]), np.linalg.norm(damp[free]), np.linalg.norm(fint[free]),
-                        fext_n, np.linalg.norm(hist[free]), ffloor / opt.rtol)
-            uscale = max(np.linalg.norm(u - u0), np.linalg.norm(u), uscale_min)
+            scale = max(_norm(inert[free]), _norm(damp[free]), _norm(fint[free]),
+                        fext_n, _norm(hist[free]), ffloor / opt.rtol)
+            uscale = max(_norm(u - u0), _norm(u), uscale_min)
             if rn <= opt.rtol * scale and (it == 1 or inc <= opt.utol * uscale):
                 return u, v, a, fint, it - 1
             if prev is not None and rn > 0.5 * prev and rn <= opt.stagnation_rtol * scale \
@@ -556,10 +557,17 @@ class Dynamics:
                 raise _StepFailed(f"singular tangent ({e})") from None
             if not np.all(np.isfinite(du)):
                 raise _StepFailed("non-finite increment")
-            inc = np.linalg.norm(du[free])
+            inc = _norm(du[free])
             base, s, ls_left = u, 1.0, opt.max_line_search
             u = u + du
         raise _StepFailed(f"no convergence in {opt.max_iter} iterations (relative residual {rn / scale:.3g})")
+
+
+def _norm(v) -> float:
+    """Euclidean norm (BLAS-free, like the static solver's); inf instead of an overflow warning
+    for a diverging iterate (the caller turns a non-finite norm into a failed step)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _solver_norm(v)
 
 
 def with_options(options: DynamicsOptions, **changes) -> DynamicsOptions:
