@@ -175,6 +175,25 @@ def test_activation_step_follows_first_order_dynamics():
     assert up > down  # activation is faster than deactivation
 
 
+@pytest.mark.parametrize("with_dynamics", [True, False])
+def test_hill_command_is_the_excitation_or_the_activation_itself(with_dynamics):
+    bar = FibreBar(n_length=1, n_width=1, passive=True, model="hill",
+                   law=MuscleLaw(hill_activation_dynamics=with_dynamics))
+    dyn = Dynamics(bar, options=DynamicsOptions(dt=0.002))
+    seen = []
+    dyn.advance(0.02, commands=lambda t: {"muscle": min(t / 0.01, 1.0)},
+                callback=lambda d: seen.append((d.t, bar.muscles["muscle"].region.state["activation"])))
+    t, a = np.array(seen).T
+    if with_dynamics:  # first order, τact(0.5 + 1.5α): lags the ramp, stays below 1
+        assert np.all(a < np.minimum(t / 0.01, 1.0)) and a[-1] < 1.0
+        a_ref = 0.0
+        for k in range(len(t)):
+            a_ref = float(hill.activation_step(min(t[k] / 0.01, 1.0), a_ref, 0.002))
+        assert a[-1] == pytest.approx(a_ref, rel=1e-12)
+    else:
+        assert a == pytest.approx(np.minimum(t / 0.01, 1.0), abs=1e-15)
+
+
 def _pair(td, C=0.015, passive=False, n_length=4, n_width=1, model="dlm"):
     pair = MusclePair(passive=passive, law=MuscleLaw(mu=0.01, td=td), n_length=n_length, n_width=n_width,
                       model=model)

@@ -188,7 +188,8 @@ class MuscleState:
             self.muscle.validate(command)
         if self.hill:
             u_exc = self.muscle.command if command is None else float(command)
-            alpha = float(hill.activation_step(u_exc, self.activation, dt))
+            alpha = (float(hill.activation_step(u_exc, self.activation, dt)) if self.muscle.activation_dynamics
+                     else u_exc)
             st["activation"] = alpha
             self._trial = (alpha, u_exc)
         else:

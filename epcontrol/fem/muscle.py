@@ -3,7 +3,8 @@
 * ``model="dlm"``: the command is λ (m); the active law sees the actual threshold
   λ* = λ − ρ + ε (SPEC §1.1, :func:`epcontrol.muscles.lambda_model.threshold`).
 * ``model="hill"``: the command is the activation α ∈ [0, 1] in statics; in dynamics it is
-  the neural excitation u ∈ [0, 1] and α follows the activation dynamics (SPEC §1.4).
+  the neural excitation u ∈ [0, 1] and α follows the activation dynamics (SPEC §1.4), unless
+  ``activation_dynamics=False``: then the command is α itself in dynamics too.
 
 ``td`` is the muscle's reflex delay (s; SPEC §1.1): the DLM reads SR(t − td) and
 dSR/dt(t − td) in dynamics (:mod:`epcontrol.fem.dynamics`); statics ignore it.
@@ -31,6 +32,7 @@ class Muscle:
     epsilon: float = 0.0
     command: float = float("nan")
     td: float = 0.0
+    activation_dynamics: bool = True
 
     def __post_init__(self):
         if self.model not in MODELS:

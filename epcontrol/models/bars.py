@@ -52,7 +52,9 @@ VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
 @dataclass(frozen=True)
 class MuscleLaw:
     """Active-law parameters shared by the muscles of a model (SI): σmax (Pa), lc (m), µ (s),
-    reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too."""
+    reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too;
+    ``hill_activation_dynamics``: in dynamics a Hill command is the excitation that the
+    activation follows (True, SPEC §1.4) or the activation itself (False)."""
     sigma_max: float = 2.0e5
     lc: float = lambda_model.LC_3D
     mu: float = 0.0
@@ -60,6 +62,7 @@ class MuscleLaw:
     fv: tuple = lambda_model.FV_PARAMETERS
     td: float = 0.0
     hill_fv: bool = True
+    hill_activation_dynamics: bool = True
 
 
 def hold_axially(body: Body, nodes, axis: int = 0):
@@ -108,7 +111,7 @@ def add_muscle(body: Body, name: str, cells, l0: float, model: str, law: MuscleL
                                    cells, state={"activation": 0.0}, name=name)
     else:
         raise InputError("unknown muscle model", value=model, allowed="dlm, hill")
-    muscle = Muscle(name, region, model, l0, td=law.td)
+    muscle = Muscle(name, region, model, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics)
     muscle.command = l0 if model == "dlm" else 0.0
     return muscle
 

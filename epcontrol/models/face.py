@@ -107,7 +107,9 @@ class FaceTissue:
 @dataclass(frozen=True)
 class OOPLaw:
     """The OOP muscle (SPEC P5): σmax (Pa) for both models; DLM lc (m, None → l0/4), µ (s),
-    reflex delay td (s; dynamics only, needs the time step ≤ td), fibre stretch ("full"
+    reflex delay td (s; dynamics only, needs the time step ≤ td); ``activation_dynamics``: in
+    dynamics the Hill command is the excitation (True) or the activation itself (False); fibre
+    stretch ("full"
     |F a0| or "isochoric"); ``passive_fibre``: Blemker's passive fibre term on the OOP cells
     (the same for both models)."""
     sigma_max: float = 1.0e5
@@ -116,6 +118,7 @@ class OOPLaw:
     stretch: str = "full"
     passive_fibre: bool = True
     td: float = 0.0
+    activation_dynamics: bool = True
 
 
 # ====================================================================== derived geometry
@@ -707,7 +710,8 @@ class FaceModel(MuscleModel):
             body.add_material(BlemkerFibre(sigma_max=law.sigma_max), g.oop_cells, name="oop_passive_fibre")
         lc = g.l0 / 4.0 if law.lc is None else float(law.lc)
         muscle = add_muscle(body, OOP, g.oop_cells, g.l0, model,
-                            MuscleLaw(sigma_max=law.sigma_max, lc=lc, mu=law.mu, stretch=law.stretch, td=law.td))
+                            MuscleLaw(sigma_max=law.sigma_max, lc=lc, mu=law.mu, stretch=law.stretch, td=law.td,
+                                      hill_activation_dynamics=law.activation_dynamics))
         body.fix(g.fixed, (0, 1, 2))
         if hold_lips == "x" and len(g.sliding):
             body.fix(g.sliding, [0])

@@ -21,8 +21,10 @@ between output times through ONE function, the *stepper*: ``stepper(model, comma
 ``integrator = "dynamic"`` (default) uses :func:`dynamic_stepper`: the implicit dynamics of
 :mod:`epcontrol.fem.dynamics` (generalised-α, steps of at most ``dt``, mass 1040 kg/m³,
 Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s, β = 0.055 s of SPEC §1.3;
-Hill: first-order activation dynamics, τact = 10 ms, τdeact = 40 ms; DLM: µ and FV act
-through the fibre stretch rate, td = 0).  The dynamic objective needs a whole run per
+Hill: the ramp drives the activation itself, as the issue states it (``oop.hill_command =
+"excitation"`` makes it the excitation that SPEC §1.4's first-order activation dynamics follow,
+τact = 10 ms); DLM: µ and FV act through the fibre stretch rate, reflex delay ``oop.td``
+(default 0)).  The dynamic objective needs a whole run per
 evaluation, so :func:`calibrate_dlm_dynamic` starts from the quasi-static λ and iterates a
 secant on whole dynamic runs (1–2 runs per level on the parametric lips).
 ``integrator = "quasi_static"`` uses :func:`quasi_static_stepper`: the command taken at t1
@@ -34,12 +36,14 @@ is a bracketed 1-D root search, Illinois regula falsi, on the final state alone)
 interpolation between output times) and the fraction of the final displacement reached at
 t ≈ ramp_time/4 (``early_fraction_<model>``).  Two effects compete: the DLM's exponential IC
 makes its force grow slower than Hill's linear activation ramp early on (Hill ahead), while
-Hill's activation dynamics delay its force by τact and the DLM's reflex stiffness (missing from
-the damping, which is proportional to the passive K0) shortens its relaxation (DLM ahead).
-Measured on the default parametric lips (dynamic): at activation 1.0 Hill reaches 25 % / 50 %
-of the final protrusion 8 / 12 ms before the DLM, the DLM reaches 10 % about together and 90 %
-22 ms earlier; at 0.3 the DLM is ahead throughout (by 10–30 ms).  The quasi-static time courses
-show only the first effect (Hill ahead).
+the DLM's force falls as the muscle shortens (the IC slope: a stiffer muscle, whose stiffness
+the damping β·K0 of the passive tissue does not carry) so it relaxes onto its equilibrium
+faster (DLM ahead late).  Measured on the default parametric lips (dynamic): at activation 1.0
+Hill reaches 10 / 25 / 50 % of the final protrusion 5 / 14 / 20 ms before the DLM and the DLM
+reaches 90 % 8 ms earlier; at 0.3, where λ stays within 0.45·lc of l0 and the IC is nearly
+linear, the DLM is ahead throughout (by 6–22 ms).  With the excitation driving Hill through its
+activation dynamics Hill loses another ~5 ms.  A reflex delay (td = 10 ms) makes the DLM ~4 ms
+faster.  The quasi-static time courses show only the first effect (Hill ahead).
 
 Outputs (SI units):
 
@@ -125,6 +129,9 @@ class OOPParams:
                                              "doc": "DLM reflex delay (dynamic integrator; needs dt <= td)"})
     stretch: Literal["full", "isochoric"] = "full"
     passive_fibre: bool = True
+    hill_command: Literal["activation", "excitation"] = field(
+        default="activation", metadata={"doc": "dynamic Hill run: the ramp drives the activation itself, "
+                                               "or the excitation that the activation dynamics follow"})
 
 
 @dataclass(frozen=True)
@@ -437,7 +444,8 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
     m = p.model
     tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
     law = OOPLaw(sigma_max=p.oop.sigma_max, lc=p.oop.lc, mu=p.oop.mu, stretch=p.oop.stretch,
-                 passive_fibre=p.oop.passive_fibre, td=p.oop.td)
+                 passive_fibre=p.oop.passive_fibre, td=p.oop.td,
+                 activation_dynamics=p.oop.hill_command == "excitation")
     opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
     return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
                             contact_penalty=m.contact_penalty, options=opts)
