@@ -161,6 +161,9 @@ class LipProtrusionParams:
     newton_rtol: float = field(default=1e-8, metadata={"gt": 0.0, "lt": 1.0})
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 500})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
+    tangent_reuse: Literal["off", "krylov", "modified"] = field(
+        default="off", metadata={"doc": "static solves: NewtonOptions.tangent_reuse (krylov: GMRES "
+                                        "preconditioned by a kept factorisation; 1.3x on the Badin face)"})
     progress: bool = True
     frame_progress: bool = field(default=False, metadata={"doc": "a progress line per output time"})
 
@@ -446,7 +449,8 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
     law = OOPLaw(sigma_max=p.oop.sigma_max, lc=p.oop.lc, mu=p.oop.mu, stretch=p.oop.stretch,
                  passive_fibre=p.oop.passive_fibre, td=p.oop.td,
                  activation_dynamics=p.oop.hill_command == "excitation")
-    opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
+    opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks,
+                         tangent_reuse=p.tangent_reuse)
     return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
                             contact_penalty=m.contact_penalty, options=opts)
             for name in MODELS}
