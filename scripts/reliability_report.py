@@ -247,6 +247,17 @@ FOUND = [
     ("`DynamicsOptions(max_cutbacks=nan / 'x' / None)` (env constructor fuzz)", "ValueError / TypeError / "
      "OverflowError", "InputError naming max_cutbacks",
      "test_reliability::test_env_constructor_refuses_non_finite_and_mistyped_arguments"),
+    ("a failed static solve at zero external force (prescribed displacements)", "'relative residual inf' and a "
+     "numpy overflow warning", "the absolute residual and the force scale used",
+     "test_static_fast (zero-force failure message, warnings as errors)"),
+    ("an interrupt during `TrajectoryLogger.save`", "a plain `to_csv` over the earlier file: a torn file",
+     "temporary file + rename: the earlier file kept, no temporary left",
+     "test_logging::test_interrupted_save_keeps_the_earlier_file"),
+    ("lip_protrusion counts and durations, stiffness `step_dt` / loads, unloading lengths", "no upper bound of their "
+     "own: a huge value ran for ever", "bounded in the config dataclasses: exit 2 naming the key",
+     "test_analysis (stiffness/unloading bounds), test_face::test_config_rejects_bad_values"),
+    ("a diverging dynamic Newton iterate (10⁵-step soak)", "numpy overflow warning in the residual norm",
+     "inf norm without a warning, the step cut back as before", "test_reliability, test_dynamics"),
 ]
 
 
@@ -257,13 +268,9 @@ OPEN = [
     "before it gives up; a minimum step and a floor on det F would stop it earlier.",
     "Inversion is checked at the Gauss points only: a hex folded at a corner (negative corner Jacobian, "
     "positive Gauss-point det F) is accepted as an equilibrium when one node is pushed through its element.",
-    "The static solver's 'no convergence' message divides by |f_ext|, which is 0 under prescribed "
-    "displacements ('relative residual inf' and a numpy overflow warning).",
-    "The sweep engine writes some point files with a plain `write_bytes` into the staging folder, and "
-    "`TrajectoryLogger` saves with a plain `to_csv`: a file torn by an interrupt could be committed.",
-    "lip_protrusion's counts (`load_steps`, `max_iter`, `calibration_max_iter`, `max_cutbacks`) and "
-    "stiffness's `step_dt` have no upper bound of their own (only the 2³¹−1 integer limit): a huge value runs "
-    "for ever; their durations have none either.",
+    "The sweep engine writes point files with a plain `write_bytes` into the point's staging folder; "
+    "an exception removes the staging folder and only a complete folder is renamed into place, so a torn "
+    "file is never committed -- but a SIGKILL mid-write leaves the hidden staging folder behind.",
     "`epcontrol mesh` reads with full validation, so a mesh with a slit on purpose (coincident nodes) is "
     "refused there.",
     "Physically absurd but finite values inside the declared ranges (a 10³⁰ m width, a 10³⁰ Pa σmax) are "

@@ -140,9 +140,9 @@ class LipProtrusionParams:
     oop: OOPParams = field(default_factory=OOPParams)
     levels: list[float] = field(default_factory=lambda: [0.3, 1.0],
                                 metadata={"gt": 0.0, "le": 1.0, "min_len": 1, "doc": "Hill activation levels"})
-    ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "unit": "s"})
-    duration: float = field(default=0.6, metadata={"gt": 0.0, "unit": "s"})
-    output_dt: float = field(default=0.025, metadata={"gt": 0.0, "unit": "s"})
+    ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "le": 10.0, "unit": "s"})
+    duration: float = field(default=0.6, metadata={"gt": 0.0, "le": 10.0, "unit": "s"})
+    output_dt: float = field(default=0.025, metadata={"ge": 1e-4, "le": 10.0, "unit": "s"})
     integrator: Literal["quasi_static", "dynamic"] = "dynamic"
     dt: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.025, "unit": "s",
                                                "doc": "largest implicit time step (integrator = 'dynamic')"})
