@@ -256,6 +256,15 @@ FOUND = [
     ("lip_protrusion counts and durations, stiffness `step_dt` / loads, unloading lengths", "no upper bound of their "
      "own: a huge value ran for ever", "bounded in the config dataclasses: exit 2 naming the key",
      "test_analysis (stiffness/unloading bounds), test_face::test_config_rejects_bad_values"),
+    ("a hex folded at a corner (a node pushed through its element: negative corner Jacobian, det F > 0 at "
+     "every Gauss point)", "accepted as an equilibrium", "every accepted static and dynamic step checks the "
+     "corner Jacobians (Body.folded_cells): the step is cut back, then InvertedElementError naming the cell",
+     "test_reliability::test_a_cell_folded_at_a_corner_is_not_accepted"),
+    ("a static load the body cannot pass, approached by cut-backs", "each success just short of it: the load "
+     "step shrank below round-off and the solve never ended (found with the corner check)",
+     "a minimum load step (1e-9 of the range): InvertedElementError / ConvergenceError naming the load factor",
+     "test_reliability::test_a_cell_folded_at_a_corner_is_not_accepted, "
+     "test_static_impossible_displacement_names_step_and_time"),
     ("a diverging dynamic Newton iterate (10⁵-step soak)", "numpy overflow warning in the residual norm",
      "inf norm without a warning, the step cut back as before", "test_reliability, test_dynamics"),
 ]
@@ -263,11 +272,11 @@ FOUND = [
 
 #: found while trying, left to the code's owners (reported to the lead)
 OPEN = [
-    "The static solver closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) by "
-    "repeated cut-backs and may accept a nearly collapsed state (det F ≈ 1e-37 at the Gauss points) "
-    "before it gives up; a minimum step and a floor on det F would stop it earlier.",
-    "Inversion is checked at the Gauss points only: a hex folded at a corner (negative corner Jacobian, "
-    "positive Gauss-point det F) is accepted as an equilibrium when one node is pushed through its element.",
+    "The static solver still closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) "
+    "down to the minimum load step (1e-9 of the range) and keeps the last state short of it, which may "
+    "be nearly collapsed (det F ≈ 1e-37 at the Gauss points); a floor on det F would stop it earlier.",
+    "Corners already poor in the reference mesh (below 0.2 of their cell's mean corner Jacobian; 196 of "
+    "the Badin face's 6 024 hexes) are not judged by the corner-fold check.",
     "The sweep engine writes point files with a plain `write_bytes` into the point's staging folder; "
     "an exception removes the staging folder and only a complete folder is renamed into place, so a torn "
     "file is never committed -- but a SIGKILL mid-write leaves the hidden staging folder behind.",

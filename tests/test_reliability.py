@@ -78,7 +78,8 @@ def test_static_impossible_displacement_names_step_and_time():
     assert e.step is not None and e.step >= 1
     assert 0.6 < e.time <= 2.0 / 3.0 + 1e-6
     msg = str(e)
-    assert f"step {e.step}" in msg and "t/load factor" in msg and "cut-backs did not help" in msg
+    assert f"step {e.step}" in msg and "t/load factor" in msg
+    assert "cut-backs did not help" in msg or "below 1e-09 of the load range" in msg
     assert np.all(np.isfinite(b.u)) and 0.0 <= bar.length < 1e-3  # followed it down to the limit
 
 
@@ -97,6 +98,41 @@ def _pair_dynamics(dt, max_cutbacks=8):
     pair = MusclePair(n_length=4, n_width=2, passive=False, law=MuscleLaw(mu=0.01, td=0.0))
     pair.equilibrate({"agonist": 0.09, "antagonist": 0.09}, n_steps=1)
     return pair, Dynamics(pair, options=DynamicsOptions(dt=dt, max_cutbacks=max_cutbacks))
+
+
+def _cube_with_a_pushed_corner(target):
+    from epcontrol.fem.solvers import StaticSolver, ramp_between
+    body = Body(meshes.box((1.0, 1.0, 1.0), (1, 1, 1)))
+    body.add_material(MooneyRivlin(c10=1e3, c20=0.0, K=1e5), "all")
+    corner = int(np.argmin(np.linalg.norm(body.mesh.points - 1.0, axis=1)))  # the node at (1, 1, 1)
+    body.fix(np.arange(8), (0, 1, 2))
+    goal = body.bc_value.copy()
+    goal[3 * corner:3 * corner + 3] = np.asarray(target) - body.mesh.points[corner]
+    solver = StaticSolver(body, NewtonOptions(max_cutbacks=3))
+    return body, solver, ramp_between(body, prescribed=goal)
+
+
+def test_a_cell_folded_at_a_corner_is_not_accepted():
+    # the corner node pushed past the plane of its three neighbours (x + y + z = 2): the corner
+    # Jacobian turns negative while det F stays > 0 at every Gauss point
+    body, solver, ramp = _cube_with_a_pushed_corner((0.6, 0.6, 0.6))
+    u = body.bc_value.reshape(-1, 3) * 0.0
+    ramp(1.0)
+    u[...] = body.bc_value.reshape(-1, 3)
+    assert (np.linalg.det(body.deformation_gradient(u)[0]) > 0).all()
+    assert list(body.folded_cells(u)) == [0]
+    body.bc_value[...] = 0.0
+    with pytest.raises(InvertedElementError, match="folded at a corner") as info:
+        solver.solve(ramp, n_steps=1)
+    assert info.value.cells == [0]
+    # the cut-backs closed in on the fold (corner on the plane at load factor 5/6) and stopped
+    assert "below 1e-09 of the load range" in str(info.value)
+    assert info.value.time == pytest.approx(5 / 6, abs=1e-6)
+    assert len(body.folded_cells()) == 0  # the last good state is kept, unfolded
+    # short of the plane the cell is distorted, not folded, and the solve is accepted
+    body, solver, ramp = _cube_with_a_pushed_corner((0.8, 0.8, 0.8))
+    solver.solve(ramp, n_steps=1)
+    assert len(body.folded_cells()) == 0 and np.allclose(body.u[7], -0.2)
 
 
 def test_dynamic_step_far_too_large_is_cut_back_and_recovers():

@@ -17,6 +17,10 @@ from .kinematics import Kinematics
 from .materials.base import Material
 
 
+#: a reference corner Jacobian below this fraction of its cell's mean is not judged by folded_cells
+CORNER_QUALITY = 0.2
+
+
 @dataclass
 class Region:
     """A material law applied on a set of cells; ``state`` feeds the law (e.g. λ*, α)."""
@@ -278,6 +282,34 @@ class Body:
         """F per block, list of (nc, nq, 3, 3)."""
         u = (self.u if u is None else u).reshape(-1, 3)
         return [np.eye(3) + np.einsum("cai,cqaJ->cqiJ", u[g.cells], g.dNdX) for g in self.geometry]
+
+    def folded_cells(self, u=None) -> np.ndarray:
+        """Global ids of the cells folded at a corner: det(∂x/∂ξ) ≤ 0 at an element node whose
+        reference det(∂X/∂ξ) is at least ``CORNER_QUALITY`` (0.2) of the cell's mean corner
+        value (x = X + u).
+
+        The solvers check det F at the quadrature points on every evaluation; a node pushed
+        through its element can fold a corner while every quadrature point keeps det F > 0.
+        This corner check is run once per accepted step.  Corners that are already poor in the
+        reference mesh (a distorted hex: on the Badin face 196 of 6 024 hexes have a corner
+        below 0.2 of their mean) are not judged: they turn negative under small, smooth
+        deformations that the quadrature points integrate without trouble."""
+        if getattr(self, "_corner_data", None) is None:
+            data = []
+            for g in self.geometry:
+                dN = g.element.grad(g.element.nodes_ref)  # (corners, nn, 3)
+                detX = np.linalg.det(np.einsum("cai,kaj->ckij", self.mesh.points[g.cells], dN))
+                mean = np.abs(detX).mean(axis=1, keepdims=True)
+                data.append((dN, detX >= CORNER_QUALITY * mean))
+            self._corner_data = data
+        u = (self.u if u is None else u).reshape(-1, 3)
+        x = self.mesh.points + u
+        out = []
+        for g, (dN, judged) in zip(self.geometry, self._corner_data):
+            det = np.linalg.det(np.einsum("cai,kaj->ckij", x[g.cells], dN))
+            bad = np.nonzero(((det <= 0.0) & judged).any(axis=1))[0]
+            out.append(g.offset + bad)
+        return np.concatenate(out) if out else np.zeros(0, dtype=int)
 
     def cell_volumes(self, u=None):
         """Current cell volumes (m³), global cell order."""

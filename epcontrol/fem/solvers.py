@@ -688,6 +688,9 @@ class StaticSolver:
             stagnated = (prev_norm is not None and res_norm > 0.5 * prev_norm
                          and res_norm <= opt.stagnation_rtol * fscale and inc <= opt.stagnation_rtol * uscale)
             if converged or stagnated:
+                folded = body.folded_cells(u)
+                if len(folded):
+                    raise _StepFailed("inverted element (folded at a corner)", [int(c) for c in folded[:20]])
                 body.u = u.reshape(-1, 3)
                 return StepRecord(t, it, res_norm / fscale, inc / uscale, stats[0], stats[1])
             if prev_norm is not None and it > 8 and res_norm > 1e3 * prev_norm:
@@ -781,6 +784,12 @@ class StaticSolver:
                     raise err(f"static solve failed: {e.reason}; {cut - 1} cut-backs did not help",
                               step=step + 1, time=t_new, cells=e.cells) from None
                 dt *= 0.5
+                if dt < MIN_LOAD_STEP * (1.0 - t0):
+                    # closing in on a load factor it cannot pass (each success just short of it)
+                    err = InvertedElementError if e.reason.startswith("inverted") else ConvergenceError
+                    raise err(f"static solve failed: {e.reason}; the load step fell below {MIN_LOAD_STEP:g} of "
+                              f"the load range at load factor {t:.9g} (a load the body cannot pass)",
+                              step=step + 1, time=t_new, cells=e.cells) from None
                 continue
             report.steps.append(rec)
             step += 1
@@ -789,6 +798,10 @@ class StaticSolver:
                 dt = min(2 * dt, (1.0 - t0) / max(int(n_steps), 1))
             cut = 0
         return report
+
+
+#: smallest load step (fraction of the load range) a cut-back may reach before the solve gives up
+MIN_LOAD_STEP = 1e-9
 
 
 def _snapshot(body):

@@ -163,7 +163,8 @@ class LipProtrusionParams:
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
     tangent_reuse: Literal["off", "krylov", "modified"] = field(
         default="off", metadata={"doc": "static solves: NewtonOptions.tangent_reuse (krylov: GMRES "
-                                        "preconditioned by a kept factorisation; 1.3x on the Badin face)"})
+                                        "preconditioned by a kept factorisation; 1.3x on a Badin Hill solve, "
+                                        "but a Badin DLM run from rest did not converge with it)"})
     progress: bool = True
     frame_progress: bool = field(default=False, metadata={"doc": "a progress line per output time"})
 
