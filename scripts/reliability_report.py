@@ -257,8 +257,9 @@ FOUND = [
      "own: a huge value ran for ever", "bounded in the config dataclasses: exit 2 naming the key",
      "test_analysis (stiffness/unloading bounds), test_face::test_config_rejects_bad_values"),
     ("a hex folded at a corner (a node pushed through its element: negative corner Jacobian, det F > 0 at "
-     "every Gauss point)", "accepted as an equilibrium", "every accepted static and dynamic step checks the "
-     "corner Jacobians (Body.folded_cells): the step is cut back, then InvertedElementError naming the cell",
+     "every Gauss point)", "accepted as an equilibrium", "with `Body(corner_check=True)` every accepted static and dynamic step "
+     "checks the corner Jacobians (Body.folded_cells): cut back, then InvertedElementError naming the cell "
+     "(off by default: the Badin face folds 8 distorted corners at activation 0.3)",
      "test_reliability::test_a_cell_folded_at_a_corner_is_not_accepted"),
     ("a static load the body cannot pass, approached by cut-backs", "each success just short of it: the load "
      "step shrank below round-off and the solve never ended (found with the corner check)",
@@ -275,8 +276,11 @@ OPEN = [
     "The static solver still closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) "
     "down to the minimum load step (1e-9 of the range) and keeps the last state short of it, which may "
     "be nearly collapsed (det F ≈ 1e-37 at the Gauss points); a floor on det F would stop it earlier.",
-    "Corners already poor in the reference mesh (below 0.2 of their cell's mean corner Jacobian; 196 of "
-    "the Badin face's 6 024 hexes) are not judged by the corner-fold check.",
+    "The corner-fold check is opt-in (`Body(corner_check=True)`): by default a node pushed through its "
+    "element is still accepted when det F stays > 0 at the Gauss points. On, it does not judge corners "
+    "already poor in the reference mesh (below 0.2 of their cell's mean; 196 of the Badin face's 6 024 "
+    "hexes), and it refuses the Badin face at Hill activation 0.3 (one well-shaped corner at -0.17 of its "
+    "reference Jacobian).",
     "The sweep engine writes point files with a plain `write_bytes` into the point's staging folder; "
     "an exception removes the staging folder and only a complete folder is renamed into place, so a torn "
     "file is never committed -- but a SIGKILL mid-write leaves the hidden staging folder behind.",

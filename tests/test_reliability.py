@@ -102,7 +102,7 @@ def _pair_dynamics(dt, max_cutbacks=8):
 
 def _cube_with_a_pushed_corner(target):
     from epcontrol.fem.solvers import StaticSolver, ramp_between
-    body = Body(meshes.box((1.0, 1.0, 1.0), (1, 1, 1)))
+    body = Body(meshes.box((1.0, 1.0, 1.0), (1, 1, 1)), corner_check=True)
     body.add_material(MooneyRivlin(c10=1e3, c20=0.0, K=1e5), "all")
     corner = int(np.argmin(np.linalg.norm(body.mesh.points - 1.0, axis=1)))  # the node at (1, 1, 1)
     body.fix(np.arange(8), (0, 1, 2))
@@ -129,6 +129,11 @@ def test_a_cell_folded_at_a_corner_is_not_accepted():
     assert "below 1e-09 of the load range" in str(info.value)
     assert info.value.time == pytest.approx(5 / 6, abs=1e-6)
     assert len(body.folded_cells()) == 0  # the last good state is kept, unfolded
+    # without the corner check the folded state is accepted (det F > 0 at every Gauss point)
+    body, solver, ramp = _cube_with_a_pushed_corner((0.6, 0.6, 0.6))
+    body.corner_check = False
+    solver.solve(ramp, n_steps=1)
+    assert list(body.folded_cells()) == [0]
     # short of the plane the cell is distorted, not folded, and the solve is accepted
     body, solver, ramp = _cube_with_a_pushed_corner((0.8, 0.8, 0.8))
     solver.solve(ramp, n_steps=1)

@@ -76,10 +76,16 @@ class Body:
     """Finite-element body in total-Lagrangian form (SI units).
 
     Parameters: ``mesh`` (:class:`epcontrol.fem.mesh.Mesh`), ``formulation``
-    ("mean_dilatation" -- Q1P0, default -- or "displacement"), ``density`` (kg/m³).
+    ("mean_dilatation" -- Q1P0, default -- or "displacement"), ``density`` (kg/m³),
+    ``corner_check``: the solvers also refuse a step that folds a cell at a corner
+    (:meth:`folded_cells`; det F is always checked at the quadrature points).  Off by default:
+    on a real mesh a smooth deformation folds corners of a few distorted cells that the
+    quadrature points integrate without trouble (Badin face, Hill activation 0.3: one cell
+    with a well-shaped corner at −0.17 of its reference Jacobian, 8 cells in all).
     """
 
-    def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0):
+    def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0,
+                 corner_check: bool = False):
         if formulation not in FORMULATIONS:
             raise InputError("unknown formulation", value=formulation, allowed=", ".join(FORMULATIONS))
         if not all(hasattr(mesh, a) for a in ("points", "blocks", "n_cells", "cell_sets")):
@@ -90,6 +96,7 @@ class Body:
         self.mesh = mesh
         self.formulation = formulation
         self.density = float(density)
+        self.corner_check = bool(corner_check)
         src = getattr(mesh, "source", None)
         self.geometry = [block_geometry(el.get(b.cell_type), np.asarray(b.cells), mesh.points, b.offset, src)
                          for b in mesh.blocks]
@@ -290,7 +297,7 @@ class Body:
 
         The solvers check det F at the quadrature points on every evaluation; a node pushed
         through its element can fold a corner while every quadrature point keeps det F > 0.
-        This corner check is run once per accepted step.  Corners that are already poor in the
+        With ``corner_check`` the solvers run it once per accepted step.  Corners that are already poor in the
         reference mesh (a distorted hex: on the Badin face 196 of 6 024 hexes have a corner
         below 0.2 of their mean) are not judged: they turn negative under small, smooth
         deformations that the quadrature points integrate without trouble."""

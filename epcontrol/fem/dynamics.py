@@ -416,7 +416,7 @@ class Dynamics:
             s.prepare(t_new, dt, commands.get(name))
         try:
             u, v, a, fint, iters = self._newton(dt, am, af, gam, bet)
-            folded = body.folded_cells(u)
+            folded = body.folded_cells(u) if body.corner_check else ()
             if len(folded):
                 raise _StepFailed("inverted element (folded at a corner)", [int(c) for c in folded[:20]])
         except _StepFailed:

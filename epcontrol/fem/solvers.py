@@ -688,7 +688,7 @@ class StaticSolver:
             stagnated = (prev_norm is not None and res_norm > 0.5 * prev_norm
                          and res_norm <= opt.stagnation_rtol * fscale and inc <= opt.stagnation_rtol * uscale)
             if converged or stagnated:
-                folded = body.folded_cells(u)
+                folded = body.folded_cells(u) if body.corner_check else ()
                 if len(folded):
                     raise _StepFailed("inverted element (folded at a corner)", [int(c) for c in folded[:20]])
                 body.u = u.reshape(-1, 3)
