@@ -337,7 +337,7 @@ def soak_section(path: Path, heading: bool = True) -> str:
              ]
     if heading:
         lines += [f"Versions: {', '.join(f'{k} {v}' for k, v in (d.get('versions') or {}).items())}.  "
-                  "The full soak is `python benchmarks/soak.py --steps 100000` (about 3 h at 10 steps/s)."]
+                  "The full soak is `python benchmarks/soak.py --steps 100000` (about 1.5 h at 18 steps/s)."]
     return "\n".join(lines)
 
 
