@@ -295,3 +295,30 @@ def test_options_are_validated():
     pair = _pair(0.01)
     with pytest.raises(InputError, match="reflex delay"):
         Dynamics(pair, options=DynamicsOptions(dt=0.02))
+
+
+@pytest.mark.parametrize("mode", ["krylov", "modified"])
+def test_tangent_reuse_keeps_the_trajectory_with_fewer_factorisations(mode):
+    """On a body above the dense limit (coarse parametric lips, ~900 free DOFs) a kept
+    factorisation of the effective matrix (GMRES preconditioned by it, or used as is) gives the
+    trajectory of a fresh factorisation per iteration to the Newton tolerance, with far fewer
+    factorisations; the same for the DLM, whose tangent carries the reflex stiffness."""
+    from epcontrol.models.face import FaceModel
+    from epcontrol.models.lips import LipGeometry, lip_geometry
+    from epcontrol.protocols.lip_protrusion import dynamic_stepper, ramp
+
+    g = lip_geometry(LipGeometry(n_rings=6, n_around=16, n_layers=2, oop_ring=2, lip_rings=4))
+    for model, cmd in (("hill", lambda l0: ramp(0.0, 1.0, 0.03)), ("dlm", lambda l0: ramp(l0, 0.75 * l0, 0.03))):
+        runs = {}
+        for m in ("off", mode):
+            face = FaceModel(g, model=model)
+            dynamic_stepper(face, cmd(face.l0), 0.0, 0.04, tangent_reuse=m)
+            runs[m] = (face.body.u.copy(), face._dynamics)
+        (u0, d0), (u1, d1) = runs["off"], runs[mode]
+        assert d1.n_steps == d0.n_steps == 8 and d0.cutbacks == d1.cutbacks == 0
+        assert np.abs(u0).max() > 1e-4  # the lips moved (m)
+        assert np.abs(u1 - u0).max() <= 1e-6 * np.abs(u0).max()
+        assert d0.factorisations == d0.iterations
+        assert d1.factorisations <= d0.factorisations / 2
+        if mode == "krylov":
+            assert d1.krylov_iterations > 0

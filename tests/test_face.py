@@ -283,16 +283,19 @@ def test_protocol_short_run(tmp_path):
         assert (out / f).is_file(), f
 
 
-def test_protocol_short_dynamic_run(tmp_path):
+@pytest.mark.parametrize("seed, reuse", [("static", "off"), ("formula", "krylov")])
+def test_protocol_short_dynamic_run(tmp_path, seed, reuse):
     """The implicit-dynamics protocol on a short ramp: the DLM calibration (secant on whole
-    dynamic runs from the static λ) matches the Hill objective within 1 %; the overdamped lips
+    dynamic runs from the static λ, or the bracketed search on whole dynamic runs from the
+    lumped law's guess, with the kept factorisation) matches the Hill objective within 1 %; the overdamped lips
     lag their static equilibrium (the dynamic protrusion at the end of the ramp is below the
     static one of the same command and still grows during the hold); rise times are reported."""
     out = tmp_path / "dyn"
     args = ["run", "lip_protrusion", "--out", str(out), "-q",
             "--set", "levels=[0.3]", "--set", "duration=0.15", "--set", "ramp_time=0.1",
             "--set", "output_dt=0.025", "--set", "write_vtu=false", "--set", "progress=false",
-            "--set", "integrator=\"dynamic\"", "--set", "dt=0.005"]
+            "--set", "integrator=\"dynamic\"", "--set", "dt=0.005",
+            "--set", f"calibration_seed=\"{seed}\"", "--set", f"dynamic_tangent_reuse=\"{reuse}\""]
     coarse = dict(n_rings=6, n_around=16, n_layers=2, oop_ring=2, lip_rings=4)
     args += [x for k, v in coarse.items() for x in ("--set", f"model.geometry.{k}={v}")]
     assert cli.main(args) == 0

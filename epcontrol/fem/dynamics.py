@@ -56,7 +56,7 @@ from ..errors import ConvergenceError, InputError, InvertedElementError
 from ..muscles import hill
 from .history import DelayLine
 from .kinematics import Kinematics
-from .solvers import NewtonOptions, StaticSolver, linear_solve
+from .solvers import Factorisation, NewtonOptions, StaticSolver, gmres, linear_solve
 from .solvers import _norm as _solver_norm
 
 #: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
@@ -306,6 +306,10 @@ class Dynamics:
         self._Md, self._Cd = self.M.data, o.alpha * self.M.data + o.beta * K0.data
         self.C = self._pattern.matrix(self._Cd)
         self._kd_key = self._dense_key = None
+        self._fac = None  # (key, Factorisation of K_eff,ff, ff) kept by tangent_reuse
+        self._fac_stale = False
+        self.factorisations = 0
+        self.krylov_iterations = 0
         self.t = float(t0)
         self.n_steps = 0
         self.cutbacks = 0
@@ -469,8 +473,47 @@ class Dynamics:
                 A = Keff[free][:, free].toarray()
             return lambda b, _A=A: np.linalg.solve(_A, b)
         Kff = StaticSolver._sub(self._pattern.matrix(data), ff) if same else Keff[free][:, free]
-        permc = self.options.newton.permc_spec
-        return lambda b, _K=Kff: linear_solve(_K, b, permc)
+        opt = self.options.newton
+        if opt.tangent_reuse == "off":
+            self.factorisations += 1
+            return lambda b, _K=Kff: linear_solve(_K, b, opt.permc_spec, solver=opt.linear_solver)
+        return lambda b, _K=Kff: self._reuse_solve(_K, b, (c_a, c_v), ff)
+
+    def _reuse_solve(self, Kff, b, key, ff):
+        """K_eff,ff⁻¹ b with a kept factorisation (``tangent_reuse``; sparse path only).
+
+        The effective matrix is dominated by its constant parts (damping (1−αf)γβ/(β_N Δt)·K0
+        and mass; on the face at Δt = 5 ms the damping term alone is ~20× the tissue tangent), so
+        an earlier factorisation is a close preconditioner.  "krylov": GMRES on the current
+        K_eff,ff to ``krylov_rtol``; refactorised when GMRES fails, needed more than half of
+        ``krylov_maxiter``, or the step size changed.  "modified": the kept factor as is,
+        refactorised when ‖R‖ contracted by less than ``reuse_contraction`` (see :meth:`_newton`).
+        """
+        opt = self.options.newton
+        fac = self._fac[1] if (self._fac is not None and self._fac[0] == key and self._fac[2] is ff
+                                and not self._fac_stale) else None
+        if fac is not None:
+            if opt.tangent_reuse == "modified":
+                x = fac.solve(b)
+                if np.all(np.isfinite(x)):
+                    return x
+            else:
+                try:
+                    x, ok, nk = gmres(Kff, b, fac.solve, opt.krylov_rtol, opt.krylov_maxiter)
+                except RuntimeError:  # a PARDISO error in the solve phase: refactorise
+                    ok, nk = False, 0
+                self.krylov_iterations += nk
+                if ok:
+                    self._fac_stale = nk > opt.krylov_maxiter // 2
+                    return x
+        old = self._fac[1] if self._fac is not None else None
+        fac = old.refactor(Kff) if old is not None else Factorisation(Kff, opt.linear_solver, opt.permc_spec)
+        self.factorisations += 1
+        self._fac, self._fac_stale = (key, fac, ff), False  # ff held: no recycled identity
+        x = fac.solve(b)
+        if not np.all(np.isfinite(x)) or _norm(Kff @ x - b) > 1e-6 * max(_norm(b), 1e-300):
+            x = linear_solve(Kff, b, opt.permc_spec, solver="superlu")  # poor factor: the robust chain
+        return x
 
     def _dense_map(self, ff, nf):
         """(positions in the CSR data, flat positions in the dense nf × nf free block), cached."""
@@ -553,6 +596,8 @@ class Dynamics:
                 return u, v, a, fint, it - 1
             if prev is not None and it > 8 and rn > 1e3 * prev:
                 raise _StepFailed("diverging")
+            if prev is not None and opt.tangent_reuse == "modified" and rn > opt.reuse_contraction * prev:
+                self._fac_stale = True  # the kept factor no longer contracts: refresh it
             prev = rn
             du = np.zeros_like(u)
             try:

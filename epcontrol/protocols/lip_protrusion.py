@@ -161,6 +161,14 @@ class LipProtrusionParams:
     newton_rtol: float = field(default=1e-8, metadata={"gt": 0.0, "lt": 1.0})
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 500})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
+    calibration_seed: Literal["static", "formula"] = field(
+        default="static", metadata={"doc": "dynamic calibration: start the secant from the quasi-static λ, "
+                                           "or run the bracketed search on whole dynamic runs from the "
+                                           "lumped law's guess (no static solves)"})
+    dynamic_tangent_reuse: Literal["off", "krylov", "modified"] = field(
+        default="off", metadata={"doc": "dynamic steps: keep the factorised effective matrix across "
+                                        "iterations and steps (krylov: GMRES preconditioned by it; "
+                                        "2.7x per step on the Badin face, same answer to 1e-17 m)"})
     tangent_reuse: Literal["off", "krylov", "modified"] = field(
         default="off", metadata={"doc": "static solves: NewtonOptions.tangent_reuse (krylov: GMRES "
                                         "preconditioned by a kept factorisation; 1.3x on a Badin Hill solve, "
@@ -213,19 +221,25 @@ class _DynamicReport:
 
 
 def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1,
-                    dt: float = 0.005, alpha: float = 19.0, beta: float = 0.055) -> _DynamicReport:
+                    dt: float = 0.005, alpha: float = 19.0, beta: float = 0.055,
+                    tangent_reuse: str = "off") -> _DynamicReport:
     """Advance ``model`` from t0 to t1 with the implicit dynamics (:mod:`epcontrol.fem.dynamics`:
     mass 1040 kg/m³, Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s,
     β = 0.055 s of SPEC §1.3 by default, generalised-α, steps of at most ``dt``), the OOP command
     ``command_at(t)`` at every step (λ for the DLM; for the Hill model the excitation, which the
     activation follows with its first-order dynamics).  A run that starts at t0 = 0 starts from
-    rest; ``n_steps`` (static load steps) is not used."""
+    rest; ``n_steps`` (static load steps) is not used.  ``tangent_reuse`` ("off", "krylov",
+    "modified"; :class:`~epcontrol.fem.solvers.NewtonOptions`) keeps the factorised effective
+    matrix across iterations and steps on large bodies (Badin: one SuperLU factorisation is
+    ~90 % of a Newton iteration); the model's linear solver is used."""
     from ..fem.dynamics import Dynamics, DynamicsOptions
 
     dyn = getattr(model, "_dynamics", None)
     if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
-        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=alpha, beta=beta),
-                       t0=t0)
+        newton = NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse,
+                               linear_solver=model.solver.options.linear_solver)
+        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=alpha, beta=beta,
+                                                      newton=newton), t0=t0)
         model._dynamics = dyn
     it0, cut0 = dyn.iterations, dyn.cutbacks
     if model.contact is not None:
@@ -307,12 +321,22 @@ def final_objective(model: FaceModel, command: float, *, stepper, duration: floa
 
 def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, duration: float, warm: bool,
                   rtol: float, max_iter: int, n_steps: int, log=None):
-    """λ (m) with protrusion(λ) = target, |mismatch| ≤ rtol·target: Illinois regula falsi
-    on [λ_lo, λ_hi], starting from protrusion(l0) = 0 and the guess λ = l0·(1 − (lc/l0)·ln(1 + a))
-    (the DLM stress at rest equal to a·σmax); while the protrusion is short of the target, λ_lo
-    moves down along the secant of the last two points (1.5× its step, at most 1.6× as far from
-    l0)."""
-    l0, lc = model.l0, model.lc
+    """λ (m) with protrusion(λ) = target at the final (static) state, |mismatch| ≤ rtol·target:
+    :func:`illinois_search` on :func:`final_objective`.  Returns (λ, objective, evaluations)."""
+    def objective(x):
+        return final_objective(model, x, stepper=stepper, duration=duration, warm=warm, n_steps=n_steps)
+
+    return illinois_search(objective, target, l0=model.l0, lc=model.lc, level=level, rtol=rtol,
+                           max_iter=max_iter, log=log)
+
+
+def illinois_search(objective, target: float, *, l0: float, lc: float, level: float, rtol: float,
+                    max_iter: int, log=None, what: str = ""):
+    """λ (m) with objective(λ) = target, |mismatch| ≤ rtol·target: Illinois regula falsi
+    on [λ_lo, λ_hi], starting from objective(l0) = 0 (no active force) and the guess
+    λ = l0·(1 − (lc/l0)·ln(1 + a)) (the DLM stress at rest equal to a·σmax); while the objective
+    is short of the target, λ_lo moves down along the secant of the last two points (1.5× its
+    step, at most 1.6× as far from l0).  Returns (λ, objective, evaluations) of the best point."""
     if not target > 0:
         raise NumericalError(f"calibration: the Hill model did not protrude the lips at level {level:g} "
                              f"(objective {target:.3g} m)")
@@ -323,10 +347,10 @@ def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, dur
     def f(x):
         nonlocal evals
         evals += 1
-        v = final_objective(model, x, stepper=stepper, duration=duration, warm=warm, n_steps=n_steps)
+        v = objective(x)
         if log:
-            log(f"  calibration level {level:g}: λ = {x * 1e3:.4f} mm -> protrusion {v * 1e3:.4f} mm "
-                f"(target {target * 1e3:.4f} mm)")
+            log(f"  calibration level {level:g}{what}: λ = {x * 1e3:.4f} mm -> protrusion {v * 1e3:.4f} mm "
+                f"(target {target * 1e3:.4f} mm, mismatch {(v - target) / target * 100:+.3f} %)")
         return v - target, v
 
     f_lo, obj = f(lam)
@@ -374,7 +398,7 @@ def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, dur
 
 
 def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run, rtol: float, max_iter: int,
-                          n_steps: int, duration: float, log=None):
+                          n_steps: int, duration: float, seed: str = "static", log=None):
     """λ (m) whose *dynamic* run ends at protrusion(t = duration) = target within rtol·target.
 
     The dynamic objective needs a whole run from rest per evaluation, so the search starts
@@ -384,7 +408,25 @@ def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run,
     first step λ_qs − f(λ_qs)/s.  ``run(λ)`` simulates the DLM from rest and returns its
     :class:`Trajectory`; the trajectory of the accepted λ is returned, so the calibrated run
     is not repeated.  Returns (λ, objective, evaluations, trajectory); evaluations counts the
-    dynamic runs."""
+    dynamic runs.
+
+    ``seed = "formula"`` skips the static search (on the Badin face one static evaluation with
+    lip contact costs more than a whole dynamic run with ``dynamic_tangent_reuse``): the
+    bracketed :func:`illinois_search` runs on the dynamic objective itself, from the guess of
+    the lumped law.
+    """
+    if seed == "formula":
+        trajs = {}
+
+        def objective(x):
+            trajs[x] = run(x)
+            return model.protrusion()
+
+        lam, obj, n = illinois_search(objective, target, l0=model.l0, lc=model.lc, level=level, rtol=rtol,
+                                      max_iter=max_iter, log=log, what=" (dynamic)")
+        if abs(obj - target) > rtol * target:  # illinois_search raises first; kept as a guard
+            raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g}")
+        return lam, obj, n, trajs[lam]
     lam, _, n_qs = calibrate_dlm(model, target, level=level, stepper=quasi_static_stepper, duration=duration,
                                  warm=True, rtol=min(rtol, 1e-3), max_iter=max_iter, n_steps=n_steps)
     dlam = 0.01 * (model.l0 - lam)
@@ -657,7 +699,8 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
     g = models["hill"].geometry
     stepper = STEPPERS[p.integrator]
     if p.integrator == "dynamic":
-        stepper = partial(dynamic_stepper, dt=p.dt, alpha=p.damping_alpha, beta=p.damping_beta)
+        stepper = partial(dynamic_stepper, dt=p.dt, alpha=p.damping_alpha, beta=p.damping_beta,
+                          tangent_reuse=p.dynamic_tangent_reuse)
     warm = HISTORY_FREE[p.integrator]
     times = p.output_times()
     levels = list(dict.fromkeys(float(x) for x in p.levels))
@@ -696,7 +739,7 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
                 lam, obj, n_eval, tr_d = calibrate_dlm_dynamic(
                     dlm, target, level=level, run=run_dlm, rtol=p.calibration_rtol,
                     max_iter=min(p.calibration_max_iter, 12), n_steps=max(p.load_steps, 2), duration=p.duration,
-                    log=log)
+                    seed=p.calibration_seed, log=log)
             log(f"level {level:g}: dlm λ = {lam * 1e3:.4f} mm after {n_eval} evaluations")
             cal_rows.append(dict(level=level, hill_activation=level, dlm_lambda=lam, objective_hill=target,
                                  objective_dlm=dlm.protrusion()))
