@@ -12,6 +12,10 @@ dynamic stepper (generalised-α, dt = 5 ms, face Rayleigh damping) over ``t_end`
   body's static tangent, the linear-algebra floor of one Newton iteration; ratio = floor/step);
 * ``time_per_solve_s``: wall time per simulated second;
 * ``newton_iterations``: Newton iterations per implicit step.
+
+Each is run with a fresh factorisation of the effective matrix per Newton iteration
+(``tangent_reuse = "off"``) and with the kept one (``"krylov"``: GMRES preconditioned by it;
+an extra ``time_per_step_s`` record has "off" as its peer, ratio = off / krylov).
 """
 
 from __future__ import annotations
@@ -55,6 +59,10 @@ def _faces(quick):
         yield "badin", load_badin(d)
 
 
+#: dynamics' tangent_reuse modes timed side by side (the protocol's Badin config uses krylov)
+REUSE_MODES = ("off", "krylov")
+
+
 def run(quick: bool = False, t_end: float | None = None, log=print):
     """Records (dicts) of the face_step case."""
     from epcontrol.models.face import FaceModel
@@ -64,30 +72,41 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
     for name, g in _faces(quick):
         te = t_end if t_end is not None else (0.1 if quick else (0.2 if name == "lips" else 0.02))
         for model in ("hill", "dlm"):
-            face = FaceModel(g, model=model)
-            if model == "hill":
-                cmd = ramp(0.0, 1.0, 0.4)
-            else:  # λ whose static protrusion is about Hill's at level 1.0 (λ ≈ 0.72·l0)
-                cmd = ramp(face.l0, 0.72 * face.l0, 0.4)
-            n_dofs = 3 * g.mesh.n_nodes
-            floor = _floor(face.body)
-            t0 = time.perf_counter()
-            dynamic_stepper(face, cmd, 0.0, te)
-            wall = time.perf_counter() - t0
-            dyn = face._dynamics
-            per_step = wall / max(dyn.n_steps, 1)
-            iters = dyn.iterations / max(dyn.n_steps, 1)
-            note = (f"{name}, {model}: {dyn.n_steps} steps of 5 ms to {te:g} s, protrusion "
-                    f"{face.protrusion() * 1e3:.3f} mm, {dyn.cutbacks} cut-backs")
-            log(f"  face_step {name} {model} ({n_dofs} DOFs): {per_step:.4f} s per step, {iters:.1f} Newton "
-                f"iterations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s")
-            base = dict(case="face_step", size=n_dofs, solver="superlu", peer_solver=None)
-            records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
-                                peer_value=floor, ratio=floor / per_step, note=note))
-            records.append(dict(base, metric="time_per_solve_s", value=wall / te, peer=None, peer_value=None,
-                                ratio=None, note=f"{name}, {model}: wall time per simulated second"))
-            records.append(dict(base, metric="newton_iterations", value=iters, peer=None, peer_value=None,
-                                ratio=None, note=f"{name}, {model}: per implicit step"))
+            per_mode = {}
+            for mode in REUSE_MODES:
+                face = FaceModel(g, model=model)
+                if model == "hill":
+                    cmd = ramp(0.0, 1.0, 0.4)
+                else:  # λ whose static protrusion is about Hill's at level 1.0 (λ ≈ 0.72·l0)
+                    cmd = ramp(face.l0, 0.72 * face.l0, 0.4)
+                n_dofs = 3 * g.mesh.n_nodes
+                floor = _floor(face.body)
+                t0 = time.perf_counter()
+                dynamic_stepper(face, cmd, 0.0, te, tangent_reuse=mode)
+                wall = time.perf_counter() - t0
+                dyn = face._dynamics
+                per_step = per_mode[mode] = wall / max(dyn.n_steps, 1)
+                iters = dyn.iterations / max(dyn.n_steps, 1)
+                solver = "superlu" if mode == "off" else f"superlu, {mode} reuse"
+                note = (f"{name}, {model}, tangent_reuse {mode}: {dyn.n_steps} steps of 5 ms to {te:g} s, "
+                        f"protrusion {face.protrusion() * 1e3:.3f} mm, {dyn.cutbacks} cut-backs, "
+                        f"{dyn.factorisations} factorisations, {dyn.krylov_iterations} GMRES iterations")
+                log(f"  face_step {name} {model} reuse {mode} ({n_dofs} DOFs): {per_step:.4f} s per step, "
+                    f"{iters:.1f} Newton iterations per step, {dyn.factorisations / max(dyn.n_steps, 1):.2f} "
+                    f"factorisations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s")
+                base = dict(case="face_step", size=n_dofs, solver=solver, peer_solver=None)
+                records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
+                                    peer_value=floor, ratio=floor / per_step, note=note))
+                if mode != "off":
+                    records.append(dict(base, metric="time_per_step_s", value=per_step,
+                                        peer="epcontrol, tangent_reuse off", peer_value=per_mode["off"],
+                                        ratio=per_mode["off"] / per_step,
+                                        note=f"{name}, {model}: the same steps with a fresh factorisation "
+                                             f"per Newton iteration"))
+                records.append(dict(base, metric="time_per_solve_s", value=wall / te, peer=None, peer_value=None,
+                                    ratio=None, note=f"{name}, {model}, reuse {mode}: wall time per simulated second"))
+                records.append(dict(base, metric="newton_iterations", value=iters, peer=None, peer_value=None,
+                                    ratio=None, note=f"{name}, {model}, reuse {mode}: per implicit step"))
     return records
 
 

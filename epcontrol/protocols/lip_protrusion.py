@@ -166,9 +166,11 @@ class LipProtrusionParams:
                                            "or run the bracketed search on whole dynamic runs from the "
                                            "lumped law's guess (no static solves)"})
     dynamic_tangent_reuse: Literal["off", "krylov", "modified"] = field(
-        default="off", metadata={"doc": "dynamic steps: keep the factorised effective matrix across "
-                                        "iterations and steps (krylov: GMRES preconditioned by it; "
-                                        "2.7x per step on the Badin face, same answer to 1e-17 m)"})
+        default="krylov", metadata={"doc": "dynamic steps: keep the factorised effective matrix across "
+                                           "iterations and steps (krylov: GMRES preconditioned by it; "
+                                           "per step 2x on the coarse lips, 2.7x on the Badin face, same "
+                                           "trajectory to the Newton tolerance); off: a fresh factorisation "
+                                           "per Newton iteration"})
     tangent_reuse: Literal["off", "krylov", "modified"] = field(
         default="off", metadata={"doc": "static solves: NewtonOptions.tangent_reuse (krylov: GMRES "
                                         "preconditioned by a kept factorisation; 1.3x on a Badin Hill solve, "
