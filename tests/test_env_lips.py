@@ -107,6 +107,21 @@ def test_same_seed_same_trajectory_new_seed_new_target():
     assert info["target"] != a.target.iloc[0]
 
 
+def test_kept_factorisation_gives_the_same_trajectory():
+    """tangent_reuse = "krylov" (the default) against a fresh factorisation per Newton
+    iteration: the same observations to the Newton tolerance."""
+    runs = {}
+    for mode in ("off", "krylov"):
+        env = make("dlm", max_episode_steps=4, tangent_reuse=mode)
+        u = env.unwrapped
+        lo, hi = u.action_space.low, u.action_space.high
+        runs[mode] = epcontrol.rollout(env, lambda obs: lo + 0.2 * (hi - lo), seed=3)
+    a, b = runs["off"], runs["krylov"]
+    assert len(a) == len(b) == 5
+    assert (a.protrusion.iloc[1:] > 0).all()
+    np.testing.assert_allclose(b.protrusion, a.protrusion, rtol=1e-6, atol=1e-12)
+
+
 # --- physics ------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("model", MODELS)
@@ -246,6 +261,7 @@ def test_render_rgb_array():
     ({"position_weight": -1.0}, "position_weight"),
     ({"dt": 0.0}, "dt"),
     ({"frame_skip": 1.5}, "frame_skip"),
+    ({"tangent_reuse": "sometimes"}, "tangent_reuse"),
 ])
 def test_bad_arguments_are_input_errors_naming_the_argument(kwargs, key):
     with pytest.raises(InputError) as e:

@@ -57,6 +57,7 @@ from gymnasium import spaces
 
 from ..errors import InputError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
+from ..fem.solvers import TANGENT_REUSE, NewtonOptions
 
 #: control steps per episode when the env was not made by ``gymnasium.make`` with a limit
 DEFAULT_HORIZON = 100
@@ -77,7 +78,8 @@ class FEMEnv(gym.Env):
     ``alpha`` (1/s), ``beta`` (s), ``max_cutbacks``: :class:`DynamicsOptions`;
     ``failure_penalty``: subtracted from the reward of a step that ends in a numerical
     failure; ``normalize_actions``: expose the action box as [−1, 1]ⁿ; ``render_mode``:
-    None or "rgb_array".
+    None or "rgb_array"; ``tangent_reuse``: the Newton option of the dynamics ("off",
+    "krylov", "modified"; acts on bodies above the dense limit of 150 free DOFs).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -86,7 +88,7 @@ class FEMEnv(gym.Env):
 
     def __init__(self, *, dt: float = 0.002, frame_skip: int = 5, rho_inf: float = 0.8, alpha: float = 40.0,
                  beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None):
+                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off"):
         _check_positive("dt", dt)
         _check_positive("frame_skip", frame_skip, integer=True)
         if not (isinstance(failure_penalty, (int, float)) and math.isfinite(failure_penalty) and failure_penalty >= 0):
@@ -97,8 +99,12 @@ class FEMEnv(gym.Env):
                              allowed=", ".join(["None"] + list(self.metadata["render_modes"])))
         self.render_mode = render_mode
         self.frame_skip = int(frame_skip)
+        if tangent_reuse not in TANGENT_REUSE:
+            raise InputError("unknown tangent_reuse", key="tangent_reuse", value=tangent_reuse,
+                             allowed=", ".join(TANGENT_REUSE))
         self.dynamics_options = DynamicsOptions(dt=float(dt), rho_inf=rho_inf, alpha=alpha, beta=beta,
-                                                max_cutbacks=max_cutbacks)
+                                                max_cutbacks=max_cutbacks,
+                                                newton=NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse))
         self.failure_penalty = float(failure_penalty)
         self.normalize_actions = bool(normalize_actions)
         self.metadata = dict(self.metadata, render_fps=1.0 / self.control_dt)

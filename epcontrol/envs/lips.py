@@ -103,6 +103,9 @@ class LipProtrusionEnv(FEMEnv):
     ``failure_penalty``     100.0                  reward_failure on a numerical failure
     ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)
     ``render_mode``         None                   None | "rgb_array"
+    ``tangent_reuse``       "krylov"               keep the factorised effective matrix across Newton
+                                                   iterations and steps (GMRES on the current one;
+                                                   :mod:`epcontrol.fem.dynamics`); "off": refactorise
     ======================  =====================  ==========================================================
 
     Reachable protrusion (static equilibrium of the strongest command, measured): coarse lips
@@ -120,7 +123,7 @@ class LipProtrusionEnv(FEMEnv):
                  mu: float = 0.01, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
                  effort_weight: float = 0.01, dt: float = 0.005, frame_skip: int = 2, rho_inf: float = 0.8,
                  alpha: float = 19.0, beta: float = 0.055, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None):
+                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov"):
         if muscle_model not in MUSCLE_MODELS:
             raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
                              allowed=", ".join(MUSCLE_MODELS))
@@ -162,7 +165,8 @@ class LipProtrusionEnv(FEMEnv):
         self.target = 0.0
         super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
                          max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                         normalize_actions=normalize_actions, render_mode=render_mode)
+                         normalize_actions=normalize_actions, render_mode=render_mode,
+                         tangent_reuse=tangent_reuse)
 
     @staticmethod
     def _face_geometry(geometry, data_dir) -> FaceGeometry:
