@@ -26,7 +26,11 @@ Hill: the ramp drives the activation itself, as the issue states it (``oop.hill_
 τact = 10 ms); DLM: µ and FV act through the fibre stretch rate, reflex delay ``oop.td``
 (default 0)).  The dynamic objective needs a whole run per
 evaluation, so :func:`calibrate_dlm_dynamic` starts from the quasi-static λ and iterates a
-secant on whole dynamic runs (1–2 runs per level on the parametric lips).
+secant on whole dynamic runs (1–2 runs per level on the parametric lips); with
+``calibration_seed = "formula"`` (the Badin config: there one static evaluation with lip
+contact costs more than a dynamic run) the bracketed search runs on whole dynamic runs from
+the lumped law's guess.  ``dynamic_tangent_reuse = "krylov"`` (default) keeps the factorised
+effective matrix across Newton iterations and steps (:mod:`epcontrol.fem.dynamics`).
 ``integrator = "quasi_static"`` uses :func:`quasi_static_stepper`: the command taken at t1
 and the body put into static equilibrium there (no mass, damping or rates; the calibration
 is a bracketed 1-D root search, Illinois regula falsi, on the final state alone).
