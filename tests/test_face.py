@@ -204,6 +204,28 @@ def test_contact_forces_and_tangent_by_finite_differences(geo):
     assert abs(K - K0 - Kc).max() <= 1e-12 * abs(Kc).max()
 
 
+def test_contact_search_bounds_the_pairs_a_sliding_node_can_form(geo):
+    """A node slid farther than ``contact_search`` from its rest neighbours finds no contact
+    partner with the default search and one with a search that covers the slide."""
+    from epcontrol.errors import InputError
+
+    near = parametric_lips(geometry=geo, model="hill")
+    far = parametric_lips(geometry=geo, model="hill", contact_search=8e-3)
+    assert far.contact.n_pairs > near.contact.n_pairs
+    assert set(zip(near.contact.a, near.contact.b, strict=True)) <= set(zip(far.contact.a, far.contact.b, strict=True))
+    # slide the whole upper lip surface 5 mm sideways (y): rest neighbours are now 5 mm away
+    u = np.zeros((geo.mesh.n_nodes, 3))
+    u[near.contact.upper, 1] = 5e-3
+    counts = {}
+    for name, face in (("near", near), ("far", far)):
+        face.contact.refresh(u)
+        counts[name] = len(face.contact._pairs[0][0])  # upper-lip slaves with a partner
+    assert counts["far"] > counts["near"]
+    with pytest.raises(InputError) as e:
+        parametric_lips(geometry=geo, model="hill", contact_search=0.0)
+    assert e.value.key == "contact_search"
+
+
 # ====================================================================== physics (statics)
 @pytest.fixture(scope="module")
 def static_hill(geo):
@@ -334,7 +356,8 @@ def test_protocol_bad_data_dir(tmp_path, capsys):
 
 
 def test_config_rejects_bad_values(tmp_path, capsys):
-    for bad in ("levels=[1.5]", "ramp_time=2.0", "model.kind=\"mri\"", "strain_measure=\"cauchy\""):
+    for bad in ("levels=[1.5]", "ramp_time=2.0", "model.kind=\"mri\"", "strain_measure=\"cauchy\"",
+                "model.contact_search=0.0", "model.contact_search=1.0"):
         assert cli.main(["run", "lip_protrusion", "--out", str(tmp_path / "x"), "-q", "--set", bad]) == 2
         capsys.readouterr()
 

@@ -488,8 +488,9 @@ class LipContact:
     Two passes (each surface is once the slave): every slave node a (commissure nodes shared by
     both surfaces excluded) is paired with the nearest node b of the other surface, pairs
     farther apart than ``max_pair_distance`` (the mean edge length h) left out.  The pairs are
-    formed at rest and again by :meth:`refresh`, which the lip-protrusion steppers call at the
-    start of every output interval (and :meth:`FaceModel.reset` at rest); within a solve they
+    formed at rest and again by :meth:`refresh`, which the lip-protrusion steppers call (the
+    quasi-static one at the start of every output interval, the dynamic one before every step;
+    :meth:`FaceModel.reset` at rest); within a solve they
     are fixed, so the tangent is exact, Newton converges as for a smooth law and a step
     cut-back restores a consistent state.  (Pairing at every evaluation chatters on the Badin
     mesh: measured, Newton stalls.)  The gap is the signed distance from a to the other lip's
@@ -684,21 +685,25 @@ class FaceModel(MuscleModel):
 
     ``hold_lips``: "x" holds the lips' inner surface in x (sliding on the teeth), "free"
     leaves it free (the data README's contrast case).  ``contact``: "penalty" -- upper–lower
-    lip contact (:class:`LipContact`, factor ``contact_penalty``) -- or "none".
+    lip contact (:class:`LipContact`, factor ``contact_penalty``, candidate pairs within
+    ``contact_search`` (m) at rest) -- or "none".
     """
 
     def __init__(self, geometry: FaceGeometry, *, model: str = "dlm", tissue: FaceTissue = FaceTissue(),
                  law: OOPLaw = OOPLaw(), hold_lips: str = "x", contact: str = "penalty",
-                 contact_penalty: float = 100.0, options: NewtonOptions | None = None):
+                 contact_penalty: float = 100.0, contact_search: float = 4e-3,
+                 options: NewtonOptions | None = None):
         if hold_lips not in HOLD_LIPS:
             raise InputError("unknown hold_lips", value=hold_lips, allowed=", ".join(HOLD_LIPS))
         if contact not in CONTACT:
             raise InputError("unknown contact", value=contact, allowed=", ".join(CONTACT))
         if not (math.isfinite(contact_penalty) and contact_penalty > 0):
             raise InputError("contact_penalty must be > 0", value=contact_penalty)
+        if not (isinstance(contact_search, (int, float)) and math.isfinite(contact_search) and contact_search > 0):
+            raise InputError("contact_search must be a distance > 0 (m)", key="contact_search", value=contact_search)
         g = geometry
         if contact == "penalty":
-            self.contact = LipContact(g, E=6.0 * tissue.c10, penalty=contact_penalty)
+            self.contact = LipContact(g, E=6.0 * tissue.c10, penalty=contact_penalty, search=contact_search)
             body = ContactBody(g.mesh, self.contact, density=tissue.density)
         else:
             self.contact = None
@@ -931,11 +936,12 @@ def load_badin(data_dir, *, mesh_name: str = BADIN_MESH, oop: str = BADIN_OOP) -
 
 def badin_face(data_dir, *, model: str = "dlm", tissue: FaceTissue = FaceTissue(), law: OOPLaw = OOPLaw(),
                hold_lips: str = "x", contact: str = "penalty", contact_penalty: float = 100.0,
-               options: NewtonOptions | None = None, geometry: FaceGeometry | None = None, **kw) -> FaceModel:
+               contact_search: float = 4e-3, options: NewtonOptions | None = None,
+               geometry: FaceGeometry | None = None, **kw) -> FaceModel:
     """The Badin face as a :class:`FaceModel` (``geometry``: reuse an already loaded one)."""
     g = geometry if geometry is not None else load_badin(data_dir, **kw)
     return FaceModel(g, model=model, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
-                     contact_penalty=contact_penalty, options=options)
+                     contact_penalty=contact_penalty, contact_search=contact_search, options=options)
 
 
 def default_badin_dir() -> Path | None:

@@ -173,12 +173,12 @@ def lip_geometry(geo: LipGeometry = LipGeometry()) -> FaceGeometry:
 
 def parametric_lips(geo: LipGeometry = LipGeometry(), *, model: str = "dlm", tissue: FaceTissue = FaceTissue(),
                     law: OOPLaw = OOPLaw(), hold_lips: str = "x", contact: str = "penalty",
-                    contact_penalty: float = 100.0, options: NewtonOptions | None = None,
-                    geometry: FaceGeometry | None = None) -> FaceModel:
+                    contact_penalty: float = 100.0, contact_search: float = 4e-3,
+                    options: NewtonOptions | None = None, geometry: FaceGeometry | None = None) -> FaceModel:
     """The parametric lips as a :class:`~epcontrol.models.face.FaceModel`."""
     g = geometry if geometry is not None else lip_geometry(geo)
     return FaceModel(g, model=model, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
-                     contact_penalty=contact_penalty, options=options)
+                     contact_penalty=contact_penalty, contact_search=contact_search, options=options)
 
 
 __all__ = ["LipGeometry", "lip_geometry", "lip_mesh", "parametric_lips"]

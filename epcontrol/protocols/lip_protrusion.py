@@ -117,6 +117,10 @@ class LipModelParams:
     hold_lips: Literal["x", "free"] = "x"
     contact: Literal["penalty", "none"] = "penalty"
     contact_penalty: float = field(default=100.0, metadata={"gt": 0.0, "doc": "k = penalty·E·A/h"})
+    contact_search: float = field(default=4e-3, metadata={"gt": 0.0, "le": 0.05, "unit": "m",
+                                                          "doc": "lip node pairs closer than this at rest "
+                                                                 "may become contact pairs (the lips' sliding "
+                                                                 "must stay within it)"})
     c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
     c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
     bulk_ratio: float = field(default=100.0, metadata={"ge": 1.0, "doc": "K / c10"})
@@ -233,8 +237,9 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
     mass 1040 kg/m³, Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s,
     β = 0.055 s of SPEC §1.3 by default, generalised-α, steps of at most ``dt``), the OOP command
     ``command_at(t)`` at every step (λ for the DLM; for the Hill model the excitation, which the
-    activation follows with its first-order dynamics).  A run that starts at t0 = 0 starts from
-    rest; ``n_steps`` (static load steps) is not used.  ``tangent_reuse`` ("off", "krylov",
+    activation follows with its first-order dynamics).  With lip contact its pairs are renewed
+    before every step (small sliding within a step).  A run that starts at t0 = 0 starts from rest;
+    ``n_steps`` (static load steps) is not used.  ``tangent_reuse`` ("off", "krylov",
     "modified"; :class:`~epcontrol.fem.solvers.NewtonOptions`) keeps the factorised effective
     matrix across iterations and steps on large bodies (Badin: one SuperLU factorisation is
     ~90 % of a Newton iteration); the model's linear solver is used."""
@@ -248,9 +253,13 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
                                                       newton=newton), t0=t0)
         model._dynamics = dyn
     it0, cut0 = dyn.iterations, dyn.cutbacks
-    if model.contact is not None:
+    refresh = None
+    if model.contact is not None:  # the lip contact pairs of the current state before every step
         model.contact.refresh(model.body.u)
-    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)})
+
+        def refresh(_dyn):
+            model.contact.refresh(model.body.u)
+    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)}, callback=refresh)
     return _DynamicReport(dyn.iterations - it0, dyn.cutbacks - cut0)
 
 
@@ -501,7 +510,7 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
     opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks,
                          tangent_reuse=p.tangent_reuse)
     return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
-                            contact_penalty=m.contact_penalty, options=opts)
+                            contact_penalty=m.contact_penalty, contact_search=m.contact_search, options=opts)
             for name in MODELS}
 
 
