@@ -268,6 +268,9 @@ FOUND = [
      "test_static_impossible_displacement_names_step_and_time"),
     ("a diverging dynamic Newton iterate (10⁵-step soak)", "numpy overflow warning in the residual norm",
      "inf norm without a warning, the step cut back as before", "test_reliability, test_dynamics"),
+    ("Mooney–Rivlin c11 < −2√(c20·c02)", "accepted: W turns negative at large balanced invariants",
+     "ParameterError naming c11 and the bound (the copositive range)",
+     "test_materials::test_invalid_parameters_raise_parameter_error_naming_the_parameter"),
 ]
 
 
@@ -288,8 +291,6 @@ OPEN = [
     "refused there.",
     "Physically absurd but finite values inside the declared ranges (a 10³⁰ m width, a 10³⁰ Pa σmax) are "
     "accepted and run; range checks are each protocol's business.",
-    "Mooney–Rivlin accepts c11 < −2√(c20·c02), where W can turn negative (the property tests draw c11 "
-    "in the copositive range).",
 ]
 
 

@@ -364,6 +364,8 @@ def test_volumetric_derivatives():
     (lambda: MooneyRivlin(c20=math.nan), "c20"),
     (lambda: MooneyRivlin(K=-5.0), "K"),
     (lambda: MooneyRivlin(c10=0.0, c01=0.0), "c10 + c01"),
+    (lambda: MooneyRivlin(c20=100.0, c02=25.0, c11=-100.1), "c11"),  # W < 0 at Ĩ1−3 = Ĩ2−3 = t, large t
+    (lambda: MooneyRivlin(c11=-1.0), "c11"),
     (lambda: MooneyRivlin(volumetric_kind="cubic"), "kind"),
     (lambda: BlemkerFibre(sigma_max=-1.0), "sigma_max"),
     (lambda: BlemkerFibre(llin=0.9), "llin"),
@@ -385,6 +387,18 @@ def test_invalid_parameters_raise_parameter_error_naming_the_parameter(factory, 
     with pytest.raises(ParameterError) as info:
         factory()
     assert param in str(info.value)
+
+
+def test_mooney_rivlin_c11_bound_is_where_the_energy_stays_non_negative():
+    """c11 = −2√(c20·c02) is the copositivity edge: W ≥ 0 there on every isochoric state;
+    below it W < 0 at large, balanced invariants."""
+    m = MooneyRivlin(c10=0.0, c01=1.0, c20=100.0, c02=25.0, c11=-100.0)
+    t = np.linspace(0.0, 100.0, 201)
+    a, b = np.meshgrid(t, t)
+    w = m.c10 * a + m.c01 * b + m.c20 * a**2 + m.c11 * a * b + m.c02 * b**2
+    assert w.min() >= -1e-9 * np.abs(w).max()
+    w_below = w - 0.1 * a * b
+    assert w_below.min() < 0
 
 
 def test_state_is_required():

@@ -30,7 +30,9 @@ class MooneyRivlin(Material):
     def __post_init__(self):
         for name in ("c10", "c01", "c20", "c02"):
             check_range("MooneyRivlin", name, getattr(self, name), ge=0.0)
-        check_range("MooneyRivlin", "c11", self.c11)
+        # W >= 0 for every isochoric state (Ĩ1 − 3, Ĩ2 − 3 >= 0): the quadratic part must be
+        # copositive, c11 >= −2√(c20·c02) (with c10, c01 >= 0 the linear part is >= 0 too)
+        check_range("MooneyRivlin", "c11", self.c11, ge=-2.0 * float(np.sqrt(self.c20 * self.c02)))
         check_range("MooneyRivlin", "K", self.K, ge=0.0)
         if self.c10 + self.c01 <= 0.0:
             check_range("MooneyRivlin", "c10 + c01", self.c10 + self.c01, gt=0.0)
