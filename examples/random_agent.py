@@ -1,6 +1,10 @@
-"""A random agent on the pair task, logged to a tidy DataFrame (CSV).
+"""A random agent on the pair task or the lip-protrusion task, logged to a tidy DataFrame (CSV).
 
-    python examples/random_agent.py [--steps N] [--mode lambda|rc|activation] [--out traj.csv]
+    python examples/random_agent.py [--env pair|lips] [--steps N] [--mode lambda|rc|activation]
+                                    [--model dlm|hill] [--out traj.csv]
+
+``--mode`` is the pair's action mode; ``--model`` the lips' OOP muscle model (DLM: action λ in m,
+Hill: excitation).
 """
 
 import argparse
@@ -10,15 +14,24 @@ import gymnasium as gym
 import epcontrol  # noqa: F401  (registers the envs)
 from epcontrol.logging import TrajectoryLogger
 
+COLUMNS = {"pair": ["episode", "step", "time", "displacement", "target", "reward"],
+           "lips": ["episode", "step", "time", "protrusion", "target", "reward"]}
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="pair", choices=["pair", "lips"])
     ap.add_argument("--steps", type=int, default=50)
-    ap.add_argument("--mode", default="lambda", choices=["lambda", "rc", "activation"])
+    ap.add_argument("--mode", default="lambda", choices=["lambda", "rc", "activation"], help="pair: action mode")
+    ap.add_argument("--model", default="dlm", choices=["dlm", "hill"], help="lips: OOP muscle model")
     ap.add_argument("--out", default="random_agent.csv")
     args = ap.parse_args(argv)
 
-    env = TrajectoryLogger(gym.make("epcontrol/MusclePair-v0", action_mode=args.mode))
+    if args.env == "pair":
+        inner = gym.make("epcontrol/MusclePair-v0", action_mode=args.mode)
+    else:
+        inner = gym.make("epcontrol/LipProtrusion-v0", muscle_model=args.model)
+    env = TrajectoryLogger(inner)
     env.action_space.seed(0)
     env.reset(seed=0)
     for _ in range(args.steps):
@@ -29,7 +42,7 @@ def main(argv=None):
             env.reset()
     df = env.to_dataframe()
     env.save(args.out)
-    print(df[["episode", "step", "time", "displacement", "target", "reward"]].tail())
+    print(df[[c for c in COLUMNS[args.env] if c in df.columns]].tail())
     print(f"{len(df)} steps -> {args.out}")
     return df
 

@@ -20,6 +20,13 @@ def test_random_agent_logs_a_dataframe(tmp_path):
     assert len(pd.read_csv(tmp_path / "t.csv")) == len(df) >= 3
 
 
+def test_random_agent_on_the_lips(tmp_path):
+    df = _load("random_agent").main(["--env", "lips", "--model", "hill", "--steps", "2",
+                                     "--out", str(tmp_path / "l.csv")])
+    back = pd.read_csv(tmp_path / "l.csv")
+    assert len(back) == len(df) >= 2 and "protrusion" in back.columns
+
+
 def test_pair_controllers_example_plots_both_controllers(tmp_path):
     runs = _load("pair_controllers").main(["--steps", "3", "--out", str(tmp_path / "f.png")])
     assert set(runs) == {"EP (R, C)", "Hill (activations)"}
