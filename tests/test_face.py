@@ -300,6 +300,9 @@ def test_protocol_short_run(tmp_path):
     # the hold phase repeats the end of the ramp (quasi-static)
     a = lm[lm.time == 0.1].von_mises_stress.to_numpy()
     assert np.allclose(lm[lm.time == 0.15].von_mises_stress.to_numpy(), a)
+    gap = pd.read_csv(out / "lip_gap.csv")
+    assert list(gap.columns) == lp.GAP_COLUMNS
+    assert np.isfinite(gap.contact_gap).all() and (gap.contact_gap > -1e-4).all()
     for f in ("lip_gap.csv", "summary.csv", "stress_strain_time.png", "stress_vs_strain.png",
               "shapes_level_0p2.png", "vtu/hill_level_0p2.pvd", "vtu/dlm_level_0p2.pvd"):
         assert (out / f).is_file(), f

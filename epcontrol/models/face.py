@@ -811,6 +811,14 @@ class FaceModel(MuscleModel):
             e_out[g.offset:g.offset + g.n_cells] = (von_mises_strain(eps) * w).sum(axis=1)
         return s_out, e_out
 
+    def contact_gap(self) -> float:
+        """Smallest gap (m) of the current lip contact pairs (:meth:`LipContact.gaps`, < 0: the
+        penalty is active); NaN without contact or without pairs."""
+        if self.contact is None:
+            return float("nan")
+        g = self.contact.gaps(self.body.u)
+        return float(g.min()) if len(g) else float("nan")
+
     def lip_gap(self) -> float:
         """Smallest signed lip–lip gap (m) at the current state; < 0: the lips overlap.
 

@@ -58,8 +58,12 @@ Outputs (SI units):
   values from the volume-weighted mean tensors of the cells sharing the node
   (:mod:`epcontrol.models.face`).
 * ``calibration.csv``: ``level, hill_activation, dlm_lambda, objective_hill, objective_dlm``.
-* ``lip_gap.csv``: ``model, level, time, min_gap`` -- the smallest signed lip–lip gap (m; < 0
-  = the lips overlap), measured on the lip surfaces independently of the contact model.
+* ``lip_gap.csv``: ``model, level, time, min_gap, contact_gap`` -- the smallest signed lip–lip
+  gap (m; < 0 = the lips overlap), measured on the lip surfaces independently of the contact
+  model, and the smallest gap of the contact pairs (node to the other lip's tangent plane at
+  its nearest node: what the penalty acts on; NaN without contact).  Where the lips meet at a
+  sharp angle (the Badin commissures) the two differ: the contact pairs close to ~1 µm while
+  the surface measure still sees 0.1–0.3 mm between the nodes.
 * ``summary.csv``: per level and landmark the final displacements of both models and their
   relative gap |u_dlm − u_hill|/|u_hill|, the final von Mises stress and strain, the largest
   relative gap between the two stress–strain curves, the fraction of the final displacement
@@ -101,7 +105,7 @@ from . import Protocol, RunOutcome, register
 
 LANDMARK_COLUMNS = ["model", "level", "time", "node", "von_mises_stress", "von_mises_strain", "dx", "dy", "dz"]
 CALIBRATION_COLUMNS = ["level", "hill_activation", "dlm_lambda", "objective_hill", "objective_dlm"]
-GAP_COLUMNS = ["model", "level", "time", "min_gap"]
+GAP_COLUMNS = ["model", "level", "time", "min_gap", "contact_gap"]
 MODELS = ("hill", "dlm")
 
 
@@ -273,7 +277,7 @@ HISTORY_FREE = {"quasi_static": True, "dynamic": False}
 class Trajectory:
     times: list = field(default_factory=list)
     landmarks: list = field(default_factory=list)  # rows for landmarks.csv
-    gaps: list = field(default_factory=list)  # (time, min_gap)
+    gaps: list = field(default_factory=list)  # (time, min_gap, contact_gap)
     frames: list = field(default_factory=list)  # VTU frames (time, point_data, cell_data)
     final_u: np.ndarray | None = None
 
@@ -301,7 +305,7 @@ def simulate(model: FaceModel, command_at, times, *, stepper, label: str, level:
             s, e = meas[n]
             d = disp[n]
             traj.landmarks.append(dict(zip(LANDMARK_COLUMNS, (label, level, t, n, s, e, d[0], d[1], d[2]))))
-        traj.gaps.append((t, model.lip_gap()))
+        traj.gaps.append((t, model.lip_gap(), model.contact_gap()))
         traj.times.append(t)
         if log:
             its = f", {rep.iterations} Newton iterations, {rep.cutbacks} cut-backs" if rep is not None else ""
@@ -557,6 +561,7 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
     for level in dict.fromkeys(float(x) for x in p.levels):
         g = gaps[gaps.level == level]
         min_gap = float(g.min_gap.min()) if len(g) else float("nan")
+        min_contact = float(g.contact_gap.min()) if len(g) and g.contact_gap.notna().any() else float("nan")
         inter = bool(min_gap < -p.gap_tolerance)
         for node in LANDMARKS:
             d = df[(df.level == level) & (df.node == node)]
@@ -586,7 +591,7 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
                              stress_strain_rel_gap=ss,
                              early_time=t_early, early_fraction_hill=early["hill"], early_fraction_dlm=early["dlm"],
                              **rise,
-                             min_lip_gap=min_gap, interpenetrates=inter,
+                             min_lip_gap=min_gap, min_contact_gap=min_contact, interpenetrates=inter,
                              kept=not (inter and p.drop_interpenetrating)))
     return pd.DataFrame(rows)
 
@@ -760,7 +765,8 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
                                  objective_dlm=dlm.protrusion()))
             for name, tr in (("hill", tr_h), ("dlm", tr_d)):
                 lm_rows.extend(tr.landmarks)
-                gap_rows.extend(dict(model=name, level=level, time=t, min_gap=v) for t, v in tr.gaps)
+                gap_rows.extend(dict(model=name, level=level, time=t, min_gap=v, contact_gap=c)
+                                for t, v, c in tr.gaps)
                 if p.write_vtu:
                     write_vtu_series(writer.path("vtu"), f"{name}_level_{_level_tag(level)}", g.mesh, tr.frames)
             finals[level] = {"hill": tr_h.final_u, "dlm": tr_d.final_u}
@@ -794,6 +800,12 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
         lines.append(f"levels {dropped} dropped: the lips interpenetrate (smallest gap "
                      f"{summary[summary.level.isin(dropped)].min_lip_gap.min() * 1e3:.3f} mm; "
                      f"contact {p.model.contact})")
+    flagged = [lv for lv in kept if bool(summary[summary.level == lv].interpenetrates.iloc[0])]
+    if flagged:
+        sel = summary[summary.level.isin(flagged)]
+        lines.append(f"levels {flagged} kept although the lip surfaces overlap (smallest surface gap "
+                     f"{sel.min_lip_gap.min() * 1e3:.3f} mm; smallest gap of the contact pairs "
+                     f"{sel.min_contact_gap.min() * 1e3:.4f} mm): drop_interpenetrating = false")
     if p.integrator == "quasi_static":
         lines.append("time courses are quasi-static: 'Hill moves faster early on' is not tested here "
                      "(integrator = \"dynamic\" runs the implicit dynamics)")
