@@ -47,7 +47,10 @@ Hill reaches 10 / 25 / 50 % of the final protrusion 5 / 14 / 20 ms before the DL
 reaches 90 % 8 ms earlier; at 0.3, where λ stays within 0.45·lc of l0 and the IC is nearly
 linear, the DLM is ahead throughout (by 6–22 ms).  With the excitation driving Hill through its
 activation dynamics Hill loses another ~5 ms.  A reflex delay (td = 10 ms) makes the DLM ~4 ms
-faster.  The quasi-static time courses show only the first effect (Hill ahead).
+faster.  The Badin face (``lip_protrusion_badin``, dynamic) shows the same: at 1.0 Hill reaches
+10 / 25 / 50 % of the upper lip's final protrusion 5 / 11 / 21 ms sooner, at 0.3 the DLM is
+ahead throughout (by 7–19 ms).  The quasi-static time courses show only the first effect (Hill
+ahead).
 
 Outputs (SI units):
 
