@@ -149,7 +149,9 @@ def _amg_solve_time(body, ss, Kff, b, tol=1e-8):
     t = time.perf_counter()
     ml = pyamg.smoothed_aggregation_solver(Kff.tocsr(), B=B[ss._free], max_coarse=1000)
     res = []
-    x = ml.solve(b, tol=tol, accel="cg", residuals=res, maxiter=2000)
+    # a working AMG-preconditioned CG converges in tens of iterations; the cap bounds the time a
+    # diverging one (seen on the bar's passive tangent: residual 1e+25 after 2 000) wastes
+    x = ml.solve(b, tol=tol, accel="cg", residuals=res, maxiter=300)
     dt = time.perf_counter() - t
     rel = np.linalg.norm(Kff @ x - b) / np.linalg.norm(b)
     log(f"    cg+sa-amg: {dt:.2f} s, {len(res) - 1} iterations, relative residual {rel:.1e}")
