@@ -65,8 +65,9 @@ Outputs (SI units):
   gap (m; < 0 = the lips overlap), measured on the lip surfaces independently of the contact
   model, and the smallest gap of the contact pairs (node to the other lip's tangent plane at
   its nearest node: what the penalty acts on; NaN without contact).  Where the lips meet at a
-  sharp angle (the Badin commissures) the two differ: the contact pairs close to ~1 µm while
-  the surface measure still sees 0.1–0.3 mm between the nodes.
+  sharp angle (the Badin commissures) the two differ: the pairs' gaps stay within a few µm
+  (except for a step or two after a partner change) while the surface measure still sees up to
+  0.3 mm (level 0.3) and 0.9 mm (level 1.0) of overlap between the nodes.
 * ``summary.csv``: per level and landmark the final displacements of both models and their
   relative gap |u_dlm − u_hill|/|u_hill|, the final von Mises stress and strain, the largest
   relative gap between the two stress–strain curves, the fraction of the final displacement
@@ -438,7 +439,7 @@ def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run,
     the lumped law.
     """
     if seed == "formula":
-        trajs = {}
+        trajs = {}  # λ -> trajectory of every evaluation (Badin: ~20 MB each with its VTU frames)
 
         def objective(x):
             trajs[x] = run(x)
