@@ -63,7 +63,6 @@ Cite the face model when publishing work based on it: Nazari, Perrier, Chabanas 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -953,17 +952,11 @@ def badin_face(data_dir, *, model: str = "dlm", tissue: FaceTissue = FaceTissue(
 
 
 def default_badin_dir() -> Path | None:
-    """``$EPCONTROL_BADIN_DIR``, else ``../shared/data/badinface`` beside the repository, else
-    /work/shared/data/badinface -- the first that exists (None if none)."""
-    cands = []
-    if os.environ.get("EPCONTROL_BADIN_DIR"):
-        cands.append(Path(os.environ["EPCONTROL_BADIN_DIR"]))
-    cands.append(Path(__file__).resolve().parents[3] / "shared" / "data" / "badinface")
-    cands.append(Path("/work/shared/data/badinface"))
-    for c in cands:
-        if c.is_dir():
-            return c
-    return None
+    """``$EPCONTROL_BADIN_DIR``, else ``../shared/data/badinface`` beside the checkout (None if
+    neither): see :mod:`epcontrol.data`."""
+    from ..data import find_data_dir
+    d = find_data_dir("badinface")
+    return d if d is not None and d.is_dir() else None
 
 
 __all__ = ["ContactBody", "FaceGeometry", "FaceModel", "LipContact", "signed_distances", "surface_gaps", "FaceTissue", "LANDMARKS", "OOPLaw", "STRAIN_MEASURES", "badin_face",

@@ -1,0 +1,78 @@
+"""Where the external data sets live (the Badin face, the ICP tongue).
+
+epcontrol ships no third-party data.  A data folder is found, in this order, from
+
+1. the config key (``model.data_dir``) or argument the caller passes,
+2. the data set's environment variable (``EPCONTROL_BADIN_DIR``, ``EPCONTROL_TONGUE_DIR``),
+3. ``../shared/data/<folder>`` beside a source checkout (relative to this file).
+
+Nothing else: no absolute machine path.  :func:`require_data_dir` turns a miss into one
+:class:`~epcontrol.errors.InputError` line that says which folder is needed and how to give it.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["DATASETS", "DataSet", "find_data_dir", "require_data_dir"]
+
+
+@dataclass(frozen=True)
+class DataSet:
+    """A data set epcontrol can read but does not ship."""
+
+    name: str           # short id used in messages
+    folder: str         # folder name under shared/data/
+    env_var: str        # environment variable that points at it
+    marker: str         # a file or sub-folder that must exist inside a valid copy
+    source: str         # where a user gets it (one line)
+
+
+DATASETS = {
+    "badinface": DataSet("badinface", "badinface", "EPCONTROL_BADIN_DIR", "mesh",
+                         "the Badin face data (ArtiSynth/ICP, see shared/data/badinface/README.md)"),
+    "tongue": DataSet("tongue", "tongue", "EPCONTROL_TONGUE_DIR", "mesh",
+                      "the ICP/ArtiSynth 3-D tongue (Buchaillard et al. 2009, see shared/data/tongue/README.md)"),
+}
+
+
+def _checkout_candidate(ds: DataSet) -> Path:
+    # epcontrol/data.py -> <checkout>/epcontrol -> <checkout> -> its parent holds shared/
+    return Path(__file__).resolve().parents[2] / "shared" / "data" / ds.folder
+
+
+def find_data_dir(dataset: str, explicit=None) -> Path | None:
+    """The folder of ``dataset`` (a key of :data:`DATASETS`), or None when none is found.
+
+    ``explicit`` (a config value) wins and is returned as given, existing or not, so that the
+    caller's validation can name it; otherwise the environment variable, then the checkout.
+    """
+    ds = DATASETS[dataset]
+    if explicit is not None:
+        return Path(explicit).expanduser()
+    env = os.environ.get(ds.env_var)
+    if env:
+        return Path(env).expanduser()
+    c = _checkout_candidate(ds)
+    return c if c.is_dir() else None
+
+
+def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir", file=None) -> Path:
+    """Like :func:`find_data_dir`, but a missing or invalid folder is an :class:`InputError`."""
+    ds = DATASETS[dataset]
+    d = find_data_dir(dataset, explicit)
+    how = (f"set {key} (e.g. --set {key}='\"/path/to/{ds.folder}\"') or ${ds.env_var} to a copy of "
+           f"{ds.source}")
+    if d is None:
+        raise InputError(f"needs the '{ds.folder}' data folder and none was found; {how}", file=file, key=key)
+    origin = "given" if explicit is not None else f"from ${ds.env_var}" if os.environ.get(ds.env_var) else "found"
+    if not d.is_dir():
+        raise InputError(f"data folder {origin} does not exist or is not a folder: {d}; {how}", file=file, key=key)
+    if not (d / ds.marker).exists():
+        raise InputError(f"data folder {origin} has no '{ds.marker}' inside, so it is not a copy of "
+                         f"{ds.source}: {d}", file=file, key=key)
+    return d

@@ -1,0 +1,43 @@
+"""The package names no machine path: data is found through config keys, environment variables
+or paths relative to the checkout (epcontrol.data)."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from epcontrol.data import DATASETS, find_data_dir, require_data_dir
+from epcontrol.errors import InputError
+
+PKG = Path(__file__).resolve().parents[1] / "epcontrol"
+# an absolute POSIX path in a string literal (/work/..., /home/..., /root, /tmp/..., /opt/...) or a
+# Windows drive path
+ABSOLUTE = re.compile(r"""["'](/(work|home|root|tmp|opt|usr|mnt|data|Users)\b[^"']*|[A-Za-z]:\\[^"']*)["']""")
+
+
+def test_no_absolute_path_in_the_package():
+    hits = []
+    for f in sorted(PKG.rglob("*.py")):
+        for i, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
+            if ABSOLUTE.search(line):
+                hits.append(f"{f.relative_to(PKG.parent)}:{i}: {line.strip()}")
+    assert not hits, "absolute paths in the package:\n" + "\n".join(hits)
+
+
+@pytest.mark.parametrize("name", sorted(DATASETS))
+def test_environment_variable_wins_over_the_checkout(name, tmp_path, monkeypatch):
+    monkeypatch.setenv(DATASETS[name].env_var, str(tmp_path))
+    assert find_data_dir(name) == tmp_path
+    assert find_data_dir(name, tmp_path / "given") == tmp_path / "given"
+
+
+@pytest.mark.parametrize("name", sorted(DATASETS))
+def test_missing_folder_is_one_line_naming_key_and_variable(name, tmp_path, monkeypatch):
+    monkeypatch.setenv(DATASETS[name].env_var, str(tmp_path / "nope"))
+    with pytest.raises(InputError) as e:
+        require_data_dir(name)
+    msg = str(e.value)
+    assert "\n" not in msg and "model.data_dir" in msg and DATASETS[name].env_var in msg
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="not a copy"):
+        require_data_dir(name, tmp_path / "empty")
