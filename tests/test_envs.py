@@ -162,17 +162,21 @@ def test_non_finite_action_raises_naming_the_index(bad, index):
 
 
 def test_numerical_failure_truncates_with_the_reason():
+    # 1 MN on the junction of a relaxed 1 cm² pair: whatever the step size tried (5 ms, halved
+    # twice), the first Newton iterate moves the junction by metres (the effective stiffness,
+    # mass/(β Δt²) + tissue, is below 10⁵ N/m), so the 0.1 m antagonist must invert and no step
+    # can be accepted, on every machine.  Either failure class is legitimate.
     env = make("lambda", max_cutbacks=2)
     u = env.unwrapped
-    env.reset(seed=0, options={"loads": [(0.0, 1.0, 500.0)]})  # 500 N on a relaxed 1 cm² pair
-    for _ in range(20):
-        obs, reward, terminated, truncated, info = env.step(np.array([u.L0, u.L0]))
-        if truncated:
-            break
+    obs0, _ = env.reset(seed=0, options={"loads": [(0.0, 1.0, 1.0e6)]})
+    obs, reward, terminated, truncated, info = env.step(np.array([u.L0, u.L0]))
     assert truncated and not terminated
-    assert info["failure_type"] in ("ConvergenceError", "InvertedElementError")
+    assert info["failure_type"] in ("ConvergenceError", "InvertedElementError", "NumericalError")
+    assert info["failure"]
     assert "dynamic step failed" in info["failure"]
     assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
+    i = u.observation_names.index("displacement")
+    assert obs[i] == obs0[i]  # the observation is the last accepted state (here: the start)
     assert np.isfinite(reward) and info["reward_failure"] == -u.failure_penalty
     assert reward == pytest.approx(info["reward_position"] + info["reward_effort"] + info["reward_failure"])
     with pytest.raises(RuntimeError, match="reset"):

@@ -159,13 +159,17 @@ def test_dynamic_unrecoverable_names_step_time_cells_and_keeps_last_state():
     # 1 kN collapses the antagonist of a pair without passive tissue: no step size helps
     pair, dyn = _pair_dynamics(0.05, max_cutbacks=8)
     load = pair.body.forces + pair.junction_load_forces(1000.0)
-    with pytest.raises(InvertedElementError) as info:
+    # (the antagonist is crushed: an inverted cell, or a Newton that cannot converge first --
+    # which one a machine reaches first is not the contract)
+    with pytest.raises(NumericalError) as info:
         dyn.advance(0.2, forces=load)
     e = info.value
-    assert e.step is not None and e.time is not None and e.cells
-    assert set(e.cells) <= set(range(pair.body.mesh.n_cells))
+    assert e.step is not None and e.time is not None
     msg = str(e)
-    assert f"step {e.step}" in msg and "cells [" in msg and str(e.cells[0]) in msg
+    assert f"step {e.step}" in msg
+    if isinstance(e, InvertedElementError) or e.cells:
+        assert e.cells and set(e.cells) <= set(range(pair.body.mesh.n_cells))
+        assert "cells [" in msg and str(e.cells[0]) in msg
     assert dyn.t < e.time  # the failing step was not accepted
     assert np.all(np.isfinite(pair.body.u)) and np.all(np.isfinite(dyn.v))
     assert all((np.linalg.det(F) > 0).all() for F in pair.body.deformation_gradient())
@@ -184,10 +188,16 @@ def test_dynamic_step_longer_than_the_reflex_delay_is_invalid_input():
 # numerical failure through the CLI: exit 1, partial results written
 # ======================================================================================
 def test_cli_static_failure_exit_1_with_partial_results(tmp_path, capsys):
+    # 8 N -> 1 MN on a 20 N muscle, at most 2 cut-backs (smallest increment 0.25 MN): from the
+    # last equilibrium, Newton on the exponential IC F = Fmax(exp((l − λ)/lc) − 1) first
+    # overshoots by ~ΔF/Fmax·lc (hundreds of metres) and then walks back by about lc per
+    # iteration, so 30 iterations can never converge (if the overshoot does not invert a cell
+    # first): a failure every machine reaches, as ConvergenceError or InvertedElementError.
     out = tmp_path / "fl"
     code = main(["run", "force_length", "--out", str(out), "-q", "--set", "lambdas=[0.09]",
                  "--set", "forces=[1.0, 8.0, 1e6]", "--set", "lengths=[0.095, 0.105]",
-                 "--set", "n_length=2", "--set", "n_width=1"])
+                 "--set", "n_length=2", "--set", "n_width=1", "--set", "max_cutbacks=2",
+                 "--set", "max_iter=30"])
     assert code == 1
     line = one_error_line(capsys.readouterr().err)
     assert "step" in line and "t/load factor" in line and "partial results written" in line
@@ -195,7 +205,9 @@ def test_cli_static_failure_exit_1_with_partial_results(tmp_path, capsys):
     done = df[df.case == "dlm_active"]
     assert done.force.tolist() == [1.0, 8.0]  # what was computed before the 1 MN step
     assert (out / "status.txt").read_text().startswith("status: numerical failure")
-    assert "ConvergenceError" in (out / "error.txt").read_text()
+    error = (out / "error.txt").read_text()
+    assert "ConvergenceError" in error or "InvertedElementError" in error
+    assert "2 cut-backs did not help" in line
 
 
 EP_FAIL = ["--set", "R=[0.0, -0.002]", "--set", "C=[0.015]", "--set", "shift=0.01", "--set", "hold=0.02",

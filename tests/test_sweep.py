@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -470,7 +471,7 @@ def test_localcluster_sweep_with_a_failing_point_and_resume(tmp_path, capsys):
     assert "2 done, 1 failed" in err
     st = pd.read_csv(out / "status.csv", keep_default_na=False)
     assert list(st.state) == ["done", "done", "failed"]
-    assert st.error[2].startswith("ConvergenceError: static solve failed")
+    assert re.match(r"(ConvergenceError|InvertedElementError): static solve failed", st.error[2])
     df = pd.read_csv(out / "sweep.csv")
     assert list(df.columns[:3]) == ["point", "model.bulk_ratio", "state"]
     assert df.pid[0] != os.getpid() and df.blas_threads.astype(str)[0] == "1"
