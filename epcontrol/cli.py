@@ -257,12 +257,33 @@ def cmd_list(args) -> int:
 # --------------------------------------------------------------------------------------
 # mesh
 # --------------------------------------------------------------------------------------
+def _mesh_in_folder(folder: Path) -> Path:
+    """The ``.node`` file of the one ANSYS ``.node`` / ``.elem`` pair in ``folder`` (or the one
+    other mesh file there)."""
+    from .errors import MeshError
+
+    files = sorted(f for f in folder.iterdir() if f.is_file())
+    pairs = [f for f in files if f.suffix.lower() == ".node" and f.with_suffix(".elem") in files]
+    if len(pairs) == 1:
+        return pairs[0]
+    if len(pairs) > 1:
+        raise MeshError(f"{len(pairs)} .node/.elem pairs in this folder; name one", file=str(folder),
+                        allowed=", ".join(p.name for p in pairs))
+    others = [f for f in files if f.suffix.lower() in (".vtu", ".vtk", ".msh", ".inp", ".xdmf", ".med")]
+    if len(others) == 1:
+        return others[0]
+    raise MeshError("no .node/.elem pair in this folder" + (f" and {len(others)} mesh files" if others else ""),
+                    file=str(folder), allowed="a mesh file, or a folder holding one .node/.elem pair")
+
+
 def cmd_mesh(args) -> int:
     from .errors import MeshError
 
     path = Path(args.path)
     if not path.exists():
         raise MeshError("mesh file not found", file=str(path))
+    if path.is_dir():
+        path = _mesh_in_folder(path)
     try:
         from .fem import mesh as fem_mesh
     except ImportError as e:
@@ -270,7 +291,18 @@ def cmd_mesh(args) -> int:
         return EXIT_FAILED
     import numpy as np
 
-    m = fem_mesh.read(path)
+    # coincident nodes are a slit on purpose in epcontrol's own meshes (the closed lips): read
+    # them, report them, and refuse them only with --strict (every other check stays on)
+    import contextlib
+    import io
+
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):  # meshio's readers print (gmsh: a blank line)
+        m = fem_mesh.read(path, allow_coincident=not args.strict)
+    for line in captured.getvalue().splitlines():
+        if line.strip():
+            print(f"epcontrol: warning: meshio: {line.strip()}", file=sys.stderr)
+    coincident = _coincident_pairs(m)
     print(f"mesh: {path}")
     print(f"  nodes: {m.n_nodes}")
     print(f"  cells: {m.n_cells}")
@@ -304,6 +336,9 @@ def cmd_mesh(args) -> int:
             return "(none)"
         return ", ".join(f"{k} ({len(v)})" for k, v in dict(obj).items())
 
+    if coincident:
+        print(f"  WARNING: {coincident} pair(s) of coincident nodes: the mesh is cut there (a slit, e.g. "
+              "closed lips; merge them if it is not meant to be; --strict refuses them)")
     print(f"  node sets: {_sets(getattr(m, 'node_sets', None))}")
     print(f"  cell sets: {_sets(getattr(m, 'cell_sets', None))}")
     if args.vtu:
@@ -312,6 +347,15 @@ def cmd_mesh(args) -> int:
         fem_mesh.write_vtu(out, m)
         print(f"  written: {out}")
     return EXIT_OK
+
+
+def _coincident_pairs(m) -> int:
+    """Node pairs closer than 1e-9 of the mesh size (the tolerance of ``Mesh.validate``)."""
+    if m.n_nodes < 2:
+        return 0
+    from scipy.spatial import cKDTree
+
+    return len(cKDTree(m.points).query_pairs(1e-9 * m.size, output_type="ndarray"))
 
 
 # --------------------------------------------------------------------------------------
@@ -408,9 +452,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="list shipped configs, protocols and envs")
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("mesh", help="summarise a mesh file (optionally convert to VTU)")
-    p.add_argument("path", metavar="PATH")
+    p = sub.add_parser("mesh", help="summarise a mesh file (optionally convert to VTU)",
+                       description="Read a mesh (an ANSYS .node/.elem pair or a folder holding one, "
+                                   ".vtu and any format meshio reads), check it and print a summary: "
+                                   "nodes, cells, bounding box (m), volume (m^3), smallest corner "
+                                   "Jacobian, node and cell sets. Coincident nodes (a slit, as in "
+                                   "epcontrol's own lip meshes) are reported as a warning.")
+    p.add_argument("path", metavar="PATH", help="a mesh file, or a folder holding one .node/.elem pair")
     p.add_argument("--vtu", metavar="OUT", help="write the mesh as VTU")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse coincident nodes (exit 2) instead of reporting them")
     p.set_defaults(func=cmd_mesh)
 
     p = sub.add_parser("sweep", help="run a parameter sweep (dask.distributed or a local process pool)")

@@ -34,7 +34,8 @@ class DataSet:
 
 DATASETS = {
     "badinface": DataSet("badinface", "badinface", "EPCONTROL_BADIN_DIR", "mesh",
-                         "the Badin face data (ArtiSynth/ICP, see shared/data/badinface/README.md)"),
+                         "the Badin face data package (the ArtiSynth 'face' model files of artisynth/"
+                         "artisynth_models with the derived OOP lists; its README gives provenance and citation)"),
     "tongue": DataSet("tongue", "tongue", "EPCONTROL_TONGUE_DIR", "mesh",
                       "the ICP/ArtiSynth 3-D tongue (Buchaillard et al. 2009, see shared/data/tongue/README.md)"),
 }
@@ -68,7 +69,8 @@ def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir"
     how = (f"set {key} (e.g. --set {key}='\"/path/to/{ds.folder}\"') or ${ds.env_var} to a copy of "
            f"{ds.source}")
     if d is None:
-        raise InputError(f"needs the '{ds.folder}' data folder and none was found; {how}", file=file, key=key)
+        raise InputError(f"needs the '{ds.folder}' data folder and none was found (${ds.env_var} is not set, "
+                         f"no {_checkout_candidate(ds)}); {how}", file=file, key=key)
     origin = "given" if explicit is not None else f"from ${ds.env_var}" if os.environ.get(ds.env_var) else "found"
     if not d.is_dir():
         raise InputError(f"data folder {origin} does not exist or is not a folder: {d}; {how}", file=file, key=key)

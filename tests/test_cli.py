@@ -270,7 +270,8 @@ class _Block:
 
 class _FakeMesh:
     n_nodes, n_cells = 12, 3
-    nodes = [[0.0, 0.0, 0.0], [0.01, 0.02, 0.1]]
+    nodes = points = [[0.0, 0.0, 0.0], [0.01, 0.02, 0.1]]
+    size = 0.1
     blocks = [_Block("hexahedron", 2), _Block("wedge", 1)]
     node_sets = {"fixed": [0, 1]}
     cell_sets = {"agonist": [0], "antagonist": [1, 2]}
@@ -285,7 +286,7 @@ class _FakeMesh:
 def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
     written = []
     fake = types.ModuleType("epcontrol.fem.mesh")
-    fake.read = lambda path: _FakeMesh()
+    fake.read = lambda path, **kw: _FakeMesh()
     fake.write_vtu = lambda path, mesh: written.append(Path(path))
     import epcontrol.fem
 
@@ -300,9 +301,60 @@ def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
     assert "agonist (1)" in out and "fixed (2)" in out
     assert written == [tmp_path / "m.vtu"]
 
-    fake.read = lambda path: (_ for _ in ()).throw(MeshError("bad cell", file=str(path), key="cells"))
+    fake.read = lambda path, **kw: (_ for _ in ()).throw(MeshError("bad cell", file=str(path), key="cells"))
     assert main(["mesh", str(src)]) == 2
     assert_one_line_error(capsys.readouterr().err)
+
+
+def test_mesh_reads_back_what_epcontrol_writes(tmp_path, capsys):
+    """The closed lips are cut by a slit (coincident nodes): `epcontrol mesh` reads their VTU,
+    reports the slit as a warning, and refuses it only with --strict."""
+    from epcontrol.fem import mesh as fem_mesh
+    from epcontrol.models.lips import LipGeometry, lip_geometry
+
+    m = lip_geometry(LipGeometry()).mesh
+    f = tmp_path / "lips.vtu"
+    fem_mesh.write_vtu(f, m)
+    assert main(["mesh", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert f"nodes: {m.n_nodes}" in out and f"cells: {m.n_cells}" in out
+    assert "WARNING: 60 pair(s) of coincident nodes" in out
+    assert main(["mesh", str(f), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert "coincide" in err
+
+
+def test_mesh_of_a_folder_with_a_node_elem_pair_and_no_blank_line(tmp_path, capsys):
+    import meshio
+    import numpy as np
+
+    from epcontrol.fem import mesh as fem_mesh
+
+    m = fem_mesh.bar(length=0.1, width=0.01, height=0.01, n_length=3, n_width=1, n_height=1)
+    d = tmp_path / "pair"
+    d.mkdir()
+    ids = np.arange(1, m.n_nodes + 1)
+    (d / "bar.node").write_text("".join(f"{i} {x:.17g} {y:.17g} {z:.17g}\n" for i, (x, y, z) in zip(ids, m.points)))
+    cells = m.blocks[0].cells + 1
+    (d / "bar.elem").write_text("".join(" ".join(str(int(v)) for v in c) + f" 1 1 1 1 0 {k + 1}\n"
+                                        for k, c in enumerate(cells)))
+    assert main(["mesh", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"mesh: {d / 'bar.node'}") and f"nodes: {m.n_nodes}" in out
+    (d / "two.node").write_text("")
+    (d / "two.elem").write_text("")
+    assert main(["mesh", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert_one_line_error(err)
+    assert "2 .node/.elem pairs" in err and "bar.node" in err
+    assert main(["mesh", str(tmp_path)]) == 2  # nothing there
+    assert "no .node/.elem pair" in capsys.readouterr().err
+    # gmsh through meshio: its reader prints a blank line, the summary starts with "mesh:"
+    f = tmp_path / "bar.msh"
+    meshio.write(f, meshio.Mesh(m.points, [("hexahedron", m.blocks[0].cells)]), file_format="gmsh22")
+    assert main(["mesh", str(f)]) == 0
+    assert capsys.readouterr().out.startswith("mesh: ")
 
 
 def test_mesh_missing_file(tmp_path, capsys):

@@ -334,6 +334,23 @@ def run_mutation(m: Mutation, raw: dict, folder: Path, index: int, timeout: floa
 # --------------------------------------------------------------------------------------
 # tests
 # --------------------------------------------------------------------------------------
+@pytest.fixture(scope="module", autouse=True)
+def _badin_folder_for_validation(tmp_path_factory):
+    """The Badin config is validated here, never run (NOT_RUN): without the data beside the
+    checkout, a stand-in folder passes the data-folder check (``mesh/`` inside), so that the
+    mutations are judged on their own keys."""
+    from epcontrol.data import find_data_dir
+
+    if find_data_dir("badinface") is not None:
+        yield
+        return
+    stand_in = tmp_path_factory.mktemp("badinface")
+    (stand_in / "mesh").mkdir()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("EPCONTROL_BADIN_DIR", str(stand_in))
+        yield
+
+
 @pytest.fixture(scope="module")
 def outcomes():
     return run_all()

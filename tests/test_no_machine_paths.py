@@ -41,3 +41,25 @@ def test_missing_folder_is_one_line_naming_key_and_variable(name, tmp_path, monk
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="not a copy"):
         require_data_dir(name, tmp_path / "empty")
+
+
+@pytest.mark.parametrize("config, key", [("lip_protrusion_badin", "model.data_dir"),
+                                         ("stiffness", "lips.model.data_dir")])
+def test_a_config_that_needs_data_says_which_folder_before_any_output(config, key, tmp_path, monkeypatch,
+                                                                      capsys):
+    """Without the data the run stops with exit 2 and one line naming the folder, the key, the
+    variable and where the checkout looked -- and writes nothing."""
+    import epcontrol.data
+    from epcontrol.cli import main
+
+    monkeypatch.delenv("EPCONTROL_BADIN_DIR", raising=False)
+    missing = tmp_path / "shared" / "data" / "badinface"
+    monkeypatch.setattr(epcontrol.data, "_checkout_candidate", lambda ds: missing)
+    out = tmp_path / "out"
+    extra = ["--set", 'bodies=["lips"]', "--set", 'lips.model.kind="badin"'] if config == "stiffness" else []
+    assert main(["run", config, "--out", str(out), "-q", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert f"key '{key}'" in err and "'badinface' data folder" in err
+    assert "EPCONTROL_BADIN_DIR" in err and str(missing) in err and "README" in err
+    assert not out.exists()

@@ -100,7 +100,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from ..errors import ConfigError, NumericalError
+from ..errors import NumericalError
 from ..fem.mesh_io import write_vtu_series
 from ..fem.solvers import NewtonOptions
 from ..models.face import LANDMARKS, OOP, FaceModel, FaceTissue, OOPLaw, load_badin
@@ -195,6 +195,7 @@ class LipProtrusionParams:
     frame_progress: bool = field(default=False, metadata={"doc": "a progress line per output time"})
 
     def __post_init__(self):
+        badin_data_dir(self.model, key="model.data_dir")  # a missing data folder: before any output
         if self.ramp_time > self.duration:
             raise ValueError(f"ramp_time ({self.ramp_time:g} s) must not exceed duration ({self.duration:g} s)")
         if self.output_dt > self.duration:
@@ -490,21 +491,22 @@ def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run,
 
 
 # ====================================================================== building the models
+def badin_data_dir(m: LipModelParams, *, key: str = "model.data_dir", file=None) -> Path | None:
+    """The Badin data folder of ``m`` (None for the parametric lips): ``m.data_dir``, else
+    ``$EPCONTROL_BADIN_DIR``, else ``../shared/data/badinface`` beside the checkout; a miss is one
+    :class:`~epcontrol.errors.InputError` line naming the folder and how to give it
+    (:func:`epcontrol.data.require_data_dir`)."""
+    if m.kind != "badin":
+        return None
+    from ..data import require_data_dir
+
+    return require_data_dir("badinface", m.data_dir, key=key, file=file)
+
+
 def _geometry(p: LipModelParams, source=None):
     if p.kind == "parametric":
         return lip_geometry(p.geometry)
-    if p.data_dir is None:
-        from ..models.face import default_badin_dir
-
-        d = default_badin_dir()
-        if d is None:
-            raise ConfigError("the Badin face needs its data folder: set model.data_dir "
-                              "(e.g. --set model.data_dir=/path/to/badinface)", file=source, key="model.data_dir")
-    else:
-        d = p.data_dir
-    if not Path(d).is_dir():
-        raise ConfigError("Badin face data folder not found", file=source, key="model.data_dir", value=str(d),
-                          allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
+    d = badin_data_dir(p, file=source)
     return load_badin(d, mesh_name=p.mesh_name, oop=p.oop_list)
 
 

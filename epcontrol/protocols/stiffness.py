@@ -53,19 +53,17 @@ import numpy as np
 import pandas as pd
 
 from .. import analysis
-from ..errors import ConfigError
 from ..models.face import (
     LANDMARKS,
     OOP,
     FaceModel,
     FaceTissue,
     OOPLaw,
-    default_badin_dir,
     load_badin,
 )
 from ..models.lips import lip_geometry
 from . import Protocol, RunOutcome, register
-from .lip_protrusion import LipModelParams, OOPParams
+from .lip_protrusion import LipModelParams, OOPParams, badin_data_dir
 from .pair import PairModelParams
 
 COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stiffness_active",
@@ -133,6 +131,10 @@ class StiffnessParams:
     bodies: list[Literal["pair", "lips"]] = field(default_factory=lambda: ["pair"], metadata={"min_len": 1})
     pair: PairStiffnessParams = field(default_factory=PairStiffnessParams)
     lips: LipsStiffnessParams = field(default_factory=LipsStiffnessParams)
+
+    def __post_init__(self):
+        if "lips" in self.bodies:  # a missing Badin data folder: one line, before any output
+            badin_data_dir(self.lips.model, key="lips.model.data_dir")
 
 
 def pair_points(p: PairStiffnessParams) -> list:
@@ -204,11 +206,7 @@ def build_lips(p: LipsStiffnessParams):
     if m.kind == "parametric":
         g = lip_geometry(m.geometry)
     else:
-        d = m.data_dir if m.data_dir is not None else default_badin_dir()
-        if d is None or not Path(d).is_dir():
-            raise ConfigError("the Badin face needs its data folder", key="lips.model.data_dir",
-                              value=None if d is None else str(d),
-                              allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
+        d = badin_data_dir(m, key="lips.model.data_dir")
         g = load_badin(d, mesh_name=m.mesh_name, oop=m.oop_list)
     tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
     o = p.oop
