@@ -84,6 +84,9 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     writer = ResultWriter(out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect,
                           job="default" if replace_ok else "run")
     _progress(args, f"{cfg.name}: started (protocol {cfg.protocol}) -> {out_dir}")
+    from . import progress
+
+    progress.configure(quiet=getattr(args, "quiet", False), label=cfg.name)
     t0 = time.perf_counter()
     try:
         with writer, _one_line_warnings(), _sigterm_as_interrupt():
@@ -214,26 +217,65 @@ def _cmd_run(args) -> int:
 # --------------------------------------------------------------------------------------
 # list
 # --------------------------------------------------------------------------------------
+def _run_times() -> tuple[dict, str]:
+    """Measured wall times of the shipped configs (``experiments/run_times.csv``: ``name,
+    time, note``) and the machine they were measured on (its ``# measured on:`` line)."""
+    from importlib import resources
+
+    times, machine = {}, ""
+    try:
+        text = (resources.files("epcontrol") / "experiments" / "run_times.csv").read_text(encoding="utf-8")
+    except (FileNotFoundError, OSError):
+        return times, machine
+    for line in text.splitlines():
+        if line.startswith("# measured on:"):
+            machine = line.split(":", 1)[1].strip()
+        elif line.strip() and not line.startswith("#") and not line.startswith("name,"):
+            name, _, rest = line.partition(",")
+            times[name.strip()] = rest.split(",", 1)[0].strip()
+    return times, machine
+
+
 def cmd_list(args) -> int:
     from . import protocols
     from .config import read_toml, shipped_configs
     from .errors import ConfigError
+    from .sweeps.spec import shipped_sweeps
 
     protocols.load_builtin()
-    print("Shipped experiment configs (epcontrol run NAME):")
+    times, machine = _run_times()
+
+    def describe(entry, *keys):
+        try:
+            data = read_toml(entry) if isinstance(entry, Path) else read_toml(Path(str(entry)))
+        except ConfigError as e:
+            return f"(invalid: {e})"
+        return " ".join(str(data[k]) if k != "protocol" else f"[{data[k]}]" for k in keys if data.get(k))
+
+    job = [e if isinstance(e, str) else f"{e[0]} ({', '.join(e[1])})" for e in protocols.DEFAULT_JOB]
+    print("Default job (epcontrol run, no argument" + (f"; {times['(default job)']}" if "(default job)" in times
+                                                         else "") + "):")
+    print(f"  {', '.join(job)} -> results/<name>/ (replaces only what an earlier default run wrote)")
+    print()
+    print("Shipped experiment configs (epcontrol run NAME)"
+          + (f"; time as measured on {machine}:" if machine else ":"))
     shipped = shipped_configs()
     if not shipped:
         print("  (none)")
     width = max((len(n) for n in shipped), default=0)
+    twidth = max((len(times.get(n, "")) for n in shipped), default=0)
     for name, entry in shipped.items():
-        try:
-            data = read_toml(entry) if isinstance(entry, Path) else {}
-            desc = data.get("description", "")
-            proto = data.get("protocol", "?")
-            text = f"[{proto}] {desc}".strip()
-        except ConfigError as e:
-            text = f"(invalid: {e})"
-        print(f"  {name:<{width}}  {text}")
+        text = describe(entry, "protocol", "description")
+        print(f"  {name:<{width}}  {times.get(name, ''):<{twidth}}  {text}".rstrip())
+    print()
+    print("Shipped sweeps (epcontrol sweep NAME):")
+    sweeps = shipped_sweeps()
+    if not sweeps:
+        print("  (none)")
+    width = max((len(n) for n in sweeps), default=0)
+    for name, entry in sweeps.items():
+        t = times.get(f"sweep {name}", "")
+        print(f"  {name:<{width}}  {t + '  ' if t else ''}{describe(entry, 'description')}".rstrip())
     print()
     print("Protocols:")
     for name in sorted(protocols.REGISTRY):
@@ -439,7 +481,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"epcontrol {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("run", help="run an experiment config (no argument: the default job)")
+    p = sub.add_parser("run", help="run an experiment config (no argument: the default job)",
+                       description="Run an experiment config: a TOML file or the name of a shipped config "
+                                   "(`epcontrol list` shows them with their measured run times). Results go "
+                                   "to results/<config name>/ (or --out); a folder that holds results is "
+                                   "refused without --overwrite. With no CONFIG: the default job "
+                                   "(pair_equilibrium at refinements 1 and 2, isometric, isotonic) into "
+                                   "results/<name>/, replacing only what an earlier default run wrote. "
+                                   "Progress on stderr (a bar on a terminal, one line per stage otherwise; "
+                                   "-q: none). Exit codes: 0 ok, 1 numerical failure or failed check "
+                                   "(partial results kept), 2 invalid input, 130 interrupted.")
     p.add_argument("config", nargs="?", metavar="CONFIG",
                    help="a .toml file or the name of a shipped config (see `epcontrol list`)")
     p.add_argument("--out", metavar="DIR", help="results folder (default: results/<config name>/)")
@@ -449,7 +500,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("list", help="list shipped configs, protocols and envs")
+    p = sub.add_parser("list", help="list shipped configs, sweeps, protocols and envs",
+                       description="List the default job, the shipped experiment configs (with their "
+                                   "measured run times), the shipped sweeps, the registered protocols and "
+                                   "the gymnasium env ids.")
     p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("mesh", help="summarise a mesh file (optionally convert to VTU)",
@@ -464,7 +518,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refuse coincident nodes (exit 2) instead of reporting them")
     p.set_defaults(func=cmd_mesh)
 
-    p = sub.add_parser("sweep", help="run a parameter sweep (dask.distributed or a local process pool)")
+    p = sub.add_parser("sweep", help="run a parameter sweep (dask.distributed or a local process pool)",
+                       description="Run a parameter sweep: a sweep TOML (a base config and the dotted keys "
+                                   "to vary in [grid] / [random]) or the name of a shipped one. Points run on "
+                                   "a dask LocalCluster, an existing scheduler or a local process pool; "
+                                   "writes points/<hash>/, sweep.csv, status.csv and sweep.png. A re-run "
+                                   "into the same folder runs only what is missing. Exit codes: 0 completed "
+                                   "(even with failed points), 1 every point failed, 2 invalid sweep file, "
+                                   "130 interrupted.")
     p.add_argument("sweep", metavar="SWEEP", help="a sweep .toml file or the name of a shipped sweep")
     p.add_argument("--out", metavar="DIR", help="results folder (default: results/<sweep name>/); "
                    "a re-run into it resumes")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["DATASETS", "DataSet", "find_data_dir", "require_data_dir"]
+__all__ = ["DATASETS", "DataSet", "example_file", "find_data_dir", "require_data_dir"]
 
 
 @dataclass(frozen=True)
@@ -78,3 +78,16 @@ def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir"
         raise InputError(f"data folder {origin} has no '{ds.marker}' inside, so it is not a copy of "
                          f"{ds.source}: {d}", file=file, key=key)
     return d
+
+
+def example_file(name: str) -> Path:
+    """The path of a file shipped with the package in ``epcontrol/experiments`` (the example
+    configs, ``rc_sequence.csv``, ``sweeps/...``), reachable from any folder once installed."""
+    from importlib import resources
+
+    root = resources.files("epcontrol") / "experiments"
+    entry = root.joinpath(*Path(name).parts)
+    if not Path(name).is_absolute() and ".." not in Path(name).parts and entry.is_file():
+        return Path(str(entry))
+    names = sorted(e.name for e in root.iterdir() if e.is_file() and not e.name.startswith((".", "_")))
+    raise InputError("no such shipped example file", value=str(name), allowed=", ".join(names))

@@ -34,7 +34,7 @@ def main(argv=None):
     env = TrajectoryLogger(inner)
     env.action_space.seed(0)
     env.reset(seed=0)
-    for _ in range(args.steps):
+    for _ in range(args.steps):  # the log also holds one row per reset (step 0)
         _, _, terminated, truncated, info = env.step(env.action_space.sample())
         if terminated or truncated:
             if "failure" in info:
@@ -43,7 +43,8 @@ def main(argv=None):
     df = env.to_dataframe()
     env.save(args.out)
     print(df[[c for c in COLUMNS[args.env] if c in df.columns]].tail())
-    print(f"{len(df)} steps -> {args.out}")
+    n_steps = int((df["step"] > 0).sum()) if "step" in df.columns else args.steps
+    print(f"{n_steps} steps ({len(df)} rows with the reset states) -> {args.out}")
     return df
 
 

@@ -261,6 +261,32 @@ def test_version_and_list(capsys, monkeypatch):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
     assert "verification" in out and "cli_demo" in out and "epcontrol/Fake-v0" in out
+    assert "Shipped sweeps" in out and "isometric_coactivation" in out
+    assert "Default job" in out and "pair_equilibrium (refinements=[1, 2]), isometric, isotonic" in out
+
+
+def test_list_states_a_measured_time_for_every_shipped_config(capsys):
+    from epcontrol.cli import _run_times
+    from epcontrol.config import shipped_configs
+    from epcontrol.sweeps.spec import shipped_sweeps
+
+    times, machine = _run_times()
+    assert machine
+    missing = [n for n in [*shipped_configs(), *(f"sweep {k}" for k in shipped_sweeps()), "(default job)"]
+               if not times.get(n)]
+    assert not missing, f"no measured time in experiments/run_times.csv for {missing}"
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert f"as measured on {machine}" in out and times["verification"] in out
+
+
+def test_every_subcommand_help_has_a_description():
+    from epcontrol.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, p in sub.choices.items():
+        assert p.description and len(p.description) > 40, name
 
 
 class _Block:

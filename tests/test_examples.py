@@ -15,9 +15,10 @@ def _load(name):
     return mod
 
 
-def test_random_agent_logs_a_dataframe(tmp_path):
+def test_random_agent_logs_a_dataframe(tmp_path, capsys):
     df = _load("random_agent").main(["--steps", "3", "--out", str(tmp_path / "t.csv")])
     assert len(pd.read_csv(tmp_path / "t.csv")) == len(df) >= 3
+    assert capsys.readouterr().out.splitlines()[-1].startswith("3 steps ")  # not counting the reset row
 
 
 def test_random_agent_on_the_lips(tmp_path):

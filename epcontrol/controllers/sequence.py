@@ -159,10 +159,21 @@ class EPSequence:
 
     @classmethod
     def load(cls, path, *, L0: float | None = None) -> "EPSequence":
-        """Read a TOML (``.toml``) or CSV (``.csv``) script; see the module docstring."""
+        """Read a TOML (``.toml``) or CSV (``.csv``) script; see the module docstring.  A bare
+        file name that is not in the current folder may name a script shipped with the package
+        (``EPSequence.load("rc_sequence.csv")``, :func:`epcontrol.data.example_file`)."""
         p = Path(path)
+        if not p.is_file() and len(p.parts) == 1:
+            from ..data import example_file
+            from ..errors import InputError
+
+            try:
+                p = example_file(p.name)
+            except InputError:
+                pass
         if not p.is_file():
-            raise ScriptError("EP script not found", file=str(p), value=str(p))
+            raise ScriptError("EP script not found (neither a file nor a script shipped in "
+                              "epcontrol/experiments)", file=str(p), value=str(p))
         if p.suffix.lower() == ".toml":
             return cls.from_toml(p, L0=L0)
         if p.suffix.lower() == ".csv":

@@ -55,6 +55,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ..checks import check_bool
 from ..errors import InputError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
 from ..fem.solvers import TANGENT_REUSE, NewtonOptions
@@ -106,7 +107,7 @@ class FEMEnv(gym.Env):
                                                 max_cutbacks=max_cutbacks,
                                                 newton=NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse))
         self.failure_penalty = float(failure_penalty)
-        self.normalize_actions = bool(normalize_actions)
+        self.normalize_actions = check_bool("normalize_actions", normalize_actions)
         self.metadata = dict(self.metadata, render_fps=1.0 / self.control_dt)
 
         # spaces (SI box; optionally exposed as [-1, 1]^n)

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from ..controllers.sequence import rc_to_lambda
+from ..checks import check_bool
 from ..errors import InputError
 from ..models.bars import ENDS, MuscleLaw, MusclePair, PassiveTissue
 from ..muscles import lambda_model
@@ -138,7 +139,7 @@ class MusclePairEnv(FEMEnv):
         self.L0 = _finite("L0", L0, lo=0.0, strict=True)
         self.width = _finite("width", width, lo=0.0, strict=True)
         self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
-        self.passive = bool(passive)
+        self.passive = check_bool("passive", passive)
         self.sigma_max = _finite("sigma_max", sigma_max, lo=0.0, strict=True)
         self.lc = _finite("lc", lc, lo=0.0, strict=True)
         self.mu = _finite("mu", mu, lo=0.0)

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import check_bool
 from ..errors import InputError, MeshError
 from . import elements as el
 from .assembly import FORMULATIONS, Assembler, block_geometry, region_state_for_block
@@ -96,7 +97,7 @@ class Body:
         self.mesh = mesh
         self.formulation = formulation
         self.density = float(density)
-        self.corner_check = bool(corner_check)
+        self.corner_check = check_bool("corner_check", corner_check)
         src = getattr(mesh, "source", None)
         self.geometry = [block_geometry(el.get(b.cell_type), np.asarray(b.cells), mesh.points, b.offset, src)
                          for b in mesh.blocks]

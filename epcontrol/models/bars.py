@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import check_bool, check_choice, check_fields, check_int
 from ..errors import InputError
 from ..fem import mesh as meshes
 from ..fem.body import Body
@@ -45,6 +46,9 @@ class PassiveTissue:
     shear: bool = True
     matrix: bool = True
 
+    def __post_init__(self):
+        check_fields(self)
+
 
 VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
 
@@ -63,6 +67,10 @@ class MuscleLaw:
     td: float = 0.0
     hill_fv: bool = True
     hill_activation_dynamics: bool = True
+
+    def __post_init__(self):
+        check_fields(self)
+        check_choice("stretch", self.stretch, ("full", "isochoric"), owner="MuscleLaw")
 
 
 def hold_axially(body: Body, nodes, axis: int = 0):
@@ -85,6 +93,18 @@ def clamp(body: Body, nodes):
 def _check(name, value, lo=0.0):
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
         raise InputError(f"{name} must be a finite number > {lo}", value=value)
+
+
+def _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue):
+    check_choice("ends", ends, ENDS)
+    check_bool("passive", passive)
+    check_choice("model", model, ("dlm", "hill"))
+    for k, v in (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)):
+        check_int(k, v, ge=1)
+    if not isinstance(law, MuscleLaw):
+        raise InputError("must be a MuscleLaw", key="law", value=law)
+    if not isinstance(tissue, PassiveTissue):
+        raise InputError("must be a PassiveTissue", key="tissue", value=tissue)
 
 
 def add_tissue(body: Body, cells, passive: bool, tissue: PassiveTissue, sigma_max: float):
@@ -159,9 +179,9 @@ class FibreBar(MuscleModel):
                  tissue: PassiveTissue = PassiveTissue(), options=None):
         for k, v in (("length", length), ("width", width)):
             _check(k, v)
-        if ends not in ENDS:
-            raise InputError("unknown end condition", value=ends, allowed=", ".join(ENDS))
-        r = int(refinement)
+        _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
+        check_bool("active", active)
+        r = refinement
         m = meshes.bar(length, width, width, n_length * r, n_width * r, n_width * r)
         body = Body(m)
         body.set_fibres([1.0, 0.0, 0.0])
@@ -194,11 +214,8 @@ class MusclePair(MuscleModel):
                  options=None):
         _check("L0", L0)
         _check("width", width)
-        if ends not in ENDS:
-            raise InputError("unknown end condition", value=ends, allowed=", ".join(ENDS))
-        r = int(refinement)
-        if r < 1:
-            raise InputError("refinement must be an integer >= 1", value=refinement)
+        _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
+        r = refinement
         m = meshes.box((2 * L0, width, width), (2 * n_length * r, n_width * r, n_width * r), origin=(-L0, 0.0, 0.0))
         cx = m.cell_centroids()[:, 0]
         m.cell_sets["agonist"] = np.nonzero(cx < 0)[0]

@@ -102,6 +102,12 @@ class FaceTissue:
     density: float = 1040.0
     volumetric: str = "log"
 
+    def __post_init__(self):
+        from ..checks import check_choice, check_fields
+
+        check_fields(self)
+        check_choice("volumetric", self.volumetric, ("log", "quadratic"), owner="FaceTissue")
+
 
 @dataclass(frozen=True)
 class OOPLaw:
@@ -118,6 +124,12 @@ class OOPLaw:
     passive_fibre: bool = True
     td: float = 0.0
     activation_dynamics: bool = True
+
+    def __post_init__(self):
+        from ..checks import check_choice, check_fields
+
+        check_fields(self)
+        check_choice("stretch", self.stretch, ("full", "isochoric"), owner="OOPLaw")
 
 
 # ====================================================================== derived geometry

@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from .. import progress
 from ..models import MuscleLaw, MusclePair, PassiveTissue, pair_theory
 from ..muscles import lambda_model
 from . import Protocol, RunOutcome, register
@@ -97,16 +98,17 @@ def run_pair_equilibrium(config, writer) -> RunOutcome:
     p: PairEquilibriumParams = config.params
     rows = []
     x_th, f_th = pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.lc, fmax=p.model.fmax)
+    cases = [(ends, passive, r) for ends in p.ends for passive in p.passive for r in sorted(set(p.refinements))]
     try:
-        for ends in p.ends:
-            for passive in p.passive:
-                for r in sorted(set(p.refinements)):
-                    pair = p.model.build(ends=ends, passive=passive, refinement=r)
-                    pair.equilibrate({"agonist": p.lambda_agonist, "antagonist": p.lambda_antagonist},
-                                     n_steps=p.model.load_steps)
-                    rows.append(dict(ends=ends, passive=passive, refinement=r, n_elements=pair.n_elements,
-                                     displacement=pair.displacement(), force=pair.force()))
-                    writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
+        with progress.stage("cases", total=len(cases), unit="case") as bar:
+            for ends, passive, r in cases:
+                pair = p.model.build(ends=ends, passive=passive, refinement=r)
+                pair.equilibrate({"agonist": p.lambda_agonist, "antagonist": p.lambda_antagonist},
+                                 n_steps=p.model.load_steps)
+                rows.append(dict(ends=ends, passive=passive, refinement=r, n_elements=pair.n_elements,
+                                 displacement=pair.displacement(), force=pair.force()))
+                writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
+                bar.update(note=f"{ends}, passive={passive}, refinement {r} ({pair.n_elements} elements)")
     finally:
         writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
     df = pd.DataFrame(rows, columns=EQ_COLUMNS)
@@ -132,13 +134,15 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
     rows = []
     sign_ant = -1.0 if mode == "isometric" else 1.0
     try:
-        for k in range(p.n_steps + 1):
-            lag = p.lambda_agonist - k * p.step
-            lant = p.lambda_antagonist + sign_ant * k * p.step
-            pair.equilibrate({"agonist": lag, "antagonist": lant}, n_steps=p.model.load_steps if k == 0 else 1)
-            rows.append(dict(step=k, lambda_agonist=lag, lambda_antagonist=lant,
-                             displacement=pair.displacement(), force=pair.force()))
-            writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+        with progress.stage("steps", total=p.n_steps + 1, unit="step") as bar:
+            for k in range(p.n_steps + 1):
+                lag = p.lambda_agonist - k * p.step
+                lant = p.lambda_antagonist + sign_ant * k * p.step
+                pair.equilibrate({"agonist": lag, "antagonist": lant}, n_steps=p.model.load_steps if k == 0 else 1)
+                rows.append(dict(step=k, lambda_agonist=lag, lambda_antagonist=lant,
+                                 displacement=pair.displacement(), force=pair.force()))
+                writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+                bar.update()
     finally:
         writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
     df = pd.DataFrame(rows, columns=STEP_COLUMNS)

@@ -1,0 +1,82 @@
+"""Type checks for Python-API parameters: one :class:`~epcontrol.errors.InputError` line naming
+the parameter, the value and what is allowed (``MusclePair(passive="yes")`` is refused, not
+read as True).  The TOML configs are checked by :mod:`epcontrol.config`; these guard the
+constructors a script calls directly."""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["check_bool", "check_choice", "check_int", "check_number", "check_fields"]
+
+
+def check_bool(name: str, value, *, owner: str | None = None) -> bool:
+    """``value`` if it is a bool (numpy's too), else an :class:`InputError`."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise InputError("must be True or False", key=_key(owner, name), value=value, allowed="True, False")
+
+
+def check_int(name: str, value, *, ge: int | None = None, le: int | None = None, owner: str | None = None) -> int:
+    """``value`` if it is an integer (not a bool) within the bounds."""
+    ok = isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+    ok = ok and (ge is None or value >= ge) and (le is None or value <= le)
+    if not ok:
+        raise InputError("must be an integer" + _bounds(ge=ge, le=le), key=_key(owner, name), value=value)
+    return int(value)
+
+
+def check_number(name: str, value, *, gt=None, ge=None, le=None, unit: str = "", owner: str | None = None) -> float:
+    """``value`` as a float if it is a finite real number (not a bool, not a string) within the bounds."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    ok = ok and math.isfinite(float(value))
+    ok = ok and (gt is None or value > gt) and (ge is None or value >= ge) and (le is None or value <= le)
+    if not ok:
+        what = "must be a finite number" + _bounds(gt=gt, ge=ge, le=le) + (f" {unit}" if unit else "")
+        raise InputError(what, key=_key(owner, name), value=value)
+    return float(value)
+
+
+def check_choice(name: str, value, allowed, *, owner: str | None = None):
+    """``value`` if it is one of ``allowed`` (strings compared as strings only)."""
+    if isinstance(value, str) and value in allowed:
+        return value
+    raise InputError("unknown value", key=_key(owner, name), value=value, allowed=", ".join(map(str, allowed)))
+
+
+def check_fields(obj) -> None:
+    """Check a dataclass's ``bool``, ``int``, ``float`` and ``str`` fields against their
+    annotations (for a ``__post_init__``); ``float | None`` fields may be None."""
+    import dataclasses
+
+    owner = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        v = getattr(obj, f.name)
+        if t.endswith("| None") or t.startswith("Optional"):
+            if v is None:
+                continue
+            t = t.split("|")[0].strip()
+        if t == "bool":
+            check_bool(f.name, v, owner=owner)
+        elif t == "int":
+            check_int(f.name, v, owner=owner)
+        elif t == "float":
+            check_number(f.name, v, owner=owner)
+        elif t == "str" and not isinstance(v, str):
+            raise InputError("must be a string", key=f"{owner}.{f.name}", value=v)
+
+
+def _key(owner, name):
+    return f"{owner}.{name}" if owner else name
+
+
+def _bounds(**b) -> str:
+    ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    parts = [f"{ops[k]} {v}" for k, v in b.items() if v is not None]
+    return (" " + " and ".join(parts)) if parts else ""
