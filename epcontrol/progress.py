@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 import time
 
-__all__ = ["configure", "stage", "Stage"]
+__all__ = ["configure", "quiet", "stage", "Stage"]
 
 _state = {"quiet": False, "label": "", "tty": None}
 
@@ -27,6 +27,11 @@ def configure(*, quiet: bool | None = None, label: str | None = None, tty: bool 
     if label is not None:
         _state["label"] = str(label)
     _state["tty"] = tty
+
+
+def quiet() -> bool:
+    """True when the run was asked to be silent (``epcontrol run -q``)."""
+    return _state["quiet"]
 
 
 def _is_tty() -> bool:

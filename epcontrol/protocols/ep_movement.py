@@ -28,6 +28,7 @@ import pandas as pd
 from ..controllers import EPSequence, EquilibriumPointController, HillActivationController
 from ..errors import ConfigError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
+from .. import progress
 from ..models import MuscleLaw, MusclePair, PassiveTissue
 from . import Protocol, RunOutcome, register
 from .pair import PairModelParams
@@ -195,10 +196,14 @@ def _run_condition(condition, pair, dyn, ctrl, commands, load_fn, t_end, sink):
         unit = pair.junction_load_forces(1.0)
         base = pair.body.forces.copy()
         forces = lambda t: base + load_fn(t) * unit  # noqa: E731
-    try:
-        dyn.advance(t_end, commands=commands, forces=forces, callback=rec)
-    finally:
-        sink.extend(rec.rows)
+    with progress.stage(f"{condition}", total=float(t_end), unit="s") as bar:
+        def callback(d):
+            rec(d)
+            bar.advance_to(d.t)
+        try:
+            dyn.advance(t_end, commands=commands, forces=forces, callback=callback)
+        finally:
+            sink.extend(rec.rows)
     return rec.rows
 
 

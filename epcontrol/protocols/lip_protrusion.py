@@ -103,6 +103,7 @@ import pandas as pd
 from ..errors import NumericalError
 from ..fem.mesh_io import write_vtu_series
 from ..fem.solvers import NewtonOptions
+from .. import progress
 from ..models.face import LANDMARKS, OOP, FaceModel, FaceTissue, OOPLaw, load_badin
 from ..models.lips import LipGeometry, lip_geometry
 from . import Protocol, RunOutcome, register
@@ -717,7 +718,7 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
     t_start = _time.perf_counter()
 
     def log(msg):
-        if p.progress:
+        if p.progress and not progress.quiet():
             print(f"[epcontrol] {config.name}: {msg} ({_time.perf_counter() - t_start:.0f} s)",
                   file=sys.stderr, flush=True)
 

@@ -87,11 +87,9 @@ STEP_COLUMNS = ["step", "lambda_agonist", "lambda_antagonist", "displacement", "
 
 
 def _plt():
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    return pyplot()
 
 
 def run_pair_equilibrium(config, writer) -> RunOutcome:
@@ -114,14 +112,24 @@ def run_pair_equilibrium(config, writer) -> RunOutcome:
     df = pd.DataFrame(rows, columns=EQ_COLUMNS)
     df_show = df.assign(rel_dev=(df.displacement - x_th) / abs(x_th))
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    from ..plotting import colour
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    styles = {"clamped": dict(ls="-", marker="o", ms=7), "axial": dict(ls="--", marker="s", ms=9, mfc="none")}
     for (ends, passive), d in df.groupby(["ends", "passive"]):
-        ax.plot(d.n_elements, d.displacement * 1e3, "o-", label=f"{ends}, passive={passive}")
-    ax.axhline(x_th * 1e3, color="k", lw=0.8, label="theory (no passive tissue)")
-    ax.set(xscale="log", xlabel="elements", ylabel="junction displacement (mm)",
+        kw = dict(styles.get(ends, {}), color=colour("with_passive" if passive else "no_passive"),
+                  label=f"{ends} ends, {'with' if passive else 'no'} passive tissue")
+        ax.plot(d.n_elements, d.displacement * 1e3, **kw)
+        ax2.plot(d.n_elements, (d.displacement - x_th) / abs(x_th) * 100, **kw)
+    ax.axhline(x_th * 1e3, color=colour("theory"), lw=0.8, ls=":", label="theory, no passive tissue (x = R)")
+    ax2.axhline(0.0, color=colour("theory"), lw=0.8, ls=":")
+    ax.set(xscale="log", xlabel="elements (count)", ylabel="junction displacement x (mm)",
            title=f"λ_ag = {p.lambda_agonist * 1e3:g} mm, λ_ant = {p.lambda_antagonist * 1e3:g} mm")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    ax2.set(xscale="log", xlabel="elements (count)", ylabel="(x − theory) / |theory| (%)",
+            title="deviation from the theory")
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     writer.save_figure("equilibrium.png", fig)
     summary = (f"pair equilibrium: theory (no passive tissue) x = {x_th * 1e3:.4f} mm, "
                f"force = {f_th:.4f} N; rel_dev = (x - theory)/|theory|")
@@ -161,14 +169,17 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
     }
     writer.write_csv("comparison.csv", pd.DataFrame([comp]))
     plt = _plt()
+    from ..plotting import colour, legend_outside
+
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    a1.plot(df.step, df.displacement * 1e3, "o-")
-    a1.set(xlabel="step", ylabel="junction displacement (mm)", title=mode)
-    a2.plot(df.step, df.force, "o-", label="FE (total)")
-    a2.plot(df.step, ic * fn / ic.iloc[-1] if mode == "isometric" else ic, "k--",
+    a1.plot(df.step, df.displacement * 1e3, "o-", color=colour("dlm"), label="FE (DLM + passive tissue)")
+    a1.set(xlabel="step (count; λ shifted by {:g} mm per step)".format(p.step * 1e3),
+           ylabel="junction displacement (mm)", title=mode)
+    a2.plot(df.step, df.force, "o-", color=colour("dlm"), label="FE (DLM + passive tissue)")
+    a2.plot(df.step, ic * fn / ic.iloc[-1] if mode == "isometric" else ic, "--", color=colour("ic"),
             label="lumped IC (scaled to the last step)" if mode == "isometric" else "lumped IC (agonist)")
-    a2.set(xlabel="step", ylabel="junction force (N)")
-    a2.legend(fontsize=8)
+    a2.set(xlabel="step (count)", ylabel="junction force (N)")
+    legend_outside(a2, "below")
     fig.tight_layout()
     writer.save_figure(f"{mode}.png", fig)
     if mode == "isometric":

@@ -62,6 +62,8 @@ from ..models.face import (
     load_badin,
 )
 from ..models.lips import lip_geometry
+from .. import progress
+from ..plotting import CYCLE
 from . import Protocol, RunOutcome, register
 from .lip_protrusion import LipModelParams, OOPParams, badin_data_dir
 from .pair import PairModelParams
@@ -149,7 +151,9 @@ def pair_rows(p: PairStiffnessParams, rows: list, flush):
     for passive in dict.fromkeys(p.passive):
         pair = m.build(ends=p.ends, passive=passive, refinement=p.refinement)
         first = True
-        for R, C in pair_points(p):
+        points = pair_points(p)
+        bar = progress.stage(f"pair, passive={passive}", total=len(points), unit="point")
+        for R, C in points:
             analysis.equilibrium(pair, analysis.rc_commands(R, C, m.L0), n_steps=m.load_steps if first else 2)
             first = False
             k = analysis.apparent_stiffness(pair, "junction", "x")
@@ -157,6 +161,8 @@ def pair_rows(p: PairStiffnessParams, rows: list, flush):
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=analysis.pair_lumped_stiffness(pair)))
             flush()
+            bar.update()
+        bar.close()
 
 
 STEP_COLUMNS = ["body", "R", "C", "td", "mu", "load", "stiffness_static", "stiffness_dynamic", "overshoot",
@@ -185,16 +191,15 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
                              settled=r.settled))
             curves.append((C, td, r))
             writer.write_csv("step_response.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
-    import matplotlib
+    from ..plotting import legend_outside, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 4))
     for C, td, r in curves:
         ax.plot(r.time, r.displacement * 1e3, label=f"C = {C * 1e3:g} mm, td = {td * 1e3:g} ms")
     ax.set(xlabel="time (s)", ylabel="junction deflection (mm)",
            title=f"step load {p.step_load:g} N on the junction (pair, no passive tissue)")
-    ax.legend(fontsize=8)
+    legend_outside(ax)
     fig.tight_layout()
     writer.save_figure("step_response.png", fig)
     return pd.DataFrame(rows, columns=STEP_COLUMNS)
@@ -229,6 +234,7 @@ def lips_rows(p: LipsStiffnessParams, rows: list, flush):
     """Stiffness of the lip landmarks at the static equilibria λ = ratio·l0 of the DLM OOP."""
     face = build_lips(p)
     l0 = face.l0
+    bar = progress.stage("lips", total=len(p.lambda_ratios), unit="λ")
     for ratio in p.lambda_ratios:
         lam = float(ratio) * l0
         if face.contact is not None:
@@ -240,6 +246,8 @@ def lips_rows(p: LipsStiffnessParams, rows: list, flush):
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=np.nan, **{"lambda": lam}))
         flush()
+        bar.update(note=f"λ = {ratio:g}·l0")
+    bar.close()
     return l0
 
 
@@ -253,7 +261,7 @@ def _lips_panel(ax, d: pd.DataFrame, l0: float):
     for i, ((point, direction), g) in enumerate(d.groupby(["point", "direction"], sort=False)):
         g = g.sort_values("lambda")
         r = g["lambda"] / l0
-        c = f"C{i}"
+        c = CYCLE[i % len(CYCLE)]
         style = "x--" if point == "lower_lip" else "o-"  # the parametric lips' lower lip mirrors the upper one
         ax.plot(r, g.stiffness, style, color=c, label=f"{point} {direction}: total")
         ax2.plot(r, g.stiffness_active, "s:", color=c, ms=4, mfc="none", label=f"{point} {direction}: active")
@@ -264,21 +272,20 @@ def _lips_panel(ax, d: pd.DataFrame, l0: float):
     ax2.set_ylim(bottom=0.0)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, fontsize=6, loc="center left")
+    ax.legend(h1 + h2, l1 + l2, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
 
 
 def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
-    import matplotlib
+    from ..plotting import colour, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     d = df[df.body == "pair"]
     lips = df[df.body == "lips"]
     n = (2 if len(d) else 0) + (1 if len(lips) else 0)
     if n == 0:
         return
-    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 5.6 if len(lips) else 5.0), squeeze=False)
     axes = list(axes[0])
     if len(lips):
         _lips_panel(axes[-1], lips, l0_lips)
@@ -292,18 +299,21 @@ def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
             (np.isclose(d.C, pp.C), "R", "referent position R (mm)", f"C = {pp.C * 1e3:g} mm"))):
         s = d[sel].sort_values(xkey)
         for passive, g in s.groupby("passive"):
-            c = "C1" if passive else "C0"
             tag = "with passive tissue" if passive else "no passive tissue"
             x = g[xkey] * 1e3
-            ax.plot(x, g.stiffness, "o-", color=c, label=f"FE total, {tag}")
+            ax.plot(x, g.stiffness, "o-", color=colour("with_passive" if passive else "dlm"),
+                    label=f"DLM (FE) total, {tag}")
             if passive:
-                ax.plot(x, g.stiffness_active, "s--", color=c, ms=4, mfc="none", label="FE active part")
-                ax.plot(x, g.stiffness_passive, "^:", color=c, ms=4, label="FE passive part")
+                ax.plot(x, g.stiffness_active, "s--", color=colour("dlm"), ms=5, mfc="none",
+                        label="DLM (FE) active part, with passive tissue")
+                ax.plot(x, g.stiffness_passive, "^:", color=colour("passive_total"), ms=5,
+                        label="passive part")
         lump = s[~s.passive] if (~s.passive).any() else s
-        ax.plot(lump[xkey] * 1e3, lump.lumped_prediction, "k-", lw=1.0, label="lumped: Σ IC slopes")
+        ax.plot(lump[xkey] * 1e3, lump.lumped_prediction, "-", color=colour("ic"), lw=0.9,
+                label="lumped: Σ IC slopes")
         ax.set(xlabel=xlabel, ylabel="junction stiffness (N/m)", title=f"pair ({pp.ends} ends), {title}")
         ax.set_ylim(bottom=0.0)
-        ax.legend(fontsize=7)
+    axes[0].legend(loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=2)
     fig.tight_layout()
     writer.save_figure("stiffness.png", fig)
 

@@ -27,6 +27,7 @@ from ..fem.tensor import random_rotation
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
 from ..models.bars import hold_axially
 from ..muscles import lambda_model
+from .. import progress
 from . import Protocol, RunOutcome, register
 
 COLUMNS = ["case", "parameter", "computed", "reference", "rel_error", "tolerance"]
@@ -368,9 +369,11 @@ def run(config, writer) -> RunOutcome:
     rng = np.random.default_rng(params.seed)
     rows = []
     try:
-        for name, fn in CASES.items():
-            rows += fn(getattr(params, name), rng)
-            writer.write_csv("verification.csv", pd.DataFrame(rows, columns=COLUMNS))
+        with progress.stage("cases", total=len(CASES), unit="case") as bar:
+            for name, fn in CASES.items():
+                rows += fn(getattr(params, name), rng)
+                writer.write_csv("verification.csv", pd.DataFrame(rows, columns=COLUMNS))
+                bar.update(note=name)
     finally:
         if rows:
             writer.write_csv("verification.csv", pd.DataFrame(rows, columns=COLUMNS))

@@ -168,6 +168,9 @@ def run_point(task: dict) -> dict:
                                        overrides=tuple(task.get("overrides", ())),
                                        base_dir=task.get("base_dir"))
                 protocol = protocols.get(cfg.protocol)
+                from .. import progress
+
+                progress.configure(quiet=True)  # the sweep's own bar reports the points
                 writer = ResultWriter(scratch / "run")
                 with writer:
                     write_resolved(cfg, writer.path("config.toml"))
