@@ -17,7 +17,22 @@ def _register_envs():
         warnings.warn(f"epcontrol: could not register the gymnasium envs ({e})", RuntimeWarning, stacklevel=2)
 
 
-_register_envs()
+def _cli_process() -> bool:
+    import sys
+
+    argv0 = sys.argv[0] if sys.argv else ""
+    return argv0.endswith(("/epcontrol", "\\epcontrol", "epcontrol.exe")) or argv0.endswith(("cli.py", "-m"))
+
+
+try:
+    _register_envs()
+except KeyboardInterrupt:  # Ctrl-C while `epcontrol ...` starts: no traceback
+    if not _cli_process():
+        raise
+    import sys
+
+    print("epcontrol: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 
 def __getattr__(name):

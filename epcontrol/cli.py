@@ -21,8 +21,13 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__
-from .errors import InputError, NumericalError
+try:
+    from . import __version__
+    from .errors import InputError, NumericalError
+    from .results import CommitError
+except KeyboardInterrupt:  # Ctrl-C while the command starts: no traceback
+    print("epcontrol: interrupted", file=sys.stderr)
+    raise SystemExit(130) from None
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: set to 1 to let unexpected exceptions of ``run`` end in a traceback (debugging)
@@ -63,21 +68,42 @@ def _print_outcome(outcome) -> None:
     sys.stdout.flush()
 
 
+def _where(writer, out_dir) -> Path:
+    """Where the writer's results are now (the output folder, ``<name>.incomplete`` beside it
+    when earlier results were kept, or the staging folder after a failed commit)."""
+    loc = getattr(writer, "location", None)
+    if loc is None or not writer.committed:
+        return Path(out_dir)
+    try:
+        return Path(out_dir) if Path(loc) == Path(os.path.abspath(out_dir)) else Path(loc)
+    except (TypeError, ValueError):
+        return Path(out_dir)
+
+
 def _internal_error(cfg, e: BaseException, out_dir: Path) -> int:
     """A bug or a resource failure inside a protocol: one line (the traceback is in error.txt)."""
+    if isinstance(e, OSError) and e.errno is not None:
+        import errno
+
+        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EIO):
+            _err(f"{cfg.name}: cannot write results: {e.strerror} ({e.filename or out_dir}); partial results "
+                 f"in {out_dir}" + ("" if (Path(out_dir) / 'status.txt').is_file() else " (incomplete)"))
+            return EXIT_FAILED
     if isinstance(e, MemoryError):
         _err(f"{cfg.name}: out of memory (partial results written to {out_dir}); "
              "use a coarser mesh or a shorter run")
     else:
-        _err(f"{cfg.name}: internal error: {type(e).__name__}: {e} (partial results and the traceback "
-             f"in {out_dir / 'error.txt'}; set {DEBUG_ENV}=1 to see it here)")
+        tb = Path(out_dir) / "error.txt"
+        where = (f"partial results and the traceback in {tb}" if tb.is_file()
+                 else f"partial results in {out_dir}, no traceback file")
+        _err(f"{cfg.name}: internal error: {type(e).__name__}: {e} ({where}; set {DEBUG_ENV}=1 to see it here)")
     return EXIT_FAILED
 
 
 def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> int:
     from . import protocols
     from .config import write_resolved
-    from .results import ResultWriter
+    from .results import CommitError, ResultWriter  # noqa: F401 -- CommitError used below
 
     protocol = protocols.get(cfg.protocol, file=str(cfg.source) if cfg.source else None)
     protect = [cfg.source.parent] if cfg.source is not None else []
@@ -92,12 +118,15 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
             if outcome is None:
                 outcome = protocols.RunOutcome()
             writer.commit("ok" if outcome.ok else "failed", message=outcome.summary)
+    except CommitError as e:  # the run ended, its results could not be moved into place
+        _err(f"{cfg.name}: {e}")
+        return EXIT_FAILED
     except NumericalError as e:
         _progress(args, f"{cfg.name}: numerical failure after {time.perf_counter() - t0:.1f} s")
-        _err(f"{cfg.name}: {e} (partial results written to {out_dir})")
+        _err(f"{cfg.name}: {e} (partial results written to {_where(writer, out_dir)})")
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print(f"epcontrol: interrupted: {cfg.name} (partial results written to {out_dir})",
+        print(f"epcontrol: interrupted: {cfg.name} (partial results written to {_where(writer, out_dir)})",
               file=sys.stderr)
         return EXIT_INTERRUPTED
     except InputError as e:
@@ -106,7 +135,7 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     except Exception as e:  # noqa: BLE001 -- a bug must not end in a traceback either
         if os.environ.get(DEBUG_ENV):
             raise
-        return _internal_error(cfg, e, out_dir)
+        return _internal_error(cfg, e, _where(writer, out_dir))
     elapsed = time.perf_counter() - t0
     _print_outcome(outcome)
     state = "finished" if outcome.ok else "FAILED"
@@ -139,28 +168,37 @@ class _one_line_warnings:
 
 
 class _sigterm_as_interrupt:
-    """SIGTERM (a batch system ending the job) takes the Ctrl-C path: partial results are
-    committed, exit code 130."""
+    """SIGTERM (a batch system ending the job) and SIGHUP (the terminal closed) take the Ctrl-C
+    path: partial results are committed, exit code 130."""
+
+    SIGNALS = ("SIGTERM", "SIGHUP")
 
     def __enter__(self):
         import signal
         import threading
 
-        self._old = None
-        if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGTERM"):
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
             def handler(signum, frame):
                 raise KeyboardInterrupt
-            try:
-                self._old = signal.signal(signal.SIGTERM, handler)
-            except (ValueError, OSError):
-                self._old = None
+            for name in self.SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is None:
+                    continue
+                try:
+                    self._old[sig] = signal.signal(sig, handler)
+                except (ValueError, OSError):
+                    pass
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            import signal
+        import signal
 
-            signal.signal(signal.SIGTERM, self._old)
+        for sig, old in self._old.items():
+            try:
+                signal.signal(sig, old)
+            except (ValueError, OSError, TypeError):
+                pass
         return False
 
 
@@ -180,7 +218,7 @@ def cmd_run(args) -> int:
 def _cmd_run(args) -> int:
     from . import protocols
     from .config import load_config
-    from .results import ResultWriter
+    from .results import OutputLock, ResultWriter
 
     protocols.load_builtin()
     if args.out is not None and not args.out.strip():
@@ -197,18 +235,26 @@ def _cmd_run(args) -> int:
         replace_ok = False
         cfg = load_config(args.config, overrides)
         jobs = [(cfg, Path(args.out) if args.out else Path("results") / cfg.name)]
-    for cfg, out in jobs:  # refuse early, before anything runs
-        protocols.get(cfg.protocol)
-        ResultWriter.check_target(out, overwrite=args.overwrite, replace_ok=replace_ok,
-                                  protect=[cfg.source.parent] if cfg.source else [],
-                                  job="default" if replace_ok else "run")
-    code = EXIT_OK
-    for cfg, out in jobs:
-        rc = _run_one(cfg, out, overwrite=args.overwrite, replace_ok=replace_ok, args=args)
-        if rc == EXIT_INTERRUPTED:
-            return rc
-        code = max(code, rc)
-    return code
+    locks = []
+    try:
+        for cfg, out in jobs:  # every input checked before any output folder exists
+            protocols.preflight(cfg)
+        for cfg, out in jobs:  # refuse early, before anything runs
+            kw = dict(overwrite=args.overwrite, replace_ok=replace_ok,
+                      protect=[cfg.source.parent] if cfg.source else [], job="default" if replace_ok else "run")
+            ResultWriter.check_target(out, **kw)
+            locks.append(OutputLock(out).acquire())  # held until every run committed
+            ResultWriter.check_target(out, **kw)  # again under the lock
+        code = EXIT_OK
+        for cfg, out in jobs:
+            rc = _run_one(cfg, out, overwrite=args.overwrite, replace_ok=replace_ok, args=args)
+            if rc == EXIT_INTERRUPTED:
+                return rc
+            code = max(code, rc)
+        return code
+    finally:
+        for lock in locks:
+            lock.release()
 
 
 # --------------------------------------------------------------------------------------
@@ -261,6 +307,8 @@ def cmd_mesh(args) -> int:
     from .errors import MeshError
 
     path = Path(args.path)
+    if args.vtu is not None:
+        _check_vtu_target(args.vtu)
     if not path.exists():
         raise MeshError("mesh file not found", file=str(path))
     try:
@@ -308,10 +356,38 @@ def cmd_mesh(args) -> int:
     print(f"  cell sets: {_sets(getattr(m, 'cell_sets', None))}")
     if args.vtu:
         out = Path(args.vtu)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fem_mesh.write_vtu(out, m)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fem_mesh.write_vtu(out, m)
+        except OSError as e:
+            raise InputError(f"cannot write the VTU file ({e.strerror or e})", file=str(out)[:200], key="--vtu",
+                             allowed="a new .vtu file name in a folder you can write to") from None
         print(f"  written: {out}")
     return EXIT_OK
+
+
+def _check_vtu_target(value: str) -> None:
+    """``--vtu OUT`` is checked before the mesh is read: a file path, not a folder, not under a file."""
+    out = Path(value)
+    allowed = "a .vtu file name in a folder you can write to, e.g. mesh.vtu"
+    if not value.strip():
+        raise InputError("empty file name", key="--vtu", allowed=allowed)
+    try:
+        if out.is_dir() or value.endswith(("/", os.sep)):
+            raise InputError("is a folder, not a file name", file=value[:200], key="--vtu", allowed=allowed)
+        for parent in out.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise InputError(f"{parent} is a file, not a folder", file=value[:200], key="--vtu",
+                                     allowed=allowed)
+                break
+        os.stat(out.parent) if out.parent.exists() else None
+        if len(out.name.encode()) > os.pathconf(out.parent if out.parent.exists() else ".", "PC_NAME_MAX"):
+            raise InputError("file name too long for the file system", file=value[:200] + "...", key="--vtu",
+                             allowed=allowed)
+    except OSError as e:
+        raise InputError(f"invalid file name ({e.strerror or e})", file=value[:200], key="--vtu",
+                         allowed=allowed) from None
 
 
 # --------------------------------------------------------------------------------------
@@ -397,9 +473,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run an experiment config (no argument: the default job)")
     p.add_argument("config", nargs="?", metavar="CONFIG",
-                   help="a .toml file or the name of a shipped config (see `epcontrol list`)")
+                   help="a .toml file or the name of a shipped config (see `epcontrol list`); omitted: the "
+                   "default job (pair equilibrium, isometric, isotonic into results/<name>/), which replaces "
+                   "only what an earlier no-argument run wrote there and refuses anything else")
     p.add_argument("--out", metavar="DIR", help="results folder (default: results/<config name>/)")
-    p.add_argument("--overwrite", action="store_true", help="replace results already in DIR")
+    p.add_argument("--overwrite", action="store_true", help="replace earlier epcontrol results in DIR (kept until the new run ends; "
+                   "never a folder holding other files)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                    help="override a config key by its dotted path (repeatable); VALUE is TOML")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines on stderr")
@@ -448,7 +527,8 @@ def main(argv=None) -> int:
         _err("a command is required (run, list, mesh, sweep); see `epcontrol --help`")
         return EXIT_INPUT
     try:
-        return args.func(args)
+        with _sigterm_as_interrupt():  # SIGTERM / SIGHUP take the Ctrl-C path in every command
+            return args.func(args)
     except InputError as e:
         _err(e)
         return EXIT_INPUT

@@ -62,6 +62,7 @@ __all__ = [
     "parse_override",
     "read_toml",
     "run_environment",
+    "safe_name",
     "shipped_configs",
     "to_dict",
     "write_resolved",
@@ -707,19 +708,61 @@ def read_toml(path) -> dict:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise ConfigError(f"not UTF-8 text (byte {e.start})", file=str(path)) from None
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"line {line}: not UTF-8 text (byte {e.start}: 0x{raw[e.start]:02x}); save it as UTF-8",
+                          file=f"{path}:{line}") from None
+    if text.startswith("\ufeff"):  # a byte-order mark (Windows editors)
+        text = text[1:]
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        msg = _one_line(e)
-        m = _TOML_POS_RE.search(msg)
-        if m:
-            reason = msg[: m.start()].strip()
-            where = f"line {m.group(1)}, column {m.group(2)}"
-        else:
-            reason, where = msg, "end of file" if "end of document" in msg else "unknown position"
-            reason = re.sub(r"\s*\(at end of document\)\s*$", "", reason)
-        raise ConfigError(f"invalid TOML at {where}: {reason}", file=str(path)) from None
+    except (ValueError, RecursionError, MemoryError) as e:
+        if isinstance(e, tomllib.TOMLDecodeError):
+            raise _toml_error(e, path) from None
+        line, key = _locate_unparsable(text)
+        what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
+                else "an integer of more than 4300 digits" if "digits" in str(e) else _one_line(e)[:100])
+        raise ConfigError(f"invalid TOML at line {line}: {what}", file=str(path), key=key,
+                          allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
+
+
+#: arrays / inline tables nested deeper than this are refused (tomllib recurses per level)
+MAX_NESTING = 100
+
+
+def _locate_unparsable(text: str) -> tuple[int | str, str | None]:
+    """``(line, dotted key)`` of the first over-long integer or over-deep nesting in ``text``
+    (an approximate scan, for the error message only)."""
+    table, key, depth = "", None, 0
+    for n, line in enumerate(text.splitlines(), start=1):
+        code = line.split("#", 1)[0]
+        if depth == 0:
+            m = re.match(r"\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*$", code)
+            if m:
+                table = m.group(1).strip().strip('"') + "."
+                continue
+            m = re.match(r"\s*([A-Za-z0-9_.\-\"' ]+?)\s*=", code)
+            if m:
+                key = table + m.group(1).strip().strip('"\'')
+        if re.search(r"\d{4301,}", code.replace("_", "")):
+            return n, key
+        for ch in code:
+            depth += 1 if ch in "[{" else -1 if ch in "]}" else 0
+            if depth > MAX_NESTING:
+                return n, key
+        depth = max(depth, 0)
+    return "?", key
+
+
+def _toml_error(e, path) -> ConfigError:
+    msg = _one_line(e)
+    m = _TOML_POS_RE.search(msg)
+    if m:
+        reason = msg[: m.start()].strip()
+        where = f"line {m.group(1)}, column {m.group(2)}"
+    else:
+        reason, where = msg, "end of file" if "end of document" in msg else "unknown position"
+        reason = re.sub(r"\s*\(at end of document\)\s*$", "", reason)
+    return ConfigError(f"invalid TOML at {where}: {reason}", file=str(path))
 
 
 def _resolve_source(path_or_name) -> Path:
@@ -765,6 +808,12 @@ def parse_override(text: str, *, file=None) -> tuple[str, Any, str]:
         value = parsed["v"] if list(parsed) == ["v"] else raw
     except tomllib.TOMLDecodeError:
         value = raw
+    except (ValueError, RecursionError, MemoryError) as e:  # 5 000 digits, arrays nested 500 deep
+        what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
+                else "an integer of more than 4300 digits")
+        raise ConfigError(f"--set value not usable: {what}", file=file, key=key,
+                          value=raw[:40] + ("..." if len(raw) > 40 else ""),
+                          allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
     return key, value, raw
 
 
@@ -853,6 +902,16 @@ def _override_keys(overrides):
     return keys
 
 
+def safe_name(text: str) -> str:
+    """A results-folder name from ``text`` (a file stem): accents dropped (NFKD), every other
+    character outside letters, digits and ``. _ + -`` made ``_``; ``experiment`` if nothing is left."""
+    import unicodedata
+
+    ascii_text = unicodedata.normalize("NFKD", str(text)).encode("ascii", "ignore").decode("ascii")
+    out = re.sub(r"[^A-Za-z0-9._+-]+", "_", ascii_text).strip("._")
+    return out[:100] if out and _NAME_RE.fullmatch(out[:100]) else "experiment"
+
+
 def config_from_dict(raw: Mapping, *, file=None, source=None, name=None, overrides=(), base_dir=None):
     """Validate an already parsed config dict (see :func:`load_config`)."""
     from . import protocols
@@ -868,7 +927,10 @@ def config_from_dict(raw: Mapping, *, file=None, source=None, name=None, overrid
         raise ConfigError("expected a string", file=label, key="protocol", value=_shown(proto_name))
     protocol = protocols.get(proto_name, file=label)
 
-    exp_name = data.pop("name", name if name is not None else "experiment")
+    if "name" in data:
+        exp_name = data.pop("name")
+    else:  # from the file name, which may hold spaces or accents: made safe
+        exp_name = safe_name(name) if name is not None else "experiment"
     if not isinstance(exp_name, str) or not _NAME_RE.fullmatch(exp_name) or exp_name in (".", ".."):
         raise ConfigError(
             "invalid experiment name", file=label, key="name", value=_shown(exp_name),

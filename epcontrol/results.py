@@ -6,6 +6,18 @@ swaps the staging folder into place -- on success and on failure or interrupt al
 ``status.txt`` (and ``error.txt``) saying what happened.  Old results are removed only once
 the new folder is complete, so the output folder never holds a mix of two runs.
 
+Safety rules:
+
+- a folder is replaced only if epcontrol wrote it: its ``status.txt`` (the marker of a
+  committed folder) lists every entry in it; a folder with anything else is refused;
+- a lock (``.<name>.lock`` beside the folder, ``flock``) is held from the checks to the commit,
+  so a second writer into the same folder is refused;
+- earlier results are replaced only by a run that ended (status ``ok`` or ``failed``); the
+  partial results of an interrupted or broken run go beside them (``<name>.incomplete``);
+- staging folders left by a killed run (``.<name>.partial-PID``) are reported and removed
+  by the next writer of the same folder (one holding a complete ``status.txt`` is kept,
+  renamed to ``<name>.incomplete``).
+
     with ResultWriter("results/pair", overwrite=True) as out:
         out.write_csv("results.csv", df)
         out.save_figure("force.png", fig)
@@ -22,10 +34,179 @@ from pathlib import Path, PurePosixPath
 
 from .errors import InputError, NumericalError
 
-__all__ = ["ResultWriter", "STATUS_FILE", "ERROR_FILE"]
+__all__ = ["ResultWriter", "OutputLock", "CommitError", "STATUS_FILE", "ERROR_FILE", "owned_by_epcontrol"]
 
 STATUS_FILE = "status.txt"
 ERROR_FILE = "error.txt"
+#: the statuses of a run that ended; only such a run replaces earlier results
+ENDED = ("ok", "failed")
+
+
+class CommitError(OSError):
+    """The results could not be moved into place; ``location`` is where they are."""
+
+    def __init__(self, message: str, location: Path):
+        super().__init__(message)
+        self.location = location
+
+
+def _warn(message: str) -> None:
+    import sys
+
+    print("epcontrol: warning: " + " ".join(str(message).split()), file=sys.stderr, flush=True)
+
+
+def _status_fields(status_file: Path) -> dict | None:
+    """The ``key: value`` lines of an epcontrol ``status.txt`` (None if it is not one)."""
+    try:
+        text = status_file.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    fields = {}
+    for line in text.splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    if "status" not in fields or "files" not in fields or not text.startswith("status:"):
+        return None
+    return fields
+
+
+def owned_by_epcontrol(folder) -> tuple[bool, str]:
+    """``(True, "")`` if ``folder`` holds only what an epcontrol run wrote there (its
+    ``status.txt`` lists every entry), else ``(False, reason)``.  An empty folder is owned."""
+    folder = Path(folder)
+    entries = sorted(p.name for p in folder.iterdir())
+    if not entries:
+        return True, ""
+    fields = _status_fields(folder / STATUS_FILE)
+    if fields is None:
+        return False, "holds files epcontrol did not write (no epcontrol status.txt)"
+    listed = fields.get("files", "")
+    known = {STATUS_FILE, ERROR_FILE}
+    if listed != "(none)":
+        known.update(f.strip().split("/")[0] for f in listed.split(", ") if f.strip())
+    foreign = [e for e in entries if e not in known]
+    if foreign:
+        return False, f"holds files epcontrol did not write ({', '.join(foreign[:3])}" + \
+            (", ..." if len(foreign) > 3 else "") + ")"
+    return True, ""
+
+
+class OutputLock:
+    """An exclusive lock on a results folder: ``flock`` on ``.<name>.lock`` beside it (released
+    by the kernel if the process dies).  Re-entrant within one process.  Taking it cleans what
+    killed runs left beside the folder (see :func:`_clean_stale`)."""
+
+    _held: dict = {}  # lock path -> [fd, count]
+
+    def __init__(self, out_dir):
+        target = Path(os.path.abspath(out_dir))
+        self.path = target.parent / f".{target.name}.lock"
+        self._mine = False
+
+    def acquire(self) -> "OutputLock":
+        import fcntl
+
+        key = str(self.path)
+        if key in OutputLock._held:
+            OutputLock._held[key][1] += 1
+            self._mine = True
+            return self
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(self.path.parent),
+                             allowed="a folder you can write to") from None
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise InputError(f"cannot write beside the output folder ({e.strerror or e})",
+                                 file=str(self.path.parent), allowed="a folder you can write to") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                try:
+                    holder = os.read(fd, 64).decode("ascii", "replace").strip() or "?"
+                finally:
+                    os.close(fd)
+                raise InputError(f"another epcontrol run (pid {holder}) is writing into this output folder",
+                                 file=str(self.path.parent / self.path.name[1:-5]),
+                                 allowed="one run per output folder at a time (wait for it, or choose "
+                                         "another folder with --out)") from None
+            try:  # the file may have been unlinked by its last holder between open and flock
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except OSError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+            OutputLock._held[key] = [fd, 1]
+            self._mine = True
+            _clean_stale(self.path.parent / self.path.name[1:-len(".lock")])  # nobody else writes there now
+            return self
+
+    def release(self) -> None:
+        if not self._mine:
+            return
+        self._mine = False
+        key = str(self.path)
+        entry = OutputLock._held.get(key)
+        if entry is None:
+            return
+        entry[1] -= 1
+        if entry[1] > 0:
+            return
+        del OutputLock._held[key]
+        try:
+            os.unlink(self.path)  # still locked: a waiting writer re-checks the inode
+        except OSError:
+            pass
+        os.close(entry[0])
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+def _clean_stale(target: Path) -> None:
+    """Under the lock: report and clean what killed runs left beside ``target``."""
+    prefix_p, prefix_o = f".{target.name}.partial-", f".{target.name}.old-"
+    try:
+        siblings = list(target.parent.iterdir())
+    except OSError:
+        return
+    for p in siblings:
+        if not p.is_dir() or p.is_symlink():
+            continue
+        if p.name.startswith(prefix_p):
+            if _status_fields(p / STATUS_FILE) is not None:  # complete, only the rename failed
+                dest = _unique_sibling(target.parent, f"{target.name}.incomplete")
+                try:
+                    os.rename(p, dest)
+                    _warn(f"results of an earlier run that were never moved into place: now in {dest}")
+                except OSError:
+                    _warn(f"results of an earlier run that were never moved into place: in {p}")
+                continue
+            shutil.rmtree(p, ignore_errors=True)
+            _warn(f"removed {p}, the staging folder of an earlier run that was killed "
+                  f"(pid {p.name[len(prefix_p):]})")
+        elif p.name.startswith(prefix_o):
+            if target.exists() or target.is_symlink():  # killed while removing replaced results
+                shutil.rmtree(p, ignore_errors=True)
+                _warn(f"removed {p}, replaced results an earlier run was deleting when it was killed")
+            else:  # killed between the two renames of a commit: put the old results back
+                try:
+                    os.rename(p, target)
+                    _warn(f"restored {target} from {p} (an earlier run was killed while replacing it)")
+                except OSError:
+                    pass
 
 
 def _now() -> str:
@@ -75,58 +256,86 @@ class ResultWriter:
     ----------
     out_dir : path
         The results folder.  If it exists and is not empty it is refused unless
-        ``overwrite`` (replace whatever is there) or ``replace_ok`` (replace it if it holds
-        earlier epcontrol results, i.e. a ``status.txt``, written by the same ``job``) is given.
+        ``overwrite`` (replace earlier epcontrol results) or ``replace_ok`` (replace them if
+        they were written by the same ``job``) is given.  A folder holding anything epcontrol
+        did not write is never replaced.
     job : str, optional
         What wrote the results (``"default"`` for the CLI's no-argument job, ``"run"`` for
         ``epcontrol run CONFIG``); recorded in ``status.txt`` as ``job: ...``.  With
-        ``replace_ok``, results recorded under another job are refused (so the default job
-        never silently replaces the results of an explicit run); untagged results are replaced.
+        ``replace_ok``, results recorded under another job (or none) are refused (so the default
+        job never silently replaces the results of an explicit run).
+    keep_earlier : bool
+        Earlier results are replaced only by a run that ended (``ok`` / ``failed``); the
+        partial results of any other go to ``<name>.incomplete`` beside them.  False (a sweep's
+        point records): the commit replaces them whatever the status.
     protect : paths
         Folders that must survive: ``out_dir`` may not be one of them or contain one
         (the current folder and the home folder are always protected).
     """
 
     def __init__(self, out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=(),
-                 job: str | None = None):
+                 job: str | None = None, keep_earlier: bool = True):
         self.out_dir = Path(out_dir)
         self.job = job
+        self.keep_earlier = keep_earlier
+        self._committed = False
+        self.staging = None
         self.check_target(self.out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect, job=job)
         target = Path(os.path.abspath(self.out_dir))
         self._target = target
-        base = f".{target.name}.partial-{os.getpid()}"
+        self._lock = OutputLock(target).acquire()
         try:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            while True:
-                staging = _unique_sibling(target.parent, base)
-                try:
-                    staging.mkdir()
-                    break
-                except FileExistsError:  # raced with another writer
-                    continue
-        except OSError as e:  # a parent that is a file, a read-only or virtual file system, ...
-            raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(self.out_dir),
-                             allowed="a folder you can write to") from None
-        self.staging = staging
+            # again under the lock: another writer may have committed meanwhile
+            self.check_target(self.out_dir, overwrite=overwrite, replace_ok=replace_ok, protect=protect, job=job)
+            base = f".{target.name}.partial-{os.getpid()}"
+            try:
+                while True:
+                    staging = _unique_sibling(target.parent, base)
+                    try:
+                        staging.mkdir()
+                        break
+                    except FileExistsError:  # raced with another writer
+                        continue
+            except OSError as e:  # a parent that is a file, a read-only or virtual file system, ...
+                raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(self.out_dir),
+                                 allowed="a folder you can write to") from None
+            self.staging = staging
+            try:  # the file system takes data (not full, not read-only): probe before the run
+                probe = staging / ".epcontrol-probe"
+                with open(probe, "wb") as f:
+                    f.write(b" " * 65536)
+                    f.flush()
+                    os.fsync(f.fileno())
+                probe.unlink()
+            except OSError as e:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise InputError(f"cannot write into the output folder ({e.strerror or e})", file=str(self.out_dir),
+                                 allowed="a folder on a writable file system with free space") from None
+        except BaseException:
+            self._lock.release()
+            raise
+        self.location = self.staging
         self.status: str | None = None
         self.written: list[str] = []
-        self._committed = False
 
     # ------------------------------------------------------------------ checks
     @staticmethod
     def check_target(out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=(),
-                     job: str | None = None) -> None:
-        """Raise :class:`InputError` if ``out_dir`` may not receive (or be replaced by) results."""
+                     job: str | None = None, contents: bool = True) -> None:
+        """Raise :class:`InputError` if ``out_dir`` may not receive (or be replaced by) results.
+
+        ``contents=False`` checks only the place (not a file, the current, home or root folder,
+        a mount point, writable), for callers that judge the contents themselves (sweeps)."""
         out_dir = Path(out_dir)
         shown = str(out_dir)
         try:
-            return ResultWriter._check_target(out_dir, shown, overwrite, replace_ok, protect, job)
+            return ResultWriter._check_target(out_dir, shown, overwrite, replace_ok, protect, job, contents)
         except OSError as e:  # e.g. a name too long for the file system
             raise InputError(f"invalid output folder ({e.strerror or e})", file=shown[:200],
                              allowed="a folder you can write to") from None
 
     @staticmethod
-    def _check_target(out_dir: Path, shown: str, overwrite, replace_ok, protect, job) -> None:
+    def _check_target(out_dir: Path, shown: str, overwrite, replace_ok, protect, job, contents=True) -> None:
         if out_dir.exists() and not out_dir.is_dir():
             raise InputError("output path exists and is not a folder", file=shown,
                              allowed="a new or empty folder, or one holding earlier results (--overwrite)")
@@ -144,15 +353,24 @@ class ResultWriter:
                 )
         if resolved == Path(resolved.anchor):
             raise InputError("refusing to write results into the file-system root", file=shown)
-        if out_dir.is_dir() and any(out_dir.iterdir()):
+        if out_dir.is_dir() and os.path.ismount(out_dir):
+            raise InputError("the output folder is a mount point (results are moved into place by renaming "
+                             "a folder, which a mount point cannot be)", file=shown,
+                             allowed="a folder inside it, e.g. " + str(out_dir / "results"))
+        if out_dir.is_dir() and not os.access(out_dir, os.W_OK | os.X_OK):
+            raise InputError("the output folder is not writable", file=shown, allowed="a folder you can write to")
+        if contents and out_dir.is_dir() and any(out_dir.iterdir()):
+            owned, why = owned_by_epcontrol(out_dir)
+            if not owned:
+                raise InputError(f"output folder {why}; refusing to replace it, also with --overwrite",
+                                 file=shown, allowed="a new or empty folder, or one holding only epcontrol results")
             if overwrite:
                 return
-            status = out_dir / STATUS_FILE
-            earlier = _recorded_job(status) if status.is_file() else None
-            if replace_ok and status.is_file() and earlier in (None, job):
+            earlier = _recorded_job(out_dir / STATUS_FILE)
+            if replace_ok and earlier == job:
                 return
-            what = ("already holds results" if status.is_file() else "is not empty")
-            if replace_ok and status.is_file():
+            what = "already holds results"
+            if replace_ok:
                 what += f" of another job ({earlier!r}, not {job!r})"
             raise InputError(f"output folder {what}; pass --overwrite to replace it "
                              "(or choose another folder with --out)", file=shown)
@@ -227,7 +445,10 @@ class ResultWriter:
     def commit(self, status: str = "ok", *, message: str = "", error: BaseException | None = None) -> Path:
         """Write ``status.txt`` (and ``error.txt``) and swap the staging folder into place.
 
-        Returns the output folder.  Used on success and on failure/interrupt alike.
+        Returns the folder the results are in: the output folder, or ``<name>.incomplete``
+        beside it when a run that did not end (interrupt, numerical failure, error) would
+        replace earlier results.  Used on success and on failure/interrupt alike.  Raises
+        :class:`CommitError` (naming the staging folder, which is kept) if the move fails.
         """
         self._check_open()
         self.status = status
@@ -242,27 +463,58 @@ class ResultWriter:
         lines.append("files: " + (", ".join(files) if files else "(none)"))
         if error is not None:
             tb = "".join(traceback.format_exception(type(error), error, error.__traceback__))
-            self.write_text(ERROR_FILE, f"{type(error).__name__}: {error}\n\n{tb}")
-        self.write_text(STATUS_FILE, "\n".join(lines) + "\n")
+            try:
+                self.write_text(ERROR_FILE, f"{type(error).__name__}: {error}\n\n{tb}")
+            except OSError:  # a full disk: status.txt below still says what happened, or the commit fails
+                self.written.remove(ERROR_FILE) if ERROR_FILE in self.written else None
+        try:
+            self.write_text(STATUS_FILE, "\n".join(lines) + "\n")
+        except OSError as e:
+            self._fail_commit(e, "writing status.txt")
 
         target = self._target
+        dest = target
+        if self.keep_earlier and status not in ENDED and target.is_dir() and any(target.iterdir()):
+            # earlier results stay until a run ends: the partial ones go beside them
+            dest = _unique_sibling(target.parent, f"{target.name}.incomplete")
         old = None
-        if target.exists() or target.is_symlink():
-            old = _unique_sibling(target.parent, f".{target.name}.old-{os.getpid()}")
-            os.rename(target, old)
         try:
-            os.rename(self.staging, target)
-        except BaseException:
-            if old is not None:
-                os.rename(old, target)
-            raise
+            if dest == target and (target.exists() or target.is_symlink()):
+                old = _unique_sibling(target.parent, f".{target.name}.old-{os.getpid()}")
+                os.rename(target, old)
+            try:
+                os.rename(self.staging, dest)
+            except BaseException:
+                if old is not None:
+                    os.rename(old, target)
+                raise
+        except OSError as e:
+            self._fail_commit(e, f"moving them to {dest}")
         self._committed = True
-        if old is not None:
-            if old.is_dir() and not old.is_symlink():
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                old.unlink()
-        return self.out_dir
+        self.location = dest
+        try:
+            if old is not None:
+                if old.is_dir() and not old.is_symlink():
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    old.unlink()
+        finally:
+            self._lock.release()
+        return self.out_dir if dest == target else dest
+
+    def _fail_commit(self, e: OSError, what: str):
+        """A commit that failed: the staged results stay where they are, and say so."""
+        self._committed = True  # nothing more goes into the staging folder
+        self.location = self.staging
+        try:  # a visible name, which no later run cleans up as a killed run's staging folder
+            visible = _unique_sibling(self._target.parent, f"{self._target.name}.incomplete")
+            os.rename(self.staging, visible)
+            self.location = visible
+        except OSError:
+            pass
+        self._lock.release()
+        raise CommitError(f"could not commit the results ({what}: {e.strerror or e}); they are in "
+                          f"{self.location}", self.location) from e
 
     # ------------------------------------------------------------------ context manager
     def __enter__(self) -> "ResultWriter":
@@ -285,11 +537,24 @@ class ResultWriter:
         try:
             self.commit(status, error=exc)
         except Exception as e2:  # never mask the original error; the staging folder stays
-            import sys
-
-            print(f"epcontrol: warning: could not commit results ({e2}); "
-                  f"partial results left in {self.staging}", file=sys.stderr)
+            if not isinstance(e2, CommitError):
+                self._committed = True
+                self.location = self.staging
+                self._lock.release()
+            _warn(f"could not commit results ({e2}); partial results left in {self.staging}")
         return False
+
+    def abandon(self) -> None:
+        """Remove the staging folder without committing (nothing was written worth keeping)."""
+        if not self._committed:
+            self._committed = True
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self._lock.release()
+
+    def __del__(self):
+        lock = getattr(self, "_lock", None)
+        if lock is not None and not getattr(self, "_committed", True):
+            lock.release()
 
     def __repr__(self) -> str:
         state = f"committed ({self.status})" if self._committed else "open"

@@ -197,23 +197,33 @@ def test_overwrite_refusal_and_replacement(tmp_path, capsys):
     assert_one_line_error(err)
     assert str(out) in err and "--overwrite" in err
     assert (out / "demo.csv").read_bytes() == before and (out / "old_only.txt").exists()
+    # old_only.txt was not written by epcontrol: never replaced, also with --overwrite
+    assert main(["run", str(cfg2), "--out", str(out), "--overwrite"]) == 2
+    assert "did not write" in capsys.readouterr().err
+    assert (out / "demo.csv").read_bytes() == before and (out / "old_only.txt").exists()
+    (out / "old_only.txt").unlink()
+    (out / "notes.txt").rename(out / "notes_first_run.txt")  # a renamed result is not ours either
+    assert main(["run", str(cfg2), "--out", str(out), "--overwrite"]) == 2
+    (out / "notes_first_run.txt").rename(out / "notes.txt")
 
     assert main(["run", str(cfg2), "--out", str(out), "--overwrite"]) == 0
-    assert not (out / "old_only.txt").exists()  # replaced, never mixed
     assert len(pd.read_csv(out / "demo.csv")) == 5
     assert tomllib.loads((out / "config.toml").read_text())["name"] == "second"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
-def test_failed_overwrite_replaces_with_partial_results(tmp_path):
+def test_failed_overwrite_keeps_the_old_results_and_puts_the_partial_ones_beside(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(make_config(tmp_path, n=3)), "--out", str(out), "-q"]) == 0
-    (out / "old_only.txt").write_text("x")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
     cfg = make_config(tmp_path, name="bad", mode="numerical", n=1)
+    capsys.readouterr()
     assert main(["run", str(cfg), "--out", str(out), "--overwrite", "-q"]) == 1
-    assert not (out / "old_only.txt").exists()
-    assert len(pd.read_csv(out / "demo.csv")) == 1
-    assert (out / "error.txt").exists()
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # a run that did not end
+    partial = tmp_path / "out.incomplete"
+    assert str(partial) in capsys.readouterr().err
+    assert len(pd.read_csv(partial / "demo.csv")) == 1
+    assert (partial / "error.txt").exists()
 
 
 def test_no_argument_runs_default_job_and_replaces(tmp_path, capsys, monkeypatch):
@@ -224,8 +234,9 @@ def test_no_argument_runs_default_job_and_replaces(tmp_path, capsys, monkeypatch
     err = capsys.readouterr().err
     assert "job_a: started" in err and "job_b: finished" in err
     (tmp_path / "results" / "job_a" / "stale.txt").write_text("x")
+    assert main(["run"]) == 2  # a file the default job did not write: refused
+    (tmp_path / "results" / "job_a" / "stale.txt").unlink()
     assert main(["run"]) == 0  # replaces an earlier no-argument run without --overwrite
-    assert not (tmp_path / "results" / "job_a" / "stale.txt").exists()
     assert len(pd.read_csv(tmp_path / "results" / "job_b" / "demo.csv")) == 2
 
 
@@ -394,18 +405,27 @@ def test_writer_never_mixes(tmp_path):
     assert (out / "old.txt").exists() and not (out / "new.txt").exists()  # old intact meanwhile
     w.commit("ok")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt", "status.txt"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # no staging, old or lock file left
 
 
 def test_writer_replace_ok_only_for_epcontrol_results(tmp_path):
     out = tmp_path / "res"
     out.mkdir()
     (out / "user.txt").write_text("x")
-    with pytest.raises(InputError, match="not empty"):
-        ResultWriter(out, replace_ok=True)
-    (out / "status.txt").write_text("status: ok\n")
-    ResultWriter(out, replace_ok=True).commit()
-    assert not (out / "user.txt").exists()
+    for kw in ({"replace_ok": True}, {"overwrite": True}):
+        with pytest.raises(InputError, match="did not write"):
+            ResultWriter(out, **kw)
+    # a status.txt that looks like ours does not make the user's file ours
+    (out / "status.txt").write_text("status: ok\nfiles: results.csv\n")
+    for kw in ({"replace_ok": True, "job": "default"}, {"overwrite": True}):
+        with pytest.raises(InputError, match="did not write.*user.txt"):
+            ResultWriter(out, **kw)
+    assert (out / "user.txt").read_text() == "x"
+    (out / "user.txt").unlink()
+    with pytest.raises(InputError, match="another job"):  # untagged: not the default job's
+        ResultWriter(out, replace_ok=True, job="default")
+    ResultWriter(out, overwrite=True, job="default").commit()
+    ResultWriter(out, replace_ok=True, job="default").commit()
     (tmp_path / "afile").write_text("x")
     with pytest.raises(InputError, match="not a folder"):
         ResultWriter(tmp_path / "afile", overwrite=True)

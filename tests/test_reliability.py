@@ -364,7 +364,6 @@ def _snapshot(folder: Path) -> dict:
 def test_rerun_of_the_same_config_is_refused_then_replaced_with_overwrite(tmp_path, capsys):
     out = tmp_path / "iso"
     assert main(["run", "isometric", "--out", str(out), "-q", *CHEAP_ISO]) == 0
-    (out / "extra_from_the_first_run.txt").write_text("old")
     before = _snapshot(out)
     capsys.readouterr()
     assert main(["run", "isometric", "--out", str(out), "-q", *CHEAP_ISO]) == 2
@@ -372,9 +371,16 @@ def test_rerun_of_the_same_config_is_refused_then_replaced_with_overwrite(tmp_pa
     assert "already holds results" in line and "--overwrite" in line and str(out) in line
     assert _snapshot(out) == before  # untouched, byte for byte
     assert not list(tmp_path.glob(".iso.*"))  # refused before anything was staged
+    (out / "extra_from_the_first_run.txt").write_text("old")
+    before = _snapshot(out)
+    # a file epcontrol did not write: the folder is not replaced, also with --overwrite
+    assert main(["run", "isometric", "--out", str(out), "-q", "--overwrite", *CHEAP_ISO]) == 2
+    assert "did not write" in one_error_line(capsys.readouterr().err)
+    assert _snapshot(out) == before
+    (out / "extra_from_the_first_run.txt").unlink()
+    (out / "config.toml").write_text("# edited by hand\n")  # a listed file, changed: still ours
     assert main(["run", "isometric", "--out", str(out), "-q", "--overwrite", "--set", "n_steps=2",
                  "--set", "model.n_length=2", "--set", "model.n_width=1"]) == 0
-    assert not (out / "extra_from_the_first_run.txt").exists()  # replaced, not mixed
     assert len(pd.read_csv(out / "results.csv")) == 3
     assert "n_steps = 2" in (out / "config.toml").read_text()
 

@@ -25,8 +25,12 @@ TOML::
     # λ targets instead:   lambda = { agonist = 0.08, antagonist = 0.09 }
     # position targets:    x = -0.004
 
-CSV (``#`` comments, one header row): columns ``shift, hold`` and either ``R, C``, or
-``lambda_<muscle>`` per muscle, or ``x``.
+CSV (``#`` comments, also after a row; one header row): columns ``shift, hold`` and either
+``R, C``, or ``lambda_<muscle>`` per muscle, or ``x``.
+
+Files are UTF-8 (a byte-order mark is accepted).  Bounds: at most :data:`MAX_TARGETS`
+targets, each ``shift`` / ``hold`` at most :data:`MAX_SEGMENT` s, the whole sequence at most
+:data:`MAX_DURATION` s of simulated time.
 """
 
 from __future__ import annotations
@@ -43,6 +47,12 @@ import numpy as np
 from ..errors import InputError
 
 KINDS = ("rc", "lambda", "position")
+#: at most this many targets (rows) in a sequence
+MAX_TARGETS = 1000
+#: longest ``shift`` or ``hold`` of one target, s (the configs' own durations are <= 100 s)
+MAX_SEGMENT = 100.0
+#: longest sequence, s of simulated time
+MAX_DURATION = 1000.0
 
 
 class ScriptError(InputError):
@@ -58,10 +68,33 @@ class Target:
     hold: float = 0.0
 
 
+def _short(v) -> str:
+    text = str(v) if not isinstance(v, int) or abs(v) < 10**60 else f"an integer of {len(str(abs(v)))} digits"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _read_text(p: Path) -> str:
+    """The UTF-8 text of a script (a byte-order mark dropped); a bad byte names the line."""
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ScriptError(f"cannot read EP script ({e.strerror or e})", file=str(p)) from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise ScriptError(f"line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); save the script as UTF-8",
+                          file=f"{p}:{line}") from None
+
+
 def _number(v, *, file, key) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ScriptError("must be a number (SI units: m, s)", file=file, key=key, value=v)
-    v = float(v)
+    try:
+        v = float(v)
+    except OverflowError:
+        raise ScriptError("must be a finite number (this one is beyond the float range)", file=file, key=key,
+                          value=_short(v), allowed="finite numbers") from None
     if not math.isfinite(v):
         raise ScriptError("must be a finite number", file=file, key=key, value=v, allowed="finite numbers")
     return v
@@ -81,6 +114,9 @@ class EPSequence:
         targets = list(targets)
         if not targets:
             raise ScriptError("an EP sequence needs at least one target", file=src, key="target", value=[])
+        if len(targets) > MAX_TARGETS:
+            raise ScriptError(f"too many targets ({len(targets)})", file=src, key="target", value=len(targets),
+                              allowed=f"at most {MAX_TARGETS} targets")
         parsed = []
         for i, t in enumerate(targets):
             if isinstance(t, Target):
@@ -116,6 +152,10 @@ class EPSequence:
                 raise ScriptError("the rest length L0 must be > 0 m", file=src, key="L0", value=self.L0)
             self.check_lengths(self.L0)
         self._times = np.cumsum([[tg.shift, tg.hold] for tg in self.targets]).reshape(-1, 2)
+        if self._times[-1, 1] > MAX_DURATION:
+            raise ScriptError(f"the sequence lasts {self._times[-1, 1]:g} s of simulated time", file=src,
+                              key="target", value=f"{self._times[-1, 1]:g} s",
+                              allowed=f"at most {MAX_DURATION:g} s in all (each shift and hold <= {MAX_SEGMENT:g} s)")
 
     # --- parsing ------------------------------------------------------------------------
     @staticmethod
@@ -127,6 +167,9 @@ class EPSequence:
             if v < 0.0:
                 raise ScriptError(f"{name} is a duration and must be >= 0 s", file=src, key=f"{key}.{name}",
                                   value=v, allowed=">= 0")
+            if v > MAX_SEGMENT:
+                raise ScriptError(f"{name} is a duration of at most {MAX_SEGMENT:g} s", file=src,
+                                  key=f"{key}.{name}", value=v, allowed=f"0 .. {MAX_SEGMENT:g} s")
         rest = {k: v for k, v in t.items() if k not in ("shift", "hold")}
         lam = {k[len("lambda_"):]: v for k, v in rest.items() if k.startswith("lambda_")}
         if "lambda" in rest:
@@ -172,10 +215,19 @@ class EPSequence:
     @classmethod
     def from_toml(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
+        text = _read_text(p)
         try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise ScriptError(f"not valid TOML ({e})", file=str(p)) from None
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ScriptError(f"not valid TOML ({' '.join(str(e).split())})", file=str(p)) from None
+        except (ValueError, RecursionError, MemoryError) as e:  # a 5 000-digit integer, arrays nested 500 deep
+            from ..config import MAX_NESTING, _locate_unparsable
+
+            line, key = _locate_unparsable(text)
+            what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
+                    else "an integer of more than 4300 digits" if "digits" in str(e) else " ".join(str(e).split())[:100])
+            raise ScriptError(f"line {line}: {what}", file=f"{p}:{line}", key=key,
+                              allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
         unknown = sorted(set(data) - {"target", "L0", "kind", "description"})
         if unknown:
             raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
@@ -188,9 +240,13 @@ class EPSequence:
     @classmethod
     def from_csv(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
-        text = p.read_text(encoding="utf-8")
-        lines = [(n, line) for n, line in enumerate(text.splitlines(), start=1)
-                 if line.strip() and not line.lstrip().startswith("#")]
+        text = _read_text(p)
+        # '#' starts a comment, on its own line or after a row (no cell holds a '#')
+        lines = [(n, line.split("#", 1)[0]) for n, line in enumerate(text.splitlines(), start=1)]
+        lines = [(n, line) for n, line in lines if line.strip()]
+        if len(lines) > MAX_TARGETS + 1:
+            raise ScriptError(f"too many rows ({len(lines) - 1})", file=str(p), value=len(lines) - 1,
+                              allowed=f"at most {MAX_TARGETS} target rows")
         if not lines:
             raise ScriptError("empty EP script", file=str(p))
         rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))

@@ -32,7 +32,12 @@ def register_envs() -> list:
     added = []
     for env_id, entry_point, steps in ENVS:
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+            from gymnasium.envs.registration import WrapperSpec
+
+            # EpisodeHorizon tells the env the TimeLimit of make(..., max_episode_steps=N)
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps,
+                               additional_wrappers=(WrapperSpec("EpisodeHorizon", "epcontrol.envs.base:EpisodeHorizon",
+                                                                {}),))
             added.append(env_id)
     return added
 

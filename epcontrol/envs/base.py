@@ -71,6 +71,44 @@ def _check_positive(name, value, *, integer=False):
         raise InputError(f"{name} must be a finite {'integer' if integer else 'number'} > 0", key=name, value=value)
 
 
+def _real_array(value, key: str) -> np.ndarray:
+    """``value`` as a float64 array; complex, text or object input, and integers beyond the
+    float range, are an :class:`InputError` (never a numpy warning or an OverflowError)."""
+    try:
+        raw = np.asarray(value)
+        if raw.dtype.kind == "O":  # Python ints beyond 64 bits, mixed lists, ...
+            raw = np.array(value, dtype=np.float64)
+    except OverflowError:
+        raise InputError(f"{key} holds a number beyond the float range", key=key,
+                         allowed="finite real numbers") from None
+    except (ValueError, TypeError, RecursionError) as e:
+        raise InputError(f"{key} is not an array of real numbers ({type(e).__name__})", key=key,
+                         allowed="real numbers (float or int)") from None
+    if raw.dtype.kind not in "biuf":
+        what = {"c": "complex", "U": "text", "S": "bytes", "M": "dates", "m": "time deltas",
+                "V": "records"}.get(raw.dtype.kind, str(raw.dtype))
+        raise InputError(f"{key} must hold real numbers, not {what}", key=key, value=str(raw.dtype),
+                         allowed="a float or int array")
+    return np.asarray(raw, dtype=np.float64)
+
+
+class EpisodeHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Registered with every epcontrol env: tells the env the ``TimeLimit`` that
+    ``gymnasium.make(..., max_episode_steps=N)`` put below it, so that the task (e.g. load
+    pulses) is placed within the episode.  Otherwise transparent."""
+
+    def __init__(self, env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        e = env
+        while isinstance(e, gym.Wrapper):
+            if isinstance(e, gym.wrappers.TimeLimit):
+                if isinstance(self.unwrapped, FEMEnv):
+                    self.unwrapped.horizon = int(e._max_episode_steps)
+                break
+            e = e.env
+
+
 class FEMEnv(gym.Env):
     """Base env over an FE muscle model (see the module docstring for the contract).
 
@@ -189,12 +227,22 @@ class FEMEnv(gym.Env):
 
     @property
     def horizon(self) -> int:
-        """Episode length in control steps: the registered ``max_episode_steps`` when the env was
-        made by ``gymnasium.make``, else :data:`DEFAULT_HORIZON`."""
+        """Episode length in control steps: the ``TimeLimit`` of ``gymnasium.make`` (its
+        ``max_episode_steps``, told by :class:`EpisodeHorizon`), else the registered value, else
+        :data:`DEFAULT_HORIZON`; settable."""
+        told = getattr(self, "_horizon", None)
+        if told is not None:
+            return told
         spec = self.spec
         if spec is not None and spec.max_episode_steps is not None:
             return int(spec.max_episode_steps)
         return DEFAULT_HORIZON
+
+    @horizon.setter
+    def horizon(self, steps: int) -> None:
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise InputError("the horizon is a number of control steps >= 1", key="horizon", value=steps)
+        self._horizon = int(steps)
 
     def to_physical(self, action) -> np.ndarray:
         """An action of ``action_space`` in SI units (the identity unless ``normalize_actions``)."""
@@ -243,6 +291,7 @@ class FEMEnv(gym.Env):
 
     # --- gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._episode_started = False  # until this reset has succeeded: a failed reset is not steppable
         super().reset(seed=seed)
         self._restore_relaxed()
         self._steps = 0
@@ -271,7 +320,7 @@ class FEMEnv(gym.Env):
         """Validate an action: (SI action clipped into the box, number of clipped components).
 
         Raises :class:`InputError` (a ValueError) for a wrong shape or a non-finite component."""
-        a = np.asarray(action, dtype=np.float64)
+        a = _real_array(action, "action")
         if a.shape != self.action_space.shape:
             raise InputError("action has the wrong shape", key="action", value=a.shape,
                              allowed=f"{self.action_space.shape} ({', '.join(self.action_names)})")

@@ -54,6 +54,13 @@ def _interval(name, value, *, inside=None):
     return lo, hi
 
 
+def _is_finite_number(v) -> bool:
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an int beyond the float range
+        return False
+
+
 class MusclePairEnv(FEMEnv):
     """Agonist–antagonist pair: reach and hold a target junction displacement (SI units).
 
@@ -226,7 +233,7 @@ class MusclePairEnv(FEMEnv):
         lo, hi = self.target_range
         if "target" in options:
             x = options["target"]
-            if not (isinstance(x, (int, float)) and math.isfinite(x) and lo <= x <= hi):
+            if not (isinstance(x, (int, float)) and not isinstance(x, bool) and _is_finite_number(x) and lo <= x <= hi):
                 raise InputError("the target must lie in target_range (m)", key="options.target", value=x,
                                  allowed=f"[{lo:g}, {hi:g}]")
             self.target = float(x)
@@ -234,10 +241,14 @@ class MusclePairEnv(FEMEnv):
             self.target = float(self.np_random.uniform(lo, hi))
         if "loads" in options:
             loads = []
-            for i, p in enumerate(options["loads"] or []):
+            given = options["loads"]
+            if given is not None and not isinstance(given, (list, tuple)):
+                raise InputError("loads is a list of (t_start, duration, force) in s, s, N", key="options.loads",
+                                 value=repr(given)[:60], allowed="e.g. [(0.2, 0.1, 1.0)] or []")
+            for i, p in enumerate(given or []):
                 try:
                     t0, d, f = (float(v) for v in p)
-                except (TypeError, ValueError):
+                except (TypeError, ValueError, OverflowError):
                     raise InputError("a load is (t_start, duration, force) in s, s, N", key=f"options.loads[{i}]",
                                      value=p) from None
                 if not (math.isfinite(t0) and math.isfinite(d) and math.isfinite(f) and t0 >= 0 and d > 0):

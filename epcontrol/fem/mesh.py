@@ -59,6 +59,8 @@ CELL_TYPES = ("hex8", "wedge6")
 #: Largest mesh the generators build (cells): beyond it a 2-core machine runs out of memory
 #: or time long before a solve ends.  Raise it here for a bigger machine.
 MAX_CELLS = 2_000_000
+#: largest |coordinate| of a node, m: beyond it sizes and distances overflow (a unit mistake)
+MAX_COORDINATE = 1e6
 NODES_PER_CELL = {"hex8": 8, "wedge6": 6}
 
 #: Reference coordinates of the nodes, per cell type (views of :mod:`epcontrol.fem.elements`).
@@ -225,6 +227,12 @@ class Mesh:
             i = int(np.flatnonzero(~finite)[0])
             raise MeshError(f"node {int(nids[i])} (index {i}) has a non-finite coordinate",
                             file=src, value=pts[i].tolist())
+        far = np.abs(pts).max(axis=1) > MAX_COORDINATE if len(pts) else np.zeros(0, bool)
+        if far.any():
+            i = int(np.flatnonzero(far)[0])
+            raise MeshError(f"node {int(nids[i])} (index {i}) has a coordinate beyond {MAX_COORDINATE:g} m",
+                            file=src, value=pts[i].tolist(),
+                            allowed=f"|x|, |y|, |z| <= {MAX_COORDINATE:g} m (SI units: metres)")
 
         self.points = pts
         self.node_ids = nids

@@ -18,6 +18,7 @@ import numpy as np
 
 from epcontrol.errors import MeshError
 from epcontrol.fem.mesh import (
+    MAX_COORDINATE,
     NODES_PER_CELL,
     VTK_WEDGE_PERMUTATION,
     Mesh,
@@ -92,6 +93,23 @@ def _load_table(path: Path, integer: bool, ncols: tuple[int, ...]) -> np.ndarray
     return arr
 
 
+def _exact_ids(path: Path) -> np.ndarray:
+    """The first column of a ``.node`` file as exact int64 (ids beyond 2^53)."""
+    ids = []
+    for ln, line in _data_lines(path):
+        t = line.split()[0]
+        try:
+            v = int(t)
+        except ValueError:
+            raise MeshError(f"line {ln}: a node id beyond 2^53 must be written as an integer", file=path,
+                            value=t) from None
+        if not -(2**63) <= v < 2**63:
+            raise MeshError(f"line {ln}: node id beyond the 64-bit range", file=path, value=t,
+                            allowed="ids in -2^63 .. 2^63-1")
+        ids.append(v)
+    return np.array(ids, dtype=np.int64)
+
+
 def _first_duplicate(ids: np.ndarray) -> tuple[int, int] | None:
     """Row indices (first, second) of the first repeated id (by second occurrence), or None."""
     order = np.argsort(ids, kind="stable")
@@ -129,13 +147,22 @@ def read_ansys(node_file, elem_file, *, allow_coincident: bool = False) -> Mesh:
         r = int(np.flatnonzero(~ok)[0])
         raise MeshError(f"line {_data_lines(node_path)[r][0]}: node id is not an integer",
                         file=node_path, value=float(raw_ids[r]))
-    node_ids = raw_ids.astype(np.int64)
+    if np.abs(raw_ids).max() >= 2.0**53:  # a float64 no longer holds every integer: read them as integers
+        node_ids = _exact_ids(node_path)
+    else:
+        node_ids = raw_ids.astype(np.int64)
     xyz = np.ascontiguousarray(tab[:, 1:4])
     finite = np.isfinite(xyz).all(axis=1)
     if not finite.all():
         r = int(np.flatnonzero(~finite)[0])
         raise MeshError(f"line {_data_lines(node_path)[r][0]}: node {node_ids[r]} has a non-finite coordinate",
                         file=node_path, value=xyz[r].tolist())
+    far = np.abs(xyz).max(axis=1) > MAX_COORDINATE
+    if far.any():
+        r = int(np.flatnonzero(far)[0])
+        raise MeshError(f"line {_data_lines(node_path)[r][0]}: node {node_ids[r]} has a coordinate beyond "
+                        f"{MAX_COORDINATE:g} m", file=node_path, value=xyz[r].tolist(),
+                        allowed=f"|x|, |y|, |z| <= {MAX_COORDINATE:g} m (SI units: metres)")
     dup = _first_duplicate(node_ids)
     if dup is not None:
         lines = _data_lines(node_path)

@@ -41,6 +41,7 @@ __all__ = [
     "RunOutcome",
     "get",
     "load_builtin",
+    "preflight",
     "register",
     "unregister",
 ]
@@ -52,6 +53,10 @@ class Protocol:
     config_class: type
     run: Callable[["ExperimentConfig", "ResultWriter"], "RunOutcome"]
     description: str = ""
+    #: optional ``check(config)``: validates what the config class cannot (data folders, mesh
+    #: files, ...) by raising :class:`~epcontrol.errors.InputError`; called before the output
+    #: folder exists
+    check: Callable[["ExperimentConfig"], None] | None = None
 
 
 @dataclass
@@ -78,6 +83,13 @@ DEFAULT_JOB: tuple = (("pair_equilibrium", ("refinements=[1, 2]",)), "isometric"
 ENV_VAR = "EPCONTROL_PROTOCOLS"
 
 _loaded_env: set[str] = set()
+
+
+def preflight(config) -> None:
+    """Every check of ``config`` that can be made before its run: its protocol's ``check``."""
+    protocol = get(config.protocol)
+    if protocol.check is not None:
+        protocol.check(config)
 
 
 def register(protocol: Protocol) -> Protocol:

@@ -490,22 +490,47 @@ def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run,
 
 
 # ====================================================================== building the models
+def badin_geometry(p: LipModelParams, source=None, *, prefix: str = "model"):
+    """The Badin face geometry of ``p`` (``kind = "badin"``), every input checked with the key
+    that names it: the data folder (:func:`epcontrol.data.require_data_dir`), the mesh files
+    (``mesh_name``), the OOP list (``oop_list``), then the files themselves."""
+    from ..data import require_data_dir
+    from ..errors import InputError
+    from ..models.face import _require
+
+    d = require_data_dir("badinface", p.data_dir, key=f"{prefix}.data_dir", file=source)
+    for key, names, what, sub in (("mesh_name", [f"{p.mesh_name}.node", f"{p.mesh_name}.elem"], "mesh file", None),
+                                  ("oop_list", [f"{p.oop_list}_elements.txt"], "OOP element list",
+                                   ("oop", "geometry/oop", ""))):
+        for n in names:
+            try:
+                _require(d, n, what, *(() if sub is None else (sub,)))
+            except InputError as e:
+                raise ConfigError(_one_line_error(e), file=source, key=f"{prefix}.{key}",
+                                  value=getattr(p, key)) from None
+    try:
+        return load_badin(d, mesh_name=p.mesh_name, oop=p.oop_list)
+    except ConfigError:
+        raise
+    except InputError as e:
+        raise ConfigError(_one_line_error(e), file=source, key=f"{prefix}.data_dir", value=str(d)) from None
+
+
+def _one_line_error(e) -> str:
+    return " ".join(str(e).split())
+
+
 def _geometry(p: LipModelParams, source=None):
     if p.kind == "parametric":
         return lip_geometry(p.geometry)
-    if p.data_dir is None:
-        from ..models.face import default_badin_dir
+    return badin_geometry(p, source)
 
-        d = default_badin_dir()
-        if d is None:
-            raise ConfigError("the Badin face needs its data folder: set model.data_dir "
-                              "(e.g. --set model.data_dir=/path/to/badinface)", file=source, key="model.data_dir")
-    else:
-        d = p.data_dir
-    if not Path(d).is_dir():
-        raise ConfigError("Badin face data folder not found", file=source, key="model.data_dir", value=str(d),
-                          allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
-    return load_badin(d, mesh_name=p.mesh_name, oop=p.oop_list)
+
+def check(config) -> None:
+    """Before the output folder exists: the Badin data (folder, mesh, OOP list) can be read."""
+    p = config.params.model
+    if p.kind == "badin":
+        badin_geometry(p, str(config.source) if config.source else None)
 
 
 def build_models(p: LipProtrusionParams, source=None) -> dict:
@@ -824,4 +849,4 @@ def run_lip_protrusion(config, writer) -> RunOutcome:
 
 
 register(Protocol("lip_protrusion", LipProtrusionParams, run_lip_protrusion,
-                  "P5: lip protrusion by the OOP, DLM vs Hill, calibrated to the same final lip shape"))
+                  "P5: lip protrusion by the OOP, DLM vs Hill, calibrated to the same final lip shape", check=check))

@@ -21,6 +21,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from ..errors import ConfigError
 from ..models import MuscleLaw, MusclePair, PassiveTissue, pair_theory
 from ..muscles import lambda_model
 from . import Protocol, RunOutcome, register
@@ -78,7 +79,22 @@ class PairStepsParams:
     def __post_init__(self):
         last = self.lambda_agonist - self.n_steps * self.step
         if last <= 0.0:
-            raise ValueError(f"lambda_agonist - n_steps*step = {last:g} m: every λ of the sequence must be > 0")
+            raise ConfigError(f"lambda_agonist - n_steps*step = {last:g} m: every λ of the sequence must be > 0",
+                              key="lambda_agonist", value=self.lambda_agonist,
+                              allowed=f"> n_steps*step = {self.n_steps * self.step:g} m")
+
+
+@dataclass(frozen=True)
+class IsometricParams(PairStepsParams):
+    """P3: both λ go down by ``step`` each step, so the antagonist's sequence is bounded too."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        last = self.lambda_antagonist - self.n_steps * self.step
+        if last <= 0.0:
+            raise ConfigError(f"lambda_antagonist - n_steps*step = {last:g} m: every λ of the sequence must be > 0",
+                              key="lambda_antagonist", value=self.lambda_antagonist,
+                              allowed=f"> n_steps*step = {self.n_steps * self.step:g} m")
 
 
 EQ_COLUMNS = ["ends", "passive", "refinement", "n_elements", "displacement", "force"]
@@ -188,5 +204,5 @@ def run_isotonic(config, writer):
 
 register(Protocol("pair_equilibrium", PairEquilibriumParams, run_pair_equilibrium,
                   "P2: agonist-antagonist equilibrium vs theory, both end conditions, refinement"))
-register(Protocol("isometric", PairStepsParams, run_isometric, "P3: isometric co-activation (both λ down)"))
+register(Protocol("isometric", IsometricParams, run_isometric, "P3: isometric co-activation (both λ down)"))
 register(Protocol("isotonic", PairStepsParams, run_isotonic, "P4: isotonic reciprocal shift (R changes)"))

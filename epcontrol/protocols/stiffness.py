@@ -60,12 +60,10 @@ from ..models.face import (
     FaceModel,
     FaceTissue,
     OOPLaw,
-    default_badin_dir,
-    load_badin,
 )
 from ..models.lips import lip_geometry
 from . import Protocol, RunOutcome, register
-from .lip_protrusion import LipModelParams, OOPParams
+from .lip_protrusion import LipModelParams, OOPParams, badin_geometry
 from .pair import PairModelParams
 
 COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stiffness_active",
@@ -198,18 +196,20 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=STEP_COLUMNS)
 
 
-def build_lips(p: LipsStiffnessParams):
+def check(config) -> None:
+    """Before the output folder exists: the Badin data of the lips, when they are run."""
+    p = config.params
+    if "lips" in p.bodies and p.lips.model.kind == "badin":
+        badin_geometry(p.lips.model, str(config.source) if config.source else None, prefix="lips.model")
+
+
+def build_lips(p: LipsStiffnessParams, source=None):
     """The DLM face model of ``p.model`` / ``p.oop`` (:class:`~epcontrol.models.face.FaceModel`)."""
     m = p.model
     if m.kind == "parametric":
         g = lip_geometry(m.geometry)
     else:
-        d = m.data_dir if m.data_dir is not None else default_badin_dir()
-        if d is None or not Path(d).is_dir():
-            raise ConfigError("the Badin face needs its data folder", key="lips.model.data_dir",
-                              value=None if d is None else str(d),
-                              allowed="a folder laid out like the upstream data (mesh/, bc/, oop/)")
-        g = load_badin(d, mesh_name=m.mesh_name, oop=m.oop_list)
+        g = badin_geometry(m, source, prefix="lips.model")
     tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
     o = p.oop
     law = OOPLaw(sigma_max=o.sigma_max, lc=o.lc, mu=o.mu, stretch=o.stretch, passive_fibre=o.passive_fibre)
@@ -364,4 +364,5 @@ def run(config, writer) -> RunOutcome:
 
 
 PROTOCOL = register(Protocol("stiffness", StiffnessParams, run,
-                             "apparent stiffness (active/passive split) vs C and R, beside the lumped IC slopes"))
+                             "apparent stiffness (active/passive split) vs C and R, beside the lumped IC slopes",
+                             check=check))

@@ -87,7 +87,7 @@ def _pid_alive(pid: int) -> bool:
 
 def _prepare(out: Path) -> Path:
     """Check and create the output folder and take its lock; returns the lock path."""
-    ResultWriter.check_target(out, overwrite=True)  # refuses cwd, home, root, a file
+    ResultWriter.check_target(out, contents=False)  # refuses cwd, home, root, a file, a mount point
     if out.is_dir() and any(out.iterdir()) and not (out / "sweep.toml").is_file():
         raise InputError("output folder is not empty and holds no sweep results", file=str(out),
                          allowed="a new or empty folder, or the folder of an earlier run of this sweep")
@@ -145,7 +145,7 @@ def _store(out: Path, result: dict) -> dict:
         "finished": _now(),
         "epcontrol_version": __version__,
     }
-    writer = ResultWriter(out / "points" / h, overwrite=True)
+    writer = ResultWriter(out / "points" / h, overwrite=True, keep_earlier=False)
     try:
         for name, data in (result.get("files") or {}).items():
             if name in (STATUS_FILE, POINT_RECORD):

@@ -214,11 +214,17 @@ class DaskExecutor:
             self.description = f"dask cluster at {scheduler} ({n} worker(s) now)"
         else:
             n_workers = max(1, int(n_workers))
-            self.cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None,
-                                        worker_dashboard_address=None, silence_logs=logging.ERROR,
-                                        env=dict(BLAS_ENV))
-            self.client = Client(self.cluster)
+            try:
+                self.cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                            host="127.0.0.1", dashboard_address=None,
+                                            worker_dashboard_address=None, silence_logs=logging.ERROR,
+                                            env=dict(BLAS_ENV))
+                self.client = Client(self.cluster)
+            except BaseException:  # Ctrl-C / SIGTERM while the cluster starts: end what did start
+                if self.cluster is not None:
+                    with contextlib.suppress(Exception):
+                        self.cluster.close()
+                raise
             self.description = (f"dask LocalCluster, {n_workers} worker process(es) on 127.0.0.1 "
                                 f"({self.cluster.scheduler_address})")
 
@@ -280,7 +286,8 @@ def make_executor(kind: str = "auto", *, scheduler: str | None = None, workers: 
     """The executor for ``kind`` (auto, dask, processes, serial); see the module docstring."""
     log = log or (lambda msg: None)
     check_executor(kind, scheduler)
-    n = workers if workers is not None else min(os.cpu_count() or 1, max(1, n_tasks))
+    # never more workers than points (each worker is a process, a LocalCluster's a nanny too)
+    n = min(workers if workers is not None else (os.cpu_count() or 1), max(1, n_tasks))
     if kind == "serial":
         return SerialExecutor()
     if kind == "processes":
