@@ -18,10 +18,12 @@ def _register_envs():
 
 
 def _cli_process() -> bool:
+    """True in the ``epcontrol`` command (console script or ``python -m epcontrol.cli``)."""
+    import os
     import sys
 
     argv0 = sys.argv[0] if sys.argv else ""
-    return argv0.endswith(("/epcontrol", "\\epcontrol", "epcontrol.exe")) or argv0.endswith(("cli.py", "-m"))
+    return argv0 == "-m" or os.path.basename(argv0) in ("epcontrol", "epcontrol.exe", "cli.py", "epcontrol-script.py")
 
 
 try:

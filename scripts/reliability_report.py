@@ -154,7 +154,8 @@ def pytest_section(log) -> str:
         sys.path.remove(str(TESTS))
     results, durations, summary = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("test_reliability.py", "test_properties.py", "test_fuzz.py"):
+        for name in ("test_reliability.py", "test_properties.py", "test_fuzz.py", "test_output_safety.py",
+                     "test_adversarial_inputs.py", "test_signals.py"):
             xml = Path(tmp) / f"{name}.xml"
             log(f"pytest tests/{name}")
             t0 = time.perf_counter()
@@ -274,6 +275,69 @@ FOUND = [
 ]
 
 
+#: found by the adversarial pass of issue 17 (about 2 450 generated cases), how it holds now
+FOUND_17 = [
+    ("17.1 `--overwrite` into a folder holding other files (`thesis/thesis.tex`)", "exit 0, the folder deleted",
+     "only a folder whose `status.txt` lists every entry is replaced; anything else: exit 2, untouched",
+     "test_output_safety::test_overwrite_never_replaces_a_folder_epcontrol_did_not_write (6 kinds of foreign content)"),
+    ("16.6 the default job over a folder it did not write", "replaced folders with any `status.txt`",
+     "replaces only results recorded `job: default` that hold nothing else; README and `run --help` say so",
+     "test_output_safety::test_the_default_job_*, test_readme_and_help_state_the_default_job_rule"),
+    ("17.2 two runs into the same new `--out`", "both exit 0, the later silently wins",
+     "a lock (`flock` on `.DIR.lock`) taken before the run; the second exits 2 naming the pid; the kernel "
+     "drops it if the holder is killed", "test_output_safety::test_a_second_run_into_the_same_folder_*, "
+     "test_the_lock_is_exclusive_reentrant_and_rechecked_under_the_lock"),
+    ("17.3 `--overwrite`, then Ctrl-C (or a numerical failure, a bug)", "complete results replaced by partial ones",
+     "earlier results replaced only by a run that ended; partial results go to `DIR.incomplete`",
+     "test_output_safety::test_a_run_that_does_not_end_never_replaces_earlier_results, "
+     "test_ctrl_c_of_an_overwriting_run_keeps_the_complete_results"),
+    ("17.4 an output folder on a mount point, a full or read-only disk, a failing final rename",
+     "failed after the whole run: 'internal error', exit 1, an `error.txt` path that did not exist",
+     "mount point / unwritable / full refused before the run (exit 2, a probe write); a failed commit keeps the "
+     "results (`DIR.incomplete`) and names where they are",
+     "test_output_safety::test_a_mount_point_*, test_a_full_or_read_only_*, test_a_failed_commit_*"),
+    ("17.5 `.NAME.partial-PID` staging folders left by SIGKILL / SIGHUP", "never cleaned",
+     "the next writer (under the lock) reports and removes them; a complete one is kept as `NAME.incomplete`; "
+     "results a killed commit was replacing are restored", "test_output_safety::test_stale_staging_*, "
+     "test_a_second_run_into_the_same_folder_* (SIGKILL)"),
+    ("17.6 a bad `model.data_dir`, `mesh_name`, `oop_list` (also `lips.model.*` of stiffness)",
+     "found after the run started: a folder with 'invalid input' that blocked the corrected re-run",
+     "`Protocol.check` (data folder by `epcontrol.data.require_data_dir`, mesh and OOP files, the mesh read) "
+     "before any output folder exists", "test_output_safety::test_lip_protrusion_badin_*, "
+     "test_stiffness_lips_badin_*, test_a_protocol_check_runs_before_any_folder_of_the_default_job"),
+    ("17.7 isometric `lambda_antagonist` = 0.003", "failed mid-run naming no key, `results.csv` left",
+     "the antagonist's λ sequence checked at load: exit 2 naming `lambda_antagonist`",
+     "test_output_safety::test_isometric_checks_the_antagonist_sequence_too"),
+    ("17.8 integers over 4 300 digits, arrays nested 500+ deep (config, `--set`, script); 400-digit numbers in a "
+     "script; `[10**400]*2` as an action", "'internal error' (ValueError / RecursionError / OverflowError)",
+     "exit 2 (InputError) naming the key and the line", "test_adversarial_inputs::test_huge_*, "
+     "test_non_real_actions_are_refused"),
+    ("17.9 a script row `0.1,1e300,0,0.01`; 10 000 rows", "ran for ever; ~35 ms a row",
+     "each shift / hold ≤ 100 s, the script ≤ 1 000 s, ≤ 1 000 targets: exit 2 saying so",
+     "test_adversarial_inputs::test_script_durations_and_rows_are_bounded"),
+    ("17.10 a non-UTF-8 script, a UTF-8 BOM, the README's CSV example", "blamed on the config; a bare "
+     "UnicodeDecodeError; `key '\\ufeffshift'`; 'duplicate column'",
+     "the script's file and line named; a BOM accepted (scripts and configs); trailing `#` comments accepted",
+     "test_adversarial_inputs::test_a_non_utf8_*, test_a_utf8_bom_is_accepted, test_trailing_comments_*"),
+    ("17.11 a mesh coordinate of 1e300, node ids above 2⁵³, `mesh --vtu` to a folder / under a file / a 300-char "
+     "name", "tracebacks; ids read as floats reported as duplicates",
+     "|x| ≤ 10⁶ m (exit 2 naming the line); ids read exactly as int64; `--vtu` checked first: exit 2",
+     "test_adversarial_inputs::test_far_coordinates_*, test_node_ids_beyond_2_53_are_exact, test_mesh_vtu_*"),
+    ("17.12 a config file name with spaces or accents", "'invalid experiment name' for a key the file lacks",
+     "a safe name derived from the file name (`my run é.toml` → `my_run_e`); an explicit bad `name` still refused",
+     "test_adversarial_inputs::test_config_file_names_with_spaces_or_accents"),
+    ("17.13 a complex action; a failed `reset(options={\"loads\": 5})`; load pulses with "
+     "`max_episode_steps=20`", "accepted with a numpy warning; env still steppable; pulses placed over 100 steps",
+     "non-real dtypes refused; a failed reset leaves the env not steppable; `EpisodeHorizon` tells the env the "
+     "TimeLimit, pulses lie within it", "test_adversarial_inputs::test_non_real_actions_are_refused, "
+     "test_a_failed_reset_*, test_load_pulses_lie_within_max_episode_steps"),
+    ("17.14 SIGTERM / SIGHUP of `sweep` (pool or dask) and `run`; Ctrl-C during start-up; `--workers 6` for one point",
+     "died by the signal, no final tables, `.sweep.lock` and idle workers left; a traceback; 6 dask workers",
+     "the Ctrl-C path in every command: tables written, exit 130, workers ended, lock released; no traceback; "
+     "workers ≤ points", "test_signals (all)"),
+]
+
+
 #: found while trying, left to the code's owners (reported to the lead)
 OPEN = [
     "The static solver still closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) "
@@ -288,7 +352,9 @@ OPEN = [
     "an exception removes the staging folder and only a complete folder is renamed into place, so a torn "
     "file is never committed -- but a SIGKILL mid-write leaves the hidden staging folder behind.",
     "`epcontrol mesh` reads with full validation, so a mesh with a slit on purpose (coincident nodes) is "
-    "refused there.",
+    "refused there (issue 16.3, another helper).",
+    "The output-folder lock is `flock`: on a network file system without lock support two hosts writing into "
+    "one folder are not kept apart (the final rename still never mixes two runs).",
     "Physically absurd but finite values inside the declared ranges (a 10³⁰ m width, a 10³⁰ Pa σmax) are "
     "accepted and run; range checks are each protocol's business.",
 ]
@@ -297,6 +363,11 @@ OPEN = [
 def found_section() -> str:
     return "\n".join(["## 4. Found while trying, and fixed", "",
                       _table(["input", "before", "now", "guarded by"], FOUND), "",
+                      "### Second pass (issue 17: an adversarial tester, about 2 450 generated cases)", "",
+                      "No code execution, no write outside `--out`, no NaN in observations, no half-written CSV "
+                      "after any signal were found; what was found, and how it holds now (each guarded by a test "
+                      "of the class of input, run in section 2):", "",
+                      _table(["input", "before", "now", "guarded by"], FOUND_17), "",
                       "## 5. Found, not fixed here (other code owners)", ""] + [f"- {t}" for t in OPEN])
 
 
@@ -372,7 +443,8 @@ def main(argv=None) -> int:
              "computed, naming the step, time and cells; Ctrl-C (or SIGTERM) exits 130 with the partial "
              "results; result files are written whole (temporary file + rename) into a staging folder that "
              "replaces the output folder only at the end; a re-run into a folder holding results is refused "
-             "without `--overwrite`.", "",
+             "without `--overwrite`, a folder holding anything epcontrol did not write is never replaced, and one "
+             "writer at a time holds a folder (a lock taken before the run).", "",
              fuzz_section(args.run_sample, log), ""]
     if not args.no_pytest:
         parts += [pytest_section(log), ""]

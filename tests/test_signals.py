@@ -128,12 +128,15 @@ def test_a_signalled_run_commits_its_partial_results_and_releases_the_lock(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["iso"]  # no staging folder, no lock file
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.05, 0.2, 0.5, 1.0, 2.0])
+@pytest.mark.parametrize("delay", [0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0])
 def test_ctrl_c_while_the_command_starts_gives_no_traceback(tmp_path, delay):
-    """SIGINT at moments of the start-up (imports, config, model): exit 130, one line."""
-    code = ("import sys; print('up', flush=True); sys.argv = ['epcontrol', 'run', 'isometric', '--out', "
+    """SIGINT at moments of the start-up (imports, config, model): exit 130, one line.  The
+    console script's own first line (``from epcontrol.cli import main``) is where the package's
+    code starts: the wrapper here does the same, and says "up" once the package is found."""
+    code = ("import sys, importlib.util; importlib.util.find_spec('epcontrol'); "
+            "sys.argv = ['epcontrol', 'run', 'isometric', '--out', "
             f"{str(tmp_path / 'o')!r}, '--set', 'n_steps=100', '--set', 'step=0.0001']; "
-            "from epcontrol.cli import main; sys.exit(main())")
+            "print('up', flush=True); from epcontrol.cli import main; sys.exit(main())")
     proc = subprocess.Popen([sys.executable, "-c", code], env=_env(), cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
