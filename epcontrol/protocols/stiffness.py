@@ -59,13 +59,12 @@ from ..models.face import (
     FaceModel,
     FaceTissue,
     OOPLaw,
-    load_badin,
 )
 from ..models.lips import lip_geometry
 from .. import progress
 from ..plotting import CYCLE
 from . import Protocol, RunOutcome, register
-from .lip_protrusion import LipModelParams, OOPParams, badin_data_dir
+from .lip_protrusion import LipModelParams, OOPParams, badin_data_dir, badin_geometry
 from .pair import PairModelParams
 
 COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stiffness_active",
@@ -205,14 +204,20 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=STEP_COLUMNS)
 
 
-def build_lips(p: LipsStiffnessParams):
+def check(config) -> None:
+    """Before the output folder exists: the Badin data of the lips, when they are run."""
+    p = config.params
+    if "lips" in p.bodies and p.lips.model.kind == "badin":
+        badin_geometry(p.lips.model, str(config.source) if config.source else None, prefix="lips.model")
+
+
+def build_lips(p: LipsStiffnessParams, source=None):
     """The DLM face model of ``p.model`` / ``p.oop`` (:class:`~epcontrol.models.face.FaceModel`)."""
     m = p.model
     if m.kind == "parametric":
         g = lip_geometry(m.geometry)
     else:
-        d = badin_data_dir(m, key="lips.model.data_dir")
-        g = load_badin(d, mesh_name=m.mesh_name, oop=m.oop_list)
+        g = badin_geometry(m, source, prefix="lips.model")
     tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
     o = p.oop
     law = OOPLaw(sigma_max=o.sigma_max, lc=o.lc, mu=o.mu, stretch=o.stretch, passive_fibre=o.passive_fibre)
@@ -372,4 +377,5 @@ def run(config, writer) -> RunOutcome:
 
 
 PROTOCOL = register(Protocol("stiffness", StiffnessParams, run,
-                             "apparent stiffness (active/passive split) vs C and R, beside the lumped IC slopes"))
+                             "apparent stiffness (active/passive split) vs C and R, beside the lumped IC slopes",
+                             check=check))
