@@ -74,5 +74,6 @@ def legend_outside(ax, where: str = "right", **kw):
     if not handles:
         return None
     if where == "below":
-        return ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=min(len(handles), 3), **kw)
+        ncol = kw.pop("ncol", min(len(handles), 2))
+        return ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol, **kw)
     return ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, **kw)

@@ -237,32 +237,51 @@ def _pulse(condition, rows, window):
 
 
 def _plt():
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    return pyplot()
+
+
+def _condition_colours(conditions) -> dict:
+    """Hill in the Hill colour everywhere; the DLM conditions in blues and greens."""
+    from ..plotting import colour
+
+    dlm = ["#0072B2", "#56B4E9", "#009E73", "#CC79A7", "#E69F00", "#000000"]
+    out, k = {}, 0
+    for c in conditions:
+        if c == "hill":
+            out[c] = colour("hill")
+        else:
+            out[c] = dlm[k % len(dlm)]
+            k += 1
+    return out
 
 
 def _figures(writer, df, holds):
+    from matplotlib.lines import Line2D
+
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    conds = list(dict.fromkeys(df.condition))
+    col = _condition_colours(conds)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     for cond, d in df.groupby("condition", sort=False):
-        axes[0].plot(d.time, d.displacement * 1e3, label=cond)
+        name = "Hill (activations, PD on position)" if cond == "hill" else f"DLM, {cond}"
+        axes[0].plot(d.time, d.displacement * 1e3, color=col[cond], label=name)
         if d.lambda_agonist.notna().any():
-            l1, = axes[1].plot(d.time, d.lambda_agonist * 1e3, label=f"{cond} agonist")
-            axes[1].plot(d.time, d.lambda_antagonist * 1e3, "--", color=l1.get_color(), label=f"{cond} antagonist")
-        else:
-            l1, = axes[1].plot([], [])
-        l2, = axes[2].plot(d.time, d.force_agonist, label=f"{cond} agonist")
-        axes[2].plot(d.time, d.force_antagonist, "--", color=l2.get_color())
+            axes[1].plot(d.time, d.lambda_agonist * 1e3, color=col[cond])
+            axes[1].plot(d.time, d.lambda_antagonist * 1e3, "--", color=col[cond])
+        axes[2].plot(d.time, d.force_agonist, color=col[cond])
+        axes[2].plot(d.time, d.force_antagonist, "--", color=col[cond])
     for _, h in holds.iterrows():
-        axes[0].plot([h.t_end], [h.x_eq * 1e3], "k+", ms=8)
-    axes[0].set(ylabel="junction displacement (mm)", title="EP movement (+: static equilibrium of each hold)")
-    axes[1].set(ylabel="λ (mm)")
-    axes[2].set(ylabel="muscle force (N)", xlabel="time (s)")
-    axes[0].legend(fontsize=7)
-    axes[1].legend(fontsize=6, ncol=2)
+        axes[0].plot([h.t_end], [h.x_eq * 1e3], "k+", ms=9)
+    axes[0].plot([], [], "k+", ms=9, ls="none", label="static equilibrium of each hold")
+    axes[0].set(ylabel="junction displacement (mm)", title="EP movement")
+    axes[1].set(ylabel="threshold λ (mm)", title="commands (DLM)")
+    axes[2].set(ylabel="muscle force (N)", xlabel="time (s)", title="muscle forces")
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    kinds = [Line2D([], [], color="0.3", ls="-", label="agonist"), Line2D([], [], color="0.3", ls="--", label="antagonist")]
+    axes[1].legend(handles=kinds, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    axes[2].legend(handles=kinds, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     writer.save_figure("trajectory.png", fig)
 
@@ -270,14 +289,17 @@ def _figures(writer, df, holds):
 def _delay_figure(writer, df, conditions):
     if len(conditions) < 2:
         return
+    from ..plotting import legend_outside
+
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    col = _condition_colours(conditions)
+    fig, ax = plt.subplots(figsize=(8, 4))
     for c in conditions:
         d = df[df.condition == c]
-        ax.plot(d.time, d.displacement * 1e3, label=c)
+        ax.plot(d.time, d.displacement * 1e3, color=col[c], label=f"DLM, {c}")
     ax.set(xlabel="time (s)", ylabel="junction displacement (mm)",
            title="reflex delay: overshoot with td > 0, none with td = 0")
-    ax.legend(fontsize=8)
+    legend_outside(ax)
     fig.tight_layout()
     writer.save_figure("delay.png", fig)
 

@@ -335,31 +335,33 @@ CASES = {
 
 
 def _figure(df, params, writer):
-    import matplotlib
+    from ..plotting import CYCLE, colour, legend_outside, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    plt = pyplot()
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.6))
     p = params.dlm_bar_ic
     fmax = p.sigma_max * p.width**2
     F = np.linspace(0.0, max(p.forces) * 1.1, 200)
-    a1.plot(lambda_model.invariant_characteristic_length(F, p.threshold, lc=p.lc, fmax=fmax) * 1e3, F,
-            "k-", label="lumped IC")
     d = df[df.case == "dlm_bar_ic"]
-    a1.plot(d.computed * 1e3, d.parameter.astype(float), "o", label="DLM bar (FE)")
+    a1.plot(d.computed * 1e3, d.parameter.astype(float), "o", color=colour("dlm"), ms=8, mfc="none", mew=1.6,
+            label="DLM bar (FE)", zorder=3)
+    a1.plot(lambda_model.invariant_characteristic_length(F, p.threshold, lc=p.lc, fmax=fmax) * 1e3, F,
+            "-", color=colour("ic"), lw=1.0, label="lumped IC l = λ + lc·ln(1 + F/Fmax)", zorder=2)
     a1.set(xlabel="bar length (mm)", ylabel="end force (N)", title=f"DLM bar, λ = {p.threshold * 1e3:g} mm")
-    a1.legend()
+    legend_outside(a1, "below", ncol=1)
     lk = df[df.case.str.startswith("locking")]
     if len(lk):
         ref = lk.reference.iloc[0]
-        for case, marker in (("locking", "o"), ("locking_displacement", "s")):
+        names = {"locking": "mean dilatation (Q1P0)", "locking_displacement": "plain displacement (locks)"}
+        for i, (case, marker) in enumerate((("locking", "o"), ("locking_displacement", "s"))):
             d = lk[lk.case == case]
-            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker, label=case)
-        a2.axhline(ref * 1e3, color="k", lw=0.8, label=f"mean dilatation, n = {params.locking.fine}")
-        a2.set(xlabel="cells per edge", ylabel="tip deflection (mm)", title="Cook's membrane (K/µ = %g)"
-               % params.locking.bulk_ratio)
-        a2.legend()
+            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker + "-", color=CYCLE[i],
+                    label=names[case])
+        a2.axhline(ref * 1e3, color=colour("reference"), lw=0.9, ls="--",
+                   label=f"reference: mean dilatation, {params.locking.fine} × {params.locking.fine} cells")
+        a2.set(xlabel="cells per edge (count)", ylabel="tip deflection (mm)",
+               title="Cook's membrane (K/µ = %g)" % params.locking.bulk_ratio)
+        legend_outside(a2, "below", ncol=1)
     fig.tight_layout()
     writer.save_figure("verification.png", fig)
 
