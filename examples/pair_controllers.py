@@ -11,13 +11,13 @@ The Hill controller issues excitations from an inverse static model plus PD feed
 import argparse
 
 import gymnasium as gym
-import matplotlib
+from matplotlib.lines import Line2D
 
 import epcontrol
 from epcontrol.controllers import EquilibriumPointController, HillActivationController
+from epcontrol.plotting import colour, pyplot
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+plt = pyplot()  # the package's figure style (Agg backend, one colour per model)
 
 
 def main(argv=None):
@@ -34,20 +34,23 @@ def main(argv=None):
     runs["Hill (activations)"] = epcontrol.rollout(env, HillActivationController.for_env(env, rate=0.05),
                                                    seed=1, max_steps=args.steps)
 
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    colours = {"EP (R, C)": colour("dlm"), "Hill (activations)": colour("hill")}  # the same in both panels
     for name, df in runs.items():
-        axes[0].plot(df.time, df.displacement * 1e3, label=name)
-        axes[1].plot(df.time, df.force_agonist, label=f"{name}: agonist")
-        axes[1].plot(df.time, df.force_antagonist, "--", label=f"{name}: antagonist")
+        c = colours[name]
+        axes[0].plot(df.time, df.displacement * 1e3, color=c, label=f"{name}, DLM muscles" if "EP" in name else name)
+        axes[1].plot(df.time, df.force_agonist, color=c)
+        axes[1].plot(df.time, df.force_antagonist, "--", color=c)
         err = abs(df.position_error.iloc[-1]) * 1e3
         print(f"{name}: final position error {err:.3f} mm after {len(df)} steps")
-    axes[0].plot(df.time, df.target * 1e3, "k:", label="target")
+    axes[0].plot(df.time, df.target * 1e3, ":", color=colour("reference"), label="target")
     axes[0].set(ylabel="junction displacement (mm)", title="epcontrol/MusclePair-v0: reach and hold")
     axes[1].set(ylabel="muscle force (N)", xlabel="time (s)")
-    axes[0].legend(fontsize=8)
-    axes[1].legend(fontsize=7)
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    kinds = [Line2D([], [], color="0.3", ls="-", label="agonist"), Line2D([], [], color="0.3", ls="--", label="antagonist")]
+    axes[1].legend(handles=kinds, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
-    fig.savefig(args.out, dpi=120)
+    fig.savefig(args.out)
     print(f"figure: {args.out}")
     return runs
 

@@ -605,14 +605,19 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
 
 # ====================================================================== figures
 def _plt():
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    return pyplot()
 
 
-_STYLE = {"hill": dict(color="tab:red", ls="-"), "dlm": dict(color="tab:blue", ls="--")}
+def _style(model: str) -> dict:
+    from ..plotting import colour
+
+    return dict(color=colour(model), ls="-" if model == "hill" else "--")
+
+
+_STYLE = {m: _style(m) for m in MODELS}
+_NAMES = {"hill": "Hill", "dlm": "DLM"}
 
 
 def _edges_where(g, mask_nodes):
@@ -636,26 +641,39 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
     near = np.linalg.norm(P - centre, axis=1) < 1.6 * half
     mid = (np.abs(P[:, 1]) <= tol) & near
     skin = (g.layer == g.layer.max()) & near
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    for ax, mask, (a, b), title in ((axes[0], mid, (0, 2), "sagittal (y = 0)"),
-                                    (axes[1], skin, (1, 2), "frontal (skin)")):
+    views = ((mid, (0, 2), "sagittal section (y = 0)"), (skin, (1, 2), "frontal view (skin)"))
+    spans = []
+    for mask, (a, b), _ in views:  # panel widths in proportion to the data (equal aspect)
+        Q = np.concatenate([P[mask]] + [(P + mag * u)[mask] for u in finals.values()])
+        spans.append(max(np.ptp(Q[:, a]), 1e-9) / max(np.ptp(Q[:, b]), 1e-9))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={"width_ratios": spans})
+    for ax, (mask, (a, b), title) in zip(axes, views):
         e = _edges_where(g, mask)
-        ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.75", lw=0.6, label="rest"))
+        ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.7", lw=0.6, label="rest"))
         for name, u in finals.items():
             X = P + mag * u
             st = _STYLE[name]
             ax.add_collection(LineCollection(X[e][:, :, [a, b]] * 1e3, colors=st["color"], linestyles=st["ls"],
-                                             lw=0.7, label=f"{name} final"))
+                                             lw=0.8, label=f"{_NAMES.get(name, name)}, final"))
             for k in LANDMARKS:
-                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=3)
+                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=4)
         for k in LANDMARKS:
-            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=3)
+            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=4)
+            if a == 1:  # name the landmarks once, in the frontal view
+                ax.annotate(k.replace("_", " "), (P[lm[k], a] * 1e3, P[lm[k], b] * 1e3), xytext=(4, 4),
+                            textcoords="offset points", fontsize=8)
         ax.autoscale()
         ax.set_aspect("equal")
         ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
-        ax.legend(fontsize=7, loc="best")
-    fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g})")
-    fig.tight_layout()
+    axes[0].plot([], [], "ko", ms=4, ls="none", label="landmarks at rest")
+    for name in finals:
+        axes[0].plot([], [], "o", color=_STYLE[name]["color"], ms=4, ls="none",
+                     label=f"landmarks, {_NAMES.get(name, name)} final")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g}); "
+                 "landmarks: lip corner, upper lip, lower lip")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     writer.save_figure(f"shapes_level_{_level_tag(level)}.png", fig)
 
 
@@ -668,12 +686,13 @@ def fig_time(writer, df: pd.DataFrame, levels):
             for m in MODELS:
                 d = df[(df.node == node) & (df.level == level) & (df.model == m)]
                 st = _STYLE[m]
-                kw = dict(color=st["color"], ls=st["ls"], alpha=shades[level], label=f"{m}, level {level:g}")
+                kw = dict(color=st["color"], ls=st["ls"], alpha=shades[level],
+                          label=f"{_NAMES.get(m, m)}, level {level:g}")
                 axes[0, j].plot(d.time, d.von_mises_stress, **kw)
                 axes[1, j].plot(d.time, d.von_mises_strain, **kw)
         axes[0, j].set(title=node, ylabel="von Mises stress (Pa)")
-        axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain")
-    axes[0, 0].legend(fontsize=7)
+        axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain (–)")
+    axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
     fig.tight_layout()
     writer.save_figure("stress_strain_time.png", fig)
@@ -685,9 +704,9 @@ def fig_time(writer, df: pd.DataFrame, levels):
                 d = df[(df.node == node) & (df.level == level) & (df.model == m)]
                 st = _STYLE[m]
                 axes[j].plot(d.time, np.sqrt(d.dx**2 + d.dy**2 + d.dz**2) * 1e3, color=st["color"], ls=st["ls"],
-                             alpha=shades[level], label=f"{m}, level {level:g}")
+                             alpha=shades[level], label=f"{_NAMES.get(m, m)}, level {level:g}")
         axes[j].set(title=node, xlabel="time (s)", ylabel="|displacement| (mm)")
-    axes[0].legend(fontsize=7)
+    axes[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     writer.save_figure("displacement_time.png", fig)
 
@@ -702,10 +721,10 @@ def fig_stress_strain(writer, df: pd.DataFrame, levels):
                 d = df[(df.node == node) & (df.level == level) & (df.model == m)]
                 st = _STYLE[m]
                 axes[i, j].plot(d.von_mises_strain, d.von_mises_stress, marker=".", ms=3, color=st["color"],
-                                ls=st["ls"], label=m)
-            axes[i, j].set(title=f"{node}, level {level:g}", xlabel="von Mises strain",
+                                ls=st["ls"], label=_NAMES.get(m, m))
+            axes[i, j].set(title=f"{node}, level {level:g}", xlabel="von Mises strain (–)",
                            ylabel="von Mises stress (Pa)")
-            axes[i, j].legend(fontsize=7)
+        axes[i, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
     fig.tight_layout()
     writer.save_figure("stress_vs_strain.png", fig)
