@@ -219,9 +219,9 @@ def test_summary_row_rule():
             "sub/long.csv": pd.DataFrame({"a": [1, 2]})}
     s = summarise_outputs({"isometric": main_t}, csvs)
     row = flatten_outputs(s, reserved={"step"})
-    assert row == {"isometric.step": 2, "force": 3.5, "ends": "c", "n_rows": 3,
+    assert row == {"final_step": 2, "force": 3.5, "ends": "c", "n_rows": 3,
                    "comparison.ratio": 1.25, "comparison.n": 4}
-    assert isinstance(row["isometric.step"], int)
+    assert isinstance(row["final_step"], int)
     # no tables returned: the first CSV written is the main table
     row = flatten_outputs(summarise_outputs({}, {"comparison.csv": csvs["comparison.csv"]}), reserved=())
     assert row == {"ratio": 1.25, "n": 4, "n_rows": 1}
@@ -480,7 +480,7 @@ def test_localcluster_sweep_with_a_failing_point_and_resume(tmp_path, capsys):
                                    f"model.bulk_ratio={float(df['model.bulk_ratio'][k])!r}"], tmp_path / f"ref{k}")
         for col in ("displacement", "force", "lambda_agonist"):
             assert df[col][k] == pytest.approx(ref[col].iloc[-1], rel=1e-12, abs=0.0)
-        assert df.n_rows[k] == 2 and df["isometric.step" if "isometric.step" in df else "step"][k] == 1
+        assert df.n_rows[k] == 2 and df["final_step" if "final_step" in df else "step"][k] == 1
         ratio = ref.force.iloc[-1] / ref.force.iloc[0]
         assert df["comparison.force_ratio_end_start"][k] == pytest.approx(ratio, rel=1e-12)
         point = pd.read_csv(out / "points" / df.hash[k] / "results.csv")

@@ -30,12 +30,25 @@ def default_outputs(df: pd.DataFrame, keys, limit: int = 4) -> list:
 
 
 def _plt():
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    return pyplot()
 
-    return plt
+
+#: units of common output columns (SI), used when the sweep file gives no [plot] labels
+UNITS = {"displacement": "m", "force": "N", "lambda_agonist": "m", "lambda_antagonist": "m", "time_s": "s",
+         "lc": "m", "L0": "m", "stiffness": "N/m", "protrusion": "m"}
+
+
+def axis_label(col: str, labels: dict | None = None) -> str:
+    """``labels[col]`` if the sweep file names it, else the column's name in words with its unit
+    (``comparison.force_ratio_end_start`` -> "force ratio end start (–)")."""
+    if labels and col in labels:
+        return labels[col]
+    leaf = col.rsplit(".", 1)[-1]
+    unit = UNITS.get(leaf, "–" if any(w in leaf for w in ("ratio", "variation", "rel_")) else None)
+    text = leaf.replace("_", " ")
+    return f"{text} ({unit})" if unit else text
 
 
 def _fmt(v) -> str:
@@ -63,6 +76,7 @@ def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str =
     missing = [y for y in ys if y not in df.columns]
     ys = [y for y in ys if y in df.columns]
     refs = {y: r for y, r in (spec.get("reference") or {}).items() if y in ys and r in df.columns}
+    labels = spec.get("labels") or {}
     missing += [r for y, r in (spec.get("reference") or {}).items() if r not in df.columns]
     if not ys:
         return None, missing
@@ -80,7 +94,7 @@ def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str =
     n = len(ys)
     ncols = 1 if n == 1 else 2
     nrows = (n + ncols - 1) // ncols
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.6 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(7.0 * ncols, 3.8 * nrows), squeeze=False)
     groups = list(done.groupby(group_keys, sort=True)) if group_keys else [((), done)]
     colors = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
     failed = df[df["state"] == "failed"]
@@ -89,27 +103,27 @@ def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str =
         for j, (gval, g) in enumerate(groups):
             gval = gval if isinstance(gval, tuple) else (gval,)
             g = g.assign(_x=xpos(g[x])).sort_values("_x")
-            label = ", ".join(f"{k} = {_fmt(v)}" for k, v in zip(group_keys, gval)) or None
+            label = ", ".join(f"{axis_label(k, labels)} = {_fmt(v)}" for k, v in zip(group_keys, gval)) or None
             c = colors[j % len(colors)]
             ax.plot(g["_x"], pd.to_numeric(g[y], errors="coerce"), "o-", color=c, label=label, ms=4)
             if y in refs:
                 ax.plot(g["_x"], pd.to_numeric(g[refs[y]], errors="coerce"), "--", color=c, lw=1.0)
         if y in refs:
-            ax.plot([], [], "--", color="0.3", lw=1.0, label=f"dashed: {refs[y]}")
+            ax.plot([], [], "--", color="0.3", lw=1.0, label=f"dashed: {axis_label(refs[y], labels)}")
         if not failed.empty:
             ax.plot(xpos(failed[x]), np.full(len(failed), 0.03), "x", color="red", ms=7,
                     transform=ax.get_xaxis_transform(), clip_on=False, label="failed point")
-        ax.set(xlabel=x, ylabel=y)
+        ax.set(xlabel=axis_label(x, labels), ylabel=axis_label(y, labels))
         if ticks is not None:
             ax.set_xticks(range(len(ticks)), ticks)
         ax.grid(alpha=0.3)
         if (i == 0 and (len(groups) > 1 or not failed.empty)) or y in refs:
-            handles, labels = ax.get_legend_handles_labels()
-            if len(labels) <= 16:
-                ax.legend(fontsize=7)
+            handles, names = ax.get_legend_handles_labels()
+            if len(names) <= 16:
+                ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     for k in range(n, nrows * ncols):
         axes[k // ncols][k % ncols].set_visible(False)
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(title)
     fig.tight_layout()
     return fig, missing

@@ -42,7 +42,7 @@ GRID_SPEC_KEYS = ("values", "start", "stop", "num", "step", "log")
 #: Keys of a ``[random]`` distribution table.
 RANDOM_SPEC_KEYS = ("low", "high", "log", "integer", "choices")
 #: Keys of the ``[plot]`` table.
-PLOT_KEYS = ("x", "y", "hue", "reference")
+PLOT_KEYS = ("x", "y", "hue", "reference", "labels")
 #: A sweep refuses more points than this (a typo such as ``num = 100000`` is caught early).
 MAX_POINTS = 100_000
 
@@ -539,5 +539,11 @@ def _check_plot(plot: dict, keys, sweep_file) -> dict:
             raise _err(sweep_file, "expected a table: output column = reference column", key="plot.reference",
                        value=ref)
         out["reference"] = _flatten(ref, "", lambda t: False)
+    if "labels" in plot:  # axis / legend text per column, with its unit: {"step" = "λ step (m)"}
+        lab = plot["labels"]
+        flat = _flatten(lab, "", lambda t: False) if isinstance(lab, dict) else None
+        if flat is None or not all(isinstance(v, str) for v in flat.values()):
+            raise _err(sweep_file, "expected a table: column = label text", key="plot.labels", value=lab)
+        out["labels"] = flat
     return out
 

@@ -110,8 +110,9 @@ def flatten_outputs(summary: dict | None, reserved) -> dict:
 
     Rule: the *main table* is the first table the protocol returned in ``RunOutcome.tables``
     (else the first CSV file it wrote).  Its final row goes in column by column under the
-    table's own column names (prefixed ``<table>.`` where a name would clash with a swept key
-    or one of the sweep's own columns), followed by ``n_rows``, its number of rows.  Then every
+    table's own column names (as ``final_<name>`` where a name would clash with a swept key or
+    one of the sweep's own columns: the isometric table's step index beside the swept ``step``,
+    the λ shift in m, is ``final_step``), followed by ``n_rows``, its number of rows.  Then every
     other CSV file of exactly one row (a summary such as ``comparison.csv``) adds its columns
     as ``<file stem>.<column>``.  Multi-row files stay in ``points/<hash>/``.
     """
@@ -122,7 +123,7 @@ def flatten_outputs(summary: dict | None, reserved) -> dict:
     main = summary.get("main")
     if main:
         for c, v in zip(main["columns"], main["values"]):
-            row[f"{main['table']}.{c}" if c in reserved else c] = v
+            row[f"final_{c}" if c in reserved else c] = v
         row["n_rows"] = main["n_rows"]
     for k, v in (summary.get("extra") or {}).items():
         if k not in row:
