@@ -23,10 +23,16 @@ def _cli_process() -> bool:
     import sys
 
     argv0 = sys.argv[0] if sys.argv else ""
-    return argv0 == "-m" or os.path.basename(argv0) in ("epcontrol", "epcontrol.exe", "cli.py", "epcontrol-script.py")
+    orig = list(getattr(sys, "orig_argv", []))
+    as_module = any(a == "-m" and b in ("epcontrol.cli", "epcontrol") for a, b in zip(orig, orig[1:]))
+    return as_module or os.path.basename(argv0) in ("epcontrol", "epcontrol.exe", "epcontrol-script.py")
 
 
 try:
+    if _cli_process():  # signals are held until epcontrol.cli has imported (no import cut half-way)
+        from ._signals import hold
+
+        hold()
     _register_envs()
 except KeyboardInterrupt:  # Ctrl-C while `epcontrol ...` starts: no traceback
     if not _cli_process():
@@ -38,7 +44,6 @@ except KeyboardInterrupt:  # Ctrl-C while `epcontrol ...` starts: no traceback
 
 
 def __getattr__(name):
-    # lazy, so that `import epcontrol` stays light (pandas and the FE stack load on first use)
     if name == "rollout":
         from .logging import rollout
 

@@ -15,17 +15,23 @@ point failed; 2 invalid sweep file; 130 interrupted (tables of what finished wri
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import time
-from pathlib import Path
 
-try:
-    from . import __version__
-    from .errors import InputError, NumericalError
-    from .results import CommitError
-except KeyboardInterrupt:  # Ctrl-C while the command starts: no traceback
+try:  # Ctrl-C while the command starts: held until the imports are done, then no traceback
+    from . import _signals  # (the package holds the signals from its own import on, in the command)
+
+    with _signals.deferred_interrupts():
+        import argparse
+        import os
+        import time
+        from pathlib import Path
+
+        from . import __version__
+        from ._signals import deferred_interrupts
+        from .errors import InputError, NumericalError
+        from .results import CommitError
+    _signals.release()
+except KeyboardInterrupt:
     print("epcontrol: interrupted", file=sys.stderr)
     raise SystemExit(130) from None
 
@@ -220,7 +226,8 @@ def _cmd_run(args) -> int:
     from .config import load_config
     from .results import OutputLock, ResultWriter
 
-    protocols.load_builtin()
+    with deferred_interrupts():  # the protocol modules' imports are not cut half-way
+        protocols.load_builtin()
     if args.out is not None and not args.out.strip():
         raise InputError("empty output folder", key="--out", allowed="a folder path, e.g. results/mine")
     overrides = tuple(args.set or ())
@@ -265,7 +272,8 @@ def cmd_list(args) -> int:
     from .config import read_toml, shipped_configs
     from .errors import ConfigError
 
-    protocols.load_builtin()
+    with deferred_interrupts():  # the protocol modules' imports are not cut half-way
+        protocols.load_builtin()
     print("Shipped experiment configs (epcontrol run NAME):")
     shipped = shipped_configs()
     if not shipped:
@@ -408,7 +416,8 @@ def cmd_sweep(args) -> int:
 
     from .sweeps.executors import check_executor
 
-    protocols.load_builtin()
+    with deferred_interrupts():  # the protocol modules' imports are not cut half-way
+        protocols.load_builtin()
     if args.workers is not None and args.workers < 1:
         raise InputError("expected an integer >= 1", key="--workers", value=args.workers)
     if args.scheduler:
@@ -513,6 +522,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Entry point; returns the exit code."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C while the arguments are parsed, or a second one
+        print("epcontrol: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv=None) -> int:
     if "matplotlib.pyplot" not in sys.modules:
         os.environ.setdefault("MPLBACKEND", "Agg")
     parser = build_parser()

@@ -70,6 +70,22 @@ def _wait_for(pred, timeout, proc=None):
     return False
 
 
+def signal_when(proc, ready, sig, timeout=300):
+    """Wait until ``ready()`` (while ``proc`` runs), send ``sig``, return its stderr; the process
+    group is killed if anything goes wrong.  Exit 130 and no traceback are asserted."""
+    try:
+        assert ready(), "the process never got there"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err, err
+    return err
+
+
 def _rows_staged(tmp_path, name, n=3):
     def ok():
         return any(len(f.read_text().splitlines()) >= n for f in tmp_path.glob(f".{name}.partial-*/results.csv"))
@@ -260,15 +276,7 @@ def test_ctrl_c_of_an_overwriting_run_keeps_the_complete_results(tmp_path):
     assert main(["run", "isometric", "--out", str(out), "-q", *CHEAP_ISO]) == 0
     before = tree(out)
     p = _spawn(["isometric", "--out", str(out), "--overwrite", *SLOW_ISO], tmp_path)
-    try:
-        assert _wait_for(_rows_staged(tmp_path, "iso"), 180, p), "the run never wrote a step"
-        p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(timeout=60)
-    assert p.returncode == 130, err
+    err = signal_when(p, lambda: _wait_for(_rows_staged(tmp_path, "iso"), 180, p), signal.SIGINT)
     assert tree(out) == before
     partial = tmp_path / "iso.incomplete"
     assert str(partial) in err and "Traceback" not in err

@@ -21,6 +21,7 @@ import pytest
 
 TESTS_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS_DIR))
+from test_output_safety import signal_when  # noqa: E402
 from test_sweep import PROTOCOLS_ENV, demo_sweep, records  # noqa: E402
 
 CHEAP = ["--set", "model.n_length=4", "--set", "model.n_width=1"]
@@ -79,18 +80,13 @@ def test_a_signalled_sweep_writes_its_tables_ends_its_workers_and_releases_the_l
     proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
                              "--executor", executor, "--workers", "2"], env=_env(), cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
+    workers = set()
+
+    def ready():
         assert _wait_for(lambda: (out / "points").is_dir() and records(out), 300, proc), "no point finished"
-        workers = _descendants(proc.pid)
-        assert workers, "no worker process found"
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=60)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
+        workers.update(_descendants(proc.pid))
+        return bool(workers)  # worker processes found
+    signal_when(proc, ready, sig)
     st = pd.read_csv(out / "status.csv")
     assert (st.state == "done").sum() >= 1 and set(st.state) <= {"done", "pending"}
     assert len(pd.read_csv(out / "sweep.csv")) == len(st) == 10
@@ -110,19 +106,9 @@ def test_a_signalled_run_commits_its_partial_results_and_releases_the_lock(tmp_p
     proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "run", "isometric", "--out", str(out),
                              "--set", "n_steps=100", "--set", "step=0.0001", *CHEAP], env=_env(), cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        def started():
-            return any(len(f.read_text().splitlines()) >= 3 for f in tmp_path.glob(".iso.partial-*/results.csv"))
-        assert _wait_for(started, 300, proc), "the run never wrote a step"
-        assert (tmp_path / ".iso.lock").exists()
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=60)
-    assert proc.returncode == 130, err
-    assert "interrupted" in err and "Traceback" not in err
+    def started():
+        return any(len(f.read_text().splitlines()) >= 3 for f in tmp_path.glob(".iso.partial-*/results.csv"))
+    signal_when(proc, lambda: _wait_for(started, 300, proc) and (tmp_path / ".iso.lock").exists(), sig)
     assert (out / "status.txt").read_text().startswith("status: interrupted")
     assert len(pd.read_csv(out / "results.csv")) >= 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["iso"]  # no staging folder, no lock file
@@ -139,17 +125,7 @@ def test_ctrl_c_while_the_command_starts_gives_no_traceback(tmp_path, delay):
             "print('up', flush=True); from epcontrol.cli import main; sys.exit(main())")
     proc = subprocess.Popen([sys.executable, "-c", code], env=_env(), cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        assert proc.stdout.readline().strip() == "up"
-        time.sleep(delay)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=60)
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err and "interrupted" in err
+    signal_when(proc, lambda: proc.stdout.readline().strip() == "up" and time.sleep(delay) is None, signal.SIGINT)
     assert not list(tmp_path.glob(".o.*"))
 
 

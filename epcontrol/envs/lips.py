@@ -68,7 +68,7 @@ VELOCITY_LIMIT = 10.0
 AXES = ("x", "y", "z")
 
 
-def _finite(v) -> bool:
+def _is_finite_number(v) -> bool:
     try:
         return math.isfinite(v)
     except OverflowError:  # an int beyond the float range
@@ -236,7 +236,7 @@ class LipProtrusionEnv(FEMEnv):
         lo, hi = self.target_range
         if "target" in options:
             p = options["target"]
-            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and _finite(p) and lo <= p <= hi):
+            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and _is_finite_number(p) and lo <= p <= hi):
                 raise InputError("the target must lie in target_range (m)", key="options.target", value=p,
                                  allowed=f"[{lo:g}, {hi:g}]")
             self.target = float(p)
