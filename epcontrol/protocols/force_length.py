@@ -236,10 +236,9 @@ def _spec_check(summary: pd.DataFrame, l0: float) -> str:
 # --- figures ----------------------------------------------------------------------------
 
 def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
-    import matplotlib
+    from ..plotting import colour, label, pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     lams = list(dict.fromkeys(float(x) for x in p.lambdas))
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(lams), 1)))
@@ -253,16 +252,16 @@ def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
         ax.set(xlabel="bar length (mm)", ylabel="axial force (N)", title=title)
         ax.axvline(p.length * 1e3, color="0.7", lw=0.6, ls=":")
         ax.axhline(0.0, color="0.7", lw=0.6)
-        ax.legend(fontsize=7)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
         fig.tight_layout()
         writer.save_figure(name, fig)
 
     # (1) passive parts with the IC of λ = l0
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
     first = df[df["lambda"] == lams[0]]
     for case, style in (("passive_fibre", "o-"), ("passive_matrix", "s-"), ("passive_total", "^-")):
         d = first[first.case == case]
-        ax.plot(d.length * 1e3, d.force, style, ms=3, label=case.replace("_", " "))
+        ax.plot(d.length * 1e3, d.force, style, ms=3, color=colour(case), label=label(case))
     ic_curve(ax, p.length, color="k", lw=1.0, ls="--", label=f"IC, λ = {p.length * 1e3:g} mm")
     finish(ax, "Passive tissue (length control)", "force_length_passive.png", fig)
 
@@ -270,7 +269,7 @@ def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
     for case, title, name in (("dlm_active", f"Active DLM vs lumped IC (Fmax = {Fmax:g} N)",
                                "force_length_active.png"),
                               ("dlm_total", "Total DLM (active + passive) vs lumped IC", "force_length_total.png")):
-        fig, ax = plt.subplots(figsize=(6, 4.5))
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
         for lam, c in zip(lams, colours):
             ic_curve(ax, lam, color=c, lw=1.0, ls="--")
             d = df[(df["lambda"] == lam) & (df.case == case)]
@@ -279,7 +278,7 @@ def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
         finish(ax, title, name, fig)
 
     # (4) total DLM for all λ
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
     for lam, c in zip(lams, colours):
         d = df[(df["lambda"] == lam) & (df.case == "dlm_total")]
         ax.plot(d.length * 1e3, d.force, "o-", color=c, ms=3, label=f"λ = {lam * 1e3:g} mm")

@@ -159,10 +159,9 @@ def compare(df: pd.DataFrame, p: UnloadingParams) -> pd.DataFrame:
 
 
 def _figure(df: pd.DataFrame, comp: pd.DataFrame, p: UnloadingParams, writer):
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6.5, 4.8))
     lams = list(dict.fromkeys(df["lambda"]))
@@ -186,7 +185,7 @@ def _figure(df: pd.DataFrame, comp: pd.DataFrame, p: UnloadingParams, writer):
     ax.set(xlabel="bar length (mm)", ylabel="axial force (N)",
            title=f"Unloading at fixed λ ({'with' if p.passive else 'no'} passive tissue, {p.ends} end)")
     ax.set_ylim(bottom=0.0)
-    ax.legend(fontsize=7)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     writer.save_figure("unloading.png", fig)
 
