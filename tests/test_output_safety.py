@@ -26,7 +26,7 @@ import pytest
 
 from epcontrol.cli import main
 from epcontrol.errors import InputError, NumericalError
-from epcontrol.results import CommitError, OutputLock, ResultWriter, owned_by_epcontrol
+from epcontrol.results import OutputLock, ResultWriter, owned_by_epcontrol
 
 CHEAP_ISO = ["--set", "n_steps=1", "--set", "model.n_length=2", "--set", "model.n_width=1"]
 SLOW_ISO = ["--set", "n_steps=100", "--set", "step=0.00005", "--set", "model.n_length=4",
@@ -456,3 +456,48 @@ def test_a_protocol_check_runs_before_any_folder_of_the_default_job(tmp_path, ca
     assert main(["run", "-q"]) == 2
     assert "model.demo" in one_error_line(capsys.readouterr().err)
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------------------
+# 1, generated: any entry epcontrol did not write blocks the replacement
+# --------------------------------------------------------------------------------------
+def test_any_foreign_entry_blocks_the_replacement_generated():
+    import tempfile
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    name = st.text(alphabet="abcXYZ019._- é", min_size=1, max_size=12).filter(
+        lambda s: s.strip() not in ("", ".", "..") and "/" not in s)
+    entry = st.tuples(name, st.sampled_from(["file", "dir", "hidden", "symlink"]))
+
+    @settings(max_examples=60, deadline=None, derandomize=True, database=None)
+    @given(entries=st.lists(entry, min_size=1, max_size=4, unique_by=lambda e: e[0]))
+    def check(entries):
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "res"
+            with ResultWriter(out) as w:
+                w.write_text("results.csv", "a\n1\n")
+                w.write_text("vtu/step_0001.vtu", "<x/>")
+            ours = {"status.txt", "results.csv", "vtu"}
+            for n, kind in entries:
+                n = ("." + n) if kind == "hidden" else n
+                if n in ours:
+                    continue
+                p = out / n
+                if kind == "dir":
+                    p.mkdir()
+                    (p / "keep.txt").write_text("mine")
+                elif kind == "symlink":
+                    p.symlink_to(Path(tmp) / "elsewhere")
+                else:
+                    p.write_text("mine")
+            foreign = {p.name for p in out.iterdir()} - ours
+            before = tree(out)
+            for kw in ({"overwrite": True}, {"replace_ok": True, "job": None}):
+                if foreign:
+                    with pytest.raises(InputError, match="did not write"):
+                        ResultWriter(out, **kw)
+                    assert tree(out) == before
+            assert sorted(p.name for p in Path(tmp).iterdir()) == ["res"]  # nothing staged, no lock
+    check()

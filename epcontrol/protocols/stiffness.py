@@ -46,14 +46,12 @@ curve).  The default sweeps avoid R = 0 (the C sweep runs at the P2 state R = âˆ
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import pandas as pd
 
 from .. import analysis
-from ..errors import ConfigError
 from ..models.face import (
     LANDMARKS,
     OOP,
