@@ -413,6 +413,25 @@ def soak_section(path: Path, heading: bool = True) -> str:
     return "\n".join(lines)
 
 
+def _earlier_soak_section(report: Path) -> str | None:
+    """The soak section of an earlier report (when the soak JSON is not at hand), marked as kept."""
+    try:
+        text = report.read_text(encoding="utf-8")
+    except OSError:
+        return None
+    start = text.find("## 3. Soak (`benchmarks/soak.py`)")
+    end = text.find("\n## 4.", start)
+    if start < 0 or end < 0:
+        return None
+    section = text[start:end].strip()
+    note = "_Kept from the previous report: the soak JSON (`benchmarks/results/soak.json`) is not in this checkout; " \
+           "re-run `python benchmarks/soak.py` to refresh it._"
+    if note not in section:
+        head, _, rest = section.partition("\n")
+        section = f"{head}\n\n{note}\n{rest}"
+    return section
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=str(ROOT / "RELIABILITY.md"))
@@ -448,9 +467,14 @@ def main(argv=None) -> int:
              fuzz_section(args.run_sample, log), ""]
     if not args.no_pytest:
         parts += [pytest_section(log), ""]
-    parts += [soak_section(Path(soaks[0])), ""]
-    for extra in soaks[1:]:
-        parts += [soak_section(Path(extra), heading=False), ""]
+    kept = _earlier_soak_section(Path(args.out)) if not Path(soaks[0]).is_file() else None
+    if kept is not None:  # the soak JSON is not in this checkout (a 1.5 h run): keep what was measured
+        log(f"no {soaks[0]}: the soak section of the earlier {Path(args.out).name} is kept")
+        parts += [kept, ""]
+    else:
+        parts += [soak_section(Path(soaks[0])), ""]
+        for extra in soaks[1:]:
+            parts += [soak_section(Path(extra), heading=False), ""]
     parts += [found_section(), ""]
     out = Path(args.out)
     tmp = out.with_name(f".{out.name}.tmp")

@@ -75,7 +75,10 @@ def _env():
 def test_a_signalled_sweep_writes_its_tables_ends_its_workers_and_releases_the_lock(tmp_path, executor, sig):
     if executor == "dask":
         pytest.importorskip("distributed")
-    f = demo_sweep(tmp_path, "[set]\nsleep = 0.5\n[grid]\nx = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]\n")
+    # 24 points of 1 s on 2 workers: about 12 s of work once the first is done, far more than the
+    # signal needs (the test sends it as soon as one point is on disk)
+    xs = ", ".join(f"{k}.0" for k in range(1, 25))
+    f = demo_sweep(tmp_path, f"[set]\nsleep = 1.0\n[grid]\nx = [{xs}]\n")
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
                              "--executor", executor, "--workers", "2"], env=_env(), cwd=tmp_path,
@@ -89,7 +92,8 @@ def test_a_signalled_sweep_writes_its_tables_ends_its_workers_and_releases_the_l
     signal_when(proc, ready, sig)
     st = pd.read_csv(out / "status.csv")
     assert (st.state == "done").sum() >= 1 and set(st.state) <= {"done", "pending"}
-    assert len(pd.read_csv(out / "sweep.csv")) == len(st) == 10
+    assert len(pd.read_csv(out / "sweep.csv")) == len(st) == 24
+    assert (st.state == "pending").sum() >= 1
     assert not (out / ".sweep.lock").exists()
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and any(_alive(p) for p in workers):
