@@ -46,7 +46,6 @@ curve).  The default sweeps avoid R = 0 (the C sweep runs at the P2 state R = âˆ
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
