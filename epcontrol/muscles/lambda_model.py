@@ -1,6 +1,7 @@
 """Feldman's λ model, lumped (1-D) form (SPEC §1.1).
 
-The single definition of the law: the FE material :class:`epcontrol.fem.materials.DLMActive`
+The law itself is the compiled scalar functions of :mod:`epcontrol.laws`; these are
+their numpy forms.  The FE material :class:`epcontrol.fem.materials.DLMActive`
 and the theory curves of the protocols call these functions.
 
     λ*  = λ − ρ + ε                                  (actual threshold, m)
@@ -15,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import laws
+
 #: Starting values of SPEC §1.1.
 LC_3D = 0.025  # m, characteristic length (3-D tongue)
 MU = 0.01  # s, damping coefficient
@@ -23,29 +26,27 @@ FV_PARAMETERS = (0.80, 0.5, 0.43, 0.533, 0.0329)  # f1, f2, f3, f4 (s), f5 (s)
 
 def threshold(lam, rho=0.0, epsilon=0.0):
     """Actual threshold λ* = λ − ρ + ε (m)."""
-    return np.asarray(lam, dtype=float) - rho + epsilon
+    return laws.apply("threshold", lam, rho, epsilon)
 
 
 def activation(length, lambda_star, mu=0.0, velocity=0.0):
     """A = [l − λ* + µ·v]⁺ (m)."""
-    return np.maximum(np.asarray(length, dtype=float) - lambda_star + mu * np.asarray(velocity), 0.0)
+    return laws.apply("ic_activation", length, lambda_star, mu, velocity)
 
 
 def invariant_characteristic(length, lambda_star, *, lc=LC_3D, fmax=1.0, mu=0.0, velocity=0.0):
     """Active force F_a = Fmax·(exp(A/lc) − 1), A = [l − λ* + µv]⁺ (unit of ``fmax``)."""
-    A = activation(length, lambda_star, mu, velocity)
-    return fmax * np.expm1(A / lc)
+    return laws.apply("ic", length, lambda_star, lc, fmax, mu, velocity)
 
 
 def invariant_characteristic_slope(length, lambda_star, *, lc=LC_3D, fmax=1.0, mu=0.0, velocity=0.0):
     """dF_a/dl = Fmax/lc·exp(A/lc) where A > 0, else 0 (one-sided at the threshold)."""
-    G = np.asarray(length, dtype=float) - lambda_star + mu * np.asarray(velocity)
-    return np.where(G > 0.0, fmax / lc * np.exp(np.maximum(G, 0.0) / lc), 0.0)
+    return laws.apply("ic_slope", length, lambda_star, lc, fmax, mu, velocity)
 
 
 def invariant_characteristic_length(force, lambda_star, *, lc=LC_3D, fmax=1.0):
     """Inverse of the IC in statics: l = λ* + lc·ln(1 + F/Fmax) for F ≥ 0 (m)."""
-    return lambda_star + lc * np.log1p(np.asarray(force, dtype=float) / fmax)
+    return laws.apply("ic_length", force, lambda_star, lc, fmax)
 
 
 def force_velocity(velocity, l0, parameters=FV_PARAMETERS):
@@ -53,16 +54,9 @@ def force_velocity(velocity, l0, parameters=FV_PARAMETERS):
 
     ``velocity`` in m/s (> 0 lengthening), ``l0`` the rest length (m); only v/l0 enters.
     """
-    f1, f2, f3, f4, f5 = parameters
-    r = np.asarray(velocity, dtype=float) / l0
-    raw = f1 + f2 * np.arctan(f3 + f4 * r) + f5 * r
-    return np.maximum(raw / (f1 + f2 * np.arctan(f3)), 0.0)
+    return laws.apply("fv", velocity, l0, *parameters)
 
 
 def force_velocity_slope(velocity, l0, parameters=FV_PARAMETERS):
     """d FV / dv (s/m); 0 where FV is clipped."""
-    f1, f2, f3, f4, f5 = parameters
-    r = np.asarray(velocity, dtype=float) / l0
-    raw = f1 + f2 * np.arctan(f3 + f4 * r) + f5 * r
-    d = (f2 * f4 / (1.0 + (f3 + f4 * r) ** 2) + f5) / l0
-    return np.where(raw > 0.0, d / (f1 + f2 * np.arctan(f3)), 0.0)
+    return laws.apply("fv_slope", velocity, l0, *parameters)

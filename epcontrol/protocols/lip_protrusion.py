@@ -100,6 +100,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
+from .. import laws
 from ..errors import ConfigError, NumericalError
 from ..fem.mesh_io import write_vtu_series
 from ..fem.solvers import NewtonOptions
@@ -364,7 +365,7 @@ def illinois_search(objective, target: float, *, l0: float, lc: float, level: fl
         raise NumericalError(f"calibration: the Hill model did not protrude the lips at level {level:g} "
                              f"(objective {target:.3g} m)")
     hi, f_hi = l0, -target  # f(λ) = protrusion(λ) − target
-    lam = l0 * (1.0 - (lc / l0) * math.log1p(level))
+    lam = l0 - laws.ic_length(float(level), 0.0, float(lc), 1.0)  # inverse IC at F = a·Fmax
     evals = 0
 
     def f(x):

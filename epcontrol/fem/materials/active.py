@@ -30,8 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ... import laws
 from ...muscles import hill, lambda_model
-from .base import Material, ParameterError, check_range, stretch_to_invariant
+from .base import Material, ParameterError, check_range
 
 _STRETCH = {"full": "I4", "isochoric": "I4b"}
 
@@ -80,39 +81,31 @@ class DLMActive(Material):
     def scale(self):
         return self.sigma_max
 
+    def _state_args(self, sr, state):
+        if "threshold" not in state:
+            raise ValueError("DLMActive needs state['threshold'] (λ*, m)")
+        rate, gain = stretch_rate(sr, state)
+        delayed = "delayed_stretch" in state
+        sr_d = state["delayed_stretch"] if delayed else 0.0
+        rate_d = state.get("delayed_stretch_rate", rate) if delayed else 0.0
+        return (state["threshold"], rate, gain, float(delayed), sr_d, rate_d,
+                self.sigma_max, self.l0, self.lc, self.mu, *self.fv)
+
     def fibre_stress(self, sr, state):
-        """(P_f, dP_f/dSR) for stretch ratios ``sr``, history frozen.
+        """(P_f, dP_f/dSR) for stretch ratios ``sr``, history frozen
+        (:func:`epcontrol.laws.dlm_fibre_stress`).
 
         With dSR/dt = g·SR + r (``stretch_rate_gain`` g) the derivative is total:
         dP/dSR = ∂P/∂SR + g·∂P/∂(dSR/dt).
         """
-        if "threshold" not in state:
-            raise ValueError("DLMActive needs state['threshold'] (λ*, m)")
-        lam_star = state["threshold"]
-        rate, gain = stretch_rate(sr, state)
-        delayed = "delayed_stretch" in state
-        sr_d = state["delayed_stretch"] if delayed else sr
-        rate_d = state.get("delayed_stretch_rate", rate) if delayed else rate
-        l0 = self.l0
-        kw = dict(lc=self.lc, fmax=self.sigma_max, mu=self.mu, velocity=l0 * np.asarray(rate_d))
-        fv = lambda_model.force_velocity(l0 * rate, l0, self.fv)
-        ic = lambda_model.invariant_characteristic(l0 * sr_d, lam_star, **kw)
-        P = ic * fv
-        dP = np.zeros(np.shape(P))
-        if not delayed:  # A = l0·SR − λ* + µ·l0·dSR/dt
-            dP = dP + (l0 * (1.0 + self.mu * gain)
-                       * lambda_model.invariant_characteristic_slope(l0 * sr, lam_star, **kw) * fv)
-        if np.any(gain != 0.0):
-            dP = dP + ic * gain * l0 * lambda_model.force_velocity_slope(l0 * rate, l0, self.fv)
+        P, dP = laws.apply("dlm_fibre_stress", sr, *self._state_args(sr, state))
         return P, dP
 
     def coefficients(self, inv, state, tangent):
         name = _STRETCH[self.stretch]
-        lam = np.sqrt(inv[name])
-        P, dP = self.fibre_stress(lam, state)
-        w1, w2 = stretch_to_invariant(P, dP, lam)
-        w1 = np.broadcast_to(w1, lam.shape)
-        return {name: w1}, ({(name, name): np.broadcast_to(w2, lam.shape)} if tangent else {})
+        I = inv[name]
+        w1, w2 = laws.apply("dlm_active", I, *self._state_args(np.sqrt(I), state))
+        return {name: w1}, ({(name, name): w2} if tangent else {})
 
 
 @dataclass(frozen=True)
@@ -144,19 +137,12 @@ class HillActive(Material):
     def coefficients(self, inv, state, tangent):
         if "activation" not in state:
             raise ValueError("HillActive needs state['activation'] (α in [0, 1])")
-        a = np.asarray(state["activation"], dtype=float)
-        lam = np.sqrt(inv["I4b"])
-        r = lam / self.lofl
-        s = self.sigma_max * a / self.lofl
-        fal = hill.active_force_length(r)
-        w_l = s * fal
-        w_ll = s * hill.active_force_length_slope(r) / self.lofl
+        I = inv["I4b"]
         if self.fv is not None:  # × FV(dλ/dt), v/l0 = the stretch rate
-            rate, gain = stretch_rate(lam, state)
-            fv = lambda_model.force_velocity(rate, 1.0, self.fv)
-            w_ll = w_ll * fv + (w_l * gain * lambda_model.force_velocity_slope(rate, 1.0, self.fv)
-                                if np.any(gain != 0.0) else 0.0)
-            w_l = w_l * fv
-        w1, w2 = stretch_to_invariant(w_l, w_ll, lam)
-        return {"I4b": np.broadcast_to(w1, lam.shape)}, (
-            {("I4b", "I4b"): np.broadcast_to(w2, lam.shape)} if tangent else {})
+            rate, gain = stretch_rate(np.sqrt(I), state)
+            fv = self.fv
+        else:
+            rate, gain, fv = 0.0, 0.0, (1.0, 0.0, 0.0, 0.0, 0.0)
+        w1, w2 = laws.apply("hill_active", I, state["activation"], self.sigma_max, self.lofl,
+                            float(self.fv is not None), rate, gain, *fv)
+        return {"I4b": w1}, ({("I4b", "I4b"): w2} if tangent else {})

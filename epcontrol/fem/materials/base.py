@@ -20,6 +20,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ... import laws
 from ...errors import ParameterError
 from ..kinematics import Kinematics, VoigtKinematics, voigt_odot
 from ..tensor import outer
@@ -193,9 +194,7 @@ def stress_and_voigt_tangent(material: Material, kin: VoigtKinematics, state: di
 
 def stretch_to_invariant(dW_dlam, d2W_dlam2, lam):
     """Convert W_λ, W_λλ on a stretch λ = √I into W_I, W_II on I."""
-    w1 = dW_dlam / (2.0 * lam)
-    w2 = (d2W_dlam2 * lam - dW_dlam) / (4.0 * lam**3)
-    return w1, w2
+    return tuple(laws.apply("stretch_to_invariant", dW_dlam, d2W_dlam2, lam))
 
 
 @dataclass(frozen=True)
@@ -210,20 +209,19 @@ class Volumetric:
         if self.kind not in ("log", "quadratic"):
             raise ParameterError("Volumetric.kind is unknown", value=self.kind, allowed="'log', 'quadratic'")
 
+    @property
+    def kind_code(self) -> int:
+        """0: log, 1: quadratic (the ``kind`` argument of :func:`epcontrol.laws.volumetric`)."""
+        return 0 if self.kind == "log" else 1
+
     def U(self, J):
-        if self.kind == "log":
-            return 0.5 * self.K * np.log(J) ** 2
-        return 0.5 * self.K * (J - 1.0) ** 2
+        return laws.apply("volumetric", J, self.K, self.kind_code)[0]
 
     def dU(self, J):
-        if self.kind == "log":
-            return self.K * np.log(J) / J
-        return self.K * (J - 1.0)
+        return laws.apply("volumetric", J, self.K, self.kind_code)[1]
 
     def d2U(self, J):
-        if self.kind == "log":
-            return self.K * (1.0 - np.log(J)) / J**2
-        return self.K * np.ones_like(J)
+        return laws.apply("volumetric", J, self.K, self.kind_code)[2]
 
 
 def describe(material) -> dict:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ... import laws
 from .base import Material, Volumetric, check_range
 
 
@@ -50,20 +51,15 @@ class MooneyRivlin(Material):
     def scale(self):
         return self.c10 + self.c01
 
+    def _params(self):
+        return (self.c10, self.c01, self.c20, self.c11, self.c02)
+
     def coefficients(self, inv, state, tangent):
-        a = inv["I1b"] - 3.0
-        b = inv["I2b"] - 3.0
-        w1 = self.c10 + 2.0 * self.c20 * a + self.c11 * b
-        w2 = self.c01 + 2.0 * self.c02 * b + self.c11 * a
+        w1, w2, w11, w12, w22 = laws.apply("mooney_rivlin", inv["I1b"], inv["I2b"], *self._params())
         d1 = {"I1b": w1, "I2b": w2}
         if not tangent:
             return d1, {}
-        one = np.ones_like(a)
-        d2 = {("I1b", "I1b"): 2.0 * self.c20 * one, ("I2b", "I2b"): 2.0 * self.c02 * one,
-              ("I1b", "I2b"): self.c11 * one, ("I2b", "I1b"): self.c11 * one}
-        return d1, d2
+        return d1, {("I1b", "I1b"): w11, ("I2b", "I2b"): w22, ("I1b", "I2b"): w12, ("I2b", "I1b"): w12}
 
     def energy(self, inv, state=None):
-        a = inv["I1b"] - 3.0
-        b = inv["I2b"] - 3.0
-        return (self.c10 * a + self.c01 * b + self.c20 * a**2 + self.c11 * a * b + self.c02 * b**2)
+        return laws.apply("mooney_rivlin_energy", inv["I1b"], inv["I2b"], *self._params())
