@@ -329,11 +329,20 @@ class FEMEnv(gym.Env):
         if not self.has_loads():
             return None
         base = self._base_forces
+        schedule = self.load_schedule()
+        if schedule is not None:
+            return schedule
 
         def forces(t):
             f = self.external_forces(t)
             return base if f is None else base + f
         return forces
+
+    def load_schedule(self):
+        """The external loads as a :class:`~epcontrol.fem.fast_step.LoadSchedule` (base forces +
+        pulses along one nodal pattern), which the compiled integrator can read; None: only
+        :meth:`external_forces` describes them."""
+        return None
 
     def has_loads(self) -> bool:
         """True when the episode has time-dependent external loads."""

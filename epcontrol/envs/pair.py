@@ -22,6 +22,7 @@ import numpy as np
 
 from ..controllers.sequence import rc_to_lambda
 from ..errors import InputError
+from ..fem.fast_step import LoadSchedule
 from ..models.bars import ENDS, MuscleLaw, MusclePair, PassiveTissue
 from ..muscles import lambda_model
 from .base import FEMEnv
@@ -257,6 +258,9 @@ class MusclePairEnv(FEMEnv):
 
     def has_loads(self) -> bool:
         return bool(self.loads)
+
+    def load_schedule(self):
+        return LoadSchedule(self._base_forces, self._load_unit, self.loads)
 
     def external_forces(self, t: float):
         f = self.load(t)

@@ -33,12 +33,18 @@ import scipy.sparse as sp
 
 from ..errors import InvertedElementError, MeshError
 from . import elements as el
+from . import kernels
 from .kinematics import (Kinematics, VoigtKinematics, cofactor3_cf, det3_cf, voigt_full,
                          voigt_to_tensor)
 from .materials.base import VoigtResponse, add_voigt_response, stress_and_tangent
 from .tensor import outer, sym_odot
 
+import os
+
 VOIGT = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [1, 2], [0, 2]])
+#: assemble with the compiled kernels (off with the environment variable EPCONTROL_NUMPY_FE=1,
+#: or per assembler with ``Assembler(body, compiled=False)``)
+COMPILED = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
 FORMULATIONS = ("mean_dilatation", "displacement")
 
 
@@ -330,11 +336,15 @@ class Assembler:
     into the fixed CSR pattern.
     """
 
-    def __init__(self, body):
+    def __init__(self, body, *, compiled: bool | None = None):
         self.body = body
         self.pattern = SparsityPattern(body.geometry, 3 * body.mesh.n_nodes)
         self.kernels = [_BlockKernel(g, s) for g, s in zip(body.geometry, self.pattern.slots, strict=True)]
         self._chunk_cache: dict = {}
+        #: None: the compiled kernels (:mod:`epcontrol.fem.kernels`) unless :data:`COMPILED` is
+        #: off or a law is unknown to them; False: always the numpy path below
+        self.compiled = compiled
+        self._compiled = None
 
     def _region_chunk(self, region, bi, pos, c0, c1):
         """(mask of the region's block positions inside cells c0:c1, their chunk-local indices,
@@ -437,8 +447,25 @@ class Assembler:
         return {"F": F, "J": J, "S": S, "D": Dt, "CC": None if Dt is None else voigt_to_tensor(Dt),
                 "kappa": kappa, "Finv": Finv, "pressure": p}
 
+    @property
+    def compiled_path(self):
+        """The :class:`~epcontrol.fem.kernels.KernelAssembler` used for this body, or None."""
+        use = COMPILED if self.compiled is None else self.compiled
+        if not use:
+            return None
+        if self._compiled is None:
+            self._compiled = kernels.KernelAssembler(self.body, self.pattern)
+        return self._compiled if self._compiled.supported() else None
+
     def internal_forces(self, u, *, tangent=True, passive_only=False):
         """Return (f_int (n_dof,), K (CSR) or None); ``passive_only`` skips active laws."""
+        kern = self.compiled_path
+        if kern is not None:
+            return kern.internal_forces(u, tangent=tangent, passive_only=passive_only)
+        return self.numpy_internal_forces(u, tangent=tangent, passive_only=passive_only)
+
+    def numpy_internal_forces(self, u, *, tangent=True, passive_only=False):
+        """:meth:`internal_forces` by the vectorised numpy path (the compiled kernels' peer)."""
         body = self.body
         n_dof = 3 * body.mesh.n_nodes
         f = np.zeros(n_dof)

@@ -46,6 +46,7 @@ and the body keeps the last accepted state.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -54,6 +55,7 @@ import scipy.sparse as sp
 
 from ..errors import ConvergenceError, InputError, InvertedElementError
 from ..muscles import hill
+from . import fast_step
 from .history import DelayLine
 from .kinematics import Kinematics
 from .solvers import Factorisation, NewtonOptions, StaticSolver, gmres, linear_solve
@@ -66,6 +68,9 @@ DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "
 #: 0.33 ms, 125: 0.4–0.9 against 0.8–2.9 ms; from ~180 on, multi-threaded OpenBLAS on a loaded
 #: machine makes the dense solve several times slower than SuperLU)
 DENSE_MAX = 150
+#: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
+#: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
+FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
 
 
 @dataclass(frozen=True)
@@ -371,6 +376,8 @@ class Dynamics:
         """
         if not (isinstance(t_end, (int, float)) and math.isfinite(t_end)):
             raise InputError("t_end must be a finite time in s", value=t_end)
+        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces):
+            return  # the whole interval in one compiled call (small bodies; see fast_step)
         cmd, frc = _as_callable(commands, "commands"), _as_callable(forces, "forces")
         dt = self.options.dt
         eps = 1e-9 * dt

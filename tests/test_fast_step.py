@@ -1,0 +1,73 @@
+"""The compiled whole-interval step (epcontrol.fem.fast_step) against the numpy/Python path.
+
+The same env, same actions: trajectories (observation, displacement, velocity, muscle
+state) equal to 1e-9 over the first control steps, for each action mode and with a reflex
+delay; reruns bit-identical.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import epcontrol.envs  # noqa: F401
+from epcontrol.fem import assembly, dynamics
+
+
+@contextlib.contextmanager
+def numpy_path():
+    old = assembly.COMPILED, dynamics.FAST
+    assembly.COMPILED, dynamics.FAST = False, False
+    try:
+        yield
+    finally:
+        assembly.COMPILED, dynamics.FAST = old
+
+
+def rollout(n_steps, seed=3, frac=(0.2, 0.8), **kw):
+    env = gym.make("epcontrol/MusclePair-v0", **kw)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    lo, hi = env.action_space.low, env.action_space.high
+    traj = []
+    infos = []
+    dyn = env.unwrapped.dynamics
+    for _ in range(n_steps):
+        a = lo + (hi - lo) * rng.uniform(*frac, size=lo.shape)
+        obs, r, term, trunc, info = env.step(a)
+        dyn = env.unwrapped.dynamics
+        traj.append((obs, dyn.body.u.ravel().copy(), dyn.v.ravel().copy(), np.array([r])))
+        infos.append((info["substeps"], info["newton_iterations"], info["cutbacks"], trunc))
+    env.close()
+    return traj, infos
+
+
+#: activation mode: small excitations -- from rest, excitations above ~0.3 make the step's Newton
+#: iteration borderline (a cut-back or not decided by round-off: the numpy path run with the
+#: compiled assembler instead of the numpy one differs by 1e-3 after such a step)
+CASES = [dict(action_mode="lambda"), dict(action_mode="rc"), dict(action_mode="activation", frac=(0.02, 0.08)),
+         dict(action_mode="lambda", td=0.004), dict(action_mode="lambda", load_pulses=2, load_duration=0.015)]
+
+
+@pytest.mark.parametrize("kw", CASES, ids=lambda k: "-".join(f"{a}={b}" for a, b in k.items()))
+def test_env_trajectory_equals_numpy_path(kw):
+    fast, info_fast = rollout(3, **kw)
+    with numpy_path():
+        ref, info_ref = rollout(3, **kw)
+    assert info_fast == info_ref
+    for part in range(4):  # observation (per component), u, v, reward: to 1e-9 of their magnitude
+        a = np.array([x[part] for x in fast])
+        b = np.array([x[part] for x in ref])
+        scale = np.abs(b).max(axis=0) if part in (0, 3) else np.abs(b).max()
+        assert np.all(np.abs(a - b) <= 1e-9 * scale), (part, np.abs(a - b).max())
+
+
+def test_rerun_bit_identical():
+    a, _ = rollout(3, action_mode="lambda", td=0.004)
+    b, _ = rollout(3, action_mode="lambda", td=0.004)
+    for x, y in zip(a, b):
+        for p, q in zip(x, y):
+            assert np.array_equal(p, q)
