@@ -58,11 +58,14 @@ def test_env_trajectory_equals_numpy_path(kw):
     with numpy_path():
         ref, info_ref = rollout(3, **kw)
     assert info_fast == info_ref
-    for part in range(4):  # observation (per component), u, v, reward: to 1e-9 of their magnitude
+    # observation (per component, junction velocity included), u and the reward to 1e-9 of their
+    # magnitude; the nodal velocities v = γ/(β_N Δt)·(u − û) + ... amplify the Newton tolerance
+    # (utol = 1e-9 of |u|) by ~1/(Δt·ω): 1e-8
+    for part, rtol in ((0, 1e-9), (1, 1e-9), (2, 1e-8), (3, 1e-9)):
         a = np.array([x[part] for x in fast])
         b = np.array([x[part] for x in ref])
         scale = np.abs(b).max(axis=0) if part in (0, 3) else np.abs(b).max()
-        assert np.all(np.abs(a - b) <= 1e-9 * scale), (part, np.abs(a - b).max())
+        assert np.all(np.abs(a - b) <= rtol * scale), (part, np.abs(a - b).max())
 
 
 def test_rerun_bit_identical():

@@ -239,7 +239,7 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 @_jit
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
-            indptr, indices, slots, Md, Cd, free, pres, bc_value, dsel, dflat,
+            indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat,
             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
@@ -430,8 +430,8 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 A[:] = 0.0
                 for k in range(dsel.shape[0]):
                     A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
-                for k in range(nf):
-                    rhs[k] = -R[free[k]]
+                for k in range(nf):  # the dense system in the band-reducing order free_perm
+                    rhs[k] = -R[free_perm[k]]
                 x, ok = dense_solve(A.reshape(nf, nf), rhs, iopt[IO_BW])
                 if not ok:
                     status = SINGULAR
@@ -439,7 +439,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 du[:] = 0.0
                 finite = True
                 for k in range(nf):
-                    du[free[k]] = x[k]
+                    du[free_perm[k]] = x[k]
                     if not np.isfinite(x[k]):
                         finite = False
                 if not finite:
@@ -554,8 +554,18 @@ class FastStepper:
         nf = len(dyn._static._free)
         sel, idx, ptr, _ = ff
         rows = np.repeat(np.arange(nf), np.diff(ptr))
-        self.dsel, self.dflat = np.ascontiguousarray(sel, dtype=np.int64), (rows * nf + idx).astype(np.int64)
-        bw = int(np.abs(rows - idx).max()) if len(rows) else 0
+        # reverse Cuthill–McKee order of the free block: a narrow band for the Cholesky
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        perm = reverse_cuthill_mckee(sp.csr_matrix((np.ones(len(idx)), idx, ptr), shape=(nf, nf)),
+                                     symmetric_mode=True).astype(np.int64)
+        iperm = np.empty_like(perm)
+        iperm[perm] = np.arange(nf)
+        pr, pc = iperm[rows], iperm[idx]
+        self.dsel, self.dflat = np.ascontiguousarray(sel, dtype=np.int64), (pr * nf + pc).astype(np.int64)
+        self.free_perm = dyn._static._free[perm].astype(np.int64)
+        bw = int(np.abs(pr - pc).max()) if len(rows) else 0
         am, af, gam, bet = o.coefficients
         nw = o.newton
         self.iopt = np.array([nw.max_iter, nw.max_line_search, o.max_cutbacks, int(o.predictor == "velocity"),
@@ -645,7 +655,8 @@ class FastStepper:
         t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
-                            self.slots, dyn._Md, dyn._Cd, self.free, self.pres, b.bc_value, self.dsel, self.dflat,
+                            self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
+                            self.dsel, self.dflat,
                             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
         if status != OK:
             return False

@@ -95,16 +95,22 @@ def _add_law(code, par, st, inv, w, ww):
 
 
 @_jit
-def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1):
+def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1, wk):
     """S (3×3) and 𝔻 (6×6 Voigt) at one point from the laws of ``entries`` (region, state row).
 
     ``pJ``: p·J of the volumetric part (Pa); ``cc_vol``: its C⁻¹⊗C⁻¹ coefficient
     (pJ for mean dilatation, J²U'' + pJ for the displacement form); −2pJ C⁻¹⊙C⁻¹ always.
-    ``w``, ``ww``, ``d1``: work arrays (8), (8, 8), (8, 6).
+    ``w``, ``ww``, ``d1``, ``wk``: work arrays (8), (8, 8), (8, 6), (47).
     """
     VI = (0, 1, 2, 0, 1, 0)
     VJ = (0, 1, 2, 1, 2, 2)
-    C = np.empty((3, 3))
+    C = wk[0:9].reshape(3, 3)
+    Ci = wk[9:18].reshape(3, 3)
+    inv = wk[18:26]
+    Ca = wk[26:29]
+    S6 = wk[29:35]
+    E6 = wk[35:41]
+    t = wk[41:47]
     for i in range(3):
         for j in range(3):
             C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
@@ -117,12 +123,11 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
     i4 = C[0, 1] * C[0, 2] - C[0, 0] * C[1, 2]
     i5 = C[0, 1] * C[1, 2] - C[1, 1] * C[0, 2]
     detC = C[0, 0] * i0 + C[0, 1] * i3 + C[0, 2] * i5
-    Ci = np.empty((3, 3))
     Ci[0, 0], Ci[1, 1], Ci[2, 2] = i0 / detC, i1 / detC, i2 / detC
     Ci[0, 1] = Ci[1, 0] = i3 / detC
     Ci[1, 2] = Ci[2, 1] = i4 / detC
     Ci[0, 2] = Ci[2, 0] = i5 / detC
-    inv = np.zeros(8)
+    inv[:] = 0.0
     Ib1 = C[0, 0] + C[1, 1] + C[2, 2]
     trCC = 0.0
     for i in range(3):
@@ -130,7 +135,7 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
             trCC += C[i, j] * C[i, j]
     inv[I1] = Ib1
     inv[I2] = 0.5 * (Ib1 * Ib1 - trCC)
-    Ca = np.zeros(3)
+    Ca[:] = 0.0
     if has_fibre:
         for i in range(3):
             Ca[i] = C[i, 0] * a[0] + C[i, 1] * a[1] + C[i, 2] * a[2]
@@ -159,7 +164,7 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
         d1[I2B, p] = g2 * (d1[I2, p] - 2.0 * inv[I2] / 3.0 * Ci[I, Jj])
         d1[I4B, p] = g1 * (d1[I4, p] - inv[I4] / 3.0 * Ci[I, Jj])
         d1[I5B, p] = g2 * (d1[I5, p] - 2.0 * inv[I5] / 3.0 * Ci[I, Jj])
-    S6 = np.zeros(6)
+    S6[:] = 0.0
     for k in range(8):
         if w[k] != 0.0:
             for p in range(6):
@@ -172,7 +177,7 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
     if not tangent:
         return J
     # 𝔻 = 4 Σ W_ab d1_a⊗d1_b + c2 ∂²I2 + c5 ∂²I5 − (C⁻¹⊗E + E⊗C⁻¹) + cc C⁻¹⊗C⁻¹ + oo C⁻¹⊙C⁻¹
-    E6 = np.zeros(6)
+    E6[:] = 0.0
     c2 = 4.0 * w[I2] + 4.0 * w[I2B] * g2
     c5 = 4.0 * w[I5] + 4.0 * w[I5B] * g2
     cc = cc_vol
@@ -188,7 +193,6 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
     for p in range(6):
         for qq in range(6):
             D[p, qq] = 0.0
-    t = np.empty(6)
     for ka in range(8):
         nz = False
         for kb in range(8):
@@ -249,6 +253,9 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     fe = np.empty(ne)
     B = np.empty((6, ne))
     DB = np.empty((6, ne))
+    SdN = np.empty((nn, 3))
+    wk = np.empty(47)
+    cof = np.empty((3, 3))
     bvec = np.empty(ne)
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
@@ -322,7 +329,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
                         ccv += J * J * d2U + dU * J
             if has_fibre:
                 a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
-            point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, tangent, w, ww, d1)
+            point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, tangent, w, ww, d1, wk)
             dv = dV[c, q]
             # P = F S;  f_ai += Σ_J P_iJ ∂N_a/∂X_J dV
             for i in range(3):
@@ -342,30 +349,31 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
                     B[3, 3 * an + i] = F[i, 0] * g1 + F[i, 1] * g0
                     B[4, 3 * an + i] = F[i, 1] * g2 + F[i, 2] * g1
                     B[5, 3 * an + i] = F[i, 0] * g2 + F[i, 2] * g0
+            # material part, upper triangle (y ≥ x; K_e is symmetric): K_xy += Σ_p B_px (𝔻 B dV)_py
+            DB[:, :] = 0.0
             for p in range(6):
-                for x in range(ne):
-                    s = 0.0
-                    for qq in range(6):
-                        s += D[p, qq] * B[qq, x]
-                    DB[p, x] = s * dv
+                for qq in range(6):
+                    dq = D[p, qq] * dv
+                    for x in range(ne):
+                        DB[p, x] += dq * B[qq, x]
             for x in range(ne):
-                for y in range(ne):
-                    s = 0.0
-                    for p in range(6):
-                        s += B[p, x] * DB[p, y]
-                    Ke[x, y] += s
+                for p in range(6):
+                    bpx = B[p, x]
+                    for y in range(x, ne):
+                        Ke[x, y] += bpx * DB[p, y]
+            # geometric part: (∇N_a·S·∇N_b dV) δ_ik
+            for bn in range(nn):
+                for I in range(3):
+                    SdN[bn, I] = (S[I, 0] * dNdX[c, q, bn, 0] + S[I, 1] * dNdX[c, q, bn, 1]
+                                  + S[I, 2] * dNdX[c, q, bn, 2]) * dv
             for an in range(nn):
-                for bn in range(nn):
-                    s = 0.0
-                    for I in range(3):
-                        for Jj in range(3):
-                            s += dNdX[c, q, an, I] * S[I, Jj] * dNdX[c, q, bn, Jj]
-                    s *= dv
+                for bn in range(an, nn):
+                    s = (dNdX[c, q, an, 0] * SdN[bn, 0] + dNdX[c, q, an, 1] * SdN[bn, 1]
+                         + dNdX[c, q, an, 2] * SdN[bn, 2])
                     for i in range(3):
                         Ke[3 * an + i, 3 * bn + i] += s
             if md and kappa != 0.0:
                 # b_ai += Σ_J cof(F)_iJ ∂N_a/∂X_J dV,  cof F = J F⁻ᵀ
-                cof = np.empty((3, 3))
                 cof[0, 0] = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
                 cof[0, 1] = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
                 cof[0, 2] = F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]
@@ -387,8 +395,11 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
         if md and kappa != 0.0:
             kv = kappa / V[c]
             for x in range(ne):
-                for y in range(ne):
+                for y in range(x, ne):
                     Ke[x, y] += kv * bvec[x] * bvec[y]
+        for x in range(ne):
+            for y in range(x):
+                Ke[x, y] = Ke[y, x]
         base = c * ne * ne
         for x in range(ne):
             for y in range(ne):
