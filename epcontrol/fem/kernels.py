@@ -514,6 +514,7 @@ class KernelAssembler:
         self.body = body
         self.pattern = pattern
         self._key = None
+        announce_compile()
 
     def supported(self) -> bool:
         self._refresh()
@@ -571,3 +572,37 @@ class KernelAssembler:
         if bad_all:
             raise InvertedElementError("inverted element (det F <= 0)", cells=np.concatenate(bad_all))
         return f, (self.pattern.matrix(data) if tangent else None)
+
+
+# ----------------------------------------------------------------------------------------
+# First use: say so once when the kernels are compiled rather than loaded from the cache
+# ----------------------------------------------------------------------------------------
+
+_ANNOUNCED = False
+
+
+def _cached(dispatcher) -> bool | None:
+    """True when numba's cache holds a compiled version of ``dispatcher`` for the current
+    source (None: unknown -- numba internals changed or no cache)."""
+    try:
+        cache = dispatcher._cache
+        return len(cache._cache_file._load_index()) > 0
+    except Exception:  # noqa: BLE001 - numba internals; only decides whether to print a line
+        return None
+
+
+def announce_compile():
+    """Print "compiling FE kernels…" (stderr) once per process when the compiled FE kernels are
+    not in numba's cache (first run after installing or changing epcontrol; they then take
+    tens of seconds to compile, and are cached in ``__pycache__`` or, on a read-only install,
+    numba's user cache directory)."""
+    global _ANNOUNCED
+    if _ANNOUNCED or numba.config.DISABLE_JIT:
+        return
+    _ANNOUNCED = True
+    from . import fast_step
+
+    if any(_cached(d) is False for d in (assemble_block, fast_step.advance)):
+        import sys
+
+        print("compiling FE kernels… (once; numba caches them)", file=sys.stderr, flush=True)
