@@ -8,7 +8,7 @@ null), ``peer_value``, ``ratio`` (peer_value / value for times, value / peer_val
 throughputs: > 1 means epcontrol is faster) and the extra keys ``solver``, ``peer_solver`` and
 ``note``.  ``--results-md`` also writes a markdown report with the machine it ran on
 (``benchmarks/RESULTS.md`` is made this way).  Cases (see benchmarks/README.md):
-``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``.  Timings are wall
+``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``, ``jit``.  Timings are wall
 clock, best of the repeats where a case repeats.
 """
 
@@ -182,6 +182,15 @@ def case_assembly(quick):
             t = time.perf_counter()
             body.internal_forces(u, tangent=True)
             t_asm = min(t_asm, time.perf_counter() - t)
+        t_np = np.inf  # the same assembly by the numpy path (the peer of the compiled kernels)
+        for _ in range(repeats):
+            t = time.perf_counter()
+            body.assembler.numpy_internal_forces(u, tangent=True)
+            t_np = min(t_np, time.perf_counter() - t)
+        out.append(record("assembly", body.n_dof, "assembly_qp_per_s", n_qp / t_asm, "epcontrol numpy path",
+                          n_qp / t_np, note="compiled kernels (serial, one core) vs the vectorised numpy assembler, "
+                          "residual + tangent, same run"))
+        log(f"  assembly {body.n_dof} DOFs: compiled {n_qp / t_asm:.3g} qp/s, numpy path {n_qp / t_np:.3g} qp/s")
         t_res = np.inf
         for _ in range(repeats):
             t = time.perf_counter()
@@ -297,40 +306,62 @@ def _env_available():
     return True, ""
 
 
+def _numpy_path(on: bool):
+    """Switch epcontrol between its compiled FE path (kernels + whole-interval step) and the numpy
+    path (vectorised numpy assembler + the Python integrator): the peer of the compiled path."""
+    from epcontrol.fem import assembly, dynamics
+    assembly.COMPILED = dynamics.FAST = not on
+
+
+def _env_rate(mode, n_steps, budget):
+    import gymnasium
+    env = gymnasium.make(ENV_ID, action_mode=mode)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    env.step(env.action_space.sample())  # first call: kernels loaded from the cache / compiled
+    t = time.perf_counter()
+    done = 0
+    while done < n_steps and (done < 3 or time.perf_counter() - t < budget):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        done += 1
+        if term or trunc:
+            env.reset()
+    return done / (time.perf_counter() - t), env
+
+
 def case_env_step(quick):
-    """MusclePair-v0 steps per second per action mode, single env and 4-env async."""
+    """MusclePair-v0 steps per second per action mode: compiled path against the numpy path in
+    the same run (peer), single env; and 4-env async (compiled)."""
     ok, why = _env_available()
     if not ok:
         log(f"  env_step: skipped: not available ({why})")
         return []
     import gymnasium
 
-    n_steps, budget = (20, 5.0) if quick else (200, 30.0)  # steps, seconds per measurement at most
+    n_steps, budget = (20, 5.0) if quick else (400, 20.0)  # steps, seconds per measurement at most
     out = []
     for mode in ACTION_MODES:
         try:
-            env = gymnasium.make(ENV_ID, action_mode=mode)
+            _numpy_path(True)
+            peer, penv = _env_rate(mode, max(n_steps // 10, 10), budget)
+            penv.close()
+            _numpy_path(False)
+            rate, env = _env_rate(mode, n_steps, budget)
         except Exception as e:  # noqa: BLE001
+            _numpy_path(False)
             log(f"  env_step {mode}: skipped: not available ({type(e).__name__}: {e})")
             continue
-        env.reset(seed=0)
-        env.action_space.seed(0)
-        t = time.perf_counter()
-        done = 0
-        while done < n_steps and (done < 3 or time.perf_counter() - t < budget):
-            _, _, term, trunc, _ = env.step(env.action_space.sample())
-            done += 1
-            if term or trunc:
-                env.reset()
-        rate = done / (time.perf_counter() - t)
         floor = _env_factorisation(env)
         env.close()
-        note = f"action_mode={mode}" + (f"; one factorisation + solve of its system {floor:.2e} s" if floor else "")
-        out.append(record("env_step", 1, "steps_per_s", rate, note=note))
-        log(f"  env_step {mode}: {rate:.0f} steps/s (1 env)" + (f", factorisation + solve {floor:.2e} s" if floor else ""))
+        note = (f"action_mode={mode}; compiled FE path (one nogil call per control step) vs the numpy path "
+                "(numpy assembler + Python integrator), same run" +
+                (f"; one sparse factorisation + solve of its system {floor:.2e} s" if floor else ""))
+        out.append(record("env_step", 1, "steps_per_s", rate, "epcontrol numpy path", peer, note=note))
+        log(f"  env_step {mode}: {rate:.0f} steps/s (1 env), numpy path {peer:.1f} steps/s: {rate / peer:.1f}x")
         try:
             venv = gymnasium.vector.AsyncVectorEnv([lambda m=mode: gymnasium.make(ENV_ID, action_mode=m)] * 4)
             venv.reset(seed=0)
+            venv.step(venv.action_space.sample())
             t = time.perf_counter()
             done = 0
             while done < n_steps // 2 and (done < 3 or time.perf_counter() - t < budget):
@@ -343,6 +374,42 @@ def case_env_step(quick):
             log(f"  env_step {mode}: {rate4:.0f} steps/s (4 async envs)")
         except Exception as e:  # noqa: BLE001
             log(f"  env_step {mode} (4 async): skipped: {type(e).__name__}: {e}")
+    return out
+
+
+def case_jit(quick):
+    """Import time of epcontrol.envs with a warm cache, and the cold compile of the FE kernels
+    (a fresh NUMBA_CACHE_DIR: make + reset + one step of MusclePair-v0 in a new process)."""
+    import subprocess
+    import tempfile
+
+    code = ("import time; t = time.perf_counter(); import epcontrol.envs, gymnasium as gym; "
+            "t1 = time.perf_counter(); env = gym.make('epcontrol/MusclePair-v0'); env.reset(seed=0); "
+            "env.step(env.action_space.sample()); print(t1 - t, time.perf_counter() - t1)")
+    root = str(HERE.parent)
+
+    def run(extra):
+        e = dict(os.environ, PYTHONPATH=root, **extra)
+        p = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, cwd=root)
+        if p.returncode:
+            raise RuntimeError(p.stderr[-500:])
+        imp, first = (float(v) for v in p.stdout.split()[-2:])
+        return imp, first, "compiling FE kernels" in p.stderr
+
+    run({})  # make sure the normal cache is warm
+    warm = [run({}) for _ in range(3)]
+    imp = min(w[0] for w in warm)
+    first = min(w[1] for w in warm)
+    out = [record("jit", 0, "import_s", imp, note="import epcontrol.envs, warm numba cache, best of 3 processes"),
+           record("jit", 0, "first_step_s", first, note="make + reset + first step of MusclePair-v0, warm cache "
+                  "(loading the cached kernels included), best of 3")]
+    log(f"  import {imp:.2f} s, make+reset+first step {first:.2f} s (warm)")
+    if not quick:
+        with tempfile.TemporaryDirectory() as d:
+            _, cold, said = run({"NUMBA_CACHE_DIR": d})
+        out.append(record("jit", 0, "compile_s", cold, note="make + reset + first step with an empty numba cache "
+                          f"(cold compile of laws, kernels and the compiled step); notice printed: {said}"))
+        log(f"  cold compile {cold:.1f} s (notice printed: {said})")
     return out
 
 
@@ -377,7 +444,18 @@ def case_face_step(quick):
     (benchmarks/face_step.py), beside one factorisation + solve of the same body."""
     import face_step
 
-    return face_step.run(quick, log=log)
+    recs = face_step.run(quick, log=log)
+    _numpy_path(True)  # before: the same steps by the numpy path
+    try:
+        before = face_step.run(quick, log=log)
+    finally:
+        _numpy_path(False)
+    for r, b in zip([r for r in recs if r["metric"] == "time_per_step_s" and r["peer"] == "one factorisation + solve"],
+                    [b for b in before if b["metric"] == "time_per_step_s" and b["peer"] == "one factorisation + solve"]):
+        recs.append(record("face_step", r["size"], "time_per_step_s", r["value"], "epcontrol numpy path", b["value"],
+                           solver=r["solver"], note="compiled kernels vs the numpy assembler, same steps, same run; "
+                           + (r["note"] or "").split(":")[0]))
+    return recs
 
 
 CASES = {
@@ -386,6 +464,7 @@ CASES = {
     "scaling": case_scaling,
     "env_step": case_env_step,
     "face_step": case_face_step,
+    "jit": case_jit,
 }
 
 

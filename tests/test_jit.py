@@ -18,9 +18,12 @@ env = gym.make("epcontrol/MusclePair-v0", n_length=1, frame_skip=2)
 env.reset(seed=0)
 obs, *_ = env.step(np.array([0.09, 0.1]))
 u = env.unwrapped
+from epcontrol.models.bars import MusclePair
+pair = MusclePair(n_length=2, n_width=1)
+pair.equilibrate({"agonist": 0.09, "antagonist": 0.1})
 print(json.dumps({"jit_off": bool(numba.config.DISABLE_JIT), "fast": bool(u.dynamics._fast),
                   "kernels": u.model.body.assembler.compiled_path is not None, "obs": obs.tolist(),
-                  "u": u.dynamics.body.u.ravel().tolist()}))
+                  "u": u.dynamics.body.u.ravel().tolist(), "static": pair.body.u.ravel().tolist()}))
 """
 
 
@@ -39,6 +42,9 @@ def test_disable_jit_runs_the_same_code():
     assert plain["fast"] and plain["kernels"] and jit["fast"] and jit["kernels"]
     np.testing.assert_allclose(plain["obs"], jit["obs"], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(plain["u"], jit["u"], rtol=0, atol=1e-12 * np.abs(jit["u"]).max())
+    np.testing.assert_allclose(plain["static"], jit["static"], rtol=0, atol=1e-12 * np.abs(jit["static"]).max())
+    again = json.loads(_run(TINY).stdout.strip().splitlines()[-1])
+    assert again == jit  # a rerun in a fresh process: bit-identical env step and static solve
 
 
 def test_cold_cache_announces_compilation_once(tmp_path):

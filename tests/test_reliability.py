@@ -195,7 +195,10 @@ def test_cli_static_failure_exit_1_with_partial_results(tmp_path, capsys):
     done = df[df.case == "dlm_active"]
     assert done.force.tolist() == [1.0, 8.0]  # what was computed before the 1 MN step
     assert (out / "status.txt").read_text().startswith("status: numerical failure")
-    assert "ConvergenceError" in (out / "error.txt").read_text()
+    # 1 MN on a 1 cm² bar: a singular tangent or every line-search trial inverted, whichever the
+    # round-off of the exploding iterate meets first (both are the static solver's step failure)
+    err = (out / "error.txt").read_text()
+    assert err.startswith(("ConvergenceError", "InvertedElementError")) and "cut-backs did not help" in err
 
 
 EP_FAIL = ["--set", "R=[0.0, -0.002]", "--set", "C=[0.015]", "--set", "shift=0.01", "--set", "hold=0.02",

@@ -15,8 +15,10 @@ cell; S_vol = p·J·C⁻¹ at each point, ℂ_vol = p·J·(C⁻¹⊗C⁻¹ − 2
 matrix gains U''(J̄)/V · b bᵀ with b_a = Σ_q J F⁻ᵀ∇N_a dV.  ``formulation="displacement"``
 uses J at every point instead (locks when K ≫ µ; kept to show it).
 
-Two implementations of the same equations: :class:`Assembler` (used by every body) works in
-chunks of ~4 096 points, builds S and the 6×6 Voigt 𝔻 directly, components first
+Three implementations of the same equations: :class:`Assembler` (used by every body) calls
+the compiled kernels of :mod:`epcontrol.fem.kernels` when it knows every law of the body;
+otherwise (or with ``EPCONTROL_NUMPY_FE=1``) its numpy path works in chunks of ~4 096
+points, builds S and the 6×6 Voigt 𝔻 directly, components first
 (:class:`~epcontrol.fem.kinematics.VoigtKinematics`,
 :func:`~epcontrol.fem.materials.base.add_voigt_response`), and forms K_e with batched
 matmuls; :class:`ReferenceAssembler` is the plain version on full fourth-order tensors and
