@@ -22,7 +22,8 @@ import numpy as np
 
 from .. import laws
 from ..muscles.hill import TAU_ACT, TAU_DEACT
-from .kernels import ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD, assemble_block
+from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
+                      assemble_block, deformation_gradient, det3)
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
@@ -170,25 +171,18 @@ def dense_solve(A, b, bw):
 @_jit
 def fibre_stretch(u, cells, dNdX, fibres, pos, iso, out):
     """√I4 (iso = 0) or √Ĩ4 of the cells ``pos`` at every point, into ``out`` (n, nq)."""
-    nq, nn = dNdX.shape[1], dNdX.shape[2]
+    nq = dNdX.shape[1]
     F = np.empty((3, 3))
     Fa = np.empty(3)
     for k in range(pos.shape[0]):
         c = pos[k]
         for q in range(nq):
-            for i in range(3):
-                for j in range(3):
-                    s = 1.0 if i == j else 0.0
-                    for an in range(nn):
-                        s += u[cells[c, an], i] * dNdX[c, q, an, j]
-                    F[i, j] = s
+            deformation_gradient(u, cells, dNdX, c, q, F)
             for i in range(3):
                 Fa[i] = F[i, 0] * fibres[c, q, 0] + F[i, 1] * fibres[c, q, 1] + F[i, 2] * fibres[c, q, 2]
             I4 = Fa[0] * Fa[0] + Fa[1] * Fa[1] + Fa[2] * Fa[2]
             if iso != 0:
-                J = (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
-                     + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
-                I4 = J ** (-2.0 / 3.0) * I4
+                I4 = det3(F) ** (-2.0 / 3.0) * I4
             out[k, q] = math.sqrt(I4)
 
 

@@ -45,6 +45,25 @@ I1, I2, I4, I5, I1B, I2B, I4B, I5B = range(8)
 
 
 @_jit
+def deformation_gradient(u, cells, dNdX, c, q, F):
+    """F = I + Σ_a u_a ⊗ ∇N_a of cell c at point q, into F (3, 3)."""
+    nn = dNdX.shape[2]
+    for i in range(3):
+        for j in range(3):
+            s = 1.0 if i == j else 0.0
+            for an in range(nn):
+                s += u[cells[c, an], i] * dNdX[c, q, an, j]
+            F[i, j] = s
+
+
+@_jit
+def det3(F):
+    """det F (3, 3), by the first row."""
+    return (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
+            + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
+
+
+@_jit
 def _add_law(code, par, st, inv, w, ww):
     """Add W_a (w[8]) and W_ab (ww[8, 8]) of one law at one point; ``inv`` the 8 invariant values."""
     if code == 0:  # Mooney–Rivlin on Ĩ1, Ĩ2
@@ -114,8 +133,7 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
     for i in range(3):
         for j in range(3):
             C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
-    J = (F[0, 0] * (F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]) - F[0, 1] * (F[1, 0] * F[2, 2] - F[1, 2] * F[2, 0])
-         + F[0, 2] * (F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]))
+    J = det3(F)
     i0 = C[1, 1] * C[2, 2] - C[1, 2] * C[1, 2]
     i1 = C[0, 0] * C[2, 2] - C[0, 2] * C[0, 2]
     i2 = C[0, 0] * C[1, 1] - C[0, 1] * C[0, 1]
@@ -277,16 +295,8 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
         vbar = 0.0
         vref = 0.0
         for q in range(nq):
-            for i in range(3):
-                for j in range(3):
-                    s = 1.0 if i == j else 0.0
-                    for an in range(nn):
-                        s += u[cells[c, an], i] * dNdX[c, q, an, j]
-                    Fq[q, i, j] = s
-            Fm = Fq[q]
-            Jq[q] = (Fm[0, 0] * (Fm[1, 1] * Fm[2, 2] - Fm[1, 2] * Fm[2, 1])
-                     - Fm[0, 1] * (Fm[1, 0] * Fm[2, 2] - Fm[1, 2] * Fm[2, 0])
-                     + Fm[0, 2] * (Fm[1, 0] * Fm[2, 1] - Fm[1, 1] * Fm[2, 0]))
+            deformation_gradient(u, cells, dNdX, c, q, Fq[q])
+            Jq[q] = det3(Fq[q])
             if not (Jq[q] > 0.0):
                 ok = False
             vbar += Jq[q] * dV[c, q]
