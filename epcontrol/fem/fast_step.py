@@ -586,7 +586,8 @@ class FastStepper:
 
     def run(self, t_end, commands, schedule):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
-        when a step failed after every cut-back (the Dynamics is unchanged)."""
+        when a step failed after every cut-back or the state does not fit the compiled step
+        (the Dynamics is then unchanged)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         geo, tab = self.geo, kern.tables[0]
         kern.fill_states()
@@ -622,8 +623,10 @@ class FastStepper:
                 m_flt[m, MF_COMMAND] = mu.command if c is None else float(c)
                 m_flt[m, MF_ALPHA] = s.activation
             else:
-                m_flt[m, MF_COMMAND] = (float(s.region.state["threshold"]) if c is None
-                                        else mu.state_value(c))
+                thr = s.region.state.get("threshold")
+                if c is None and np.ndim(thr) != 0:
+                    return False  # a per-point threshold without a command: the Python path
+                m_flt[m, MF_COMMAND] = float(thr) if c is None else mu.state_value(c)
             m_flt[m, MF_TD] = s.td
             m_flt[m, MF_HPREV] = s.h_prev if s.h_prev is not None else 0.0
             sr[m, :nr] = s.sr[0]
