@@ -22,6 +22,8 @@ def _cli_process() -> bool:
     import os
     import sys
 
+    if "multiprocessing" in sys.modules and sys.modules["multiprocessing"].parent_process() is not None:
+        return False  # a worker process (spawned with the command's argv): signals as usual
     argv0 = sys.argv[0] if sys.argv else ""
     orig = list(getattr(sys, "orig_argv", []))
     as_module = any(a == "-m" and b in ("epcontrol.cli", "epcontrol") for a, b in zip(orig, orig[1:]))
