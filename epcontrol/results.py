@@ -268,13 +268,16 @@ class ResultWriter:
         Earlier results are replaced only by a run that ended (``ok`` / ``failed``); the
         partial results of any other go to ``<name>.incomplete`` beside them.  False (a sweep's
         point records): the commit replaces them whatever the status.
+    probe : bool
+        Write (and fsync) a 64 kB probe into the staging folder first, so that a full or
+        read-only file system is refused before the run (False: a sweep's point records).
     protect : paths
         Folders that must survive: ``out_dir`` may not be one of them or contain one
         (the current folder and the home folder are always protected).
     """
 
     def __init__(self, out_dir, *, overwrite: bool = False, replace_ok: bool = False, protect=(),
-                 job: str | None = None, keep_earlier: bool = True):
+                 job: str | None = None, keep_earlier: bool = True, probe: bool = True):
         self.out_dir = Path(out_dir)
         self.job = job
         self.keep_earlier = keep_earlier
@@ -300,17 +303,19 @@ class ResultWriter:
                 raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(self.out_dir),
                                  allowed="a folder you can write to") from None
             self.staging = staging
-            try:  # the file system takes data (not full, not read-only): probe before the run
-                probe = staging / ".epcontrol-probe"
-                with open(probe, "wb") as f:
-                    f.write(b" " * 65536)
-                    f.flush()
-                    os.fsync(f.fileno())
-                probe.unlink()
-            except OSError as e:
-                shutil.rmtree(staging, ignore_errors=True)
-                raise InputError(f"cannot write into the output folder ({e.strerror or e})", file=str(self.out_dir),
-                                 allowed="a folder on a writable file system with free space") from None
+            if probe:  # the file system takes data (not full, not read-only): probe before the run
+                try:
+                    probe_file = staging / ".epcontrol-probe"
+                    with open(probe_file, "wb") as f:
+                        f.write(b" " * 65536)
+                        f.flush()
+                        os.fsync(f.fileno())
+                    probe_file.unlink()
+                except OSError as e:
+                    shutil.rmtree(staging, ignore_errors=True)
+                    raise InputError(f"cannot write into the output folder ({e.strerror or e})",
+                                     file=str(self.out_dir),
+                                     allowed="a folder on a writable file system with free space") from None
         except BaseException:
             self._lock.release()
             raise

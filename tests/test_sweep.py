@@ -121,7 +121,7 @@ def run_cli(*args) -> int:
 
 def records(out: Path) -> dict:
     return {p.name: (p / "point.json").read_text() for p in sorted((out / "points").iterdir())
-            if (p / "point.json").is_file()}
+            if (p / "point.json").is_file() and not p.name.startswith(".")}  # committed, not staging
 
 
 def one_line_error(err: str) -> str:

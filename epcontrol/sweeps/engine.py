@@ -145,7 +145,7 @@ def _store(out: Path, result: dict) -> dict:
         "finished": _now(),
         "epcontrol_version": __version__,
     }
-    writer = ResultWriter(out / "points" / h, overwrite=True, keep_earlier=False)
+    writer = ResultWriter(out / "points" / h, overwrite=True, keep_earlier=False, probe=False)
     try:
         for name, data in (result.get("files") or {}).items():
             if name in (STATUS_FILE, POINT_RECORD):
