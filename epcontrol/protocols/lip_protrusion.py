@@ -690,7 +690,7 @@ def fig_time(writer, df: pd.DataFrame, levels):
                           label=f"{_NAMES.get(m, m)}, level {level:g}")
                 axes[0, j].plot(d.time, d.von_mises_stress, **kw)
                 axes[1, j].plot(d.time, d.von_mises_strain, **kw)
-        axes[0, j].set(title=node, ylabel="von Mises stress (Pa)")
+        axes[0, j].set(title=node.replace("_", " "), ylabel="von Mises stress (Pa)")
         axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain (–)")
     axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
@@ -705,7 +705,7 @@ def fig_time(writer, df: pd.DataFrame, levels):
                 st = _STYLE[m]
                 axes[j].plot(d.time, np.sqrt(d.dx**2 + d.dy**2 + d.dz**2) * 1e3, color=st["color"], ls=st["ls"],
                              alpha=shades[level], label=f"{_NAMES.get(m, m)}, level {level:g}")
-        axes[j].set(title=node, xlabel="time (s)", ylabel="|displacement| (mm)")
+        axes[j].set(title=node.replace("_", " "), xlabel="time (s)", ylabel="|displacement| (mm)")
     axes[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     writer.save_figure("displacement_time.png", fig)
@@ -722,7 +722,7 @@ def fig_stress_strain(writer, df: pd.DataFrame, levels):
                 st = _STYLE[m]
                 axes[i, j].plot(d.von_mises_strain, d.von_mises_stress, marker=".", ms=3, color=st["color"],
                                 ls=st["ls"], label=_NAMES.get(m, m))
-            axes[i, j].set(title=f"{node}, level {level:g}", xlabel="von Mises strain (–)",
+            axes[i, j].set(title=f"{node.replace('_', ' ')}, level {level:g}", xlabel="von Mises strain (–)",
                            ylabel="von Mises stress (Pa)")
         axes[i, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
