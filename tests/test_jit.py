@@ -54,3 +54,14 @@ def test_cold_cache_announces_compilation_once(tmp_path):
     _run(TINY)  # compiles into (or loads from) the normal cache
     warm = _run(code)
     assert "compiling FE kernels" not in warm.stderr
+
+
+def test_a_static_run_with_cached_kernels_says_nothing(tmp_path):
+    """The notice is about the kernels a run uses: a static solve whose element kernel is cached
+    says nothing, although the env's compiled step (which it never calls) is not compiled."""
+    code = ("from epcontrol.models.bars import MusclePair\n"
+            "MusclePair(n_length=2, n_width=1).equilibrate({'agonist': 0.09, 'antagonist': 0.1})")
+    first = _run(code, NUMBA_CACHE_DIR=str(tmp_path))
+    assert first.stderr.count("compiling FE kernels") == 1
+    second = _run(code, NUMBA_CACHE_DIR=str(tmp_path))
+    assert "compiling FE kernels" not in second.stderr

@@ -712,6 +712,10 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
     if st is False:
         return False
     dyn._static._maps()
+    if st is None:
+        from .kernels import announce_compile
+
+        announce_compile((advance,))
     if st is None or st.key != _key(dyn):
         el = _eligible(dyn)
         if el is None:

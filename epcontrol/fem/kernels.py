@@ -589,6 +589,7 @@ class KernelAssembler:
 # ----------------------------------------------------------------------------------------
 
 _ANNOUNCED = False
+_CHECKED: set = set()
 
 
 def _cached(dispatcher) -> bool | None:
@@ -601,18 +602,18 @@ def _cached(dispatcher) -> bool | None:
         return None
 
 
-def announce_compile():
-    """Print "compiling FE kernels…" (stderr) once per process when the compiled FE kernels are
-    not in numba's cache (first run after installing or changing epcontrol; they then take
-    tens of seconds to compile, and are cached in ``__pycache__`` or, on a read-only install,
-    numba's user cache directory)."""
+def announce_compile(dispatchers=None):
+    """Print "compiling FE kernels…" (stderr) once per process when a compiled FE kernel about
+    to run (``dispatchers``; default: the element kernel) is not in numba's cache (first run
+    after installing or changing epcontrol; compiling then takes tens of seconds; the cache is
+    ``__pycache__`` or, on a read-only install, numba's user cache directory)."""
     global _ANNOUNCED
     if _ANNOUNCED or numba.config.DISABLE_JIT:
         return
-    _ANNOUNCED = True
-    from . import fast_step
-
-    if any(_cached(d) is False for d in (assemble_block, fast_step.advance)):
+    todo = [d for d in (dispatchers or (assemble_block,)) if id(d) not in _CHECKED]
+    _CHECKED.update(id(d) for d in todo)
+    if any(_cached(d) is False for d in todo):
         import sys
 
+        _ANNOUNCED = True
         print("compiling FE kernels… (once; numba caches them)", file=sys.stderr, flush=True)
