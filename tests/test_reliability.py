@@ -320,15 +320,17 @@ def _wait_for(pred, timeout):
 def test_interrupting_a_static_run_exits_130_with_partial_results(tmp_path, sig):
     # isometric writes results.csv after every step: interrupt once a step is on disk
     out = tmp_path / "iso"
+    # 100 steps on a 8 x 2 x 2 mesh: tens of seconds compiled, so the signal lands mid-run on a
+    # quiet machine too
     p = _spawn(["isometric", "--out", str(out), "--set", "n_steps=100", "--set", "step=0.0001",
-                "--set", "model.n_length=4", "--set", "model.n_width=1"], tmp_path)
+                "--set", "model.n_length=8", "--set", "model.n_width=2"], tmp_path)
     try:
         def started():
             return any(len(f.read_text().splitlines()) >= 3
                        for f in tmp_path.glob(".iso.partial-*/results.csv"))
         assert _wait_for(started, 120), "the run never wrote a step"
         p.send_signal(sig)
-        _, err = p.communicate(timeout=60)
+        _, err = p.communicate(timeout=240)
     finally:
         if p.poll() is None:
             p.kill()
@@ -352,7 +354,7 @@ def test_ctrl_c_of_a_dynamic_run_keeps_the_trajectory(tmp_path):
         assert _wait_for(lambda: list(tmp_path.glob(".ep.partial-*/config.toml")), 120)
         time.sleep(3.0)  # the static equilibria first, then some time steps
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=60)
+        _, err = p.communicate(timeout=240)
     finally:
         if p.poll() is None:
             p.kill()

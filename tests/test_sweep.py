@@ -425,7 +425,9 @@ def test_process_pool_reruns_a_lost_worker(tmp_path, capsys):
 
 
 def test_ctrl_c_writes_partial_tables_then_resumes(tmp_path):
-    f = demo_sweep(tmp_path, "[set]\nsleep = 0.3\n[grid]\nx = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]\n")
+    # 1 s a point: seconds of work left after the first record, so the signal lands mid-sweep
+    # on a quiet machine and on a loaded one
+    f = demo_sweep(tmp_path, "[set]\nsleep = 1.0\n[grid]\nx = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]\n")
     out = tmp_path / "o"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]),
                EPCONTROL_PROTOCOLS=PROTOCOLS_ENV)
@@ -433,14 +435,14 @@ def test_ctrl_c_writes_partial_tables_then_resumes(tmp_path):
                              "--executor", "processes", "--workers", "2"], env=env, cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180
         while time.monotonic() < deadline and proc.poll() is None:
             if (out / "points").is_dir() and records(out):
                 break
             time.sleep(0.05)
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=180)
     finally:
         if proc.poll() is None:
             proc.kill()
