@@ -262,7 +262,7 @@ def muscle_forces(model, u=None) -> dict:
                 continue
             g = body.geometry[bi]
             F = Fs[bi][pos]
-            a0 = body.fibres_qp[bi][pos]
+            a0 = body.fibre_field(region)[bi][pos]
             kin = Kinematics(F, a0, tangent=False)
             S, _ = stress_and_tangent(region.material, kin,
                                       region_state_for_block(region.state, sel, bi, g.element.n_qp), False)

@@ -183,7 +183,7 @@ class ReferenceAssembler:
             pos, sel = region.block_cells[bi]
             if len(pos) == 0:
                 continue
-            a0 = body.fibres_qp[bi][pos] if region.material.uses_fibres else None
+            a0 = body.fibre_field(region)[bi][pos] if region.material.uses_fibres else None
             kin = Kinematics(F[pos], a0, tangent=tangent)
             st = region_state_for_block(region.state, sel, bi, nq)
             Sr, CCr = stress_and_tangent(region.material, kin, st, tangent)
@@ -393,7 +393,11 @@ class Assembler:
                     kin_all = kins["all"] = VoigtKinematics(Fcf, None, J=J)
                 kin = kin_all if full else kin_all.subset(lp)
                 kins[key] = kin
-            if region.material.uses_fibres and kin.a0 is None:
+            if region.material.uses_fibres and region.fibres_qp is not None:  # its own field: own kinematics
+                own = np.ascontiguousarray(np.moveaxis(region.fibres_qp[bi][c0:c1], -1, 0))
+                kin = kins["all"].subset(lp)
+                kin.a0 = own if full else own[:, lp]
+            elif region.material.uses_fibres and kin.a0 is None:
                 if a0_all is None:
                     a0_all = np.ascontiguousarray(np.moveaxis(body.fibres_qp[bi][c0:c1], -1, 0))
                 kin.a0 = a0_all if full else a0_all[:, lp]

@@ -30,6 +30,10 @@ class Region:
     material: Material
     state: dict = field(default_factory=dict)
     block_cells: list = field(default_factory=list)  # per block: (local positions, region positions)
+    #: the region's own fibre field (per block, (n_cells_in_block, nq, 3), set on the region's
+    #: cells) or None: the body's.  Lets overlapping muscle regions (several bundles in one
+    #: cell) pull each along its own direction.
+    fibres_qp: list | None = None
 
 
 def _finite(name, value, *, gt=None, unit=""):
@@ -166,20 +170,39 @@ class Body:
         return out
 
     # --- materials and fibres ---------------------------------------------------------
-    def add_material(self, material: Material, cells="all", *, state=None, name=None) -> Region:
-        """Apply ``material`` on ``cells`` (set name, indices or "all"); laws add up where regions overlap."""
+    def add_material(self, material: Material, cells="all", *, state=None, name=None, fibres=None) -> Region:
+        """Apply ``material`` on ``cells`` (set name, indices or "all"); laws add up where regions overlap.
+
+        ``fibres``: this region's own directions, (n_cells, 3) for ``cells`` (normalised here);
+        default: the body's field (:meth:`set_fibres`)."""
         if not isinstance(material, Material):
             raise InputError("not a material law (epcontrol.fem.materials)", value=type(material).__name__)
         c = self._cells(cells)
         state = dict(state or {})
         for k, v in state.items():
             _check_state(k, v)
-        if material.uses_fibres and not self._fibres_set[c].all():
+        own = None
+        if fibres is not None:
+            d = np.asarray(fibres, dtype=float)
+            if d.shape != (len(c), 3):
+                raise InputError("region fibres need one direction per cell", value=d.shape,
+                                 allowed=f"({len(c)}, 3)")
+            norm = np.linalg.norm(d, axis=1)
+            if not np.all(np.isfinite(norm) & (norm > 1e-12)):
+                raise MeshError("region fibre direction of zero length or not finite",
+                                value=f"cell {int(c[np.argmin(np.nan_to_num(norm))])}")
+            d = d / norm[:, None]
+            own = []
+            for g, (pos, sel) in zip(self.geometry, self.split_by_block(c)):
+                a = np.zeros((g.n_cells, g.element.n_qp, 3))
+                a[pos] = d[sel][:, None, :]
+                own.append(a)
+        elif material.uses_fibres and not self._fibres_set[c].all():
             missing = c[~self._fibres_set[c]]
             raise MeshError(f"{type(material).__name__} needs fibre directions, missing on "
                             f"{len(missing)} cell(s), e.g. cell {int(missing[0])}: call set_fibres first")
         region = Region(name or (cells if isinstance(cells, str) else type(material).__name__),
-                        c, material, state)
+                        c, material, state, fibres_qp=own)
         region.block_cells = self.split_by_block(c)
         self.regions.append(region)
         return region
@@ -189,6 +212,10 @@ class Body:
             if r.name == name:
                 return r
         raise InputError("unknown region", value=name, allowed=[r.name for r in self.regions])
+
+    def fibre_field(self, region: Region) -> list:
+        """The fibre field a region's law sees: its own or the body's (per block, (nc, nq, 3))."""
+        return region.fibres_qp if region.fibres_qp is not None else self.fibres_qp
 
     def set_fibres(self, directions, cells="all"):
         """Fibre directions a0: a 3-vector, one per cell ((n, 3) for ``cells``), or a callable
@@ -358,7 +385,7 @@ class Body:
                 pos, sel = r.block_cells[bi]
                 if len(pos) == 0 or (passive_only and r.material.active):
                     continue
-                a0 = self.fibres_qp[bi][pos] if r.material.uses_fibres else None
+                a0 = self.fibre_field(r)[bi][pos] if r.material.uses_fibres else None
                 kin = Kinematics(F[pos], a0, tangent=False)
                 inv = {n: kin.invariant(n).value for n in r.material.invariants}
                 st = region_state_for_block(r.state, sel, bi, g.element.n_qp)

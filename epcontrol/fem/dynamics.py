@@ -176,7 +176,7 @@ class MuscleState:
             if len(pos) == 0:
                 out.append(np.zeros((0, self.body.geometry[bi].element.n_qp)))
                 continue
-            kin = Kinematics(Fs[bi][pos], self.body.fibres_qp[bi][pos], tangent=False)
+            kin = Kinematics(Fs[bi][pos], self.body.fibre_field(self.region)[bi][pos], tangent=False)
             out.append(np.sqrt(kin.invariant(self.invariant).value))
         return out
 

@@ -1,0 +1,435 @@
+"""The ICP / ArtiSynth 3-D finite-element tongue (SPEC P7), driven by λ commands or activations.
+
+Data: the package ``shared/data/tongue`` (not shipped; found by
+:func:`epcontrol.data.require_data_dir`: config key ``model.data_dir``, ``$EPCONTROL_TONGUE_DIR``,
+``../shared/data/tongue`` beside the checkout).  It holds the hexahedral tongue of Buchaillard,
+Perrier & Payan (2009) as ported to ArtiSynth by Stavness et al. (2011); its licence asks that
+work based on it cite
+
+* S. Buchaillard, P. Perrier, Y. Payan (2009), *A biomechanical model of cardinal vowel
+  production: muscle activations and the impact of gravity on tongue positioning*, JASA
+  126(4):2033-2051;
+* I. Stavness, J. E. Lloyd, Y. Payan, S. Fels (2011), *Coupled hard-soft tissue simulation with
+  contact and constraints applied to jaw-tongue-hyoid dynamics*, IJNMBE 27:367-390.
+
+Frame: metres, +x posterior, +z up, y left-right (y = 0 midsagittal, ``_L`` bundles at y < 0).
+
+Body (the source's values, data README "Materials and solver"):
+
+* 946 nodes, 740 hex8 in the file order (no permutation), the 115 jaw + hyoid nodes fixed;
+* Mooney–Rivlin W = C10(Ī1 − 3) + C20(Ī1 − 3)² + K/2 (J − 1)², C10 = 1037 Pa, C20 = 486 Pa,
+  density 1040 kg/m³; Rayleigh α = 40 /s, β = 0.03 s (the dynamics' defaults);
+* **incompressibility**: the source imposes a hard constraint per element (ArtiSynth's ELEMENT
+  method).  The mean-dilatation (Q1P0) element has the same constraint space, one pressure per
+  element, here as a penalty: K = ``bulk_ratio``·C10 with ``bulk_ratio`` = 1000 (K = 1.037 MPa,
+  ν ≈ 0.4995), 100 times ArtiSynth's own κ = 10·C10 that only regularises its constraint; the
+  volume change it leaves is reported by :meth:`TongueModel.volume_change` (README table);
+* gravity (0, 0, −9.8) m/s² optional (``gravity=True``): dead nodal forces ρ g ∫N_a dV.
+  The source's activation stiffening (C10, C20 scaled by 1 + 9u) is not modelled.
+
+Muscles: 11 groups (:data:`GROUPS`); by default (``sides="together"``) the ``_L``/``_R`` bundles
+of a group form one muscle with one command (ArtiSynth's bilateral exciters), with
+``sides="separate"`` each bundle is its own muscle (``GGP_L``, ``GGP_R``, ..., ``SL``).  Each
+muscle is a DLM muscle (command λ, m) or a Hill (Blemker) muscle (command: activation or
+excitation); its cells carry the package's per-element fibre direction of the *bundle*, as the
+region's own fibre field, so a cell shared by several bundles (230 cells hold two, 40 three)
+carries each bundle's stress along that bundle's direction (the laws add up).
+
+Per-group rules (:func:`group_parameters`):
+
+* **rest length** l0 = mean rest length of the group's fibre polylines (``fibres.csv``), counting
+  only segments between mesh nodes (the styloglossus segments to the styloid points lie outside
+  the mesh, where the element muscle does not reach);
+* **lc** = l0/4 (``lc_ratio``; the l0/lc of the SPEC's 0.1 m bar with lc = 0.025 m, the face's
+  rule);
+* **σmax** = F_max / A with A = V/l0 the group's mean cross-section (its element volume over its
+  fibre length) and F_max the source's maximum force of the group (``MuscleMaxForce.txt``; a
+  bundle of a pair gets half the force and half the volume, so the same σmax).  The same σmax
+  scales the DLM and the Hill law.
+
+Landmarks (package ``landmarks.csv``): tip, blade, dorsum, back, root; the 27 midsagittal
+contour nodes (``midsagittal_contour_nodes.txt``, which holds ids).
+
+Mirror map (:attr:`TongueGeometry.mirror`): the node nearest to each node's reflection y → −y
+(README: every node has a partner within 4.2 µm, the file's rounding).  ``symmetric=True``
+replaces the points by their mirror means and the ``_R`` directions by the mirrored ``_L``
+ones, so a symmetric command gives a symmetric answer to round-off (the tests' check).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..data import require_data_dir
+from ..errors import InputError, MeshError
+from ..fem.body import Body
+from ..fem.materials import DLMActive, HillActive, MooneyRivlin
+from ..fem.mesh_io import read_ansys
+from ..fem.muscle import Muscle
+from ..fem.solvers import NewtonOptions
+from ..muscles import lambda_model
+from .bars import MuscleModel
+from .face import cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
+
+GROUPS = ("GGP", "GGM", "GGA", "STY", "GH", "MH", "HG", "VERT", "TRANS", "IL", "SL")
+LANDMARKS = ("tip", "blade", "dorsum", "back", "root")
+SIDES = ("together", "separate")
+MODELS = ("dlm", "hill")
+GRAVITY = np.array([0.0, 0.0, -9.8])  # m/s², the ArtiSynth MechModel default
+MIRROR_TOL = 1e-5  # m: a node's mirror partner must lie this close (README: 4.2 µm)
+_R = np.array([1.0, -1.0, 1.0])
+
+
+# ====================================================================== data
+def _rows(path: Path) -> list[dict]:
+    try:
+        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln and not ln.startswith("#")]
+    except OSError as e:
+        raise MeshError(f"tongue data: cannot read ({e.strerror})", file=path) from None
+    return list(csv.DictReader(lines))
+
+
+def _ids(path: Path) -> np.ndarray:
+    try:
+        vals = [int(ln.split()[0]) for ln in path.read_text(encoding="utf-8").splitlines()
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    except (OSError, ValueError) as e:
+        raise MeshError(f"tongue data: not an id list ({e})", file=path) from None
+    return np.asarray(vals, dtype=np.int64)
+
+
+def _need(d: Path, rel: str) -> Path:
+    p = d / rel
+    if not p.is_file():
+        raise MeshError(f"tongue data: {rel} not found", file=d)
+    return p
+
+
+@dataclass
+class Bundle:
+    """One ArtiSynth muscle bundle: cells (global indices), unit directions (n, 3), the source's
+    maximum force (N), element volume (m³) and rest fibre lengths (m, in-mesh parts)."""
+    name: str
+    group: str
+    side: str  # "L", "R" or "both"
+    cells: np.ndarray
+    directions: np.ndarray
+    max_force: float
+    volume: float
+    fibre_lengths: np.ndarray
+
+
+@dataclass
+class TongueGeometry:
+    """Mesh, fixed nodes, bundles, landmarks, contour and mirror maps (0-based indices)."""
+    mesh: object
+    fixed: np.ndarray
+    bundles: dict
+    landmarks: dict
+    contour: np.ndarray
+    mirror: np.ndarray
+    cell_mirror: np.ndarray
+    mirror_error: float
+    data_dir: Path
+    symmetric: bool = False
+    info: dict = field(default_factory=dict)
+
+    def group_bundles(self, group: str) -> list:
+        return [b for b in self.bundles.values() if b.group == group]
+
+    @property
+    def palate_path(self) -> Path:
+        return self.data_dir / "contact" / "ICPPalate3.obj"
+
+
+def _mirror_maps(mesh):
+    from scipy.spatial import cKDTree
+
+    X = mesh.points
+    d, j = cKDTree(X).query(X * _R)
+    if d.max() > MIRROR_TOL:
+        raise MeshError("tongue mesh is not mirror-symmetric (y -> -y)", file=mesh.source,
+                        value=f"node id {int(mesh.node_ids[np.argmax(d)])} at {d.max():.3g} m")
+    cells = mesh.blocks[0].cells
+    key = {tuple(sorted(c)): i for i, c in enumerate(cells)}
+    cm = np.array([key.get(tuple(sorted(j[c])), -1) for c in cells], dtype=np.int64)
+    if (cm < 0).any():
+        raise MeshError("tongue mesh: a cell has no mirror cell", file=mesh.source, value=int(np.argmin(cm)))
+    return j.astype(np.int64), cm, float(d.max())
+
+
+def load_tongue(data_dir=None, *, symmetric: bool = False, key: str = "model.data_dir", file=None) -> TongueGeometry:
+    """Read the tongue package (``data_dir`` as the config gives it; None: env var / checkout)."""
+    d = require_data_dir("tongue", data_dir, key=key, file=file)
+    mesh = read_ansys(_need(d, "mesh/tongue.node"), _need(d, "mesh/tongue.elem"))
+    if mesh.n_cells != 740 or mesh.n_nodes != 946 or len(mesh.blocks) != 1:
+        raise MeshError("tongue mesh: expected 946 nodes and 740 hex8", file=d / "mesh",
+                        value=f"{mesh.n_nodes} nodes, {mesh.n_cells} cells")
+    mirror, cell_mirror, merr = _mirror_maps(mesh)
+    if symmetric:
+        P = 0.5 * (mesh.points + mesh.points[mirror] * _R)
+        mesh = mesh.with_points(P)
+    fixed = np.asarray(mesh.nodes_by_id(_ids(_need(d, "bc/fixed_nodes.txt"))), dtype=np.int64).ravel()
+    lengths: dict = {}
+    for r in _rows(_need(d, "muscles/fibre_segments.csv")):
+        if int(r["node_a"]) > 946 or int(r["node_b"]) > 946:  # a styloid point: outside the mesh
+            continue
+        k = (r["muscle"], int(r["fibre"]))
+        lengths[k] = lengths.get(k, 0.0) + float(r["rest_length_m"])
+    forces = {r["muscle"]: r for r in _rows(_need(d, "muscles/summary.csv"))}
+    bundles = {}
+    for name, r in forces.items():
+        rows = _rows(_need(d, f"muscles/{name}.csv"))
+        ids = np.array([int(x["elem_id"]) for x in rows], dtype=np.int64)
+        cells = np.asarray(mesh.cells_by_id(ids), dtype=np.int64).ravel()
+        dirs = np.array([[float(x["dx"]), float(x["dy"]), float(x["dz"])] for x in rows])
+        fl = np.array([v for (m, _), v in lengths.items() if m == name])
+        if r["group"] not in GROUPS or not len(fl):
+            raise MeshError("tongue data: unknown muscle group or bundle without fibres",
+                            file=d / "muscles/summary.csv", value=name, allowed=", ".join(GROUPS))
+        bundles[name] = Bundle(name, r["group"], r["side"], cells, dirs, float(r["max_force_N"]),
+                               float(mesh.cell_volumes()[cells].sum()), fl)
+    if symmetric:
+        _symmetrise_fibres(bundles, cell_mirror)
+    lm_rows = _rows(_need(d, "landmarks.csv"))
+    lm = {r["name"]: int(mesh.nodes_by_id([int(r["node_id"])])[0]) for r in lm_rows}
+    missing = [n for n in LANDMARKS if n not in lm]
+    if missing:
+        raise MeshError("tongue data: landmark missing", file=d / "landmarks.csv", value=missing[0])
+    contour = np.asarray(mesh.nodes_by_id(_ids(_need(d, "midsagittal_contour_nodes.txt"))),
+                         dtype=np.int64).ravel()
+    info = {"data_dir": str(d), "n_fixed": int(len(fixed))}
+    return TongueGeometry(mesh, fixed, bundles, lm, contour, mirror, cell_mirror, merr, d, symmetric, info)
+
+
+def _symmetrise_fibres(bundles: dict, cell_mirror: np.ndarray):
+    """``_R`` directions := mirrored ``_L`` ones (cell by cell); SL: its y > 0 cells from its y < 0 ones."""
+    for b in bundles.values():
+        if b.side == "L":
+            r = bundles[b.name[:-1] + "R"]
+            pos = {c: i for i, c in enumerate(r.cells)}
+            for i, c in enumerate(b.cells):
+                r.directions[pos[int(cell_mirror[c])]] = b.directions[i] * _R
+        elif b.side == "both":
+            pos = {c: i for i, c in enumerate(b.cells)}
+            for i, c in enumerate(b.cells):
+                m = int(cell_mirror[c])
+                if m == c:
+                    b.directions[i, 1] = 0.0
+                elif c < m and m in pos:
+                    b.directions[pos[m]] = b.directions[i] * _R
+
+
+# ====================================================================== parameters
+@dataclass(frozen=True)
+class TongueTissue:
+    """Passive tissue (the source's values): Pa, kg/m³; K = bulk_ratio·c10, U = K/2 (J − 1)²."""
+    c10: float = 1037.0
+    c20: float = 486.0
+    bulk_ratio: float = 1000.0
+    density: float = 1040.0
+    volumetric: str = "quadratic"
+
+
+@dataclass(frozen=True)
+class TongueLaw:
+    """Muscle laws: lc = lc_ratio·l0; µ (s), FV (f1..f5), stretch ("full"/"isochoric"), reflex
+    delay td (s), ``activation_dynamics`` (Hill command = excitation in dynamics), ``sigma_scale``
+    (× the σmax rule)."""
+    lc_ratio: float = 0.25
+    mu: float = lambda_model.MU
+    fv: tuple = lambda_model.FV_PARAMETERS
+    stretch: str = "full"
+    td: float = 0.0
+    activation_dynamics: bool = True
+    hill_fv: bool = False
+    sigma_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class GroupParameters:
+    """A group's (or bundle's) muscle: l0 (m), lc (m), σmax (Pa), volume (m³), F_max (N)."""
+    l0: float
+    lc: float
+    sigma_max: float
+    volume: float
+    max_force: float
+
+
+def group_parameters(geometry: TongueGeometry, law: TongueLaw = TongueLaw()) -> dict:
+    """group -> :class:`GroupParameters` by the rules of the module docstring."""
+    out = {}
+    for g in GROUPS:
+        bs = geometry.group_bundles(g)
+        l0 = float(np.concatenate([b.fibre_lengths for b in bs]).mean())
+        vol = sum(b.volume for b in bs)
+        fmax = sum(b.max_force for b in bs)
+        out[g] = GroupParameters(l0, law.lc_ratio * l0, law.sigma_scale * fmax * l0 / vol, vol, fmax)
+    return out
+
+
+# ====================================================================== the model
+class TongueModel(MuscleModel):
+    """The tongue body with its muscles (names: :data:`GROUPS`, or bundle names with
+    ``sides="separate"``), ``model`` "dlm" (commands λ, m; rest λ = l0) or "hill" (activation)."""
+
+    def __init__(self, geometry: TongueGeometry, *, model: str = "dlm", sides: str = "together",
+                 tissue: TongueTissue = TongueTissue(), law: TongueLaw = TongueLaw(), gravity: bool = False,
+                 options: NewtonOptions | None = None):
+        if model not in MODELS:
+            raise InputError("unknown tongue muscle model", key="model", value=model, allowed=", ".join(MODELS))
+        if sides not in SIDES:
+            raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
+        g = geometry
+        body = Body(g.mesh, density=tissue.density)
+        body.add_material(MooneyRivlin(c10=tissue.c10, c20=tissue.c20, K=tissue.bulk_ratio * tissue.c10,
+                                       volumetric_kind=tissue.volumetric), "all", name="tissue")
+        self.parameters = group_parameters(g, law)
+        muscles = {}
+        for grp in GROUPS:
+            bs = g.group_bundles(grp)
+            units = [bs] if sides == "together" else [[b] for b in bs]
+            gp = self.parameters[grp]
+            for unit in units:
+                name = grp if sides == "together" else unit[0].name
+                cells = np.concatenate([b.cells for b in unit])
+                dirs = np.vstack([b.directions for b in unit])
+                if len(np.unique(cells)) != len(cells):
+                    raise MeshError(f"tongue group {grp}: its bundles share cells", value=name)
+                if model == "dlm":
+                    mat = DLMActive(sigma_max=gp.sigma_max, l0=gp.l0, lc=gp.lc, mu=law.mu, fv=law.fv,
+                                    stretch=law.stretch)
+                    st = {"threshold": gp.l0}
+                else:
+                    mat = HillActive(sigma_max=gp.sigma_max, fv=law.fv if law.hill_fv else None)
+                    st = {"activation": 0.0}
+                region = body.add_material(mat, cells, state=st, name=name, fibres=dirs)
+                m = Muscle(name, region, model, gp.l0, td=law.td, activation_dynamics=law.activation_dynamics)
+                m.command = gp.l0 if model == "dlm" else 0.0
+                muscles[name] = m
+        body.fix(g.fixed, (0, 1, 2))
+        self.gravity = bool(gravity)
+        if gravity:
+            body.add_nodal_force(np.arange(g.mesh.n_nodes), nodal_masses(body)[:, None] * GRAVITY)
+        super().__init__(body, muscles, options)
+        self.geometry, self.model, self.sides, self.tissue, self.law = g, model, sides, tissue, law
+        self._group_of = {n: (n if sides == "together" else g.bundles[n].group) for n in muscles}
+        self._landmark_cells = {n: np.flatnonzero((g.mesh.blocks[0].cells == g.landmarks[n]).any(axis=1))
+                                for n in LANDMARKS}
+
+    # ---------------------------------------------------------------- commands
+    def group_of(self, muscle: str) -> str:
+        return self._group_of[muscle]
+
+    def l0(self, muscle: str) -> float:
+        return self.muscles[muscle].l0
+
+    def rest_commands(self) -> dict:
+        """Commands with no active force: λ = l0 (DLM) or 0 (Hill)."""
+        return {n: (m.l0 if self.model == "dlm" else 0.0) for n, m in self.muscles.items()}
+
+    def check_commands(self, commands: dict, *, source=None, key="commands"):
+        """One-line InputError for an unknown muscle name or a command out of its box
+        (:meth:`command_box`)."""
+        for n, v in commands.items():
+            if n not in self.muscles:
+                raise InputError("unknown tongue muscle group", file=source, key=key, value=n,
+                                 allowed=", ".join(self.muscles))
+            lo, hi = self.command_box(n)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise InputError(f"command of {n} out of its box", file=source, key=f"{key}.{n}", value=v,
+                                 allowed=f"[{lo:.6g}, {hi:.6g}] {'m' if self.model == 'dlm' else ''}".rstrip())
+
+    def command_box(self, muscle: str, *, lo: float = 0.5, hi: float = 1.5):
+        """λ ∈ [lo·l0, hi·l0] (m) for the DLM, activation ∈ [0, 1] for Hill."""
+        if self.model == "dlm":
+            l0 = self.muscles[muscle].l0
+            return lo * l0, hi * l0
+        return 0.0, 1.0
+
+    def set_commands(self, commands: dict):
+        for n, v in commands.items():
+            self.muscles[n].set_command(v)
+
+    def reset(self):
+        """Rest: u = 0, the rest commands, integrator keys dropped, a cached integrator discarded."""
+        self.body.u[...] = 0.0
+        for m in self.muscles.values():
+            for k in [k for k in m.region.state if k != m.key]:
+                del m.region.state[k]
+            m.set_command(m.l0 if self.model == "dlm" else 0.0)
+        self._dynamics = None
+
+    # ---------------------------------------------------------------- outputs
+    def landmark_positions(self) -> np.ndarray:
+        """(5, 3) current positions (m) of :data:`LANDMARKS`."""
+        idx = [self.geometry.landmarks[n] for n in LANDMARKS]
+        return self.body.positions()[idx]
+
+    def landmark_displacements(self) -> dict:
+        return {n: self.body.u[self.geometry.landmarks[n]].copy() for n in LANDMARKS}
+
+    def contour_positions(self) -> np.ndarray:
+        """(27, 3) current positions (m) of the midsagittal contour nodes."""
+        return self.body.positions()[self.geometry.contour]
+
+    def volume_change(self) -> float:
+        """Largest |V/V0 − 1| over the cells (mean-dilatation J̄ − 1)."""
+        V0 = self.body.cell_volumes(np.zeros_like(self.body.u))
+        return float(np.max(np.abs(self.body.cell_volumes() / V0 - 1.0)))
+
+    def fibre_stretch(self, muscle: str, u=None) -> np.ndarray:
+        """Per cell of ``muscle``: the volume-mean fibre stretch |F a0| along its own direction."""
+        m = self.muscles[muscle]
+        F = self.body.deformation_gradient(u)[0]
+        pos = m.region.block_cells[0][0]
+        a0 = self.body.fibre_field(m.region)[0][pos]
+        lam = np.linalg.norm(np.einsum("cqij,cqj->cqi", F[pos], a0), axis=-1)
+        dV = self.body.geometry[0].dV[pos]
+        return (lam * dV).sum(axis=1) / dV.sum(axis=1)
+
+    def cell_measures(self, strain_measure: str = "hencky"):
+        F = self.body.deformation_gradient()[0]
+        S = self.body.stresses()[0]
+        return cauchy_stress(F, S), strain_tensor(F, strain_measure)
+
+    def landmark_measures(self, strain_measure: str = "hencky", tensors=None) -> dict:
+        """name -> (σ_vm in Pa, ε_vm) of the volume-weighted mean tensors of the cells at the node."""
+        sig, eps = self.cell_measures(strain_measure) if tensors is None else tensors
+        dV = self.body.geometry[0].dV
+        out = {}
+        for n, cells in self._landmark_cells.items():
+            w = dV[cells]
+            s = np.einsum("cq,cqij->ij", w, sig[cells]) / w.sum()
+            e = np.einsum("cq,cqij->ij", w, eps[cells]) / w.sum()
+            out[n] = (float(von_mises_stress(s)), float(von_mises_strain(e)))
+        return out
+
+    def cell_von_mises(self, strain_measure: str = "hencky", tensors=None):
+        sig, eps = self.cell_measures(strain_measure) if tensors is None else tensors
+        w = self.body.geometry[0].dV / self.body.geometry[0].V[:, None]
+        return (von_mises_stress(sig) * w).sum(axis=1), (von_mises_strain(eps) * w).sum(axis=1)
+
+
+def nodal_masses(body: Body) -> np.ndarray:
+    """m_a = ρ ∫ N_a dV (kg) per node (row sums of the consistent mass matrix)."""
+    out = np.zeros(body.mesh.n_nodes)
+    for g in body.geometry:
+        N = g.element.shape(g.element.xi)  # (nq, nn)
+        np.add.at(out, g.cells.ravel(), (body.density * np.einsum("qa,cq->ca", N, g.dV)).ravel())
+    return out
+
+
+def tongue_model(data_dir=None, *, geometry: TongueGeometry | None = None, symmetric: bool = False, **kw) -> TongueModel:
+    """A :class:`TongueModel` from the data folder (or an already loaded ``geometry``)."""
+    g = geometry if geometry is not None else load_tongue(data_dir, symmetric=symmetric)
+    return TongueModel(g, **kw)
+
+
+__all__ = ["GROUPS", "LANDMARKS", "Bundle", "GroupParameters", "TongueGeometry", "TongueLaw", "TongueModel",
+           "TongueTissue", "group_parameters", "load_tongue", "nodal_masses", "tongue_model"]
