@@ -5,6 +5,7 @@ id                               class                               max_episode
 ===============================  ==================================  =========================
 ``epcontrol/MusclePair-v0``      :class:`.pair.MusclePairEnv`        100 (1 s at 10 ms/step)
 ``epcontrol/LipProtrusion-v0``   :class:`.lips.LipProtrusionEnv`     50 (0.5 s at 10 ms/step)
+``epcontrol/Tongue-v0``          :class:`.tongue.TongueEnv`          50 (0.5 s at 10 ms/step)
 ===============================  ==================================  =========================
 
 Make one with ``gymnasium.make("epcontrol/MusclePair-v0", action_mode="rc")``; constructor
@@ -18,11 +19,12 @@ from __future__ import annotations
 ENVS = [
     ("epcontrol/MusclePair-v0", "epcontrol.envs.pair:MusclePairEnv", 100),
     ("epcontrol/LipProtrusion-v0", "epcontrol.envs.lips:LipProtrusionEnv", 50),
+    ("epcontrol/Tongue-v0", "epcontrol.envs.tongue:TongueEnv", 50),
 ]
 ENV_IDS = [e[0] for e in ENVS]
 
 _LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv"),
-         "LipProtrusionEnv": ("lips", "LipProtrusionEnv")}
+         "LipProtrusionEnv": ("lips", "LipProtrusionEnv"), "TongueEnv": ("tongue", "TongueEnv")}
 
 
 def register_envs() -> list:
@@ -46,4 +48,4 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "register_envs"]
+__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "TongueEnv", "register_envs"]
