@@ -8,7 +8,7 @@ null), ``peer_value``, ``ratio`` (peer_value / value for times, value / peer_val
 throughputs: > 1 means epcontrol is faster) and the extra keys ``solver``, ``peer_solver`` and
 ``note``.  ``--results-md`` also writes a markdown report with the machine it ran on
 (``benchmarks/RESULTS.md`` is made this way).  Cases (see benchmarks/README.md):
-``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``.  Timings are wall
+``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``, ``tongue_step``.  Timings are wall
 clock, best of the repeats where a case repeats.
 """
 
@@ -380,12 +380,22 @@ def case_face_step(quick):
     return face_step.run(quick, log=log)
 
 
+# --------------------------------------------------------------------------------------- tongue_step
+def case_tongue_step(quick):
+    """ICP tongue: wall time per simulated second of /i/ shaping against the 10 s target
+    (benchmarks/tongue_step.py); skipped without the data package."""
+    import tongue_step
+
+    return tongue_step.run(quick, log=log)
+
+
 CASES = {
     "bar_static": case_bar_static,
     "assembly": case_assembly,
     "scaling": case_scaling,
     "env_step": case_env_step,
     "face_step": case_face_step,
+    "tongue_step": case_tongue_step,
 }
 
 

@@ -179,3 +179,34 @@ def test_bad_commands_are_one_line_errors(geometry):
     with pytest.raises(InputError, match="out of its box"):
         m.check_commands({"GGP": 10.0})
     m.check_commands({"GGP": m.l0("GGP")})
+
+
+@needs_data
+def test_palate_contact_orientation_rest_and_derivatives(geometry):
+    """Palate normals made consistent and towards the tongue; the rest state is contact-free;
+    forces = dE/du and tangent = df/du (central differences) with the tongue pushed 8 mm up."""
+    import scipy.sparse as sp
+
+    from epcontrol.models.tongue import TongueModel
+
+    m = TongueModel(geometry, model="hill", contact="palate")
+    c = m.contact
+    T = c.triangles
+    directed = np.vstack([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])
+    assert len(np.unique(directed, axis=0)) == len(directed)  # no edge traversed twice the same way
+    above = c.vertices[T].mean(axis=1)[:, 2] > 0.09
+    assert c.normals[above, 2].mean() < -0.5  # the hard palate and velum face down, at the tongue
+    zero = np.zeros_like(m.body.u)
+    assert c.gaps(zero).min() >= 0.0
+    f_rest, _ = m.body.internal_forces(tangent=False)
+    assert np.abs(f_rest).max() < 1e-12
+    u = zero.copy()
+    u[:, 2] = 0.008
+    c.refresh(u)
+    assert (c.gaps(u) < 0).sum() > 10
+    f, (r, col, v) = c.forces(u)
+    du = np.random.default_rng(0).normal(scale=1e-6, size=u.shape)
+    assert (c.energy(u + du) - c.energy(u - du)) / 2 == pytest.approx(f @ du.ravel(), rel=1e-6)
+    K = sp.coo_matrix((v, (r, col)), shape=(f.size, f.size)).tocsr()
+    df = (c.forces(u + du, False)[0] - c.forces(u - du, False)[0]) / 2
+    assert np.abs(df - K @ du.ravel()).max() <= 1e-6 * np.abs(K @ du.ravel()).max()

@@ -24,6 +24,8 @@ Body (the source's values, data README "Materials and solver"):
   element, here as a penalty: K = ``bulk_ratio``·C10 with ``bulk_ratio`` = 1000 (K = 1.037 MPa,
   ν ≈ 0.4995), 100 times ArtiSynth's own κ = 10·C10 that only regularises its constraint; the
   volume change it leaves is reported by :meth:`TongueModel.volume_change` (README table);
+* tongue–palate contact optional (``contact="palate"``, :class:`PalateContact`, off by default:
+  the source has none);
 * gravity (0, 0, −9.8) m/s² optional (``gravity=True``): dead nodal forces ρ g ∫N_a dV.
   The source's activation stiffening (C10, C20 scaled by 1 + 9u) is not modelled.
 
@@ -74,11 +76,20 @@ from ..fem.muscle import Muscle
 from ..fem.solvers import NewtonOptions
 from ..muscles import lambda_model
 from .bars import MuscleModel
-from .face import cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
+from .face import (
+    ContactBody,
+    cauchy_stress,
+    closest_points,
+    face_normals,
+    strain_tensor,
+    von_mises_strain,
+    von_mises_stress,
+)
 
 GROUPS = ("GGP", "GGM", "GGA", "STY", "GH", "MH", "HG", "VERT", "TRANS", "IL", "SL")
 LANDMARKS = ("tip", "blade", "dorsum", "back", "root")
 SIDES = ("together", "separate")
+CONTACT = ("none", "palate")
 MODELS = ("dlm", "hill")
 GRAVITY = np.array([0.0, 0.0, -9.8])  # m/s², the ArtiSynth MechModel default
 MIRROR_TOL = 1e-5  # m: a node's mirror partner must lie this close (README: 4.2 µm)
@@ -273,6 +284,158 @@ def group_parameters(geometry: TongueGeometry, law: TongueLaw = TongueLaw()) -> 
     return out
 
 
+# ====================================================================== tongue-palate contact
+def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (n, 3) and triangles (m, 3; polygons split as fans) of a Wavefront OBJ (m)."""
+    V, T = [], []
+    try:
+        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as e:
+        raise MeshError(f"cannot read the palate surface ({e.strerror})", file=path) from None
+    for ln, raw in enumerate(lines, 1):
+        tok = raw.split()
+        if not tok:
+            continue
+        try:
+            if tok[0] == "v":
+                V.append([float(t) for t in tok[1:4]])
+            elif tok[0] == "f":
+                idx = [int(t.split("/")[0]) for t in tok[1:]]
+                idx = [i - 1 if i > 0 else len(V) + i for i in idx]
+                T.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+        except ValueError:
+            raise MeshError(f"line {ln}: not an OBJ vertex or face", file=path, value=raw.strip()[:40]) from None
+    if not V or not T:
+        raise MeshError("the OBJ file has no vertices or no faces", file=path)
+    return np.asarray(V, dtype=float), np.asarray(T, dtype=np.int64)
+
+
+def orient_triangles(V: np.ndarray, T: np.ndarray, towards: np.ndarray) -> np.ndarray:
+    """``T`` with consistent orientation (every interior edge traversed once each way) and, per
+    connected part, the normals pointing towards the point ``towards`` on (area-weighted) average.
+
+    Breadth-first over the edge adjacency: a neighbour that traverses the shared edge in the same
+    direction is flipped.  (ICPPalate3.obj: 28 edges traversed the same way by both faces.)"""
+    T = T.copy()
+    edges: dict = {}
+    for t, tri in enumerate(T):
+        for k in range(3):
+            a, b = int(tri[k]), int(tri[(k + 1) % 3])
+            edges.setdefault((min(a, b), max(a, b)), []).append(t)
+    seen = np.zeros(len(T), dtype=bool)
+
+    def directed(t):
+        tri = T[t]
+        return {(int(tri[k]), int(tri[(k + 1) % 3])) for k in range(3)}
+
+    for start in range(len(T)):
+        if seen[start]:
+            continue
+        part, queue = [start], [start]
+        seen[start] = True
+        while queue:
+            t = queue.pop()
+            de = directed(t)
+            for a, b in de:
+                for nb in edges[(min(a, b), max(a, b))]:
+                    if nb == t or seen[nb]:
+                        continue
+                    if (a, b) in directed(nb):
+                        T[nb] = T[nb][::-1]
+                    seen[nb] = True
+                    part.append(nb)
+                    queue.append(nb)
+        part = np.asarray(part)
+        n = face_normals(V, T[part])
+        c = V[T[part]].mean(axis=1)
+        if np.einsum("ti,ti->", n, towards - c) < 0:
+            T[part] = T[part][:, ::-1]
+    return T
+
+
+class PalateContact:
+    """Frictionless penalty contact of the tongue's free surface nodes against the rigid palate
+    (``contact/ICPPalate3.obj``, triangles oriented by :func:`orient_triangles`, normals towards
+    the tongue).
+
+    Each tongue node a (surface nodes not fixed) is paired with its closest point c on the
+    palate and that triangle's unit normal n when it lies within ``search`` (m) and not on the
+    palate's open border; the pairs are formed by :meth:`refresh` (at rest and by whoever steps the
+    model, e.g. before every dynamic step) and fixed within a solve.  Gap g = (x_a − c)·n (< 0:
+    inside the palate), energy ½ k_a ⟨−g⟩², k_a = penalty · E · A_a / h with E = 6·C10, A_a the
+    node's share of the tongue's surface area and h the mean surface edge length; the tangent
+    k_a n nᵀ sits on the node's own 3×3 block.  At rest the tongue's lateral margins overlap the
+    palate surface by up to 0.71 mm (data README: "Rest contact"); that rest overlap is taken as
+    each node's zero (``offset``), so the rest state is contact-free.
+    """
+
+    def __init__(self, geometry: TongueGeometry, *, E: float, penalty: float = 100.0, search: float = 5e-3):
+        mesh = geometry.mesh
+        V, T = read_obj(geometry.palate_path)
+        used = np.unique(T)
+        self.vertices = V
+        self.triangles = orient_triangles(V, T, mesh.points.mean(axis=0))
+        n = face_normals(V, self.triangles)
+        self.normals = n / np.linalg.norm(n, axis=1)[:, None]
+        self.n_unused_vertices = len(V) - len(used)
+        bf = mesh.boundary_faces()["quad4"][0]
+        X = mesh.points
+        area = np.zeros(len(X))
+        np.add.at(area, bf.ravel(), np.repeat(np.linalg.norm(face_normals(X, bf), axis=1) / 4.0, 4))
+        self.h = float(np.linalg.norm(X[np.roll(bf, -1, axis=1)] - X[bf], axis=2).mean())
+        self.nodes = np.setdiff1d(np.unique(bf), geometry.fixed)
+        self.k = penalty * E * area[self.nodes] / self.h
+        self.X = X.copy()
+        self.n_nodes = len(X)
+        self.search = float(search)
+        e = np.sort(np.vstack([self.triangles[:, [0, 1]], self.triangles[:, [1, 2]], self.triangles[:, [2, 0]]]), axis=1)
+        uq, cnt = np.unique(e, axis=0, return_counts=True)
+        self._border = {(int(a), int(b)) for a, b in uq[cnt == 1]}
+        self.offset = np.zeros(len(self.nodes))
+        self.refresh()
+        i = self._pairs[0]
+        self.offset[i] = np.minimum(self.gaps(np.zeros_like(X)), 0.0)  # the rest overlap is not a contact
+
+    @property
+    def dofs(self) -> np.ndarray:
+        return 3 * self.nodes[:, None] + np.arange(3)
+
+    def refresh(self, u=None):
+        """Pair the nodes with their closest palate points at displacement ``u`` (default 0)."""
+        x = self.X + (0.0 if u is None else np.asarray(u).reshape(-1, 3))
+        k, W, d, on_b = closest_points(x[self.nodes], self.triangles, self.vertices, self._border)
+        ok = (d <= self.search) & ~on_b
+        c = np.einsum("nj,nji->ni", W, self.vertices[self.triangles[k]])
+        self._pairs = (np.flatnonzero(ok), c[ok], self.normals[k[ok]])
+
+    def gaps(self, u) -> np.ndarray:
+        """Gaps (m) of the current pairs (< 0: inside the palate)."""
+        i, c, n = self._pairs
+        x = self.X[self.nodes[i]] + np.asarray(u).reshape(-1, 3)[self.nodes[i]]
+        return np.einsum("pi,pi->p", x - c, n) - self.offset[i]
+
+    def energy(self, u) -> float:
+        g = self.gaps(u)
+        return float((0.5 * self.k[self._pairs[0]] * np.minimum(g, 0.0) ** 2).sum())
+
+    def forces(self, u, tangent: bool = True):
+        """(f (n_dof,), COO (rows, cols, values) of the tangent or None)."""
+        f = np.zeros(3 * self.n_nodes)
+        i, c, n = self._pairs
+        g = self.gaps(u)
+        act = g < 0.0
+        a, n, k, g = self.nodes[i[act]], n[act], self.k[i[act]], g[act]
+        d3 = np.arange(3)
+        dofs = 3 * a[:, None] + d3
+        np.add.at(f, dofs.ravel(), ((k * g)[:, None] * n).ravel())
+        if not tangent:
+            return f, None
+        rows = np.repeat(dofs, 3, axis=1).ravel()
+        cols = np.tile(dofs, (1, 3)).ravel()
+        vals = (k[:, None, None] * n[:, :, None] * n[:, None, :]).ravel()
+        return f, (rows, cols, vals)
+
+
 # ====================================================================== the model
 class TongueModel(MuscleModel):
     """The tongue body with its muscles (names: :data:`GROUPS`, or bundle names with
@@ -280,13 +443,21 @@ class TongueModel(MuscleModel):
 
     def __init__(self, geometry: TongueGeometry, *, model: str = "dlm", sides: str = "together",
                  tissue: TongueTissue = TongueTissue(), law: TongueLaw = TongueLaw(), gravity: bool = False,
+                 contact: str = "none", contact_penalty: float = 100.0, contact_search: float = 5e-3,
                  options: NewtonOptions | None = None):
         if model not in MODELS:
             raise InputError("unknown tongue muscle model", key="model", value=model, allowed=", ".join(MODELS))
         if sides not in SIDES:
             raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
+        if contact not in CONTACT:
+            raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
         g = geometry
-        body = Body(g.mesh, density=tissue.density)
+        if contact == "palate":
+            self.contact = PalateContact(g, E=6.0 * tissue.c10, penalty=contact_penalty, search=contact_search)
+            body = ContactBody(g.mesh, self.contact, density=tissue.density)
+        else:
+            self.contact = None
+            body = Body(g.mesh, density=tissue.density)
         body.add_material(MooneyRivlin(c10=tissue.c10, c20=tissue.c20, K=tissue.bulk_ratio * tissue.c10,
                                        volumetric_kind=tissue.volumetric), "all", name="tissue")
         self.parameters = group_parameters(g, law)
@@ -364,6 +535,13 @@ class TongueModel(MuscleModel):
                 del m.region.state[k]
             m.set_command(m.l0 if self.model == "dlm" else 0.0)
         self._dynamics = None
+        if self.contact is not None:
+            self.contact.refresh()
+
+    def refresh_contact(self):
+        """Re-pair the palate contact at the current state (call between solves or steps)."""
+        if self.contact is not None:
+            self.contact.refresh(self.body.u)
 
     # ---------------------------------------------------------------- outputs
     def landmark_positions(self) -> np.ndarray:
@@ -431,5 +609,6 @@ def tongue_model(data_dir=None, *, geometry: TongueGeometry | None = None, symme
     return TongueModel(g, **kw)
 
 
-__all__ = ["GROUPS", "LANDMARKS", "Bundle", "GroupParameters", "TongueGeometry", "TongueLaw", "TongueModel",
+__all__ = ["GROUPS", "LANDMARKS", "Bundle", "GroupParameters", "PalateContact", "TongueGeometry", "TongueLaw",
+           "TongueModel", "orient_triangles", "read_obj",
            "TongueTissue", "group_parameters", "load_tongue", "nodal_masses", "tongue_model"]

@@ -19,7 +19,9 @@ Per vowel v (``vowels``):
    equilibrium for the seed (a dynamic run from rest, then a static solve) and continues each
    static solve from the last one (first trust region: λ/l0 steps of 0.02).  Seed: for a group with excitation u, λ/l0 = (mean fibre stretch
    at the Hill equilibrium) − (lc/l0)·ln(1 + u) (the IC's force of u·σmax at that stretch); for an
-   inactive group, its largest stretch + 0.01 (silent there).  ``dlm_start`` overrides seeds.
+   inactive group, the upper quartile of its stretch there (a quarter of its cells just above
+   threshold: a silent group's λ has no gradient, and with all groups silent but the excited ones
+   the fit stalled at 1.0 mm on /i/).  ``dlm_start`` overrides seeds.
 3. **DLM**: λ ramps from l0 to the calibrated value over ``ramp_time`` and holds; the same
    dynamics and the same static end solve.
 
@@ -242,7 +244,8 @@ def seed_lambdas(dlm, hill_u: np.ndarray, excitations: dict, p: TongueVowelsPara
     for n in dlm.muscles:
         s = dlm.fibre_stretch(n)
         u = excitations.get(n, 0.0)
-        seed = s.mean() - dlm.parameters[n].lc / dlm.l0(n) * math.log1p(u) if u > 0 else s.max() + 0.01
+        seed = (s.mean() - dlm.parameters[n].lc / dlm.l0(n) * math.log1p(u) if u > 0
+                else float(np.quantile(s, 0.75)))
         out[n] = float(np.clip(p.dlm_start.get(n, seed), lo + 1e-6, hi - 1e-6)) * dlm.l0(n)
     dlm.body.u[...] = saved
     return out
