@@ -10,7 +10,8 @@ Per vowel v (``vowels``):
 1. **Hill**: the excitations ``hill_<v>`` (group -> u ∈ [0, 1]) ramp linearly from 0 over
    ``ramp_time`` and hold; SPEC §1.4's activation dynamics follow them; implicit dynamics
    (generalised-α, ``dt``, Rayleigh α = 40 /s, β = 0.03 s, 1040 kg/m³) from rest to ``duration``.
-   The equilibrium is the static solution from that end state with α = u (``equilibrium.csv``).
+   The equilibrium is the static solution from that end state with α = u (``equilibrium.csv``;
+   if that solve fails, from rest in 8 load steps).
 2. **Calibration** (statics): the 11 group thresholds, as ratios λ/l0 inside ``lambda_box``, are
    fitted by bounded least squares (scipy ``least_squares``, finite-difference Jacobian) so that
    the DLM's equilibrium puts the five landmarks (tip, blade, dorsum, back, root) where the Hill
@@ -31,7 +32,9 @@ jaw-tongue model, e.g. i: MH 0.2, VERT 0.08, SL 0.1, are not part of it), so a d
 gives the classic shapes with the package's forces: /i/ (high front) GGP 0.05 + MH 0.05 +
 TRANS 0.03 (the root pulled forward, the floor raised, the body narrowed: dorsum up and
 forward); /a/ (low back) HG 0.02 + GGA 0.03 (the body pulled down and back, the blade lowered);
-/u/ (high back) STY 0.08 + TRANS 0.05 + GGP 0.01 (the body pulled up and back).  The
+/u/ (high back) STY 0.06 + TRANS 0.03 + HG 0.005 (the body pulled up and back; with
+STY 0.08 + TRANS 0.05 + GGP 0.01 the Hill tongue was still creeping 5 mm from its equilibrium at
+0.8 s and the DLM's static solve from its dynamic end state failed).  The
 excitations are small because this tongue is soft (C10 ≈ 1 kPa against σmax ≈ 0.1-0.3 MPa;
 ArtiSynth's activation stiffening is not modelled): 0.05 of one group moves the tongue by
 ~5 mm.
@@ -68,7 +71,7 @@ MODELS = ("hill", "dlm")
 STYLE = {"hill": dict(color="tab:red", ls="-"), "dlm": dict(color="tab:blue", ls="--")}
 DEFAULT_HILL = {"i": {"GGP": 0.05, "MH": 0.05, "TRANS": 0.03},
                 "a": {"HG": 0.02, "GGA": 0.03},
-                "u": {"STY": 0.08, "TRANS": 0.05, "GGP": 0.01}}
+                "u": {"STY": 0.06, "TRANS": 0.03, "HG": 0.005}}
 
 
 @dataclass(frozen=True)
@@ -225,9 +228,16 @@ def _bar(total, desc, on):
     return tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, dynamic_ncols=True, leave=False)
 
 
-def equilibrium(model, commands: dict) -> np.ndarray:
-    """Static equilibrium for ``commands`` from the body's current state; landmark positions."""
-    model.equilibrate(commands, n_steps=1)
+def equilibrium(model, commands: dict, *, fallback: bool = False) -> np.ndarray:
+    """Static equilibrium for ``commands`` from the body's current state; landmark positions.
+    ``fallback``: if that fails, solve from rest in 8 load steps (the commands ramped from rest)."""
+    try:
+        model.equilibrate(commands, n_steps=1)
+    except NumericalError:
+        if not fallback:
+            raise
+        model.reset()
+        model.equilibrate(commands, n_steps=8)
     return model.landmark_positions().copy()
 
 
@@ -358,7 +368,7 @@ def run_tongue_vowels(config, writer) -> RunOutcome:
             exc = {n: 0.0 for n in hill.muscles} | p.hill(v)
             run_h = simulate(hill, ramp_commands({n: 0.0 for n in exc}, exc, p.ramp_time), times, p=p,
                              label="hill", vowel=v, vtu=p.write_vtu)
-            target = equilibrium(hill, exc)
+            target = equilibrium(hill, exc, fallback=True)
             u_h = hill.body.u.copy()
             dv_h = hill.volume_change()
             log(f"/{v}/ hill: end speed {run_h.end_speed * 1e3:.3f} mm/s, end state to equilibrium "
@@ -367,14 +377,14 @@ def run_tongue_vowels(config, writer) -> RunOutcome:
             seed = seed_lambdas(dlm, u_h, exc, p)
             rest = dlm.rest_commands()
             simulate(dlm, ramp_commands(rest, seed, p.ramp_time), times, p=p, label="dlm seed", vowel=v, vtu=False)
-            equilibrium(dlm, seed)
+            equilibrium(dlm, seed, fallback=True)
             lam, err, n_eval = calibrate(dlm, seed, target, p=p, log=log if p.frame_progress else None)
             log(f"/{v}/ calibration: largest landmark distance {err * 1e3:.3f} mm after {n_eval} static "
                 f"solves ({_time.perf_counter() - t0:.0f} s, with the seed's dynamic run)")
             rest = dlm.rest_commands()
             run_d = simulate(dlm, ramp_commands(rest, lam, p.ramp_time), times, p=p, label="dlm", vowel=v,
                              vtu=p.write_vtu)
-            pos_d = equilibrium(dlm, lam)
+            pos_d = equilibrium(dlm, lam, fallback=True)
             dv_d = dlm.volume_change()
             eq_err = float(np.linalg.norm(pos_d - target, axis=1).max())
             dyn_err = float(np.linalg.norm(run_d.end_positions - run_h.end_positions, axis=1).max())
