@@ -246,7 +246,7 @@ class TongueEnv(FEMEnv):
         ax.plot(self.target[:, 0] * 1e3, self.target[:, 2] * 1e3, "x", color="tab:green", ms=4)
         ax.invert_xaxis()
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (mm, posterior →)", fontsize=6)
+        ax.set_xlabel("x (mm; posterior to the left)", fontsize=6)
         ax.set_ylabel("z (mm)", fontsize=6)
 
 

@@ -322,7 +322,7 @@ def fig_contours(writer, rest: np.ndarray, contours: pd.DataFrame, vowels, t_end
             d = d.sort_values("index")
             ax.plot(d.x * 1e3, d.z * 1e3, label=f"{m} (t = {t_end:g} s)", **STYLE[m])
         ax.set_title(f"/{v}/")
-        ax.set_xlabel("x (mm, posterior →)")
+        ax.set_xlabel("x (mm; posterior to the left)")
         ax.set_aspect("equal")
         ax.invert_xaxis()  # anterior (tip) on the right
     axes[0][0].set_ylabel("z (mm, up)")
