@@ -536,7 +536,10 @@ class KernelAssembler:
         if key == self._key:
             return
         rows = [material_row(r.material) for r in body.regions]
-        self._ok = all(x is not None for x in rows)
+        # one fibre field per body: a region with its own (several bundles sharing cells, each
+        # along its own direction) goes through the numpy assembler
+        self._ok = (all(x is not None for x in rows)
+                    and all(getattr(r, "fibres_qp", None) is None for r in body.regions))
         if self._ok:
             n = len(rows)
             self.codes = np.array([x[0] for x in rows], dtype=np.int64).reshape(n)
