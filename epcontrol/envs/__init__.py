@@ -8,7 +8,9 @@ id                               class                               max_episode
 ===============================  ==================================  =========================
 
 Make one with ``gymnasium.make("epcontrol/MusclePair-v0", action_mode="rc")``; constructor
-arguments are listed in each class's docstring.  This module imports only gymnasium: the
+arguments are listed in each class's docstring.  ``gymnasium.make_vec(id, num_envs=N,
+vectorization_mode="vector_entry_point", num_threads=T)`` gives the native vector env
+(:mod:`.vector`); "sync" and "async" work as for any env.  This module imports only gymnasium: the
 env classes (and the FE stack) load when an env is made, or on attribute access here.
 """
 
@@ -19,10 +21,17 @@ ENVS = [
     ("epcontrol/MusclePair-v0", "epcontrol.envs.pair:MusclePairEnv", 100),
     ("epcontrol/LipProtrusion-v0", "epcontrol.envs.lips:LipProtrusionEnv", 50),
 ]
+#: id -> vector entry point (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``:
+#: a :class:`.vector.ThreadVectorEnv`, N envs stepped in a thread pool)
+VECTOR_ENTRY_POINTS = {
+    "epcontrol/MusclePair-v0": "epcontrol.envs.vector:make_pair_vector",
+    "epcontrol/LipProtrusion-v0": "epcontrol.envs.vector:make_lips_vector",
+}
 ENV_IDS = [e[0] for e in ENVS]
 
 _LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv"),
-         "LipProtrusionEnv": ("lips", "LipProtrusionEnv")}
+         "LipProtrusionEnv": ("lips", "LipProtrusionEnv"),
+         "ThreadVectorEnv": ("vector", "ThreadVectorEnv")}
 
 
 def register_envs() -> list:
@@ -32,7 +41,8 @@ def register_envs() -> list:
     added = []
     for env_id, entry_point, steps in ENVS:
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps,
+                               vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id))
             added.append(env_id)
     return added
 
@@ -46,4 +56,5 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "register_envs"]
+__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "ThreadVectorEnv",
+           "VECTOR_ENTRY_POINTS", "register_envs"]
