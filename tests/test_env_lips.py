@@ -16,6 +16,7 @@ from gymnasium.utils.env_checker import check_env
 import epcontrol
 from epcontrol.envs import ENV_IDS, register_envs
 from epcontrol.envs.lips import COARSE_GEOMETRY, LipProtrusionEnv
+from epcontrol.envs.render import has_display
 from epcontrol.errors import InputError
 from epcontrol.models.face import LANDMARKS
 from epcontrol.models.lips import LipGeometry, lip_geometry
@@ -55,7 +56,7 @@ def test_check_env_passes_with_only_the_advisory_warning(model):
     env = make(model)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(env.unwrapped, skip_render_check=not has_display())  # human mode needs one
     other = [str(w.message) for w in caught if ADVISORY not in str(w.message)]
     assert other == []
     # the λ box in metres triggers the advisory; the excitation box [0, 1] does not

@@ -17,6 +17,7 @@ from epcontrol import analysis
 from epcontrol.controllers import EquilibriumPointController, HillActivationController
 from epcontrol.envs import ENV_IDS, register_envs
 from epcontrol.envs.pair import MusclePairEnv
+from epcontrol.envs.render import has_display
 from epcontrol.errors import InputError
 
 ENV_ID = "epcontrol/MusclePair-v0"
@@ -51,7 +52,7 @@ def test_check_env_passes_with_only_the_advisory_warning(mode):
     env = make(mode)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(env.unwrapped, skip_render_check=not has_display())  # human mode needs one
     other = [str(w.message) for w in caught if ADVISORY not in str(w.message)]
     assert other == []
     advisory = [w for w in caught if ADVISORY in str(w.message)]
@@ -64,7 +65,7 @@ def test_normalized_actions_silence_the_advisory_and_map_affinely():
     env = make("rc", normalize_actions=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(env.unwrapped, skip_render_check=not has_display())  # human mode needs one
     assert [str(w.message) for w in caught] == []
     u = env.unwrapped
     lo, hi = u.physical_action_space.low, u.physical_action_space.high
@@ -164,7 +165,7 @@ def test_non_finite_action_raises_naming_the_index(bad, index):
 def test_numerical_failure_truncates_with_the_reason():
     env = make("lambda", max_cutbacks=2)
     u = env.unwrapped
-    env.reset(seed=0, options={"loads": [(0.0, 1.0, 500.0)]})  # 500 N on a relaxed 1 cm² pair
+    env.reset(seed=0, options={"loads": [(0.0, 1.0, 1.0e5)]})  # 100 kN (1 GPa) on a relaxed 1 cm² pair: impossible
     for _ in range(20):
         obs, reward, terminated, truncated, info = env.step(np.array([u.L0, u.L0]))
         if truncated:

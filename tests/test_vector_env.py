@@ -18,6 +18,7 @@ from gymnasium.utils.passive_env_checker import check_obs
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 
 import epcontrol  # noqa: F401  (registers the envs)
+from epcontrol.envs.render import has_display
 from epcontrol.envs.vector import ThreadVectorEnv
 from epcontrol.errors import InputError
 
@@ -54,7 +55,8 @@ def test_make_vec_gives_the_native_vector_env_with_batched_spaces():
         assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
         assert envs.spec.max_episode_steps == 100  # the registered limit reaches each env
         assert envs.get_attr("horizon") == (100, 100, 100)
-        check_env(envs.unwrapped.envs[0].unwrapped)  # each copy passes gymnasium's env checker
+        # each copy passes gymnasium's env checker (its human-mode render check needs a display)
+        check_env(envs.unwrapped.envs[0].unwrapped, skip_render_check=not has_display())
     finally:
         envs.close()
 

@@ -102,7 +102,7 @@ class LipProtrusionEnv(FEMEnv):
     ``max_cutbacks``        8                      step halvings before a step counts as failed
     ``failure_penalty``     100.0                  reward_failure on a numerical failure
     ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)
-    ``render_mode``         None                   None | "rgb_array"
+    ``render_mode``         None                   None | "rgb_array" | "human" (see :mod:`.render`)
     ``tangent_reuse``       "krylov"               keep the factorised effective matrix across Newton
                                                    iterations and steps (GMRES on the current one;
                                                    :mod:`epcontrol.fem.dynamics`); "off": refactorise
@@ -281,6 +281,18 @@ class LipProtrusionEnv(FEMEnv):
                 "protrusion": float(obs[self.observation_index("protrusion")])}
 
     # --- rendering ----------------------------------------------------------------------------
+    # rendering: :mod:`.render` ("rgb_array" frames of FRAME_SHAPE["lips"], or a "human" window)
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
+
+    def render(self):
+        from . import render
+        return render.render(self, "lips")
+
+    def close(self):
+        from . import render
+        render.close(self)
+        super().close()
+
     def draw(self, ax):
         """Sagittal view (x–z, mm; anterior to the left): all nodes, the landmarks, the target."""
         X = self.model.body.mesh.points

@@ -100,7 +100,7 @@ class MusclePairEnv(FEMEnv):
     ``alpha``, ``beta``     40.0, 0.03             Rayleigh damping (1/s on M, s on K0)
     ``max_cutbacks``        8                      step halvings before a step counts as failed
     ``normalize_actions``   False                  expose the action box as [−1, 1]² (affine map)
-    ``render_mode``         None                   None | "rgb_array"
+    ``render_mode``         None                   None | "rgb_array" | "human" (see :mod:`.render`)
     ======================  =====================  ==========================================================
 
     Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
@@ -290,6 +290,18 @@ class MusclePairEnv(FEMEnv):
         obs = self._last_obs
         return {"position_error": self._position_error(obs), "target": self.target, "load": self.load(0.0),
                 "loads": [tuple(p) for p in self.loads]}
+
+    # rendering: :mod:`.render` ("rgb_array" frames of FRAME_SHAPE["pair"], or a "human" window)
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
+
+    def render(self):
+        from . import render
+        return render.render(self, "pair")
+
+    def close(self):
+        from . import render
+        render.close(self)
+        super().close()
 
     # --- rendering ----------------------------------------------------------------------------
     def draw(self, ax):
