@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -31,3 +32,27 @@ def test_pair_controllers_example_plots_both_controllers(tmp_path):
     runs = _load("pair_controllers").main(["--steps", "3", "--out", str(tmp_path / "f.png")])
     assert set(runs) == {"EP (R, C)", "Hill (activations)"}
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_train_ppo_smoke_writes_curve_policy_and_table(tmp_path):
+    """A few hundred env steps of PPO on the native vector env (the full run is an experiment)."""
+    pytest.importorskip("stable_baselines3")
+    res = _load("train_ppo").main(["--out", str(tmp_path / "ppo"), "--fast", "--timesteps", "200",
+                                   "--n-steps", "40", "--batch-size", "20", "--n-epochs", "1", "--num-envs", "2",
+                                   "--num-threads", "2", "--eval-targets", "2", "--episode-steps", "10", "--quiet"])
+    out = tmp_path / "ppo"
+    curve = pd.read_csv(out / "rc" / "learning_curve.csv")
+    assert list(curve.columns[:4]) == ["env_steps", "wall_time_s", "return", "final_error_m"]
+    assert len(curve) >= 200 // 10 - 2 and curve["env_steps"].is_monotonic_increasing
+    for f in ("policy.zip", "vecnormalize.pkl", "learning_curve.png"):
+        assert (out / "rc" / f).stat().st_size > 0
+    table = pd.read_csv(out / "evaluation.csv")
+    assert list(table["controller"]) == ["PPO", "EP static inverse", "random actions"]
+    assert table["mean_error_mm"].notna().all() and (table["targets"] == 2).all()
+    # a folder this script did not write is refused before anything is written
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="did not write"):
+        _load("train_ppo").main(["--out", str(other), "--timesteps", "10"])
+    assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
