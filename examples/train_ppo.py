@@ -269,17 +269,20 @@ def plot_curves(curves: dict, path: Path) -> None:
     for mode, c in curves.items():
         if not len(c):
             continue
-        w = max(len(c) // 20, 1)  # running mean over ~5 % of the episodes
-        ax1.plot(c["env_steps"], c["return"].rolling(w, min_periods=1).mean(), color=MODE_COLORS[mode], label=mode)
-        ax2.plot(c["env_steps"], 1e3 * c["final_error_m"].rolling(w, min_periods=1).mean(), color=MODE_COLORS[mode],
-                 label=mode)
+        col = MODE_COLORS[mode]
+        w = max(len(c) // 20, 5)  # running mean over ~5 % of the episodes (at least 5)
+        ax1.plot(c["env_steps"], c["return"], ".", ms=2, color=col, alpha=0.3)
+        ax1.plot(c["env_steps"], c["return"].rolling(w, min_periods=1).mean(), color=col, label=f"{mode} (mean of {w})")
+        ax2.plot(c["env_steps"], 1e3 * c["final_error_m"], ".", ms=2, color=col, alpha=0.3)
+        ax2.plot(c["env_steps"], 1e3 * c["final_error_m"].rolling(w, min_periods=1).mean(), color=col, label=mode)
+    ax2.axhline(0.5, color="0.3", ls=":", lw=1.0, label="0.5 mm")
     ax1.set_xlabel("env steps (control steps, 10 ms)")
     ax1.set_ylabel("episode return (1)")
     ax2.set_xlabel("env steps (control steps, 10 ms)")
     ax2.set_ylabel("final |x − x*| (mm)")
     ax2.set_yscale("log")
     for ax in (ax1, ax2):
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=4, fontsize=7, frameon=False)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
