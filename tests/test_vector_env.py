@@ -168,6 +168,24 @@ def test_bad_env_arguments_and_actions_reach_the_caller():
         envs.close()
 
 
+def test_the_vector_entry_point_is_the_default_mode_and_serves_the_lips_too():
+    envs = gym.make_vec(ENV_ID, num_envs=2, **FAST)
+    assert isinstance(envs.unwrapped, ThreadVectorEnv)
+    envs.close()
+    lips = gym.make_vec("epcontrol/LipProtrusion-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    single = gym.make("epcontrol/LipProtrusion-v0")
+    try:
+        obs, _ = lips.reset(seed=4)
+        action = np.tile(single.action_space.low, (2, 1))
+        obs2, *_ = lips.step(action)
+        o1, _ = single.reset(seed=5)
+        o2, *_ = single.step(action[1])
+        assert_same(obs[1], o1, "lips reset")
+        assert_same(obs2[1], o2, "lips step")
+    finally:
+        lips.close()
+
+
 @pytest.mark.parametrize("mode", ["sync", "async"])
 def test_sync_and_async_modes_keep_working(mode):
     envs = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode=mode, **FAST)
