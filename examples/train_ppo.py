@@ -378,8 +378,8 @@ def main(argv=None) -> dict:
                          "train_time_s": res["train_time_s"] if name == "PPO" else 0.0})
         bar.close()
         timing[mode]["eval_time_s"] = time.perf_counter() - t0
+        pd.DataFrame(rows).to_csv(out / "evaluation.csv", index=False)  # after each mode: a long run keeps its rows
     table = pd.DataFrame(rows)
-    table.to_csv(out / "evaluation.csv", index=False)
     if len(modes) > 1:
         plot_curves(curves, out / "learning_curves.png")
     summary = {"args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
