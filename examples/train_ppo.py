@@ -263,7 +263,7 @@ def plot_curves(curves: dict, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(8.0, 3.2), dpi=110)
+    fig = Figure(figsize=(8.0, 3.6), dpi=110)
     FigureCanvasAgg(fig)
     ax1, ax2 = fig.subplots(1, 2)
     for mode, c in curves.items():
@@ -282,7 +282,7 @@ def plot_curves(curves: dict, path: Path) -> None:
     ax2.set_ylabel("final |x − x*| (mm)")
     ax2.set_yscale("log")
     for ax in (ax1, ax2):
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=4, fontsize=7, frameon=False)
+        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=2, fontsize=7, frameon=False)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
