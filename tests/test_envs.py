@@ -17,6 +17,7 @@ from epcontrol import analysis
 from epcontrol.controllers import EquilibriumPointController, HillActivationController
 from epcontrol.envs import ENV_IDS, register_envs
 from epcontrol.envs.pair import MusclePairEnv
+from epcontrol.envs.render import has_display
 from epcontrol.errors import InputError
 
 ENV_ID = "epcontrol/MusclePair-v0"
@@ -51,7 +52,7 @@ def test_check_env_passes_with_only_the_advisory_warning(mode):
     env = make(mode)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(env.unwrapped, skip_render_check=not has_display())  # human mode needs one
     other = [str(w.message) for w in caught if ADVISORY not in str(w.message)]
     assert other == []
     advisory = [w for w in caught if ADVISORY in str(w.message)]
@@ -64,7 +65,7 @@ def test_normalized_actions_silence_the_advisory_and_map_affinely():
     env = make("rc", normalize_actions=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        check_env(env.unwrapped)
+        check_env(env.unwrapped, skip_render_check=not has_display())  # human mode needs one
     assert [str(w.message) for w in caught] == []
     u = env.unwrapped
     lo, hi = u.physical_action_space.low, u.physical_action_space.high

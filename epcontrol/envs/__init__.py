@@ -9,7 +9,9 @@ id                               class                               max_episode
 ===============================  ==================================  =========================
 
 Make one with ``gymnasium.make("epcontrol/MusclePair-v0", action_mode="rc")``; constructor
-arguments are listed in each class's docstring.  This module imports only gymnasium: the
+arguments are listed in each class's docstring.  ``gymnasium.make_vec(id, num_envs=N,
+vectorization_mode="vector_entry_point", num_threads=T)`` gives the native vector env
+(:mod:`.vector`); "sync" and "async" work as for any env.  This module imports only gymnasium: the
 env classes (and the FE stack) load when an env is made, or on attribute access here.
 """
 
@@ -21,10 +23,17 @@ ENVS = [
     ("epcontrol/LipProtrusion-v0", "epcontrol.envs.lips:LipProtrusionEnv", 50),
     ("epcontrol/Tongue-v0", "epcontrol.envs.tongue:TongueEnv", 50),
 ]
+#: id -> vector entry point (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``:
+#: a :class:`.vector.ThreadVectorEnv`, N envs stepped in a thread pool)
+VECTOR_ENTRY_POINTS = {
+    "epcontrol/MusclePair-v0": "epcontrol.envs.vector:make_pair_vector",
+    "epcontrol/LipProtrusion-v0": "epcontrol.envs.vector:make_lips_vector",
+}
 ENV_IDS = [e[0] for e in ENVS]
 
 _LAZY = {"FEMEnv": ("base", "FEMEnv"), "MusclePairEnv": ("pair", "MusclePairEnv"),
-         "LipProtrusionEnv": ("lips", "LipProtrusionEnv"), "TongueEnv": ("tongue", "TongueEnv")}
+         "LipProtrusionEnv": ("lips", "LipProtrusionEnv"), "TongueEnv": ("tongue", "TongueEnv"),
+         "ThreadVectorEnv": ("vector", "ThreadVectorEnv")}
 
 
 def register_envs() -> list:
@@ -38,6 +47,7 @@ def register_envs() -> list:
 
             # EpisodeHorizon tells the env the TimeLimit of make(..., max_episode_steps=N)
             gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps,
+                               vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id),
                                additional_wrappers=(WrapperSpec("EpisodeHorizon", "epcontrol.envs.base:EpisodeHorizon",
                                                                 {}),))
             added.append(env_id)
@@ -53,4 +63,5 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "TongueEnv", "register_envs"]
+__all__ = ["ENVS", "ENV_IDS", "FEMEnv", "LipProtrusionEnv", "MusclePairEnv", "ThreadVectorEnv", "TongueEnv",
+           "VECTOR_ENTRY_POINTS", "register_envs"]
