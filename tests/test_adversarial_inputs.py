@@ -163,12 +163,12 @@ def test_a_config_with_a_bom_loads(tmp_path):
 
 def test_trailing_comments_in_a_csv_script_and_the_readme_example(tmp_path):
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    block = readme.split("`experiments/rc_sequence.csv`:", 1)[1].split("\n\n", 2)[1]
+    block = "    shift,hold,R,C" + readme.split("\n    shift,hold,R,C", 1)[1].split("\n\n", 1)[0]
     example = "\n".join(ln[4:] for ln in block.splitlines()) + "\n"
     assert example.startswith("shift,hold,R,C") and "#" in example
     (tmp_path / "readme.csv").write_text(example)
     seq = EPSequence.load(tmp_path / "readme.csv")
-    assert len(seq) == 3 and seq.targets[2].values == {"R": -0.004, "C": 0.02}
+    assert len(seq) == 4 and seq.targets[2].values == {"R": -0.004, "C": 0.02}
     # the same with comments moved to their own lines: identical
     clean = "\n".join(ln.split("#")[0].rstrip() for ln in example.splitlines()) + "\n"
     (tmp_path / "clean.csv").write_text(clean)
@@ -309,7 +309,10 @@ def test_a_failed_reset_leaves_the_env_not_steppable(pair_env, options):
 def test_load_pulses_lie_within_max_episode_steps(steps):
     import gymnasium as gym
 
-    env = gym.make("epcontrol/MusclePair-v0", max_episode_steps=steps, load_pulses=50, load_duration=0.005)
+    from epcontrol.envs.base import EpisodeHorizon
+
+    env = EpisodeHorizon(gym.make("epcontrol/MusclePair-v0", max_episode_steps=steps, load_pulses=50,
+                                  load_duration=0.005))
     try:
         u = env.unwrapped
         assert u.horizon == steps
@@ -323,3 +326,9 @@ def test_load_pulses_lie_within_max_episode_steps(steps):
     default = gym.make("epcontrol/MusclePair-v0")
     assert default.unwrapped.horizon == 100
     default.close()
+    vec = gym.make_vec("epcontrol/MusclePair-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                       max_episode_steps=steps)
+    try:  # the native vector env's envs know their horizon
+        assert vec.get_attr("horizon") == (steps, steps)
+    finally:
+        vec.close()

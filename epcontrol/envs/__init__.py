@@ -43,13 +43,10 @@ def register_envs() -> list:
     added = []
     for env_id, entry_point, steps in ENVS:
         if env_id not in gymnasium.registry:
-            from gymnasium.envs.registration import WrapperSpec
-
-            # EpisodeHorizon tells the env the TimeLimit of make(..., max_episode_steps=N)
+            # no additional_wrappers: gymnasium refuses them with a vector entry point, so the
+            # EpisodeHorizon wrapper is applied by the vector env (and by hand, see base.py)
             gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps,
-                               vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id),
-                               additional_wrappers=(WrapperSpec("EpisodeHorizon", "epcontrol.envs.base:EpisodeHorizon",
-                                                                {}),))
+                               vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id))
             added.append(env_id)
     return added
 

@@ -94,9 +94,12 @@ def _real_array(value, key: str) -> np.ndarray:
 
 
 class EpisodeHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Registered with every epcontrol env: tells the env the ``TimeLimit`` that
-    ``gymnasium.make(..., max_episode_steps=N)`` put below it, so that the task (e.g. load
-    pulses) is placed within the episode.  Otherwise transparent."""
+    """Tells the env the ``TimeLimit`` that ``gymnasium.make(..., max_episode_steps=N)`` put
+    below it, so that the task (e.g. load pulses) is placed within the episode; otherwise
+    transparent.  gymnasium does not pass ``max_episode_steps`` to the env and refuses
+    registered wrappers beside a vector entry point, so: the native vector env applies it to
+    its envs; a single env shortened by ``max_episode_steps`` wraps it by hand,
+    ``EpisodeHorizon(gym.make(id, max_episode_steps=N))``, or sets ``env.unwrapped.horizon``."""
 
     def __init__(self, env):
         gym.utils.RecordConstructorArgs.__init__(self)

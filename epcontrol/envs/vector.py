@@ -37,6 +37,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
 from ..errors import InputError
+from .base import EpisodeHorizon
 
 
 def _count(name: str, value, *, allow_none: bool = False) -> int | None:
@@ -92,8 +93,11 @@ class ThreadVectorEnv(VectorEnv):
         self._pool = ThreadPoolExecutor(self.num_threads, thread_name_prefix="epcontrol-env") \
             if self.num_threads > 1 else None
         # the first env validates the arguments (a bad one raises before any thread starts)
-        first = gym.make(env_id, **env_kwargs)
-        self.envs = [first] + self._map(lambda _: gym.make(env_id, **env_kwargs), range(self.num_envs - 1))
+        def make():  # EpisodeHorizon: the env places its task (load pulses) within max_episode_steps
+            return EpisodeHorizon(gym.make(env_id, **env_kwargs))
+
+        first = make()
+        self.envs = [first] + self._map(lambda _: make(), range(self.num_envs - 1))
 
         self.metadata = dict(first.metadata)
         self.metadata["autoreset_mode"] = self.autoreset_mode
