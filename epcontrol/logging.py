@@ -52,6 +52,9 @@ class TrajectoryLogger(gym.Wrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
+        from .envs.base import tell_horizon
+
+        tell_horizon(env)  # an epcontrol env learns the time limit it runs under
         n_obs = _flat_size(env.observation_space)
         n_act = _flat_size(env.action_space)
         self.observation_columns = _names(env, "observation_names", "obs_", n_obs)

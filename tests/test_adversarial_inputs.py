@@ -326,6 +326,11 @@ def test_load_pulses_lie_within_max_episode_steps(steps):
     default = gym.make("epcontrol/MusclePair-v0")
     assert default.unwrapped.horizon == 100
     default.close()
+    from epcontrol.logging import TrajectoryLogger
+
+    logged = TrajectoryLogger(gym.make("epcontrol/MusclePair-v0", max_episode_steps=steps))
+    assert logged.unwrapped.horizon == steps  # the logger (and so epcontrol.rollout) tells it
+    logged.close()
     vec = gym.make_vec("epcontrol/MusclePair-v0", num_envs=2, vectorization_mode="vector_entry_point",
                        max_episode_steps=steps)
     try:  # the native vector env's envs know their horizon

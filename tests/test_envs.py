@@ -125,9 +125,7 @@ def test_reset_restores_the_relaxed_state_without_rebuilding(mode):
 
 
 def test_same_seed_gives_identical_trajectories_and_a_new_seed_a_new_task():
-    from epcontrol.envs.base import EpisodeHorizon
-
-    env = EpisodeHorizon(make("rc", load_pulses=2, load_amplitude=2.0, load_duration=0.03, max_episode_steps=8))
+    env = make("rc", load_pulses=2, load_amplitude=2.0, load_duration=0.03, max_episode_steps=8)
     a = epcontrol.rollout(env, random_policy(env, 7), seed=11)
     b = epcontrol.rollout(env, random_policy(env, 7), seed=11)
     pd.testing.assert_frame_equal(a, b)

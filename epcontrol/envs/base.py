@@ -93,24 +93,30 @@ def _real_array(value, key: str) -> np.ndarray:
     return np.asarray(raw, dtype=np.float64)
 
 
+def tell_horizon(env) -> None:
+    """Tell the epcontrol env inside the wrapper chain ``env`` the ``TimeLimit`` of that chain
+    (``gymnasium.make(..., max_episode_steps=N)``), so that its task (e.g. load pulses) is placed
+    within the episode.  gymnasium passes ``max_episode_steps`` only to the wrapper, and refuses
+    registered wrappers beside a vector entry point; so the native vector env,
+    :class:`~epcontrol.logging.TrajectoryLogger` (and so :func:`epcontrol.rollout`) and
+    :class:`EpisodeHorizon` call this.  A bare ``gym.make`` env keeps the registered horizon
+    (or ``env.unwrapped.horizon = N``)."""
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            if isinstance(e.unwrapped, FEMEnv):
+                e.unwrapped.horizon = int(e._max_episode_steps)
+            return
+        e = e.env
+
+
 class EpisodeHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Tells the env the ``TimeLimit`` that ``gymnasium.make(..., max_episode_steps=N)`` put
-    below it, so that the task (e.g. load pulses) is placed within the episode; otherwise
-    transparent.  gymnasium does not pass ``max_episode_steps`` to the env and refuses
-    registered wrappers beside a vector entry point, so: the native vector env applies it to
-    its envs; a single env shortened by ``max_episode_steps`` wraps it by hand,
-    ``EpisodeHorizon(gym.make(id, max_episode_steps=N))``, or sets ``env.unwrapped.horizon``."""
+    """Transparent wrapper that calls :func:`tell_horizon` on the chain it wraps."""
 
     def __init__(self, env):
         gym.utils.RecordConstructorArgs.__init__(self)
         gym.Wrapper.__init__(self, env)
-        e = env
-        while isinstance(e, gym.Wrapper):
-            if isinstance(e, gym.wrappers.TimeLimit):
-                if isinstance(self.unwrapped, FEMEnv):
-                    self.unwrapped.horizon = int(e._max_episode_steps)
-                break
-            e = e.env
+        tell_horizon(env)
 
 
 class FEMEnv(gym.Env):

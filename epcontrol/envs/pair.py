@@ -118,8 +118,10 @@ class MusclePairEnv(FEMEnv):
     times (seconds per control step for random actions from rest).  Hence the default td = 0;
     the Hill muscles ("activation") have no reflex.
 
-    The horizon is ``gymnasium.make(..., max_episode_steps=N)`` (registered default 100
-    control steps = 1 s); load pulses are placed within it.  ``reset(options=...)`` accepts
+    The horizon is the registered 100 control steps (1 s), or the N of
+    ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it
+    (:func:`~epcontrol.envs.base.tell_horizon`: the vector env, ``TrajectoryLogger`` and
+    ``rollout`` do; a bare env: ``env.unwrapped.horizon = N``); load pulses are placed within it.  ``reset(options=...)`` accepts
     ``{"target": x}`` (m, inside ``target_range``) and ``{"loads": [(t_start, duration,
     force), ...]}`` (s, s, N) to replace the sampled ones.
     """
