@@ -4,7 +4,9 @@ epcontrol ships no third-party data.  A data folder is found, in this order, fro
 
 1. the config key (``model.data_dir``) or argument the caller passes,
 2. the data set's environment variable (``EPCONTROL_BADIN_DIR``, ``EPCONTROL_TONGUE_DIR``),
-3. ``../shared/data/<folder>`` beside a source checkout (relative to this file).
+3. ``../shared/data/<folder>`` beside the checkout: relative to the package source when it runs
+   from a checkout, else relative to the current folder (an installed copy run from the clone's
+   root, as the README's commands are).
 
 Nothing else: no absolute machine path.  :func:`require_data_dir` turns a miss into one
 :class:`~epcontrol.errors.InputError` line that says which folder is needed and how to give it.
@@ -41,9 +43,11 @@ DATASETS = {
 }
 
 
-def _checkout_candidate(ds: DataSet) -> Path:
-    # epcontrol/data.py -> <checkout>/epcontrol -> <checkout> -> its parent holds shared/
-    return Path(__file__).resolve().parents[2] / "shared" / "data" / ds.folder
+def _checkout_candidates(ds: DataSet) -> list[Path]:
+    # epcontrol/data.py -> <checkout>/epcontrol -> <checkout>, whose parent holds shared/; an
+    # installed copy: the current folder is the checkout
+    return [Path(__file__).resolve().parents[2] / "shared" / "data" / ds.folder,
+            Path.cwd().resolve().parent / "shared" / "data" / ds.folder]
 
 
 def find_data_dir(dataset: str, explicit=None) -> Path | None:
@@ -58,8 +62,7 @@ def find_data_dir(dataset: str, explicit=None) -> Path | None:
     env = os.environ.get(ds.env_var)
     if env:
         return Path(env).expanduser()
-    c = _checkout_candidate(ds)
-    return c if c.is_dir() else None
+    return next((c for c in _checkout_candidates(ds) if c.is_dir()), None)
 
 
 def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir", file=None) -> Path:
@@ -70,7 +73,7 @@ def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir"
            f"{ds.source}")
     if d is None:
         raise InputError(f"needs the '{ds.folder}' data folder and none was found (${ds.env_var} is not set, "
-                         f"no {_checkout_candidate(ds)}); {how}", file=file, key=key)
+                         f"none of {' or '.join(str(c) for c in _checkout_candidates(ds))}); {how}", file=file, key=key)
     origin = "given" if explicit is not None else f"from ${ds.env_var}" if os.environ.get(ds.env_var) else "found"
     if not d.is_dir():
         raise InputError(f"data folder {origin} does not exist or is not a folder: {d}; {how}", file=file, key=key)

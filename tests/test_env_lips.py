@@ -4,6 +4,7 @@ The env's coarse default lips (6 rings × 16 cells round × 2 layers), dt = 5 ms
 steps per control step.  A control step costs ~0.1–0.3 s here, so episodes are a few steps.
 """
 
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -246,7 +247,7 @@ def test_render_rgb_array():
     ({"geometry": "fine"}, "geometry"),
     ({"geometry": 3}, "geometry"),
     ({"data_dir": "/nonexistent/badinface"}, "data_dir"),
-    ({"data_dir": "/tmp", "geometry": "protocol"}, "geometry"),
+    ({"data_dir": tempfile.gettempdir(), "geometry": "protocol"}, "geometry"),
     ({"hold_lips": "glued"}, "hold_lips"),
     ({"contact": "soft"}, "contact"),
     ({"contact_penalty": 0.0}, "contact_penalty"),
@@ -288,11 +289,10 @@ def test_bad_reset_options_and_geometries():
 # --- the Badin face ------------------------------------------------------------------------------
 
 def _badin_dir():
-    for d in (Path(__file__).resolve().parents[2] / "shared" / "data" / "badinface",
-              Path("/work/shared/data/badinface")):
-        if d.is_dir():
-            return d
-    return None
+    from epcontrol.data import find_data_dir
+
+    d = find_data_dir("badinface")
+    return d if d is not None and d.is_dir() else None
 
 
 @pytest.mark.slow

@@ -9,18 +9,23 @@ import pytest
 from epcontrol.data import DATASETS, find_data_dir, require_data_dir
 from epcontrol.errors import InputError
 
-PKG = Path(__file__).resolve().parents[1] / "epcontrol"
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "epcontrol"
 # an absolute POSIX path in a string literal (/work/..., /home/..., /root, /tmp/..., /opt/...) or a
 # Windows drive path
 ABSOLUTE = re.compile(r"""["'](/(work|home|root|tmp|opt|usr|mnt|data|Users)\b[^"']*|[A-Za-z]:\\[^"']*)["']""")
 
 
-def test_no_absolute_path_in_the_package():
+def test_no_absolute_path_in_the_package_its_tests_benchmarks_and_examples():
     hits = []
-    for f in sorted(PKG.rglob("*.py")):
+    files = [f for d in ("epcontrol", "tests", "benchmarks", "examples", "scripts") for f in (ROOT / d).rglob("*.py")]
+    for f in sorted(files):
+        if f.name == "test_no_machine_paths.py":
+            continue
+        text = f.read_text(encoding="utf-8")
         for i, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1):
             if ABSOLUTE.search(line):
-                hits.append(f"{f.relative_to(PKG.parent)}:{i}: {line.strip()}")
+                hits.append(f"{f.relative_to(ROOT)}:{i}: {line.strip()}")
     assert not hits, "absolute paths in the package:\n" + "\n".join(hits)
 
 
@@ -54,7 +59,7 @@ def test_a_config_that_needs_data_says_which_folder_before_any_output(config, ke
 
     monkeypatch.delenv("EPCONTROL_BADIN_DIR", raising=False)
     missing = tmp_path / "shared" / "data" / "badinface"
-    monkeypatch.setattr(epcontrol.data, "_checkout_candidate", lambda ds: missing)
+    monkeypatch.setattr(epcontrol.data, "_checkout_candidates", lambda ds: [missing])
     out = tmp_path / "out"
     extra = ["--set", 'bodies=["lips"]', "--set", 'lips.model.kind="badin"'] if config == "stiffness" else []
     assert main(["run", config, "--out", str(out), "-q", *extra]) == 2
@@ -63,3 +68,18 @@ def test_a_config_that_needs_data_says_which_folder_before_any_output(config, ke
     assert f"key '{key}'" in err and "'badinface' data folder" in err
     assert "EPCONTROL_BADIN_DIR" in err and str(missing) in err and "README" in err
     assert not out.exists()
+
+
+def test_an_installed_copy_run_from_the_clone_finds_the_data_beside_it(tmp_path, monkeypatch):
+    """``../shared/data/<folder>`` relative to the current folder (the clone's root), for an
+    installed package whose source is not in the checkout."""
+    import epcontrol.data as data
+
+    clone = tmp_path / "clone"
+    (tmp_path / "shared" / "data" / "tongue" / "mesh").mkdir(parents=True)
+    clone.mkdir()
+    monkeypatch.delenv("EPCONTROL_TONGUE_DIR", raising=False)
+    monkeypatch.setattr(data, "__file__", str(tmp_path / "site-packages" / "epcontrol" / "data.py"))
+    monkeypatch.chdir(clone)
+    assert find_data_dir("tongue") == (tmp_path / "shared" / "data" / "tongue").resolve()
+    assert require_data_dir("tongue") == (tmp_path / "shared" / "data" / "tongue").resolve()

@@ -5,6 +5,7 @@ Cheap settings: the pair's coarse mesh, dt = 5 ms, two solver steps per control 
 episodes (max_episode_steps=3) so that autoresets happen within a few steps.
 """
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -211,7 +212,7 @@ ROLLOUT = textwrap.dedent("""
 
 
 def test_two_fresh_processes_give_identical_vector_rollouts():
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
+    env = {"PYTHONPATH": str(ROOT), "PATH": os.defpath}
     out = [subprocess.run([sys.executable, "-c", ROLLOUT], capture_output=True, text=True, env=env, check=True,
                           timeout=600).stdout.strip() for _ in range(2)]
     assert len(out[0]) == 64 and out[0] == out[1]
