@@ -265,7 +265,7 @@ CHEAP = {
                      "locking.fine": 4},
 }
 #: not run for real here: the face models are minutes per run (their loading is fuzzed)
-NOT_RUN = ("lip_protrusion", "lip_protrusion_badin")
+NOT_RUN = ("lip_protrusion", "lip_protrusion_badin", "tongue_vowels")  # minutes each, or external data
 
 
 def _conflicts(a: tuple, b: tuple) -> bool:
@@ -335,19 +335,19 @@ def run_mutation(m: Mutation, raw: dict, folder: Path, index: int, timeout: floa
 # tests
 # --------------------------------------------------------------------------------------
 @pytest.fixture(scope="module", autouse=True)
-def _badin_folder_for_validation(tmp_path_factory):
-    """The Badin config is validated here, never run (NOT_RUN): without the data beside the
-    checkout, a stand-in folder passes the data-folder check (``mesh/`` inside), so that the
-    mutations are judged on their own keys."""
-    from epcontrol.data import find_data_dir
+def _data_folders_for_validation(tmp_path_factory):
+    """The configs that need external data (Badin face, tongue) are validated here, never run
+    (NOT_RUN): without the data beside the checkout, a stand-in folder passes the data-folder
+    check (``mesh/`` inside), so that the mutations are judged on their own keys."""
+    from epcontrol.data import DATASETS, find_data_dir
 
-    if find_data_dir("badinface") is not None:
-        yield
-        return
-    stand_in = tmp_path_factory.mktemp("badinface")
-    (stand_in / "mesh").mkdir()
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("EPCONTROL_BADIN_DIR", str(stand_in))
+        for name, ds in DATASETS.items():
+            d = find_data_dir(name)
+            if d is None or not (d / ds.marker).exists():
+                stand_in = tmp_path_factory.mktemp(name)
+                (stand_in / ds.marker).mkdir()
+                mp.setenv(ds.env_var, str(stand_in))
         yield
 
 
