@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import epcontrol.envs  # noqa: F401
-from epcontrol.fem import assembly, dynamics
+from epcontrol.fem import assembly, dynamics, fast_step
 
 
 @contextlib.contextmanager
@@ -74,3 +74,28 @@ def test_rerun_bit_identical():
     for x, y in zip(a, b):
         for p, q in zip(x, y):
             assert np.array_equal(p, q)
+
+
+@pytest.mark.parametrize("kw", [dict(action_mode="lambda"), dict(action_mode="activation", frac=(0.02, 0.08)),
+                                dict(action_mode="lambda", td=0.004), dict(action_mode="rc", passive=False)],
+                         ids=lambda k: "-".join(f"{a}={b}" for a, b in k.items()))
+def test_compiled_section_forces_equal_numpy_stresses(kw):
+    """The observation's muscle forces computed right after the compiled interval (fast_step.
+    section_forces) equal the numpy stress evaluation of the same state to 1e-12."""
+    frac = kw.pop("frac", (0.2, 0.8))
+    env = gym.make("epcontrol/MusclePair-v0", **kw)
+    env.reset(seed=5)
+    e = env.unwrapped
+    rng = np.random.default_rng(5)
+    lo, hi = env.action_space.low, env.action_space.high
+    for _ in range(4):
+        env.step(lo + (hi - lo) * rng.uniform(*frac, size=lo.shape))
+        fast = e.model.muscle_forces(dynamics=e.dynamics)
+        assert fast_step.section_integrals(e.dynamics) is not None  # the compiled values were used
+        ref = e.model.muscle_forces()
+        for n in ref:
+            assert abs(fast[n] - ref[n]) <= 1e-12 * max(abs(ref[n]), 1e-6 * e.fmax), (n, fast[n], ref[n])
+    # a changed state invalidates them
+    e.dynamics.body.u = e.dynamics.body.u.copy()
+    assert fast_step.section_integrals(e.dynamics) is None
+    env.close()

@@ -284,7 +284,7 @@ class MusclePairEnv(FEMEnv):
 
     def observe(self) -> np.ndarray:
         pair, dyn = self.model, self.dynamics
-        f = pair.muscle_forces()
+        f = pair.muscle_forces(dynamics=dyn)
         obs = [pair.displacement(), self.junction_velocity(),
                dyn.states["agonist"].mean_stretch(), dyn.states["antagonist"].mean_stretch(),
                f["agonist"], f["antagonist"], self.target] + [float(c) for c in self._command]

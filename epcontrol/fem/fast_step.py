@@ -23,7 +23,7 @@ import numpy as np
 from .. import laws
 from ..muscles.hill import TAU_ACT, TAU_DEACT
 from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
-                      assemble_block, deformation_gradient, det3)
+                      assemble_block, deformation_gradient, det3, section_forces)
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
@@ -582,6 +582,7 @@ class FastStepper:
             self.rows.append(sl.start)
             self.nrows.append(sl.stop - sl.start)
             self.pos.append(np.asarray(s.region.block_cells[0][0], dtype=np.int64))
+        self.nrows_arr = np.array(self.nrows, dtype=np.int64)
         self.key = _key(dyn)
 
     def run(self, t_end, commands, schedule):
@@ -659,8 +660,15 @@ class FastStepper:
             return False
         if counters[0] == 0:
             return True
+        # the muscles' section forces of the new state (the env's observation), same laws
+        sec = np.empty(n_m)
+        u_new = u_n.reshape(-1, 3)  # becomes body.u below
+        if section_forces(u_new, geo.cells, geo.dNdX, geo.dV, b.fibres_qp[0], tab.has_fibre, tab.cell_ptr, tab.entries,
+                          kern.codes, kern.pars, kern.vols, kern.active, states, self.iopt[IO_MD] != 0, m_pos,
+                          self.nrows_arr, sec):
+            dyn._section = (u_new, u_new.copy(), dyn.n_steps + int(counters[0]), dict(zip(self.names, sec.tolist())))
         # --- write back what the Python integrator would hold now
-        b.u = u_n.reshape(-1, 3)
+        b.u = u_new
         dyn._v, dyn._a, dyn._fint, dyn._fext = v_n, a_n, fint_n, fext_n
         if schedule is not None:
             b.forces[...] = fext_n.reshape(-1, 3)
@@ -719,6 +727,19 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
             return False
         st = dyn._fast = FastStepper(dyn, *el)
     return st.run(t_end, commands, forces)
+
+
+def section_integrals(dyn):
+    """{muscle: Σ_q P_xX dV (N·m)} of the muscles' cells at the current state, as computed
+    right after the last compiled interval; None when the state changed since (or none ran)."""
+    sec = getattr(dyn, "_section", None)
+    if sec is None:
+        return None
+    u_obj, u_copy, n_steps, vals = sec
+    u = dyn.body.u
+    if u is not u_obj or n_steps != dyn.n_steps or not np.array_equal(u, u_copy):
+        return None
+    return vals
 
 
 def _key(dyn):

@@ -249,6 +249,65 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
 
 
 @_jit
+def cell_laws(entries, cell_ptr, c, active, passive_only, ent):
+    """The (region, state row) pairs of the laws of cell c into ``ent`` (active laws left out
+    with ``passive_only``); returns their number."""
+    k = 0
+    for e in range(cell_ptr[c], cell_ptr[c + 1]):
+        if not (passive_only and active[entries[e, 0]] != 0):
+            ent[k, 0] = entries[e, 0]
+            ent[k, 1] = entries[e, 1]
+            k += 1
+    return k
+
+
+@_jit
+def cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq):
+    """F and J of cell c at every point (into Fq, Jq); (ok, p, κ): ok False when det F ≤ 0 at
+    a point; with mean dilatation p = Σ U'(J̄), κ = Σ U''(J̄) of the cell's laws at J̄ = v/V."""
+    nq = dNdX.shape[1]
+    ok = True
+    vbar = 0.0
+    vref = 0.0
+    for q in range(nq):
+        deformation_gradient(u, cells, dNdX, c, q, Fq[q])
+        Jq[q] = det3(Fq[q])
+        if not (Jq[q] > 0.0):
+            ok = False
+        vbar += Jq[q] * dV[c, q]
+        vref += dV[c, q]
+    p_cell = 0.0
+    kappa = 0.0
+    if not ok:
+        return False, p_cell, kappa
+    Jbar = vbar / vref  # summed in the same order: J̄ = 1 exactly when every J = 1
+    if md:
+        for e in range(ent.shape[0]):
+            r = ent[e, 0]
+            if vols[r, 0] > 0.0:
+                _, dU, d2U = laws.volumetric(Jbar, vols[r, 0], int(vols[r, 1]))
+                p_cell += dU
+                kappa += d2U
+    return True, p_cell, kappa
+
+
+@_jit
+def point_pressure(J, p_cell, ent, vols, md):
+    """(pJ, cc_vol) of :func:`point_response` at a point of determinant J."""
+    if md:
+        return p_cell * J, p_cell * J
+    pJ = 0.0
+    ccv = 0.0
+    for e in range(ent.shape[0]):
+        r = ent[e, 0]
+        if vols[r, 0] > 0.0:
+            _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
+            pJ += dU * J
+            ccv += J * J * d2U + dU * J
+    return pJ, ccv
+
+
+@_jit
 def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active,
                    states, md, tangent, passive_only, f, data, slots, bad):
     """Add the block's f_int into ``f`` (n_dof) and, with ``tangent``, K_e into ``data`` (CSR
@@ -278,44 +337,15 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
     a0 = np.zeros(3)
+    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
     for c in range(nc):
-        ent_all = entries[cell_ptr[c]:cell_ptr[c + 1]]
-        n_keep = 0
-        for e in range(ent_all.shape[0]):
-            if not (passive_only and active[ent_all[e, 0]] != 0):
-                n_keep += 1
-        ent = np.empty((n_keep, 2), dtype=np.int64)
-        k = 0
-        for e in range(ent_all.shape[0]):
-            if not (passive_only and active[ent_all[e, 0]] != 0):
-                ent[k, 0] = ent_all[e, 0]
-                ent[k, 1] = ent_all[e, 1]
-                k += 1
-        ok = True
-        vbar = 0.0
-        vref = 0.0
-        for q in range(nq):
-            deformation_gradient(u, cells, dNdX, c, q, Fq[q])
-            Jq[q] = det3(Fq[q])
-            if not (Jq[q] > 0.0):
-                ok = False
-            vbar += Jq[q] * dV[c, q]
-            vref += dV[c, q]
+        n_keep = cell_laws(entries, cell_ptr, c, active, passive_only, ent_buf)
+        ent = ent_buf[:n_keep]
+        ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
         if not ok:
             bad[c] = True
             n_bad += 1
             continue
-        # volumetric part: mean dilatation (p, κ per cell) or per point
-        Jbar = vbar / vref  # summed in the same order: J̄ = 1 exactly when every J = 1
-        p_cell = 0.0
-        kappa = 0.0
-        if md:
-            for e in range(n_keep):
-                r = ent[e, 0]
-                if vols[r, 0] > 0.0:
-                    _, dU, d2U = laws.volumetric(Jbar, vols[r, 0], int(vols[r, 1]))
-                    p_cell += dU
-                    kappa += d2U
         fe[:] = 0.0
         if tangent:
             Ke[:, :] = 0.0
@@ -324,19 +354,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for i in range(3):
                 for j in range(3):
                     F[i, j] = Fq[q, i, j]
-            J = Jq[q]
-            if md:
-                pJ = p_cell * J
-                ccv = pJ
-            else:
-                pJ = 0.0
-                ccv = 0.0
-                for e in range(n_keep):
-                    r = ent[e, 0]
-                    if vols[r, 0] > 0.0:
-                        _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
-                        pJ += dU * J
-                        ccv += J * J * d2U + dU * J
+            pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
             if has_fibre:
                 a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
             point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, tangent, w, ww, d1, wk)
@@ -415,6 +433,44 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for y in range(ne):
                 data[slots[base + x * ne + y]] += Ke[x, y]
     return n_bad
+
+
+@_jit
+def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states,
+                   md, m_pos, m_n, out):
+    """out[m] = Σ_(cells m_pos[m, :m_n[m]]) Σ_q P_xX dV (N·m; P = F S, every law of the cell):
+    a muscle's axial force times its rest length (:meth:`epcontrol.models.bars.MusclePair.muscle_forces`).
+    Returns False when a cell has det F ≤ 0 at a point."""
+    nc, nq, nn, _ = dNdX.shape
+    F = np.empty((3, 3))
+    S = np.empty((3, 3))
+    D = np.empty((6, 6))
+    w = np.empty(8)
+    ww = np.empty((8, 8))
+    d1 = np.empty((8, 6))
+    wk = np.empty(47)
+    Fq = np.empty((nq, 3, 3))
+    Jq = np.empty(nq)
+    a0 = np.zeros(3)
+    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
+    for m in range(m_pos.shape[0]):
+        total = 0.0
+        for k in range(m_n[m]):
+            c = m_pos[m, k]
+            n_keep = cell_laws(entries, cell_ptr, c, active, False, ent_buf)
+            ent = ent_buf[:n_keep]
+            ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
+            if not ok:
+                return False
+            for q in range(nq):
+                F[:, :] = Fq[q]
+                pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
+                if has_fibre:
+                    a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
+                point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, False, w, ww, d1, wk)
+                total += (F[0, 0] * S[0, 0] + F[0, 1] * S[1, 0] + F[0, 2] * S[2, 0]) * dV[c, q]
+        out[m] = total
+    return True
 
 
 # ----------------------------------------------------------------------------------------

@@ -244,10 +244,20 @@ class MusclePair(MuscleModel):
         """Axial force carried through the junction (N): the reaction at the antagonist's end."""
         return self.body.reaction("xmax", 0)
 
-    def muscle_forces(self, u=None) -> dict:
+    def muscle_forces(self, u=None, dynamics=None) -> dict:
         """Total (active + passive) axial force of each muscle (N): the mean section force
-        (1/L0)·∫ P_xX dV over the muscle's cells (P = F S, nominal stress; every law)."""
+        (1/L0)·∫ P_xX dV over the muscle's cells (P = F S, nominal stress; every law).
+
+        ``dynamics``: the :class:`~epcontrol.fem.dynamics.Dynamics` moving this body; when its
+        last interval ran compiled and the state is unchanged since, the integrals computed
+        right after it (same laws, compiled) are used instead of the numpy stresses."""
         body = self.body
+        if u is None and dynamics is not None:
+            from ..fem.fast_step import section_integrals
+
+            sec = section_integrals(dynamics)
+            if sec is not None and all(n in sec for n in ("agonist", "antagonist")):
+                return {n: sec[n] / self.L0 for n in ("agonist", "antagonist")}
         Fs = body.deformation_gradient(u)
         Ss = body.stresses(u)
         out = {}
