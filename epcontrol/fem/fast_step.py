@@ -239,7 +239,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
     step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
 
-    ``counters``: [n_steps, iterations, cutbacks] (added to).
+    ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies] (added to).
     """
     dt_nom = fopt[FO_DT]
     eps = 1e-9 * dt_nom
@@ -253,6 +253,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     max_iter, max_ls, max_cut = iopt[IO_MAX_ITER], iopt[IO_MAX_LS], iopt[IO_MAX_CUT]
     all_idx = np.arange(n_dof)
     f = np.empty(n_dof)
+    fk = np.empty(n_dof)
     data = np.empty(nnz)
     bad = np.zeros(cells.shape[0], dtype=np.bool_)
     tmp = np.empty(n_dof)
@@ -376,11 +377,18 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 for i in range(n_dof):
                     a[i] = c_a * (u[i] - u_n[i] - dt * v_n[i]) - (0.5 / bet - 1.0) * a_n[i]
                     v[i] = v_n[i] + dt * ((1.0 - gam) * a_n[i] + gam * a[i])
+                for i in range(n_dof):
+                    tmp[i] = u[i] - u_n[i]
+                uscale = max(norm_sel(tmp, all_idx), norm_sel(u, all_idx), fopt[FO_USCALE_MIN])
+                # no tangent where the iterate may be the converged one (the increment test already
+                # holds): it is assembled below only if the residual test then fails
+                want_k = not (it > 1 and inc <= utol * uscale)
                 f[:] = 0.0
-                data[:] = 0.0
+                if want_k:
+                    data[:] = 0.0
                 n_bad = assemble_block(u.reshape(-1, 3), cells, dNdX, dV, V, fibres, iopt[IO_HAS_FIBRE] != 0,
                                        cell_ptr, entries, codes, pars, vols, active, states, iopt[IO_MD] != 0,
-                                       True, False, f, data, slots, bad)
+                                       want_k, False, f, data, slots, bad)
                 if n_bad > 0:
                     bad[:] = False
                     if has_base and ls_left > 0:
@@ -408,9 +416,6 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     break
                 scale = max(norm_sel(inert, free), norm_sel(damp, free), norm_sel(fint, free), fext_nrm,
                             norm_sel(hist, free), fopt[FO_FFLOOR] / rtol)
-                for i in range(n_dof):
-                    tmp[i] = u[i] - u_n[i]
-                uscale = max(norm_sel(tmp, all_idx), norm_sel(u, all_idx), fopt[FO_USCALE_MIN])
                 if rn <= rtol * scale and (it == 1 or inc <= utol * uscale):
                     iters = it - 1
                     break
@@ -421,6 +426,13 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     status = DIVERGING
                     break
                 prev = rn
+                if not want_k:  # the same residual again (identical f), with the tangent
+                    fk[:] = 0.0
+                    data[:] = 0.0
+                    assemble_block(u.reshape(-1, 3), cells, dNdX, dV, V, fibres, iopt[IO_HAS_FIBRE] != 0, cell_ptr,
+                                   entries, codes, pars, vols, active, states, iopt[IO_MD] != 0, True, False, fk,
+                                   data, slots, bad)
+                    counters[3] += 1
                 A[:] = 0.0
                 for k in range(dsel.shape[0]):
                     A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
@@ -649,7 +661,7 @@ class FastStepper:
         u_n = b.u.ravel().copy()
         v_n, a_n = dyn._v.copy(), dyn._a.copy()
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
-        counters = np.zeros(3, dtype=np.int64)
+        counters = np.zeros(4, dtype=np.int64)
         t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
