@@ -377,7 +377,8 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
                     B[3, 3 * an + i] = F[i, 0] * g1 + F[i, 1] * g0
                     B[4, 3 * an + i] = F[i, 1] * g2 + F[i, 2] * g1
                     B[5, 3 * an + i] = F[i, 0] * g2 + F[i, 2] * g0
-            # material part, upper triangle (y ≥ x; K_e is symmetric): K_xy += Σ_p B_px (𝔻 B dV)_py
+            # material part: K_xy += Σ_p B_px (𝔻 B dV)_py, whole rows (fixed-length loops vectorise;
+            # only the upper triangle y ≥ x is kept, K_e is symmetric)
             DB[:, :] = 0.0
             for p in range(6):
                 for qq in range(6):
@@ -387,7 +388,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for x in range(ne):
                 for p in range(6):
                     bpx = B[p, x]
-                    for y in range(x, ne):
+                    for y in range(ne):
                         Ke[x, y] += bpx * DB[p, y]
             # geometric part: (∇N_a·S·∇N_b dV) δ_ik
             for bn in range(nn):
