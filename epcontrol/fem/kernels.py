@@ -114,22 +114,22 @@ def _add_law(code, par, st, inv, w, ww):
 
 
 @_jit
+def point_work():
+    """The work arrays of :func:`point_response` (allocated once per kernel call)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(8), np.empty(3), np.empty(6), np.empty(6), np.empty(6))
+
+
+@_jit
 def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1, wk):
     """S (3×3) and 𝔻 (6×6 Voigt) at one point from the laws of ``entries`` (region, state row).
 
     ``pJ``: p·J of the volumetric part (Pa); ``cc_vol``: its C⁻¹⊗C⁻¹ coefficient
     (pJ for mean dilatation, J²U'' + pJ for the displacement form); −2pJ C⁻¹⊙C⁻¹ always.
-    ``w``, ``ww``, ``d1``, ``wk``: work arrays (8), (8, 8), (8, 6), (47).
+    ``w``, ``ww``, ``d1``: work arrays (8), (8, 8), (8, 6); ``wk``: :func:`point_work`.
     """
     VI = (0, 1, 2, 0, 1, 0)
     VJ = (0, 1, 2, 1, 2, 2)
-    C = wk[0:9].reshape(3, 3)
-    Ci = wk[9:18].reshape(3, 3)
-    inv = wk[18:26]
-    Ca = wk[26:29]
-    S6 = wk[29:35]
-    E6 = wk[35:41]
-    t = wk[41:47]
+    C, Ci, inv, Ca, S6, E6, t = wk
     for i in range(3):
         for j in range(3):
             C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
@@ -331,7 +331,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     B = np.empty((6, ne))
     DB = np.empty((6, ne))
     SdN = np.empty((nn, 3))
-    wk = np.empty(47)
+    wk = point_work()
     cof = np.empty((3, 3))
     bvec = np.empty(ne)
     Fq = np.empty((nq, 3, 3))
@@ -449,7 +449,7 @@ def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, cod
     w = np.empty(8)
     ww = np.empty((8, 8))
     d1 = np.empty((8, 6))
-    wk = np.empty(47)
+    wk = point_work()
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
     a0 = np.zeros(3)
