@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .. import laws
 from ..errors import InputError
-from ..muscles import lambda_model
 from .body import Region
 
 MODELS = ("dlm", "hill")
@@ -51,7 +51,8 @@ class Muscle:
         """The active law's state for a command: λ* (m) or α."""
         self.validate(command)
         if self.model == "dlm":
-            return float(lambda_model.threshold(command, self.rho, self.epsilon))
+            # the scalar law itself (laws.threshold; lambda_model.threshold broadcasts arrays)
+            return float(laws.threshold(float(command), float(self.rho), float(self.epsilon)))
         return float(command)
 
     def validate(self, command):
