@@ -224,12 +224,12 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
                 s += 4.0 * ww[ka, kb] * d1[kb, qq]
             t[qq] = s
         for p in range(6):
-            for qq in range(6):
+            for qq in range(p, 6):
                 D[p, qq] += d1[ka, p] * t[qq]
-    for p in range(6):
+    for p in range(6):  # the upper triangle, mirrored (𝔻 is symmetric)
         I, Jj = VI[p], VJ[p]
         cip = Ci[I, Jj]
-        for qq in range(6):
+        for qq in range(p, 6):
             K, L = VI[qq], VJ[qq]
             ciq = Ci[K, L]
             v = D[p, qq] - (cip * E6[qq] + E6[p] * ciq) + cc * cip * ciq
@@ -245,6 +245,7 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
             if c5 != 0.0:
                 v += c5 * 0.5 * (a[I] * a[K] * dJL + a[I] * a[L] * dJK + dIK * a[Jj] * a[L] + dIL * a[Jj] * a[K])
             D[p, qq] = v
+            D[qq, p] = v
     return J
 
 
