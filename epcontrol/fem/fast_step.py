@@ -5,7 +5,8 @@ Same equations, order of operations and decisions as :class:`~epcontrol.fem.dyna
 state: commands, activation dynamics, BDF2 stretch rate, reflex-delay ring buffer, and the
 recursive halving of a failing step), for bodies of one cell block whose free DOFs fit the
 dense solver (≤ :data:`~epcontrol.fem.dynamics.DENSE_MAX`).  The effective matrix is
-factorised by a banded Cholesky (bandwidth of the free block), with LU (``numpy.linalg.solve``)
+factorised by a banded Cholesky (right-looking, on the lower band of the free block in reverse
+Cuthill–McKee order), with LU (``numpy.linalg.solve``)
 when it is not positive definite.
 
 A step that fails after every cut-back is *not* reported from here: the caller re-runs the
@@ -158,6 +159,43 @@ def band_cholesky_solve(A, b, bw):
 
 
 @_jit
+def band_factor_solve(W, b, x):
+    """x = A⁻¹ b for SPD A given by its lower band W (n, bw+1), W[j, r] = A[j+r, j]: a
+    right-looking Cholesky in place (W then holds L; inner loops are axpys) and the two
+    triangular solves.  False when A is not numerically positive definite."""
+    n, w1 = W.shape
+    bw = w1 - 1
+    for j in range(n):
+        d = W[j, 0]
+        if not (d > 0.0):
+            return False
+        d = math.sqrt(d)
+        W[j, 0] = d
+        m = min(bw, n - 1 - j)
+        for r in range(1, m + 1):
+            W[j, r] /= d
+        for r in range(1, m + 1):
+            lr = W[j, r]
+            for q in range(m - r + 1):
+                W[j + r, q] -= lr * W[j, r + q]
+    for i in range(n):
+        x[i] = b[i]
+    for j in range(n):  # L y = b (column axpys)
+        x[j] /= W[j, 0]
+        m = min(bw, n - 1 - j)
+        yj = x[j]
+        for r in range(1, m + 1):
+            x[j + r] -= W[j, r] * yj
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y
+        m = min(bw, n - 1 - i)
+        t = x[i]
+        for r in range(1, m + 1):
+            t -= W[i, r] * x[i + r]
+        x[i] = t / W[i, 0]
+    return True
+
+
+@_jit
 def dense_solve(A, b, bw):
     x, ok = band_cholesky_solve(A, b, bw)
     if ok:
@@ -233,7 +271,7 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 @_jit
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
-            indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat,
+            indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
@@ -272,6 +310,9 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     base = np.empty(n_dof)
     fint = np.empty(n_dof)
     rhs = np.empty(nf)
+    x = np.empty(nf)
+    Wf = np.zeros(nf * (iopt[IO_BW] + 1))
+    Wb = Wf.reshape(nf, iopt[IO_BW] + 1)
     A = np.zeros(nf * nf)
     gains = np.zeros(n_m)
     alphas = np.zeros(n_m)
@@ -433,12 +474,20 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                                    entries, codes, pars, vols, active, states, iopt[IO_MD] != 0, True, False, fk,
                                    data, slots, bad)
                     counters[3] += 1
-                A[:] = 0.0
-                for k in range(dsel.shape[0]):
-                    A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
-                for k in range(nf):  # the dense system in the band-reducing order free_perm
+                # the effective matrix in the band-reducing order free_perm: its lower band (Cholesky),
+                # the dense matrix (LU) only when it is not positive definite
+                Wb[:] = 0.0
+                for k in range(bsel.shape[0]):
+                    Wf[bflat[k]] = (1.0 - af) * data[bsel[k]] + kd[bsel[k]]
+                for k in range(nf):
                     rhs[k] = -R[free_perm[k]]
-                x, ok = dense_solve(A.reshape(nf, nf), rhs, iopt[IO_BW])
+                if band_factor_solve(Wb, rhs, x):
+                    ok = True
+                else:
+                    A[:] = 0.0
+                    for k in range(dsel.shape[0]):
+                        A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
+                    x, ok = dense_solve(A.reshape(nf, nf), rhs, iopt[IO_BW])
                 if not ok:
                     status = SINGULAR
                     break
@@ -572,6 +621,9 @@ class FastStepper:
         self.dsel, self.dflat = np.ascontiguousarray(sel, dtype=np.int64), (pr * nf + pc).astype(np.int64)
         self.free_perm = dyn._static._free[perm].astype(np.int64)
         bw = int(np.abs(pr - pc).max()) if len(rows) else 0
+        low = pr >= pc  # the lower band W[c, r - c] = A[r, c] of the Cholesky
+        self.bsel = self.dsel[low]
+        self.bflat = (pc[low] * (bw + 1) + (pr[low] - pc[low])).astype(np.int64)
         am, af, gam, bet = o.coefficients
         nw = o.newton
         self.iopt = np.array([nw.max_iter, nw.max_line_search, o.max_cutbacks, int(o.predictor == "velocity"),
@@ -666,7 +718,7 @@ class FastStepper:
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
-                            self.dsel, self.dflat,
+                            self.dsel, self.dflat, self.bsel, self.bflat,
                             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
         if status != OK:
             return False
