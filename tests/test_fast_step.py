@@ -99,3 +99,31 @@ def test_compiled_section_forces_equal_numpy_stresses(kw):
     e.dynamics.body.u = e.dynamics.body.u.copy()
     assert fast_step.section_integrals(e.dynamics) is None
     env.close()
+
+
+def test_band_cholesky_solves_spd_band_and_refuses_indefinite():
+    """fast_step.band_factor_solve (lower band storage W[j, r] = A[j+r, j]) equals a dense solve
+    to round-off on an SPD band matrix and reports an indefinite one."""
+    rng = np.random.default_rng(1)
+    n, bw = 40, 7
+    A = np.zeros((n, n))
+    for i in range(n):
+        for j in range(max(0, i - bw), i + 1):
+            A[i, j] = A[j, i] = rng.uniform(-1.0, 1.0)
+    A += 2.0 * bw * np.eye(n)
+    b = rng.uniform(size=n)
+
+    def band(M):
+        W = np.zeros((n, bw + 1))
+        for j in range(n):
+            for r in range(min(bw, n - 1 - j) + 1):
+                W[j, r] = M[j + r, j]
+        return W
+
+    x = np.empty(n)
+    assert fast_step.band_factor_solve(band(A), b, x)
+    ref = np.linalg.solve(A, b)
+    assert np.abs(x - ref).max() <= 1e-13 * np.abs(ref).max()
+    B = A.copy()
+    B[n // 2, n // 2] = -1.0
+    assert not fast_step.band_factor_solve(band(B), b, x)

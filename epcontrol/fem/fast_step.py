@@ -654,6 +654,7 @@ class FastStepper:
         when a step failed after every cut-back or the state does not fit the compiled step
         (the Dynamics is then unchanged)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
+        dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
         kern.fill_states()
         states = tab.states.copy()
