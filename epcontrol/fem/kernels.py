@@ -120,6 +120,13 @@ def point_work():
 
 
 @_jit
+def point_buffers():
+    """F, S (3, 3), 𝔻 (6, 6), w (8), ww (8, 8), d1 (8, 6) and the work tuple of :func:`point_response`."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((6, 6)), np.empty(8), np.empty((8, 8)), np.empty((8, 6)),
+            point_work())
+
+
+@_jit
 def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1, wk):
     """S (3×3) and 𝔻 (6×6 Voigt) at one point from the laws of ``entries`` (region, state row).
 
@@ -321,18 +328,12 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     nc, nq, nn, _ = dNdX.shape
     ne = 3 * nn
     n_bad = 0
-    F = np.empty((3, 3))
-    S = np.empty((3, 3))
-    D = np.empty((6, 6))
-    w = np.empty(8)
-    ww = np.empty((8, 8))
-    d1 = np.empty((8, 6))
+    F, S, D, w, ww, d1, wk = point_buffers()
     Ke = np.empty((ne, ne))
     fe = np.empty(ne)
     B = np.empty((6, ne))
     DB = np.empty((6, ne))
     SdN = np.empty((nn, 3))
-    wk = point_work()
     cof = np.empty((3, 3))
     bvec = np.empty(ne)
     Fq = np.empty((nq, 3, 3))
@@ -444,13 +445,7 @@ def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, cod
     a muscle's axial force times its rest length (:meth:`epcontrol.models.bars.MusclePair.muscle_forces`).
     Returns False when a cell has det F ≤ 0 at a point."""
     nc, nq, nn, _ = dNdX.shape
-    F = np.empty((3, 3))
-    S = np.empty((3, 3))
-    D = np.empty((6, 6))
-    w = np.empty(8)
-    ww = np.empty((8, 8))
-    d1 = np.empty((8, 6))
-    wk = point_work()
+    F, S, D, w, ww, d1, wk = point_buffers()
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
     a0 = np.zeros(3)
