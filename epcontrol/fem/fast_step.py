@@ -5,7 +5,8 @@ Same equations, order of operations and decisions as :class:`~epcontrol.fem.dyna
 state: commands, activation dynamics, BDF2 stretch rate, reflex-delay ring buffer, and the
 recursive halving of a failing step), for bodies of one cell block whose free DOFs fit the
 dense solver (≤ :data:`~epcontrol.fem.dynamics.DENSE_MAX`).  The effective matrix is
-factorised by a banded Cholesky (bandwidth of the free block), with LU (``numpy.linalg.solve``)
+factorised by a banded Cholesky (right-looking, on the lower band of the free block in reverse
+Cuthill–McKee order), with LU (``numpy.linalg.solve``)
 when it is not positive definite.
 
 A step that fails after every cut-back is *not* reported from here: the caller re-runs the
@@ -23,7 +24,7 @@ import numpy as np
 from .. import laws
 from ..muscles.hill import TAU_ACT, TAU_DEACT
 from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
-                      assemble_block, deformation_gradient, det3)
+                      assemble_block, deformation_gradient, det3, section_forces)
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
@@ -158,6 +159,43 @@ def band_cholesky_solve(A, b, bw):
 
 
 @_jit
+def band_factor_solve(W, b, x):
+    """x = A⁻¹ b for SPD A given by its lower band W (n, bw+1), W[j, r] = A[j+r, j]: a
+    right-looking Cholesky in place (W then holds L; inner loops are axpys) and the two
+    triangular solves.  False when A is not numerically positive definite."""
+    n, w1 = W.shape
+    bw = w1 - 1
+    for j in range(n):
+        d = W[j, 0]
+        if not (d > 0.0):
+            return False
+        d = math.sqrt(d)
+        W[j, 0] = d
+        m = min(bw, n - 1 - j)
+        for r in range(1, m + 1):
+            W[j, r] /= d
+        for r in range(1, m + 1):
+            lr = W[j, r]
+            for q in range(m - r + 1):
+                W[j + r, q] -= lr * W[j, r + q]
+    for i in range(n):
+        x[i] = b[i]
+    for j in range(n):  # L y = b (column axpys)
+        x[j] /= W[j, 0]
+        m = min(bw, n - 1 - j)
+        yj = x[j]
+        for r in range(1, m + 1):
+            x[j + r] -= W[j, r] * yj
+    for i in range(n - 1, -1, -1):  # Lᵀ x = y
+        m = min(bw, n - 1 - i)
+        t = x[i]
+        for r in range(1, m + 1):
+            t -= W[i, r] * x[i + r]
+        x[i] = t / W[i, 0]
+    return True
+
+
+@_jit
 def dense_solve(A, b, bw):
     x, ok = band_cholesky_solve(A, b, bw)
     if ok:
@@ -233,13 +271,13 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 @_jit
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
-            indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat,
+            indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
     step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
 
-    ``counters``: [n_steps, iterations, cutbacks] (added to).
+    ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies] (added to).
     """
     dt_nom = fopt[FO_DT]
     eps = 1e-9 * dt_nom
@@ -253,6 +291,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     max_iter, max_ls, max_cut = iopt[IO_MAX_ITER], iopt[IO_MAX_LS], iopt[IO_MAX_CUT]
     all_idx = np.arange(n_dof)
     f = np.empty(n_dof)
+    fk = np.empty(n_dof)
     data = np.empty(nnz)
     bad = np.zeros(cells.shape[0], dtype=np.bool_)
     tmp = np.empty(n_dof)
@@ -271,6 +310,9 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     base = np.empty(n_dof)
     fint = np.empty(n_dof)
     rhs = np.empty(nf)
+    x = np.empty(nf)
+    Wf = np.zeros(nf * (iopt[IO_BW] + 1))
+    Wb = Wf.reshape(nf, iopt[IO_BW] + 1)
     A = np.zeros(nf * nf)
     gains = np.zeros(n_m)
     alphas = np.zeros(n_m)
@@ -376,11 +418,18 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 for i in range(n_dof):
                     a[i] = c_a * (u[i] - u_n[i] - dt * v_n[i]) - (0.5 / bet - 1.0) * a_n[i]
                     v[i] = v_n[i] + dt * ((1.0 - gam) * a_n[i] + gam * a[i])
+                for i in range(n_dof):
+                    tmp[i] = u[i] - u_n[i]
+                uscale = max(norm_sel(tmp, all_idx), norm_sel(u, all_idx), fopt[FO_USCALE_MIN])
+                # no tangent where the iterate may be the converged one (the increment test already
+                # holds): it is assembled below only if the residual test then fails
+                want_k = not (it > 1 and inc <= utol * uscale)
                 f[:] = 0.0
-                data[:] = 0.0
+                if want_k:
+                    data[:] = 0.0
                 n_bad = assemble_block(u.reshape(-1, 3), cells, dNdX, dV, V, fibres, iopt[IO_HAS_FIBRE] != 0,
                                        cell_ptr, entries, codes, pars, vols, active, states, iopt[IO_MD] != 0,
-                                       True, False, f, data, slots, bad)
+                                       want_k, False, f, data, slots, bad)
                 if n_bad > 0:
                     bad[:] = False
                     if has_base and ls_left > 0:
@@ -408,9 +457,6 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     break
                 scale = max(norm_sel(inert, free), norm_sel(damp, free), norm_sel(fint, free), fext_nrm,
                             norm_sel(hist, free), fopt[FO_FFLOOR] / rtol)
-                for i in range(n_dof):
-                    tmp[i] = u[i] - u_n[i]
-                uscale = max(norm_sel(tmp, all_idx), norm_sel(u, all_idx), fopt[FO_USCALE_MIN])
                 if rn <= rtol * scale and (it == 1 or inc <= utol * uscale):
                     iters = it - 1
                     break
@@ -421,12 +467,27 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     status = DIVERGING
                     break
                 prev = rn
-                A[:] = 0.0
-                for k in range(dsel.shape[0]):
-                    A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
-                for k in range(nf):  # the dense system in the band-reducing order free_perm
+                if not want_k:  # the same residual again (identical f), with the tangent
+                    fk[:] = 0.0
+                    data[:] = 0.0
+                    assemble_block(u.reshape(-1, 3), cells, dNdX, dV, V, fibres, iopt[IO_HAS_FIBRE] != 0, cell_ptr,
+                                   entries, codes, pars, vols, active, states, iopt[IO_MD] != 0, True, False, fk,
+                                   data, slots, bad)
+                    counters[3] += 1
+                # the effective matrix in the band-reducing order free_perm: its lower band (Cholesky),
+                # the dense matrix (LU) only when it is not positive definite
+                Wb[:] = 0.0
+                for k in range(bsel.shape[0]):
+                    Wf[bflat[k]] = (1.0 - af) * data[bsel[k]] + kd[bsel[k]]
+                for k in range(nf):
                     rhs[k] = -R[free_perm[k]]
-                x, ok = dense_solve(A.reshape(nf, nf), rhs, iopt[IO_BW])
+                if band_factor_solve(Wb, rhs, x):
+                    ok = True
+                else:
+                    A[:] = 0.0
+                    for k in range(dsel.shape[0]):
+                        A[dflat[k]] = (1.0 - af) * data[dsel[k]] + kd[dsel[k]]
+                    x, ok = dense_solve(A.reshape(nf, nf), rhs, iopt[IO_BW])
                 if not ok:
                     status = SINGULAR
                     break
@@ -560,6 +621,9 @@ class FastStepper:
         self.dsel, self.dflat = np.ascontiguousarray(sel, dtype=np.int64), (pr * nf + pc).astype(np.int64)
         self.free_perm = dyn._static._free[perm].astype(np.int64)
         bw = int(np.abs(pr - pc).max()) if len(rows) else 0
+        low = pr >= pc  # the lower band W[c, r - c] = A[r, c] of the Cholesky
+        self.bsel = self.dsel[low]
+        self.bflat = (pc[low] * (bw + 1) + (pr[low] - pc[low])).astype(np.int64)
         am, af, gam, bet = o.coefficients
         nw = o.newton
         self.iopt = np.array([nw.max_iter, nw.max_line_search, o.max_cutbacks, int(o.predictor == "velocity"),
@@ -582,6 +646,7 @@ class FastStepper:
             self.rows.append(sl.start)
             self.nrows.append(sl.stop - sl.start)
             self.pos.append(np.asarray(s.region.block_cells[0][0], dtype=np.int64))
+        self.nrows_arr = np.array(self.nrows, dtype=np.int64)
         self.key = _key(dyn)
 
     def run(self, t_end, commands, schedule):
@@ -589,6 +654,7 @@ class FastStepper:
         when a step failed after every cut-back or the state does not fit the compiled step
         (the Dynamics is then unchanged)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
+        dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
         kern.fill_states()
         states = tab.states.copy()
@@ -648,19 +714,26 @@ class FastStepper:
         u_n = b.u.ravel().copy()
         v_n, a_n = dyn._v.copy(), dyn._a.copy()
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
-        counters = np.zeros(3, dtype=np.int64)
+        counters = np.zeros(4, dtype=np.int64)
         t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
-                            self.dsel, self.dflat,
+                            self.dsel, self.dflat, self.bsel, self.bflat,
                             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
         if status != OK:
             return False
         if counters[0] == 0:
             return True
+        # the muscles' section forces of the new state (the env's observation), same laws
+        sec = np.empty(n_m)
+        u_new = u_n.reshape(-1, 3)  # becomes body.u below
+        if section_forces(u_new, geo.cells, geo.dNdX, geo.dV, b.fibres_qp[0], tab.has_fibre, tab.cell_ptr, tab.entries,
+                          kern.codes, kern.pars, kern.vols, kern.active, states, self.iopt[IO_MD] != 0, m_pos,
+                          self.nrows_arr, sec):
+            dyn._section = (u_new, u_new.copy(), dyn.n_steps + int(counters[0]), dict(zip(self.names, sec.tolist())))
         # --- write back what the Python integrator would hold now
-        b.u = u_n.reshape(-1, 3)
+        b.u = u_new
         dyn._v, dyn._a, dyn._fint, dyn._fext = v_n, a_n, fint_n, fext_n
         if schedule is not None:
             b.forces[...] = fext_n.reshape(-1, 3)
@@ -723,6 +796,19 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
             return False
         st = dyn._fast = FastStepper(dyn, *el)
     return st.run(t_end, commands, forces)
+
+
+def section_integrals(dyn):
+    """{muscle: Σ_q P_xX dV (N·m)} of the muscles' cells at the current state, as computed
+    right after the last compiled interval; None when the state changed since (or none ran)."""
+    sec = getattr(dyn, "_section", None)
+    if sec is None:
+        return None
+    u_obj, u_copy, n_steps, vals = sec
+    u = dyn.body.u
+    if u is not u_obj or n_steps != dyn.n_steps or not np.array_equal(u, u_copy):
+        return None
+    return vals
 
 
 def _key(dyn):

@@ -114,22 +114,29 @@ def _add_law(code, par, st, inv, w, ww):
 
 
 @_jit
+def point_work():
+    """The work arrays of :func:`point_response` (allocated once per kernel call)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(8), np.empty(3), np.empty(6), np.empty(6), np.empty(6))
+
+
+@_jit
+def point_buffers():
+    """F, S (3, 3), 𝔻 (6, 6), w (8), ww (8, 8), d1 (8, 6) and the work tuple of :func:`point_response`."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((6, 6)), np.empty(8), np.empty((8, 8)), np.empty((8, 6)),
+            point_work())
+
+
+@_jit
 def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1, wk):
     """S (3×3) and 𝔻 (6×6 Voigt) at one point from the laws of ``entries`` (region, state row).
 
     ``pJ``: p·J of the volumetric part (Pa); ``cc_vol``: its C⁻¹⊗C⁻¹ coefficient
     (pJ for mean dilatation, J²U'' + pJ for the displacement form); −2pJ C⁻¹⊙C⁻¹ always.
-    ``w``, ``ww``, ``d1``, ``wk``: work arrays (8), (8, 8), (8, 6), (47).
+    ``w``, ``ww``, ``d1``: work arrays (8), (8, 8), (8, 6); ``wk``: :func:`point_work`.
     """
     VI = (0, 1, 2, 0, 1, 0)
     VJ = (0, 1, 2, 1, 2, 2)
-    C = wk[0:9].reshape(3, 3)
-    Ci = wk[9:18].reshape(3, 3)
-    inv = wk[18:26]
-    Ca = wk[26:29]
-    S6 = wk[29:35]
-    E6 = wk[35:41]
-    t = wk[41:47]
+    C, Ci, inv, Ca, S6, E6, t = wk
     for i in range(3):
         for j in range(3):
             C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
@@ -224,12 +231,12 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
                 s += 4.0 * ww[ka, kb] * d1[kb, qq]
             t[qq] = s
         for p in range(6):
-            for qq in range(6):
+            for qq in range(p, 6):
                 D[p, qq] += d1[ka, p] * t[qq]
-    for p in range(6):
+    for p in range(6):  # the upper triangle, mirrored (𝔻 is symmetric)
         I, Jj = VI[p], VJ[p]
         cip = Ci[I, Jj]
-        for qq in range(6):
+        for qq in range(p, 6):
             K, L = VI[qq], VJ[qq]
             ciq = Ci[K, L]
             v = D[p, qq] - (cip * E6[qq] + E6[p] * ciq) + cc * cip * ciq
@@ -245,7 +252,67 @@ def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol,
             if c5 != 0.0:
                 v += c5 * 0.5 * (a[I] * a[K] * dJL + a[I] * a[L] * dJK + dIK * a[Jj] * a[L] + dIL * a[Jj] * a[K])
             D[p, qq] = v
+            D[qq, p] = v
     return J
+
+
+@_jit
+def cell_laws(entries, cell_ptr, c, active, passive_only, ent):
+    """The (region, state row) pairs of the laws of cell c into ``ent`` (active laws left out
+    with ``passive_only``); returns their number."""
+    k = 0
+    for e in range(cell_ptr[c], cell_ptr[c + 1]):
+        if not (passive_only and active[entries[e, 0]] != 0):
+            ent[k, 0] = entries[e, 0]
+            ent[k, 1] = entries[e, 1]
+            k += 1
+    return k
+
+
+@_jit
+def cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq):
+    """F and J of cell c at every point (into Fq, Jq); (ok, p, κ): ok False when det F ≤ 0 at
+    a point; with mean dilatation p = Σ U'(J̄), κ = Σ U''(J̄) of the cell's laws at J̄ = v/V."""
+    nq = dNdX.shape[1]
+    ok = True
+    vbar = 0.0
+    vref = 0.0
+    for q in range(nq):
+        deformation_gradient(u, cells, dNdX, c, q, Fq[q])
+        Jq[q] = det3(Fq[q])
+        if not (Jq[q] > 0.0):
+            ok = False
+        vbar += Jq[q] * dV[c, q]
+        vref += dV[c, q]
+    p_cell = 0.0
+    kappa = 0.0
+    if not ok:
+        return False, p_cell, kappa
+    Jbar = vbar / vref  # summed in the same order: J̄ = 1 exactly when every J = 1
+    if md:
+        for e in range(ent.shape[0]):
+            r = ent[e, 0]
+            if vols[r, 0] > 0.0:
+                _, dU, d2U = laws.volumetric(Jbar, vols[r, 0], int(vols[r, 1]))
+                p_cell += dU
+                kappa += d2U
+    return True, p_cell, kappa
+
+
+@_jit
+def point_pressure(J, p_cell, ent, vols, md):
+    """(pJ, cc_vol) of :func:`point_response` at a point of determinant J."""
+    if md:
+        return p_cell * J, p_cell * J
+    pJ = 0.0
+    ccv = 0.0
+    for e in range(ent.shape[0]):
+        r = ent[e, 0]
+        if vols[r, 0] > 0.0:
+            _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
+            pJ += dU * J
+            ccv += J * J * d2U + dU * J
+    return pJ, ccv
 
 
 @_jit
@@ -261,61 +328,26 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     nc, nq, nn, _ = dNdX.shape
     ne = 3 * nn
     n_bad = 0
-    F = np.empty((3, 3))
-    S = np.empty((3, 3))
-    D = np.empty((6, 6))
-    w = np.empty(8)
-    ww = np.empty((8, 8))
-    d1 = np.empty((8, 6))
+    F, S, D, w, ww, d1, wk = point_buffers()
     Ke = np.empty((ne, ne))
     fe = np.empty(ne)
     B = np.empty((6, ne))
     DB = np.empty((6, ne))
     SdN = np.empty((nn, 3))
-    wk = np.empty(47)
     cof = np.empty((3, 3))
     bvec = np.empty(ne)
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
     a0 = np.zeros(3)
+    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
     for c in range(nc):
-        ent_all = entries[cell_ptr[c]:cell_ptr[c + 1]]
-        n_keep = 0
-        for e in range(ent_all.shape[0]):
-            if not (passive_only and active[ent_all[e, 0]] != 0):
-                n_keep += 1
-        ent = np.empty((n_keep, 2), dtype=np.int64)
-        k = 0
-        for e in range(ent_all.shape[0]):
-            if not (passive_only and active[ent_all[e, 0]] != 0):
-                ent[k, 0] = ent_all[e, 0]
-                ent[k, 1] = ent_all[e, 1]
-                k += 1
-        ok = True
-        vbar = 0.0
-        vref = 0.0
-        for q in range(nq):
-            deformation_gradient(u, cells, dNdX, c, q, Fq[q])
-            Jq[q] = det3(Fq[q])
-            if not (Jq[q] > 0.0):
-                ok = False
-            vbar += Jq[q] * dV[c, q]
-            vref += dV[c, q]
+        n_keep = cell_laws(entries, cell_ptr, c, active, passive_only, ent_buf)
+        ent = ent_buf[:n_keep]
+        ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
         if not ok:
             bad[c] = True
             n_bad += 1
             continue
-        # volumetric part: mean dilatation (p, κ per cell) or per point
-        Jbar = vbar / vref  # summed in the same order: J̄ = 1 exactly when every J = 1
-        p_cell = 0.0
-        kappa = 0.0
-        if md:
-            for e in range(n_keep):
-                r = ent[e, 0]
-                if vols[r, 0] > 0.0:
-                    _, dU, d2U = laws.volumetric(Jbar, vols[r, 0], int(vols[r, 1]))
-                    p_cell += dU
-                    kappa += d2U
         fe[:] = 0.0
         if tangent:
             Ke[:, :] = 0.0
@@ -324,19 +356,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for i in range(3):
                 for j in range(3):
                     F[i, j] = Fq[q, i, j]
-            J = Jq[q]
-            if md:
-                pJ = p_cell * J
-                ccv = pJ
-            else:
-                pJ = 0.0
-                ccv = 0.0
-                for e in range(n_keep):
-                    r = ent[e, 0]
-                    if vols[r, 0] > 0.0:
-                        _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
-                        pJ += dU * J
-                        ccv += J * J * d2U + dU * J
+            pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
             if has_fibre:
                 a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
             point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, tangent, w, ww, d1, wk)
@@ -359,7 +379,8 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
                     B[3, 3 * an + i] = F[i, 0] * g1 + F[i, 1] * g0
                     B[4, 3 * an + i] = F[i, 1] * g2 + F[i, 2] * g1
                     B[5, 3 * an + i] = F[i, 0] * g2 + F[i, 2] * g0
-            # material part, upper triangle (y ≥ x; K_e is symmetric): K_xy += Σ_p B_px (𝔻 B dV)_py
+            # material part: K_xy += Σ_p B_px (𝔻 B dV)_py, whole rows (fixed-length loops vectorise;
+            # only the upper triangle y ≥ x is kept, K_e is symmetric)
             DB[:, :] = 0.0
             for p in range(6):
                 for qq in range(6):
@@ -369,7 +390,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for x in range(ne):
                 for p in range(6):
                     bpx = B[p, x]
-                    for y in range(x, ne):
+                    for y in range(ne):
                         Ke[x, y] += bpx * DB[p, y]
             # geometric part: (∇N_a·S·∇N_b dV) δ_ik
             for bn in range(nn):
@@ -415,6 +436,38 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
             for y in range(ne):
                 data[slots[base + x * ne + y]] += Ke[x, y]
     return n_bad
+
+
+@_jit
+def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states,
+                   md, m_pos, m_n, out):
+    """out[m] = Σ_(cells m_pos[m, :m_n[m]]) Σ_q P_xX dV (N·m; P = F S, every law of the cell):
+    a muscle's axial force times its rest length (:meth:`epcontrol.models.bars.MusclePair.muscle_forces`).
+    Returns False when a cell has det F ≤ 0 at a point."""
+    nc, nq, nn, _ = dNdX.shape
+    F, S, D, w, ww, d1, wk = point_buffers()
+    Fq = np.empty((nq, 3, 3))
+    Jq = np.empty(nq)
+    a0 = np.zeros(3)
+    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
+    for m in range(m_pos.shape[0]):
+        total = 0.0
+        for k in range(m_n[m]):
+            c = m_pos[m, k]
+            n_keep = cell_laws(entries, cell_ptr, c, active, False, ent_buf)
+            ent = ent_buf[:n_keep]
+            ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
+            if not ok:
+                return False
+            for q in range(nq):
+                F[:, :] = Fq[q]
+                pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
+                if has_fibre:
+                    a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
+                point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, False, w, ww, d1, wk)
+                total += (F[0, 0] * S[0, 0] + F[0, 1] * S[1, 0] + F[0, 2] * S[2, 0]) * dV[c, q]
+        out[m] = total
+    return True
 
 
 # ----------------------------------------------------------------------------------------
