@@ -416,7 +416,13 @@ class FEMEnv(gym.Env):
         return obs, n, finite
 
     # --- rendering -------------------------------------------------------------------------
+    #: a task's view in :mod:`.render` ("pair", "lips"); None: the generic ``draw(ax)`` frame
+    render_kind: str | None = None
+
     def render(self):
+        if self.render_kind is not None:
+            from . import render
+            return render.render(self, self.render_kind)
         if self.render_mode is None:
             return None
         from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -436,5 +442,8 @@ class FEMEnv(gym.Env):
         return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
 
     def close(self):
+        if self.render_kind is not None:
+            from . import render
+            render.close(self)
         self._figure = None
         super().close()

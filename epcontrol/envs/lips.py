@@ -291,14 +291,7 @@ class LipProtrusionEnv(FEMEnv):
     # rendering: :mod:`.render` ("rgb_array" frames of FRAME_SHAPE["lips"], or a "human" window)
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
 
-    def render(self):
-        from . import render
-        return render.render(self, "lips")
-
-    def close(self):
-        from . import render
-        render.close(self)
-        super().close()
+    render_kind = "lips"
 
     def draw(self, ax):
         """Sagittal view (x–z, mm; anterior to the left): all nodes, the landmarks, the target."""

@@ -312,14 +312,7 @@ class MusclePairEnv(FEMEnv):
     # rendering: :mod:`.render` ("rgb_array" frames of FRAME_SHAPE["pair"], or a "human" window)
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
 
-    def render(self):
-        from . import render
-        return render.render(self, "pair")
-
-    def close(self):
-        from . import render
-        render.close(self)
-        super().close()
+    render_kind = "pair"
 
     # --- rendering ----------------------------------------------------------------------------
     def draw(self, ax):
