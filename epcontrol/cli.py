@@ -383,7 +383,7 @@ def cmd_mesh(args) -> int:
     if path.is_dir():
         path = _mesh_in_folder(path)
     try:
-        from .fem import mesh as fem_mesh
+        from .fem import mesh_io
     except ImportError as e:
         _err(f"mesh support is not available: {e}")
         return EXIT_FAILED
@@ -396,7 +396,7 @@ def cmd_mesh(args) -> int:
 
     captured = io.StringIO()
     with contextlib.redirect_stdout(captured):  # meshio's readers print (gmsh: a blank line)
-        m = fem_mesh.read(path, allow_coincident=not args.strict)
+        m = mesh_io.read(path, allow_coincident=not args.strict)
     for line in captured.getvalue().splitlines():
         if line.strip():
             print(f"epcontrol: warning: meshio: {line.strip()}", file=sys.stderr)
@@ -443,7 +443,7 @@ def cmd_mesh(args) -> int:
         out = Path(args.vtu)
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
-            fem_mesh.write_vtu(out, m)
+            mesh_io.write_vtu(out, m)
         except OSError as e:
             raise InputError(f"cannot write the VTU file ({e.strerror or e})", file=str(out)[:200], key="--vtu",
                              allowed="a new .vtu file name in a folder you can write to") from None

@@ -180,6 +180,7 @@ def test_trailing_comments_in_a_csv_script_and_the_readme_example(tmp_path):
 # --------------------------------------------------------------------------------------
 def _ansys_pair(tmp_path, coords=None, ids=None):
     from epcontrol.fem import mesh as meshes
+    from epcontrol.fem import mesh_io
 
     m = meshes.box((0.02, 0.01, 0.01), (1, 1, 1))
     pts = m.points.copy() if coords is None else coords
@@ -196,12 +197,13 @@ def _ansys_pair(tmp_path, coords=None, ids=None):
 @pytest.mark.parametrize("big", [1e300, -1e300, 1e7, 1.7e308])
 def test_far_coordinates_are_refused_naming_the_line(tmp_path, capsys, big):
     from epcontrol.fem import mesh as meshes
+    from epcontrol.fem import mesh_io
 
     pts = meshes.box((0.02, 0.01, 0.01), (1, 1, 1)).points.copy()
     pts[4, 1] = big
     node = _ansys_pair(tmp_path, coords=pts)
     with pytest.raises(MeshError, match="line 5: node 5 has a coordinate beyond"):
-        meshes.read(node)
+        mesh_io.read(node)
     with pytest.raises(MeshError, match="coordinate beyond"):
         meshes.Mesh(pts, [("hex8", meshes.box((0.02, 0.01, 0.01), (1, 1, 1)).blocks[0].cells)])
     run_refused(capsys, ["mesh", str(node)])
@@ -210,9 +212,10 @@ def test_far_coordinates_are_refused_naming_the_line(tmp_path, capsys, big):
 @pytest.mark.parametrize("base", [2**53, 2**53 + 1, 2**62, 2**63 - 9])
 def test_node_ids_beyond_2_53_are_exact(tmp_path, base):
     from epcontrol.fem import mesh as meshes
+    from epcontrol.fem import mesh_io
 
     ids = [base + k for k in range(8)]
-    m = meshes.read(_ansys_pair(tmp_path, ids=ids))
+    m = mesh_io.read(_ansys_pair(tmp_path, ids=ids))
     assert sorted(int(i) for i in m.node_ids) == ids
     assert m.n_cells == 1 and float(np.asarray(m.cell_volumes()).sum()) == pytest.approx(2e-6)
 
@@ -220,9 +223,10 @@ def test_node_ids_beyond_2_53_are_exact(tmp_path, base):
 def test_node_ids_beyond_64_bits_are_refused(tmp_path, capsys):
     node = _ansys_pair(tmp_path, ids=[2**64 + k for k in range(8)])
     from epcontrol.fem import mesh as meshes
+    from epcontrol.fem import mesh_io
 
     with pytest.raises(MeshError, match="line 1"):
-        meshes.read(node)
+        mesh_io.read(node)
 
 
 @pytest.mark.parametrize("target, needle", [
@@ -231,9 +235,10 @@ def test_node_ids_beyond_64_bits_are_refused(tmp_path, capsys):
 ])
 def test_mesh_vtu_bad_targets_exit_2(tmp_path, capsys, target, needle):
     from epcontrol.fem import mesh as meshes
+    from epcontrol.fem import mesh_io
 
     src = tmp_path / "box.vtu"
-    meshes.write_vtu(src, meshes.box((0.02, 0.01, 0.01), (1, 1, 1)))
+    mesh_io.write_vtu(src, meshes.box((0.02, 0.01, 0.01), (1, 1, 1)))
     (tmp_path / "afile").write_text("x")
     (tmp_path / "sub").mkdir()
     before = sorted(p.name for p in tmp_path.iterdir())

@@ -322,13 +322,13 @@ class _FakeMesh:
 
 def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
     written = []
-    fake = types.ModuleType("epcontrol.fem.mesh")
+    fake = types.ModuleType("epcontrol.fem.mesh_io")
     fake.read = lambda path, **kw: _FakeMesh()
     fake.write_vtu = lambda path, mesh: written.append(Path(path))
     import epcontrol.fem
 
-    monkeypatch.setitem(sys.modules, "epcontrol.fem.mesh", fake)
-    monkeypatch.setattr(epcontrol.fem, "mesh", fake, raising=False)
+    monkeypatch.setitem(sys.modules, "epcontrol.fem.mesh_io", fake)
+    monkeypatch.setattr(epcontrol.fem, "mesh_io", fake, raising=False)
     src = tmp_path / "m.msh"
     src.write_text("fake")
     assert main(["mesh", str(src), "--vtu", str(tmp_path / "m.vtu")]) == 0
@@ -346,12 +346,12 @@ def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
 def test_mesh_reads_back_what_epcontrol_writes(tmp_path, capsys):
     """The closed lips are cut by a slit (coincident nodes): `epcontrol mesh` reads their VTU,
     reports the slit as a warning, and refuses it only with --strict."""
-    from epcontrol.fem import mesh as fem_mesh
+    from epcontrol.fem import mesh_io
     from epcontrol.models.lips import LipGeometry, lip_geometry
 
     m = lip_geometry(LipGeometry()).mesh
     f = tmp_path / "lips.vtu"
-    fem_mesh.write_vtu(f, m)
+    mesh_io.write_vtu(f, m)
     assert main(["mesh", str(f)]) == 0
     out = capsys.readouterr().out
     assert f"nodes: {m.n_nodes}" in out and f"cells: {m.n_cells}" in out

@@ -22,12 +22,8 @@ from epcontrol.fem.mesh import (
     box,
     cooks_membrane,
     distort,
-    from_meshio,
-    read,
-    read_ansys,
-    write_vtu,
-    write_vtu_series,
 )
+from epcontrol.fem.mesh_io import from_meshio, read, read_ansys, write_vtu, write_vtu_series
 
 DATA = Path(
     os.environ.get("EPCONTROL_BADIN_DIR")

@@ -31,6 +31,7 @@ import pytest
 from epcontrol.cli import main
 from epcontrol.errors import InputError, InvertedElementError, MeshError, NumericalError
 from epcontrol.fem import mesh as meshes
+from epcontrol.fem import mesh_io
 from epcontrol.fem.body import Body
 from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
 from epcontrol.fem.materials import MooneyRivlin
@@ -477,10 +478,10 @@ def test_a_slit_on_purpose_is_allowed(tmp_path):
     with pytest.raises(MeshError, match="4 such pair"):
         slit.validate()
     assert slit.validate(allow_coincident=True) is slit
-    meshes.write_vtu(tmp_path / "slit.vtu", slit)
+    mesh_io.write_vtu(tmp_path / "slit.vtu", slit)
     with pytest.raises(MeshError, match="allow_coincident=True for a slit"):
-        meshes.read(tmp_path / "slit.vtu")
-    assert meshes.read(tmp_path / "slit.vtu", allow_coincident=True).n_nodes == 16
+        mesh_io.read(tmp_path / "slit.vtu")
+    assert mesh_io.read(tmp_path / "slit.vtu", allow_coincident=True).n_nodes == 16
 
 
 def test_cell_and_node_sets_naming_missing_cells_are_refused():
@@ -500,7 +501,7 @@ def test_readers_validate(tmp_path):
     pts = np.vstack([m.points, [[1.0, 1.0, 1.0]]])  # a stray point, e.g. a lost element
     meshio.write(tmp_path / "stray.vtu", meshio.Mesh(pts, [("hexahedron", m.blocks[0].cells)]))
     with pytest.raises(MeshError, match=r"stray.vtu: 1 node\(s\) belong to no cell"):
-        meshes.read(tmp_path / "stray.vtu")
+        mesh_io.read(tmp_path / "stray.vtu")
     # ANSYS: a node line defined twice at the same place under two ids, both used
     node = tmp_path / "m.node"
     elem = tmp_path / "m.elem"
@@ -511,7 +512,7 @@ def test_readers_validate(tmp_path):
     elem.write_text("".join(" ".join(str(v) for v in [*c, 1, 1, 1, 1, 0, k + 1]) + "\n"
                             for k, c in enumerate(cells)))
     with pytest.raises(MeshError, match=r"m.elem: nodes 2 and 99 coincide"):
-        meshes.read_ansys(node, elem)
+        mesh_io.read_ansys(node, elem)
 
 
 def test_mesh_size_is_bounded():

@@ -10,7 +10,9 @@ Node orders (reference coordinates ξ):
   trilinear-in-ξ3 mass-type integrands of a straight-sided wedge).
 
 Every element exposes ``shape(xi) -> (n_qp, n_nodes)``, ``grad(xi) -> (n_qp, n_nodes, 3)``
-(derivatives w.r.t. ξ), quadrature points ``xi`` and weights ``w``.
+(derivatives w.r.t. ξ), quadrature points ``xi`` and weights ``w``, and its topology: ``faces``
+(outward by the right-hand rule), ``edges``, the node permutation ``mirror`` that turns a
+negative Jacobian positive, and ``vtk_order`` (internal → VTK node order, its own inverse).
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ class Element:
     xi: np.ndarray  # (n_qp, 3) quadrature points
     w: np.ndarray  # (n_qp,) weights
     faces: tuple  # local node lists of the faces, outward normal by right-hand rule
+    edges: np.ndarray  # (n_edges, 2) local node pairs
+    mirror: np.ndarray  # (n_nodes,) node permutation that mirrors the cell
+    vtk_order: np.ndarray  # (n_nodes,) internal -> VTK order (an involution)
 
     @property
     def n_qp(self) -> int:
@@ -47,7 +52,10 @@ class Hex8(Element):
         g = 1.0 / np.sqrt(3.0)
         xi = np.array([[a, b, c] for c in (-g, g) for b in (-g, g) for a in (-g, g)])
         faces = ((0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7))
-        super().__init__("hex8", 8, s, xi, np.ones(8), faces)
+        edges = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
+                          [0, 4], [1, 5], [2, 6], [3, 7]])
+        mirror = np.array([3, 2, 1, 0, 7, 6, 5, 4])
+        super().__init__("hex8", 8, s, xi, np.ones(8), faces, edges, mirror, np.arange(8))
 
     def shape(self, xi):
         xi = np.atleast_2d(xi)
@@ -74,7 +82,10 @@ class Wedge6(Element):
         xi = np.array([[p[0], p[1], z] for z in (-g, g) for p in tp])
         w = np.full(6, 1.0 / 6.0)
         faces = ((0, 2, 1), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5))
-        super().__init__("wedge6", 6, s, xi, w, faces)
+        edges = np.array([[0, 1], [1, 2], [2, 0], [3, 4], [4, 5], [5, 3], [0, 3], [1, 4], [2, 5]])
+        mirror = np.array([0, 2, 1, 3, 5, 4])
+        vtk_order = np.array([0, 2, 1, 3, 5, 4])  # VTK's wedge runs its triangles the other way
+        super().__init__("wedge6", 6, s, xi, w, faces, edges, mirror, vtk_order)
 
     @staticmethod
     def _tri(xi):

@@ -12,7 +12,7 @@ Conventions (the FE core relies on them):
   coordinates (r, s, zeta): 0 (0,0,-1), 1 (1,0,-1), 2 (0,1,-1), 3..5 the same at zeta = +1.
   VTK "wedge" uses the other winding: internal <-> VTK is ``[0, 2, 1, 3, 5, 4]``.
 
-Readers and writers live in :mod:`epcontrol.fem.mesh_io` and are re-exported here.
+Readers and writers live in :mod:`epcontrol.fem.mesh_io` (which imports this module).
 
 Validation: the :class:`Mesh` constructor rejects malformed data (indices out of range,
 repeated nodes in a cell, non-finite coordinates, duplicate ids, sets naming cells or nodes
@@ -46,13 +46,6 @@ __all__ = [
     "bar",
     "cooks_membrane",
     "distort",
-    # re-exported from mesh_io
-    "read",
-    "read_ansys",
-    "from_meshio",
-    "to_meshio",
-    "write_vtu",
-    "write_vtu_series",
 ]
 
 CELL_TYPES = ("hex8", "wedge6")
@@ -61,29 +54,21 @@ CELL_TYPES = ("hex8", "wedge6")
 MAX_CELLS = 2_000_000
 #: largest |coordinate| of a node, m: beyond it sizes and distances overflow (a unit mistake)
 MAX_COORDINATE = 1e6
-NODES_PER_CELL = {"hex8": 8, "wedge6": 6}
+#: Nodes per cell, per cell type (from :mod:`epcontrol.fem.elements`, like the tables below).
+NODES_PER_CELL = {name: _elements.get(name).n_nodes for name in CELL_TYPES}
 
-#: Reference coordinates of the nodes, per cell type (views of :mod:`epcontrol.fem.elements`).
+#: Reference coordinates of the nodes, per cell type.
 REFERENCE_COORDS = {name: _elements.get(name).nodes_ref for name in CELL_TYPES}
 
 #: Node permutation that mirrors a cell (turns a negative Jacobian into a positive one).
-MIRROR_PERMUTATION = {
-    "hex8": np.array([3, 2, 1, 0, 7, 6, 5, 4]),
-    "wedge6": np.array([0, 2, 1, 3, 5, 4]),
-}
+MIRROR_PERMUTATION = {name: _elements.get(name).mirror for name in CELL_TYPES}
 
 #: internal wedge6 -> VTK wedge (and back: the permutation is its own inverse).
-VTK_WEDGE_PERMUTATION = np.array([0, 2, 1, 3, 5, 4])
+VTK_WEDGE_PERMUTATION = _elements.get("wedge6").vtk_order
 
-_EDGES = {
-    "hex8": np.array(
-        [[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
-         [0, 4], [1, 5], [2, 6], [3, 7]]
-    ),
-    "wedge6": np.array(
-        [[0, 1], [1, 2], [2, 0], [3, 4], [4, 5], [5, 3], [0, 3], [1, 4], [2, 5]]
-    ),
-}
+#: Local node pairs of the edges, per cell type.
+EDGES = {name: _elements.get(name).edges for name in CELL_TYPES}
+_EDGES = EDGES
 
 # Faces with outward normals (right-hand rule) for positively oriented cells, split by
 # face kind; taken from the element definitions (:attr:`epcontrol.fem.elements.Element.faces`).
@@ -589,7 +574,7 @@ class Mesh:
         for b in self.blocks:
             if not b.n_cells:
                 continue
-            e = b.cells[:, _EDGES[b.cell_type]]  # (n, ne, 2)
+            e = b.cells[:, EDGES[b.cell_type]]  # (n, ne, 2)
             length = np.linalg.norm(self.points[e[..., 1]] - self.points[e[..., 0]], axis=-1)
             np.minimum.at(h, e[..., 0].reshape(-1), length.reshape(-1))
             np.minimum.at(h, e[..., 1].reshape(-1), length.reshape(-1))
@@ -770,19 +755,3 @@ def distort(mesh: Mesh, amplitude: float, rng=None, keep=None) -> Mesh:
     if keep is not None:
         delta[_as_index_array(keep, mesh.n_nodes, "node", "keep", mesh.source)] = 0.0
     return mesh.with_points(mesh.points + delta)
-
-
-# Readers / writers live in mesh_io (which imports this module); re-exported lazily (PEP 562).
-_IO_NAMES = ("from_meshio", "read", "read_ansys", "to_meshio", "write_vtu", "write_vtu_series")
-
-
-def __getattr__(name: str):
-    if name in _IO_NAMES:
-        from epcontrol.fem import mesh_io
-
-        return getattr(mesh_io, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_IO_NAMES))
