@@ -215,7 +215,7 @@ def rollout(env, controller, *, seed: int | None = None, max_steps: int | None =
     """Run one episode of ``controller`` in ``env`` and return its trajectory (a DataFrame).
 
     ``env``: a gymnasium env (or an env id for ``gymnasium.make``); ``controller``: any callable
-    obs -> action -- e.g. ``EquilibriumPointController.for_env(env)`` -- or an
+    obs -> action -- e.g. ``EPEnvController(env)`` -- or an
     :class:`~epcontrol.controllers.EquilibriumPointController` /
     :class:`~epcontrol.controllers.HillActivationController` played on the env's clock.  A
     controller's ``reset()``, if it has one, is called after the env's reset.  The episode

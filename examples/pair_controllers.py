@@ -14,7 +14,7 @@ import gymnasium as gym
 from matplotlib.lines import Line2D
 
 import epcontrol
-from epcontrol.controllers import EquilibriumPointController, HillActivationController
+from epcontrol.controllers import EPEnvController, HillEnvController
 from epcontrol.plotting import colour, pyplot
 
 plt = pyplot()  # the package's figure style (Agg backend, one colour per model)
@@ -28,10 +28,10 @@ def main(argv=None):
 
     runs = {}
     env = gym.make("epcontrol/MusclePair-v0", action_mode="rc")
-    runs["EP (R, C)"] = epcontrol.rollout(env, EquilibriumPointController.for_env(env, C=0.02, rate=0.05),
+    runs["EP (R, C)"] = epcontrol.rollout(env, EPEnvController(env, C=0.02, rate=0.05),
                                           seed=1, max_steps=args.steps)
     env = gym.make("epcontrol/MusclePair-v0", action_mode="activation")
-    runs["Hill (activations)"] = epcontrol.rollout(env, HillActivationController.for_env(env, rate=0.05),
+    runs["Hill (activations)"] = epcontrol.rollout(env, HillEnvController(env, rate=0.05),
                                                    seed=1, max_steps=args.steps)
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)

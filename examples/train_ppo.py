@@ -14,8 +14,8 @@ An experiment, not a test: it writes into ``--out`` (a new folder, or one this s
 * ``evaluation.csv``: mean / median / max final |position error| (mm) on ``--eval-targets``
   held-out targets (uniform in the env's target range, drawn with ``--eval-seed``, never seen
   in training: training targets come from the env seeds) for PPO, the static inverse of the EP
-  controller (:meth:`EquilibriumPointController.for_env`; in "activation" mode the Hill inverse
-  with PD feedback, :meth:`HillActivationController.for_env`) and uniform random actions;
+  controller (:class:`~epcontrol.controllers.EPEnvController`; in "activation" mode the Hill inverse
+  with PD feedback, :class:`~epcontrol.controllers.HillEnvController`) and uniform random actions;
 * ``summary.json``: the arguments, the seeds, wall times and the table.
 
 Actions are normalised to [−1, 1] (``normalize_actions=True``); observations and rewards are
@@ -193,10 +193,10 @@ class InversePolicy:
     """The static-inverse controller, one instance per env slot (the Hill one keeps state)."""
 
     def __init__(self, mode, env_kwargs, num_envs):
-        from epcontrol.controllers import EquilibriumPointController, HillActivationController
+        from epcontrol.controllers import EPEnvController, HillEnvController
 
         env = gym.make(ENV_ID, action_mode=mode, normalize_actions=True, **env_kwargs)
-        build = HillActivationController.for_env if mode == "activation" else EquilibriumPointController.for_env
+        build = HillEnvController if mode == "activation" else EPEnvController
         self.ctrl = [build(env) for _ in range(num_envs)]
         self.name = "Hill inverse + PD" if mode == "activation" else "EP static inverse"
 

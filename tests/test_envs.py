@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 import epcontrol
 from epcontrol import analysis
-from epcontrol.controllers import EquilibriumPointController, HillActivationController
+from epcontrol.controllers import EPEnvController, HillEnvController
 from epcontrol.envs import ENV_IDS, register_envs
 from epcontrol.envs.pair import MusclePairEnv
 from epcontrol.envs.render import has_display
@@ -236,7 +236,7 @@ def test_a_held_load_settles_at_its_static_equilibrium():
 def test_ep_controller_solves_the_task(mode, target, td):
     env = make(mode, td=td)
     u = env.unwrapped
-    ctrl = EquilibriumPointController.for_env(env, C=0.02)
+    ctrl = EPEnvController(env, C=0.02)
     df = epcontrol.rollout(env, ctrl, seed=0, max_steps=20, options={"target": target})
     width = u.target_range[1] - u.target_range[0]
     assert df.position_error.iloc[0] == pytest.approx(abs(target))
@@ -258,7 +258,7 @@ def test_ep_controller_shifts_at_a_constant_rate():
     env = make("rc")
     u = env.unwrapped
     rate = 0.05  # m/s
-    ctrl = EquilibriumPointController.for_env(env, C=0.02, rate=rate)
+    ctrl = EPEnvController(env, C=0.02, rate=rate)
     df = epcontrol.rollout(env, ctrl, seed=0, max_steps=8, options={"target": 0.005})
     R, C = df.R.to_numpy(), df.C.to_numpy()
     dmax = np.maximum(np.abs(np.diff(R)), np.abs(np.diff(C)))
@@ -273,7 +273,7 @@ def test_ep_controller_shifts_at_a_constant_rate():
 def test_hill_controller_solves_the_task(rate):
     env = make("activation")
     u = env.unwrapped
-    ctrl = HillActivationController.for_env(env, cocontraction=0.3, kp=100.0, kd=1.0, rate=rate)
+    ctrl = HillEnvController(env, cocontraction=0.3, kp=100.0, kd=1.0, rate=rate)
     df = epcontrol.rollout(env, ctrl, seed=0, max_steps=20, options={"target": -0.008})
     width = u.target_range[1] - u.target_range[0]
     assert df.position_error.iloc[-1] < 0.05 * width
@@ -287,12 +287,12 @@ def test_hill_controller_solves_the_task(rate):
 
 def test_controllers_refuse_the_wrong_action_mode_and_unreachable_commands():
     with pytest.raises(InputError, match="action_mode"):
-        EquilibriumPointController.for_env(make("activation"))
+        EPEnvController(make("activation"))
     with pytest.raises(InputError, match="action_mode"):
-        HillActivationController.for_env(make("rc"))
+        HillEnvController(make("rc"))
     with pytest.raises(InputError, match="C_range"):
-        EquilibriumPointController.for_env(make("rc"), C=0.05)
-    ctrl = EquilibriumPointController.for_env(make("lambda", lambda_range=(0.085, 0.11)), C=0.02)
+        EPEnvController(make("rc"), C=0.05)
+    ctrl = EPEnvController(make("lambda", lambda_range=(0.085, 0.11)), C=0.02)
     with pytest.raises(InputError, match="action box"):
         ctrl.command(-0.009)  # needs λ_ag ≈ 0.07 m
 

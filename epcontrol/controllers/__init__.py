@@ -1,7 +1,9 @@
-"""Controllers: equilibrium-point sequences and the λ controller, and the Hill baseline (SPEC §2)."""
+"""Controllers: equilibrium-point sequences and the λ controller, the Hill baseline (SPEC §2), and
+both as agents (obs -> action) for the envs' reach tasks."""
 
+from .env_agents import EPEnvController, HillEnvController
 from .ep import EquilibriumPointController, HillActivationController
 from .sequence import EPSequence, ScriptError, Target, lambda_to_rc, rc_to_lambda
 
-__all__ = ["EPSequence", "EquilibriumPointController", "HillActivationController", "ScriptError", "Target",
-           "lambda_to_rc", "rc_to_lambda"]
+__all__ = ["EPEnvController", "EPSequence", "EquilibriumPointController", "HillActivationController",
+           "HillEnvController", "ScriptError", "Target", "lambda_to_rc", "rc_to_lambda"]

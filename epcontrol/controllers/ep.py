@@ -79,18 +79,6 @@ class EquilibriumPointController:
     def __call__(self, t: float) -> dict:
         return self.commands(t)
 
-    @classmethod
-    def for_env(cls, env, *, C: float = 0.02, rate: float | None = None):
-        """A controller (callable obs -> action) for ``env``'s reach task (``epcontrol/MusclePair-v0``
-        in the "lambda" or "rc" action mode): reads the target from the observation and issues
-        the λ (or R, C) whose static equilibrium on the env's body puts the junction at the
-        target at co-activation ``C`` (m) -- one static solve per target, cached -- jumping to
-        it, or with ``rate`` (m/s) shifting to it at constant rate.  See
-        :class:`epcontrol.envs.agents.EPEnvController`."""
-        from ..envs.agents import EPEnvController
-
-        return EPEnvController(env, C=C, rate=rate)
-
 
 class HillActivationController:
     """Excitations for Hill muscles that track position targets (see the module docstring).
@@ -171,16 +159,3 @@ class HillActivationController:
             sol[i] = dict(res.commands)
         ff = [sol[i] for i in range(len(positions))]
         return cls(positions, ff, kp=kp, kd=kd)
-
-    @classmethod
-    def for_env(cls, env, *, cocontraction: float = 0.3, kp: float = 100.0, kd: float = 1.0,
-                rate: float | None = None):
-        """A controller (callable obs -> action) for ``env``'s reach task with Hill muscles
-        (``epcontrol/MusclePair-v0``, action_mode="activation"): the inverse static model at
-        mean activation ``cocontraction`` (one static solve per target, cached) plus PD feedback
-        on the observed junction position and velocity (``kp`` 1/m, ``kd`` s/m); with ``rate``
-        (m/s) the reference shifts from the start position to the target at constant rate.
-        See :class:`epcontrol.envs.agents.HillEnvController`."""
-        from ..envs.agents import HillEnvController
-
-        return HillEnvController(env, cocontraction=cocontraction, kp=kp, kd=kd, rate=rate)

@@ -232,9 +232,9 @@ class EPSequence:
         except tomllib.TOMLDecodeError as e:
             raise ScriptError(f"not valid TOML ({' '.join(str(e).split())})", file=str(p)) from None
         except (ValueError, RecursionError, MemoryError) as e:  # a 5 000-digit integer, arrays nested 500 deep
-            from ..config import MAX_NESTING, _locate_unparsable
+            from ..toml_io import MAX_NESTING, locate_unparsable
 
-            line, key = _locate_unparsable(text)
+            line, key = locate_unparsable(text)
             what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
                     else "an integer of more than 4300 digits" if "digits" in str(e) else " ".join(str(e).split())[:100])
             raise ScriptError(f"line {line}: {what}", file=f"{p}:{line}", key=key,

@@ -25,11 +25,12 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from ..errors import ConfigError
+from ..schema import RESERVED_KEYS, check_schema
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-    from ..config import ExperimentConfig
+    from ..schema import ExperimentConfig
     from ..results import ResultWriter
 
 __all__ = [
@@ -98,8 +99,6 @@ def register(protocol: Protocol) -> Protocol:
     Raises ``TypeError`` if its config class is not a dataclass of supported field types
     or uses a reserved top-level key (``protocol``, ``name``, ``description``, ``run``).
     """
-    from ..config import RESERVED_KEYS, check_schema
-
     if not isinstance(protocol, Protocol):
         raise TypeError(f"register() expects a Protocol, got {type(protocol).__name__}")
     if not protocol.name or not isinstance(protocol.name, str):

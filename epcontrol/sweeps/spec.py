@@ -14,12 +14,9 @@ import json
 import math
 import os
 import re
-import types
-import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin
 
 from ..config import (
     META_KEYS,
@@ -32,6 +29,7 @@ from ..config import (
     to_dict,
 )
 from ..errors import ConfigError
+from ..schema import UnknownKey, key_type
 
 __all__ = ["Point", "Sweep", "config_hash", "load_sweep", "shipped_sweeps", "resolve_sweep_path"]
 
@@ -142,21 +140,6 @@ def config_hash(config: ExperimentConfig) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
-def _hints(cls) -> dict:
-    try:
-        return typing.get_type_hints(cls)
-    except Exception:  # pragma: no cover - unresolvable annotations: fall back to raw ones
-        return {f.name: f.type for f in dataclasses.fields(cls)}
-
-
-def _unwrap_optional(tp):
-    if get_origin(tp) in (Union, types.UnionType):
-        args = [a for a in get_args(tp) if a is not type(None)]
-        if len(args) == 1:
-            return args[0]
-    return tp
-
-
 def _check_key(schema, key: str, *, sweep_file, where: str) -> None:
     """Raise a ConfigError unless ``key`` (dotted) names a field of the protocol's config class."""
     parts = key.split(".")
@@ -165,23 +148,14 @@ def _check_key(schema, key: str, *, sweep_file, where: str) -> None:
     if parts[0] in META_KEYS:
         raise _err(sweep_file, f"'{parts[0]}' cannot be set or swept in a sweep", key=key,
                    allowed="the protocol's parameters (dotted config keys, as for `epcontrol run --set`)")
-    tp = schema
-    walked: list[str] = []
-    for part in parts:
-        tp = _unwrap_optional(tp)
-        if dataclasses.is_dataclass(tp):
-            names = [f.name for f in dataclasses.fields(tp) if f.init]
-            if part not in names:
-                pre = ".".join(walked)
-                allowed = ", ".join(f"{pre}.{n}" if pre else n for n in names) or "(no keys)"
-                raise _err(sweep_file, f"unknown config key in {where}", key=key, allowed=allowed)
-            tp = _hints(tp)[part]
-        elif get_origin(tp) is dict:
-            tp = (get_args(tp) or (str, Any))[1]
-        else:
-            raise _err(sweep_file, f"'{'.'.join(walked)}' is not a table (in {where})", key=key,
-                       allowed=f"'{'.'.join(walked)}' itself")
-        walked.append(part)
+    try:
+        key_type(schema, key)
+    except UnknownKey as e:
+        if e.not_table:
+            raise _err(sweep_file, f"'{'.'.join(e.walked)}' is not a table (in {where})", key=key,
+                       allowed=f"'{'.'.join(e.walked)}' itself") from None
+        raise _err(sweep_file, f"unknown config key in {where}", key=key,
+                   allowed=", ".join(e.allowed) or "(no keys)") from None
 
 
 def _set_dotted(raw: dict, key: str, value) -> None:

@@ -1,7 +1,7 @@
 """Controllers as agents: callables obs -> action that solve an env's reach-and-hold task.
 
-Built by :meth:`EquilibriumPointController.for_env` and :meth:`HillActivationController.for_env`
-(:mod:`epcontrol.controllers.ep`).  Both read the target from the observation and compute the
+:class:`EPEnvController` (λ or R, C commands) and :class:`HillEnvController` (excitations), e.g.
+``EPEnvController(env, C=0.02)``.  Both read the target from the observation and compute the
 static inverse on a private copy of the env's body (``env.unwrapped.build_model()``, the same
 mesh, laws and passive tissue), one static solve per target, cached:
 
@@ -25,6 +25,8 @@ import math
 import numpy as np
 
 from ..errors import InputError
+from .ep import HillActivationController
+from .sequence import EPSequence
 
 PAIR = ("agonist", "antagonist")
 
@@ -152,8 +154,6 @@ class HillEnvController(_EnvAgent):
         self._step = 0
 
     def _controller(self, target: float, x: float):
-        from ..controllers import EPSequence, HillActivationController
-
         if self.rate is None or x == target:
             seq = EPSequence([{"x": target}])
             ff = [self.feedforward(target)]
