@@ -47,7 +47,7 @@ except KeyboardInterrupt:  # Ctrl-C while `epcontrol ...` starts: no traceback
 
 def __getattr__(name):
     if name == "rollout":
-        from .logging import rollout
+        from .envs.rollout import rollout
 
         globals()["rollout"] = rollout
         return rollout

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .controllers.sequence import rc_to_lambda
 from .errors import ConvergenceError, InputError, NumericalError
 from .fem import elements as el
 from .fem.assembly import region_state_for_block
@@ -70,7 +71,6 @@ __all__ = [
     "muscle_forces",
     "pair_lumped_stiffness",
     "point_displacement",
-    "rc_commands",
     "resolve_point",
     "step_response",
 ]
@@ -404,11 +404,6 @@ class CommandSolution:
     equilibrium: EquilibriumResult
 
 
-def rc_commands(R: float, C: float, L0: float) -> dict:
-    """SPEC §2: λ_ag = L0 − C + R, λ_ant = L0 − C − R (m)."""
-    return {"agonist": L0 - C + R, "antagonist": L0 - C - R}
-
-
 def _snapshot(model):
     return (model.body.u.copy(), model.body.forces.copy(), model.body.bc_value.copy(),
             {n: (m.command, m.region.state[m.key]) for n, m in model.muscles.items()})
@@ -489,7 +484,7 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
                              value=sorted(model.muscles))
         if base is not None or along is not None:
             raise InputError("give either C= or base=/along=, not both", key="C", value=C)
-        base = rc_commands(0.0, float(C), float(model.L0))
+        base = rc_to_lambda(0.0, float(C), float(model.L0))
         along = [{"agonist": 1.0, "antagonist": -1.0}]
         if start is None:
             start = targets[:1].copy()

@@ -12,7 +12,7 @@ import argparse
 import gymnasium as gym
 
 import epcontrol  # noqa: F401  (registers the envs)
-from epcontrol.logging import TrajectoryLogger
+from epcontrol.envs.rollout import TrajectoryLogger
 
 COLUMNS = {"pair": ["episode", "step", "time", "displacement", "target", "reward"],
            "lips": ["episode", "step", "time", "protrusion", "target", "reward"]}

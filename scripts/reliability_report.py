@@ -253,7 +253,7 @@ FOUND = [
      "test_static_fast (zero-force failure message, warnings as errors)"),
     ("an interrupt during `TrajectoryLogger.save`", "a plain `to_csv` over the earlier file: a torn file",
      "temporary file + rename: the earlier file kept, no temporary left",
-     "test_logging::test_interrupted_save_keeps_the_earlier_file"),
+     "test_rollout::test_interrupted_save_keeps_the_earlier_file"),
     ("lip_protrusion counts and durations, stiffness `step_dt` / loads, unloading lengths", "no upper bound of their "
      "own: a huge value ran for ever", "bounded in the config dataclasses: exit 2 naming the key",
      "test_analysis (stiffness/unloading bounds), test_face::test_config_rejects_bad_values"),

@@ -331,7 +331,7 @@ def test_load_pulses_lie_within_max_episode_steps(steps):
     default = gym.make("epcontrol/MusclePair-v0")
     assert default.unwrapped.horizon == 100
     default.close()
-    from epcontrol.logging import TrajectoryLogger
+    from epcontrol.envs.rollout import TrajectoryLogger
 
     logged = TrajectoryLogger(gym.make("epcontrol/MusclePair-v0", max_episode_steps=steps))
     assert logged.unwrapped.horizon == steps  # the logger (and so epcontrol.rollout) tells it

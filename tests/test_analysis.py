@@ -12,6 +12,7 @@ import pytest
 
 from epcontrol import analysis as A
 from epcontrol import cli
+from epcontrol.controllers import rc_to_lambda
 from epcontrol.errors import InputError
 from epcontrol.fem.materials import MooneyRivlin
 from epcontrol.models import FibreBar, MuscleLaw, MusclePair, pair_theory
@@ -210,7 +211,7 @@ def test_pair_stiffness_is_the_lumped_prediction_and_rises_with_C():
     pair = MusclePair(ends="axial", passive=False)
     ks = []
     for C in (0.005, 0.01, 0.015, 0.02):
-        A.equilibrium(pair, A.rc_commands(-0.005, C, L0), n_steps=2)
+        A.equilibrium(pair, rc_to_lambda(-0.005, C, L0), n_steps=2)
         k = A.apparent_stiffness(pair, "junction", "x")
         # 3-D effect: the two bars' opposite lateral strains meet at the junction and load the
         # vanishing matrix (measured 1.8e-4; it vanishes with the matrix, next test)

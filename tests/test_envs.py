@@ -14,7 +14,7 @@ from gymnasium.utils.env_checker import check_env
 
 import epcontrol
 from epcontrol import analysis
-from epcontrol.controllers import EPEnvController, HillEnvController
+from epcontrol.controllers import EPEnvController, HillEnvController, rc_to_lambda
 from epcontrol.envs import ENV_IDS, register_envs
 from epcontrol.envs.pair import MusclePairEnv
 from epcontrol.envs.render import has_display
@@ -246,7 +246,7 @@ def test_ep_controller_solves_the_task(mode, target, td):
     cmd = ctrl.command(target)
     static = u.build_model()
     lam = dict(zip(("agonist", "antagonist"), cmd)) if mode == "lambda" else \
-        analysis.rc_commands(cmd[0], cmd[1], u.L0)
+        rc_to_lambda(cmd[0], cmd[1], u.L0)
     analysis.equilibrium(static, lam)
     assert static.displacement() == pytest.approx(target, abs=1e-7)
     # with passive tissue and clamped ends the lumped R = x does not hold exactly; the FE inverse does

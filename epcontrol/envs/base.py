@@ -98,7 +98,7 @@ def tell_horizon(env) -> None:
     (``gymnasium.make(..., max_episode_steps=N)``), so that its task (e.g. load pulses) is placed
     within the episode.  gymnasium passes ``max_episode_steps`` only to the wrapper, and refuses
     registered wrappers beside a vector entry point; so the native vector env,
-    :class:`~epcontrol.logging.TrajectoryLogger` (and so :func:`epcontrol.rollout`) and
+    :class:`~epcontrol.envs.rollout.TrajectoryLogger` (and so :func:`epcontrol.rollout`) and
     :class:`EpisodeHorizon` call this.  A bare ``gym.make`` env keeps the registered horizon
     (or ``env.unwrapped.horizon = N``)."""
     e = env

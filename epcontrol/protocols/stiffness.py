@@ -52,6 +52,7 @@ import numpy as np
 import pandas as pd
 
 from .. import analysis
+from ..controllers import rc_to_lambda
 from ..models.face import (
     LANDMARKS,
     OOP,
@@ -105,7 +106,7 @@ class PairStiffnessParams:
         L0 = self.model.L0
         step = [(float(self.R), float(C)) for C in self.step_C] if self.step_load else []
         for R, C in pair_points(self) + step:
-            lam = analysis.rc_commands(R, C, L0)
+            lam = rc_to_lambda(R, C, L0)
             if min(lam.values()) <= 0.0:
                 raise ValueError(f"R = {R:g} m, C = {C:g} m gives λ = {min(lam.values()):g} m: "
                                  f"every λ = L0 - C ± R must be > 0")
@@ -152,7 +153,7 @@ def pair_rows(p: PairStiffnessParams, rows: list, flush):
         points = pair_points(p)
         bar = progress.stage(f"pair, passive={passive}", total=len(points), unit="point")
         for R, C in points:
-            analysis.equilibrium(pair, analysis.rc_commands(R, C, m.L0), n_steps=m.load_steps if first else 2)
+            analysis.equilibrium(pair, rc_to_lambda(R, C, m.L0), n_steps=m.load_steps if first else 2)
             first = False
             k = analysis.apparent_stiffness(pair, "junction", "x")
             rows.append(dict(body="pair", passive=bool(passive), R=R, C=C, point="junction", direction="x",
@@ -180,7 +181,7 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
             pair = MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width,
                               refinement=p.refinement, ends=p.ends, passive=False,
                               law=MuscleLaw(sigma_max=m.sigma_max, lc=m.lc, mu=p.step_mu, td=td))
-            analysis.equilibrium(pair, analysis.rc_commands(p.R, C, m.L0), n_steps=m.load_steps)
+            analysis.equilibrium(pair, rc_to_lambda(p.R, C, m.L0), n_steps=m.load_steps)
             k = analysis.apparent_stiffness(pair, "junction", "x").total
             r = analysis.step_response(pair, "junction", "x", load=p.step_load, duration=p.step_duration,
                                        options=DynamicsOptions(dt=p.step_dt))

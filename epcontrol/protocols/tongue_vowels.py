@@ -309,10 +309,9 @@ def calibrate(dlm, start: dict, target: np.ndarray, *, p: TongueVowelsParams, lo
 
 # ====================================================================== figure
 def fig_contours(writer, rest: np.ndarray, contours: pd.DataFrame, vowels, t_end: float):
-    import matplotlib
+    from ..plotting import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, len(vowels), figsize=(4.2 * len(vowels), 4.0), squeeze=False, sharey=True)
     for ax, v in zip(axes[0], vowels):

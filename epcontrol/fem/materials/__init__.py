@@ -1,8 +1,10 @@
-"""Constitutive laws (SPEC §1.2–1.4).  Each returns S and ℂ at (cells × quadrature points)."""
+"""Constitutive laws (SPEC §1.2–1.4), one per module.  Each returns S and ℂ at (cells × quadrature points)."""
 
-from .active import DLMActive, HillActive
 from .base import Material, Volumetric, check_range, stress_and_tangent
-from .fibre import BlemkerFibre, CriscioneShear
+from .blemker_fibre import BlemkerFibre
+from .criscione_shear import CriscioneShear
+from .dlm_active import DLMActive
+from .hill_active import HillActive
 from .mooney_rivlin import MooneyRivlin
 
 __all__ = ["BlemkerFibre", "CriscioneShear", "DLMActive", "HillActive", "Material",

@@ -227,3 +227,12 @@ class Volumetric:
 def describe(material) -> dict:
     """Parameters of a law as a plain dict (for resolved configs and reports)."""
     return {f.name: getattr(material, f.name) for f in fields(material)}
+
+
+def stretch_rate(sr, state):
+    """Current stretch rate and its gain d(rate)/dSR: ``stretch_rate_gain``·SR +
+    ``stretch_rate_offset`` when the integrator gives them, else ``stretch_rate`` (gain 0)."""
+    if "stretch_rate_gain" in state:
+        gain = np.asarray(state["stretch_rate_gain"], dtype=float)
+        return gain * sr + np.asarray(state.get("stretch_rate_offset", 0.0), dtype=float), gain
+    return np.asarray(state.get("stretch_rate", 0.0), dtype=float) + 0.0 * sr, np.zeros(())

@@ -29,7 +29,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 FIXED = ("episode", "step", "time")
 FLAGS = ("terminated", "truncated")
@@ -52,7 +52,7 @@ class TrajectoryLogger(gym.Wrapper):
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
-        from .envs.base import tell_horizon
+        from .base import tell_horizon
 
         tell_horizon(env)  # an epcontrol env learns the time limit it runs under
         n_obs = _flat_size(env.observation_space)
@@ -133,7 +133,7 @@ class TrajectoryLogger(gym.Wrapper):
         if suffix not in (".csv", ".parquet"):
             raise InputError("unknown trajectory file type", file=str(path), value=path.suffix or "(none)",
                              allowed=".csv, .parquet")
-        from .results import atomic_write
+        from ..results import atomic_write
 
         df = self.to_dataframe()
         if suffix == ".csv":
@@ -165,7 +165,7 @@ class _SequencePolicy:
     each control step, in the env's action convention."""
 
     def __init__(self, controller, env):
-        from .controllers import EquilibriumPointController
+        from ..controllers import EquilibriumPointController
 
         self.ctrl, self.env = controller, env.unwrapped
         self.ep = isinstance(controller, EquilibriumPointController)
@@ -184,7 +184,7 @@ class _SequencePolicy:
             if mode == "lambda":
                 a = [lam["agonist"], lam["antagonist"]]
             elif mode == "rc":
-                from .controllers import lambda_to_rc
+                from ..controllers import lambda_to_rc
 
                 a = list(lambda_to_rc(lam["agonist"], lam["antagonist"], env.L0))
             else:
@@ -202,7 +202,7 @@ class _SequencePolicy:
 
 
 def _policy(controller, env):
-    from .controllers import EquilibriumPointController, HillActivationController
+    from ..controllers import EquilibriumPointController, HillActivationController
 
     if isinstance(controller, (EquilibriumPointController, HillActivationController)):
         return _SequencePolicy(controller, env)

@@ -12,7 +12,7 @@ import epcontrol
 from epcontrol.controllers import EPSequence, EquilibriumPointController, HillActivationController
 from epcontrol.envs.pair import MusclePairEnv
 from epcontrol.errors import InputError
-from epcontrol.logging import TrajectoryLogger, rollout
+from epcontrol.envs.rollout import TrajectoryLogger, rollout
 
 ENV_ID = "epcontrol/MusclePair-v0"
 FAST = dict(dt=0.005, frame_skip=2)

@@ -1,6 +1,6 @@
-"""Active fibre stresses: the Distributed λ Model and Blemker's Hill-type muscle.
+"""The Distributed λ Model's active fibre stress (SPEC §1.2).
 
-:class:`DLMActive` (SPEC §1.2), nominal fibre stress per reference area
+:class:`DLMActive`, nominal fibre stress per reference area
 
     A_SR = [SR − SR* + µ·dSR/dt]⁺,   P_f = σmax·(exp(A_SR·l0/lc) − 1)·FV(dSR/dt),
     S    = (P_f/λ)·a0⊗a0             (λ = SR: full stretch |F a0| by default)
@@ -18,10 +18,6 @@ as an affine function of the current stretch, dSR/dt = ``stretch_rate_gain``·SR
 includes ∂P/∂(dSR/dt)·gain; ``delayed_stretch``, ``delayed_stretch_rate``: SR(t − td),
 dSR/dt(t − td) from the body's history (when given, A no longer depends on the current
 deformation and only FV does).
-
-:class:`HillActive` (SPEC §1.4):  λ̃f·dW/dλ̃f = σmax·α·f_act(λ̃f/λofl)·λ̃f/λofl (× FV of the
-current stretch rate when ``fv`` is given), state ``activation`` α ∈ [0, 1] and the same
-stretch-rate keys.
 """
 
 from __future__ import annotations
@@ -31,19 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from ... import laws
-from ...muscles import hill, lambda_model
-from .base import Material, ParameterError, check_range
+from ...muscles import lambda_model
+from .base import Material, ParameterError, check_range, stretch_rate
 
 _STRETCH = {"full": "I4", "isochoric": "I4b"}
-
-
-def stretch_rate(sr, state):
-    """Current stretch rate and its gain d(rate)/dSR: ``stretch_rate_gain``·SR +
-    ``stretch_rate_offset`` when the integrator gives them, else ``stretch_rate`` (gain 0)."""
-    if "stretch_rate_gain" in state:
-        gain = np.asarray(state["stretch_rate_gain"], dtype=float)
-        return gain * sr + np.asarray(state.get("stretch_rate_offset", 0.0), dtype=float), gain
-    return np.asarray(state.get("stretch_rate", 0.0), dtype=float) + 0.0 * sr, np.zeros(())
 
 
 @dataclass(frozen=True)
@@ -106,43 +93,3 @@ class DLMActive(Material):
         I = inv[name]
         w1, w2 = laws.apply("dlm_active", I, *self._state_args(np.sqrt(I), state))
         return {name: w1}, ({(name, name): w2} if tangent else {})
-
-
-@dataclass(frozen=True)
-class HillActive(Material):
-    """Blemker active fibre stress scaled by the activation α; σmax in Pa."""
-
-    sigma_max: float = 3.0e5
-    lofl: float = hill.LOFL
-    #: optional force–velocity factor (f1..f5 of SPEC §1.1, on the stretch rate), None: off
-    fv: tuple | None = None
-
-    invariants = ("I4b",)
-    uses_fibres = True
-    active = True
-
-    def __post_init__(self):
-        check_range("HillActive", "sigma_max", self.sigma_max, ge=0.0)
-        check_range("HillActive", "lofl", self.lofl, gt=0.0)
-        if self.fv is not None:
-            if len(self.fv) != 5:
-                raise ParameterError("HillActive.fv needs 5 values f1..f5 (or None)", value=self.fv)
-            for i, f in enumerate(self.fv):
-                check_range("HillActive", f"fv[{i}]", f)
-
-    @property
-    def scale(self):
-        return self.sigma_max
-
-    def coefficients(self, inv, state, tangent):
-        if "activation" not in state:
-            raise ValueError("HillActive needs state['activation'] (α in [0, 1])")
-        I = inv["I4b"]
-        if self.fv is not None:  # × FV(dλ/dt), v/l0 = the stretch rate
-            rate, gain = stretch_rate(np.sqrt(I), state)
-            fv = self.fv
-        else:
-            rate, gain, fv = 0.0, 0.0, (1.0, 0.0, 0.0, 0.0, 0.0)
-        w1, w2 = laws.apply("hill_active", I, state["activation"], self.sigma_max, self.lofl,
-                            float(self.fv is not None), rate, gain, *fv)
-        return {"I4b": w1}, ({("I4b", "I4b"): w2} if tangent else {})
