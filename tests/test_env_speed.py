@@ -18,7 +18,8 @@ import epcontrol  # noqa: F401  (registers the envs)
 from epcontrol.errors import InputError, InvertedElementError
 from epcontrol.fem import dynamics as dyn_mod
 from epcontrol.fem.dynamics import Dynamics, DynamicsOptions, with_options
-from epcontrol.fem.solvers import StaticSolver, linear_solve
+from epcontrol.fem.linear import linear_solve, submatrix
+from epcontrol.fem.newton import StepFailed
 
 ENV_ID = "epcontrol/MusclePair-v0"
 MODES = ["lambda", "rc", "activation"]
@@ -30,8 +31,8 @@ class ReferenceDynamics(Dynamics):
 
     def _newton(self, dt, am, af, gam, bet):
         body, opt = self.body, self.options.newton
-        ff, _ = self._static._maps()
-        free, pres = self._static._free, self._static._pres
+        ff, _ = self.dofs.maps()
+        free, pres = self.dofs.free, self.dofs.pres
         u0, v0, a0 = body.u.ravel().copy(), self._v, self._a
         fext = body.forces.ravel()
         hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
@@ -48,12 +49,12 @@ class ReferenceDynamics(Dynamics):
             try:
                 fint, K = body.internal_forces(u, tangent=True)
             except InvertedElementError as e:
-                raise dyn_mod._StepFailed("inverted element", e.cells) from None
+                raise StepFailed("inverted element", e.cells) from None
             inert, damp = (1.0 - am) * (self.M @ a), (1.0 - af) * (self.C @ v)
             R = inert + damp + (1.0 - af) * (fint - fext) + hist
             rn = np.linalg.norm(R[free])
             if not np.isfinite(rn):
-                raise dyn_mod._StepFailed("non-finite residual")
+                raise StepFailed("non-finite residual")
             scale = max(np.linalg.norm(inert[free]), np.linalg.norm(damp[free]), np.linalg.norm(fint[free]),
                         np.linalg.norm(fext[free]), np.linalg.norm(hist[free]), ffloor / opt.rtol)
             uscale = max(np.linalg.norm(u - u0), np.linalg.norm(u), uscale_min)
@@ -63,12 +64,12 @@ class ReferenceDynamics(Dynamics):
                     and inc <= opt.stagnation_rtol * uscale:
                 return u, v, a, fint, it - 1
             prev = rn
-            Kff = StaticSolver._sub(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
+            Kff = submatrix(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
             du = np.zeros_like(u)
             try:
                 du[free] = linear_solve(Kff, -R[free], opt.permc_spec)
             except RuntimeError as e:
-                raise dyn_mod._StepFailed(f"singular tangent ({e})") from None
+                raise StepFailed(f"singular tangent ({e})") from None
             s = 1.0
             for _ in range(opt.max_line_search):
                 if all(np.all(np.linalg.det(F) > 0.0) for F in body.deformation_gradient(u + s * du)):
@@ -76,7 +77,7 @@ class ReferenceDynamics(Dynamics):
                 s *= 0.5
             u = u + s * du
             inc = s * np.linalg.norm(du[free])
-        raise dyn_mod._StepFailed(f"no convergence in {opt.max_iter} iterations")
+        raise StepFailed(f"no convergence in {opt.max_iter} iterations")
 
 
 #: half-width of the random commands around the relaxed one, as a fraction of the action box

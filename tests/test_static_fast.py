@@ -15,6 +15,7 @@ from epcontrol.errors import ConfigError, ConvergenceError
 from epcontrol.fem import mesh as fem_mesh
 from epcontrol.fem.body import Body
 from epcontrol.fem.materials import MooneyRivlin
+from epcontrol.fem.newton import KeptFactorisation
 from epcontrol.fem.solvers import (
     Factorisation,
     NewtonOptions,
@@ -125,19 +126,19 @@ def test_a_failed_step_drops_the_kept_factorisation():
     bar = _bar("krylov", max_iter=2, max_cutbacks=3)
     seen = []
     solver = bar.solver
-    orig = StaticSolver._factorise
+    orig = KeptFactorisation.factorise
 
-    def spy(self, Kff, stats):
-        seen.append(self._fac is None)
-        return orig(self, Kff, stats)
+    def spy(self, Kff, key, held=None):
+        seen.append(self.fac is None)
+        return orig(self, Kff, key, held)
 
-    StaticSolver._factorise = spy
+    KeptFactorisation.factorise = spy
     try:
         with pytest.raises(ConvergenceError):
             bar.equilibrate({"muscle": 0.06}, n_steps=1)
     finally:
-        StaticSolver._factorise = orig
-    assert solver._fac is None
+        KeptFactorisation.factorise = orig
+    assert solver.kept.fac is None
     assert sum(seen) >= 2  # every cut-back attempt started from a fresh factorisation
 
 

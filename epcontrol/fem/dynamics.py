@@ -53,21 +53,20 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ConvergenceError, InputError, InvertedElementError
+from ..errors import InputError, InvertedElementError
 from ..muscles import hill
 from . import fast_step
 from .history import DelayLine
 from .kinematics import Kinematics
-from .solvers import Factorisation, NewtonOptions, StaticSolver, gmres, linear_solve
-from .solvers import _norm as _solver_norm
+from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
+from .linear import _norm as _solver_norm
+from .newton import KeptFactorisation, NewtonOptions, StepFailed, newton
 
 #: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
 DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "delayed_stretch_rate")
-#: free DOFs up to which the effective matrix is solved dense (LAPACK): below this a dense
-#: solve beats SuperLU's per-call overhead (measured, 2 shared cores: 84 free DOFs 0.07 against
-#: 0.33 ms, 125: 0.4–0.9 against 0.8–2.9 ms; from ~180 on, multi-threaded OpenBLAS on a loaded
-#: machine makes the dense solve several times slower than SuperLU)
-DENSE_MAX = 150
+#: free DOFs up to which the effective matrix is solved dense (:data:`epcontrol.fem.linear.DENSE_MAX`;
+#: read from this module at every step, so it can be changed here)
+DENSE_MAX = DENSE_MAX
 #: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
 #: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
 FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
@@ -90,8 +89,7 @@ class DynamicsOptions:
     history_dt: float | None = None
     max_cutbacks: int = 8
     newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iter=25))
-    #: first Newton guess: "constant" (u_n) or "velocity" (u_n + Δt·v_n; ~20 % fewer iterations
-    #: on smooth motion, measured on the pair; none on the env's random command jumps)
+    #: first Newton guess: "constant" (u_n) or "velocity" (u_n + Δt·v_n)
     predictor: str = "constant"
 
     def __post_init__(self):
@@ -133,12 +131,6 @@ def mass_matrix(body) -> sp.csr_matrix:
         Me = (me[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]).reshape(g.n_cells, 3 * nn, 3 * nn)
         data += np.bincount(pat.slots[bi], weights=Me.ravel(), minlength=pat.nnz)
     return pat.matrix(data)
-
-
-class _StepFailed(Exception):
-    def __init__(self, reason, cells=None):
-        super().__init__(reason)
-        self.reason, self.cells = reason, cells
 
 
 class MuscleState:
@@ -303,18 +295,17 @@ class Dynamics:
                              value=o.dt, allowed=f"<= {min(tds):g} s")
         self.options = o
         b = self.body
-        self._static = StaticSolver(b, o.newton)
+        self.dofs = FreeDofs(b)
+        self._static = self.dofs  # the name fem/fast_step.py reads
         self.M = mass_matrix(b)
         K0 = b.internal_forces(np.zeros(b.n_dof), tangent=True, passive_only=True)[1]
         self.K0 = K0
         self._pattern = b.assembler.pattern
         self._Md, self._Cd = self.M.data, o.alpha * self.M.data + o.beta * K0.data
         self.C = self._pattern.matrix(self._Cd)
-        self._kd_key = self._dense_key = None
-        self._fac = None  # (key, Factorisation of K_eff,ff, ff) kept by tangent_reuse
-        self._fac_stale = False
-        self.factorisations = 0
-        self.krylov_iterations = 0
+        self._kd_key = None
+        self._dense = DenseBlock()
+        self.kept = KeptFactorisation(o.newton)  # of K_eff,ff, kept by tangent_reuse
         self.t = float(t0)
         self.n_steps = 0
         self.cutbacks = 0
@@ -326,11 +317,11 @@ class Dynamics:
         self.states = {name: MuscleState(b, m, self.t, h) for name, m in self.muscle_objects.items()}
         self._fint, _ = b.internal_forces(b.u.ravel(), tangent=False)
         self._fext = b.forces.ravel().copy()
-        ff, _ = self._static._maps()
+        ff, _ = self.dofs.maps()
         r = self._fext - self._fint
-        free = self._static._free
+        free = self.dofs.free
         if np.linalg.norm(r[free]) > 0.0:
-            self._a[free] = linear_solve(StaticSolver._sub(self.M, ff), r[free], o.newton.permc_spec)
+            self._a[free] = linear_solve(submatrix(self.M, ff), r[free], o.newton.permc_spec)
 
     # --- state ------------------------------------------------------------------------
     @property
@@ -340,6 +331,16 @@ class Dynamics:
     @property
     def a(self):
         return self._a.reshape(-1, 3)
+
+    @property
+    def factorisations(self) -> int:
+        """Sparse factorisations of the effective matrix so far."""
+        return self.kept.factorisations
+
+    @property
+    def krylov_iterations(self) -> int:
+        """GMRES iterations so far (``tangent_reuse = "krylov"``)."""
+        return self.kept.krylov_iterations
 
     def kinetic_energy(self) -> float:
         return 0.5 * float(self._v @ (self.M @ self._v))
@@ -400,10 +401,9 @@ class Dynamics:
         try:
             it = self._try_step(t_new, cmd, frc)
             return it, 0
-        except _StepFailed as e:
+        except StepFailed as e:
             if depth >= self.options.max_cutbacks:
-                err = InvertedElementError if e.reason.startswith("inverted") else ConvergenceError
-                raise err(f"dynamic step failed: {e.reason}; {depth} cut-backs did not help "
+                raise e.error(f"dynamic step failed: {e.reason}; {depth} cut-backs did not help "
                           f"(last good state kept at t = {self.t:.6g} s)",
                           step=self.n_steps + 1, time=t_new, cells=e.cells) from None
             self.cutbacks += 1
@@ -429,8 +429,8 @@ class Dynamics:
             u, v, a, fint, iters = self._newton(dt, am, af, gam, bet)
             folded = body.folded_cells(u) if body.corner_check else ()
             if len(folded):
-                raise _StepFailed("inverted element (folded at a corner)", [int(c) for c in folded[:20]])
-        except _StepFailed:
+                raise StepFailed("inverted element (folded at a corner)", [int(c) for c in folded[:20]])
+        except StepFailed:
             body.forces[...] = saved_forces
             for s in self.states.values():
                 s.reject()
@@ -458,12 +458,9 @@ class Dynamics:
         return self._c[0], self._c[1], self._kd
 
     def _effective_solver(self, K, af, am, c_a, c_v, kd, free, ff):
-        """A solve function b ↦ K_eff,ff⁻¹ b for K_eff = (1−αf)K + kd on the free DOFs.
-
-        Up to :data:`DENSE_MAX` free DOFs the free block is scattered into a dense array and
-        solved by LAPACK (``numpy.linalg.solve``: no ordering, no sparse-matrix objects; 84 free
-        DOFs of MusclePair-v0: 0.07 ms against 0.33 ms for SuperLU); above, by
-        :func:`~epcontrol.fem.solvers.linear_solve`."""
+        """A solve function b ↦ K_eff,ff⁻¹ b for K_eff = (1−αf)K + kd on the free DOFs: dense
+        (LAPACK) up to :data:`DENSE_MAX` free DOFs, else :func:`~epcontrol.fem.linear.linear_solve`
+        or the kept factorisation of ``tangent_reuse``."""
         same = K.nnz == kd.size and np.array_equal(K.indptr, self._pattern.indptr)
         if same:  # K, M and C share the assembler's fixed CSR pattern: combine their data arrays
             data = (1.0 - af) * K.data + kd
@@ -471,152 +468,142 @@ class Dynamics:
             Keff = ((1.0 - af) * K + ((1.0 - af) * c_v) * self.C + ((1.0 - am) * c_a) * self.M).tocsr()
         nf = len(free)
         if nf <= DENSE_MAX:
-            if same:
-                sel, flat = self._dense_map(ff, nf)
-                A = np.zeros(nf * nf)
-                A[flat] = data[sel]
-                A = A.reshape(nf, nf)
-            else:
-                A = Keff[free][:, free].toarray()
-            return lambda b, _A=A: np.linalg.solve(_A, b)
-        Kff = StaticSolver._sub(self._pattern.matrix(data), ff) if same else Keff[free][:, free]
-        opt = self.options.newton
-        if opt.tangent_reuse == "off":
-            self.factorisations += 1
-            return lambda b, _K=Kff: linear_solve(_K, b, opt.permc_spec, solver=opt.linear_solver)
-        return lambda b, _K=Kff: self._reuse_solve(_K, b, (c_a, c_v), ff)
+            A = self._dense.matrix(data, ff, nf) if same else Keff[free][:, free].toarray()
+            return lambda b, _A=A: dense_solve(_A, b)
+        Kff = submatrix(self._pattern.matrix(data), ff) if same else Keff[free][:, free]
+        if self.options.newton.tangent_reuse == "off":
+            return lambda b, _K=Kff: self.kept.fresh(_K, b)
+        return lambda b, _K=Kff: self._reuse_solve(_K, b, (c_a, c_v, id(ff)), ff)
 
     def _reuse_solve(self, Kff, b, key, ff):
-        """K_eff,ff⁻¹ b with a kept factorisation (``tangent_reuse``; sparse path only).
+        """K_eff,ff⁻¹ b with the kept factorisation (``tangent_reuse``; sparse path only).
 
-        The effective matrix is dominated by its constant parts (damping (1−αf)γβ/(β_N Δt)·K0
-        and mass; on the face at Δt = 5 ms the damping term alone is ~20× the tissue tangent), so
-        an earlier factorisation is a close preconditioner.  "krylov": GMRES on the current
+        The effective matrix is dominated by its constant parts (damping and mass), so an
+        earlier factorisation is a close preconditioner.  "krylov": GMRES on the current
         K_eff,ff to ``krylov_rtol``; refactorised when GMRES fails, needed more than half of
         ``krylov_maxiter``, or the step size changed.  "modified": the kept factor as is,
-        refactorised when ‖R‖ contracted by less than ``reuse_contraction`` (see :meth:`_newton`).
+        refactorised when ‖R‖ contracted by less than ``reuse_contraction`` (see :class:`_TimeStep`).
         """
-        opt = self.options.newton
-        fac = self._fac[1] if (self._fac is not None and self._fac[0] == key and self._fac[2] is ff
-                                and not self._fac_stale) else None
-        if fac is not None:
-            if opt.tangent_reuse == "modified":
-                x = fac.solve(b)
-                if np.all(np.isfinite(x)):
+        kept = self.kept
+        if kept.usable(key):
+            if self.options.newton.tangent_reuse == "modified":
+                x = kept.solve(b)
+                if x is not None and np.all(np.isfinite(x)):
                     return x
             else:
-                try:
-                    x, ok, nk = gmres(Kff, b, fac.solve, opt.krylov_rtol, opt.krylov_maxiter)
-                except RuntimeError:  # a PARDISO error in the solve phase: refactorise
-                    ok, nk = False, 0
-                self.krylov_iterations += nk
-                if ok:
-                    self._fac_stale = nk > opt.krylov_maxiter // 2
+                x = kept.krylov(Kff, b, self.options.newton.krylov_rtol)
+                if x is not None:
                     return x
-        old = self._fac[1] if self._fac is not None else None
-        fac = old.refactor(Kff) if old is not None else Factorisation(Kff, opt.linear_solver, opt.permc_spec)
-        self.factorisations += 1
-        self._fac, self._fac_stale = (key, fac, ff), False  # ff held: no recycled identity
-        x = fac.solve(b)
-        if not np.all(np.isfinite(x)) or _norm(Kff @ x - b) > 1e-6 * max(_norm(b), 1e-300):
-            x = linear_solve(Kff, b, opt.permc_spec, solver="superlu")  # poor factor: the robust chain
-        return x
-
-    def _dense_map(self, ff, nf):
-        """(positions in the CSR data, flat positions in the dense nf × nf free block), cached."""
-        if self._dense_key is not ff:
-            sel, idx, ptr, _ = ff
-            rows = np.repeat(np.arange(nf), np.diff(ptr))
-            self._dense = (sel, rows * nf + idx)
-            self._dense_key = ff  # held, so the identity test cannot see a recycled id
-        return self._dense
+        return kept.direct(Kff, b, key, held=ff)  # ff held: no recycled identity in the key
 
     def _newton(self, dt, am, af, gam, bet):
-        """Newton iterations of one step; returns (u, v, a, f_int, linear solves).
+        """Newton iterations of one step (:func:`~epcontrol.fem.newton.newton` on a
+        :class:`_TimeStep`); returns (u, v, a, f_int, Newton directions)."""
+        trial, iterations, _ = newton(_TimeStep(self, dt, am, af, gam, bet), self.options.newton, test_start=True)
+        return trial.u, trial.v, trial.a, trial.fint, iterations
 
-        Converged when ‖R_free‖ ≤ rtol·scale and the last increment ≤ utol·max(‖u − u_n‖,
-        ‖u‖, 10⁻³·size) (or stagnation at the round-off floor).  Trial increments that invert
-        an element are halved (up to ``max_line_search`` times); the inversion is detected by
-        the next evaluation itself (det F ≤ 0 at a quadrature point: the same test as a
-        separate det F check of every trial, without computing F twice).
 
-        Measured and not kept (issue 7):
+class _Trial:
+    """An iterate of a time step: u, v, a, f_int, the tangent, R, ‖R_free‖ and the scales."""
 
-        * accepting u when the Newton correction −K⁻¹R(u) (one more dense solve) is already
-          within utol: saves the confirming evaluation, ~20 % more env steps/s, but it also
-          accepts steps the plain test rejects at the round-off floor (relative residual
-          ~1e-15, increments not settling), which turns the deliberate failures of
-          tests/test_envs.py and tests/test_reliability.py into converged steps;
-        * a modified Newton keeping the factorised effective matrix across iterations and steps
-          (refreshed when ‖R‖ contracts by less than 4× in an iteration; dense inverse improved
-          by Broyden updates): ~9–10 residual-only evaluations per step on MusclePair-v0's
-          random actions instead of ~5.4 with a tangent, 16 against 20 env steps/s, although a
-          residual costs only ~50 % of residual + tangent.
-        """
-        body, opt = self.body, self.options.newton
-        ff, _ = self._static._maps()
-        free, pres = self._static._free, self._static._pres
-        u0, v0, a0 = body.u.ravel().copy(), self._v, self._a
-        fext = body.forces.ravel()
-        hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
-        u = u0 + dt * v0 if self.options.predictor == "velocity" else u0.copy()
-        u[pres] = body.bc_value[pres]
-        c_a, c_v, kd = self._effective_parts(dt, am, af, gam, bet)
-        fext_n = _norm(fext[free])
-        ffloor = opt.atol * body.force_scale()
-        uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
-        inc, prev = np.inf, None
-        base = du = None  # line search: the trial is u = base + s·du
-        s, ls_left = 1.0, 0
-        it = 0
-        while it < opt.max_iter:
-            it += 1
-            a = c_a * (u - u0 - dt * v0) - (0.5 / bet - 1.0) * a0
-            v = v0 + dt * ((1.0 - gam) * a0 + gam * a)
+    __slots__ = ("u", "v", "a", "fint", "K", "R", "rn", "scale", "uscale")
+
+    def __init__(self, *values):
+        for k, x in zip(self.__slots__, values):
+            setattr(self, k, x)
+
+
+class _TimeStep:
+    """One generalised-α step for :func:`~epcontrol.fem.newton.newton`.
+
+    The first iterate is tested too: converged when ‖R_free‖ ≤ rtol·scale, later ones also
+    need the last increment ≤ utol·max(‖u − u_n‖, ‖u‖, 10⁻³·size).  Trial increments that
+    invert an element are halved (up to ``max_line_search`` times); the inversion is detected
+    by the evaluation itself (det F ≤ 0 at a quadrature point), which also assembles the
+    tangent for the next direction.  "modified" reuse: the kept factorisation is renewed when
+    ‖R‖ contracted by less than ``reuse_contraction`` in an iteration.
+    """
+
+    def __init__(self, dyn, dt, am, af, gam, bet):
+        body, opt = dyn.body, dyn.options.newton
+        self.dyn, self.body, self.opt = dyn, body, opt
+        self.ff, _ = dyn.dofs.maps()
+        self.free, self.pres = dyn.dofs.free, dyn.dofs.pres
+        self.dt, self.am, self.af, self.gam, self.bet = dt, am, af, gam, bet
+        self.u0, self.v0, self.a0 = body.u.ravel().copy(), dyn._v, dyn._a
+        self.fext = body.forces.ravel()
+        self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
+        self.c_a, self.c_v, self.kd = dyn._effective_parts(dt, am, af, gam, bet)
+        self.fext_n = _norm(self.fext[self.free])
+        self.ffloor = opt.atol * body.force_scale()
+        self.uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
+
+    def _evaluate(self, u):
+        dyn, free, dt = self.dyn, self.free, self.dt
+        am, af, gam, bet = self.am, self.af, self.gam, self.bet
+        a = self.c_a * (u - self.u0 - dt * self.v0) - (0.5 / bet - 1.0) * self.a0
+        v = self.v0 + dt * ((1.0 - gam) * self.a0 + gam * a)
+        fint, K = self.body.internal_forces(u, tangent=True)
+        inert = (1.0 - am) * (dyn.M @ a)
+        damp = (1.0 - af) * (dyn.C @ v)
+        R = inert + damp + (1.0 - af) * (fint - self.fext) + self.hist
+        rn = _norm(R[free])
+        if not np.isfinite(rn):
+            raise StepFailed("non-finite residual")
+        scale = max(_norm(inert[free]), _norm(damp[free]), _norm(fint[free]),
+                    self.fext_n, _norm(self.hist[free]), self.ffloor / self.opt.rtol)
+        uscale = max(_norm(u - self.u0), _norm(u), self.uscale_min)
+        return _Trial(u, v, a, fint, K, R, rn, scale, uscale)
+
+    def start(self):
+        u = self.u0 + self.dt * self.v0 if self.dyn.options.predictor == "velocity" else self.u0.copy()
+        u[self.pres] = self.body.bc_value[self.pres]
+        return self._checked(u)
+
+    def _checked(self, u):
+        try:
+            return self._evaluate(u)
+        except InvertedElementError as e:
+            raise StepFailed("inverted element", e.cells) from None
+        except np.linalg.LinAlgError as e:
+            raise StepFailed(f"singular deformation ({e})") from None
+
+    def direction(self, trial):
+        free = self.free
+        du = np.zeros_like(trial.u)
+        try:
+            du[free] = self.dyn._effective_solver(trial.K, self.af, self.am, self.c_a, self.c_v, self.kd, free,
+                                                  self.ff)(-trial.R[free])
+        except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
+            raise StepFailed(f"singular tangent ({e})") from None
+        return du
+
+    def line_search(self, trial, du):
+        base, s, left = trial.u, 1.0, self.opt.max_line_search
+        u = base + du
+        while True:
             try:
-                fint, K = body.internal_forces(u, tangent=True)
+                return self._evaluate(u), s
             except InvertedElementError as e:
-                if base is not None and ls_left > 0:  # back off only from inverting trial steps
-                    ls_left -= 1
-                    s *= 0.5
-                    u = base + s * du
-                    inc = s * _norm(du[free])
-                    it -= 1
-                    continue
-                raise _StepFailed("inverted element", e.cells) from None
+                if left == 0:  # back off only from inverting trial steps
+                    raise StepFailed("inverted element", e.cells) from None
+                left -= 1
+                s *= 0.5
+                u = base + s * du
             except np.linalg.LinAlgError as e:
-                raise _StepFailed(f"singular deformation ({e})") from None
-            inert = (1.0 - am) * (self.M @ a)
-            damp = (1.0 - af) * (self.C @ v)
-            R = inert + damp + (1.0 - af) * (fint - fext) + hist
-            Rf = R[free]
-            rn = _norm(Rf)
-            if not np.isfinite(rn):
-                raise _StepFailed("non-finite residual")
-            scale = max(_norm(inert[free]), _norm(damp[free]), _norm(fint[free]),
-                        fext_n, _norm(hist[free]), ffloor / opt.rtol)
-            uscale = max(_norm(u - u0), _norm(u), uscale_min)
-            if rn <= opt.rtol * scale and (it == 1 or inc <= opt.utol * uscale):
-                return u, v, a, fint, it - 1
-            if prev is not None and rn > 0.5 * prev and rn <= opt.stagnation_rtol * scale \
-                    and inc <= opt.stagnation_rtol * uscale:
-                return u, v, a, fint, it - 1
-            if prev is not None and it > 8 and rn > 1e3 * prev:
-                raise _StepFailed("diverging")
-            if prev is not None and opt.tangent_reuse == "modified" and rn > opt.reuse_contraction * prev:
-                self._fac_stale = True  # the kept factor no longer contracts: refresh it
-            prev = rn
-            du = np.zeros_like(u)
-            try:
-                du[free] = self._effective_solver(K, af, am, c_a, c_v, kd, free, ff)(-Rf)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
-                raise _StepFailed(f"singular tangent ({e})") from None
-            if not np.all(np.isfinite(du)):
-                raise _StepFailed("non-finite increment")
-            inc = _norm(du[free])
-            base, s, ls_left = u, 1.0, opt.max_line_search
-            u = u + du
-        raise _StepFailed(f"no convergence in {opt.max_iter} iterations (relative residual {rn / scale:.3g})")
+                raise StepFailed(f"singular deformation ({e})") from None
+
+    def accept(self, base, new):
+        return True
+
+    def not_converged(self, trial, prev):
+        opt = self.opt
+        if prev is not None and opt.tangent_reuse == "modified" and trial.rn > opt.reuse_contraction * prev:
+            self.dyn.kept.stale = True  # the kept factor no longer contracts: refresh it
+
+    def no_convergence(self, trial):
+        return StepFailed(f"no convergence in {self.opt.max_iter} iterations "
+                          f"(relative residual {trial.rn / trial.scale:.3g})")
 
 
 def _norm(v) -> float:
