@@ -19,8 +19,9 @@ spectral radius as Δt·ω → ∞: ρ∞ = 1 is Newmark's average-acceleration 
 with no numerical damping (energy is conserved for a linear body); the default ρ∞ = 0.8
 removes the modes the step cannot resolve (the near-incompressible tissue's volumetric
 modes, the stiff velocity terms of the muscles) and leaves the resolved ones: at 50 steps per
-period the first-mode amplitude loses ~0.2 % per period.  Newton per step on the effective
-tangent (1−αf)·K + (1−αf)γ/(β_N Δt)·C + (1−αm)/(β_N Δt²)·M.
+period the first-mode amplitude loses ~0.2 % per period.  Newton per step (the core of
+:mod:`epcontrol.fem.newton`, shared with the static solver) on the effective tangent
+(1−αf)·K + (1−αf)γ/(β_N Δt)·C + (1−αm)/(β_N Δt²)·M.
 
 **Muscle state** (per quadrature point, owned here, written only at accepted steps):
 

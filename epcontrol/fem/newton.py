@@ -39,8 +39,7 @@ class NewtonOptions:
     utol: float = 1e-9
     max_iter: int = 30
     #: "inversion": backtrack only when the full step inverts an element or is not finite
-    #: (default: a full Newton step is best for near-incompressible laws, measured on Cook's
-    #: membrane); "energy": also an energy line search; "off"
+    #: (default, see docs/solver_notes.md); "energy": also an energy line search; "off"
     line_search: str = "inversion"
     max_line_search: int = 8
     max_cutbacks: int = 10
