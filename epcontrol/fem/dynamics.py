@@ -25,6 +25,8 @@ period the first-mode amplitude loses ~0.2 % per period.  Newton per step (the c
 
 **Muscle state** (per quadrature point, owned here, written only at accepted steps):
 
+(:class:`~epcontrol.fem.muscle_state.MuscleState`)
+
 * the fibre stretch SR and its rate.  The current rate is the second-order backward
   difference (BDF2, variable step) of the stretch history, dSR/dt₁ = g·SR₁ + r, so the
   active laws get it as an affine function of the current stretch and their tangent is
@@ -55,16 +57,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import InputError, InvertedElementError
-from ..muscles import hill
 from . import fast_step
-from .history import DelayLine
-from .kinematics import Kinematics
 from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
 from .linear import _norm as _solver_norm
+from .muscle_state import DYNAMIC_KEYS, MuscleState  # noqa: F401  (public names of this module)
 from .newton import KeptFactorisation, NewtonOptions, StepFailed, newton
 
-#: region-state keys the integrator owns (removed again by :meth:`Dynamics.detach`)
-DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "delayed_stretch_rate")
 #: free DOFs up to which the effective matrix is solved dense (:data:`epcontrol.fem.linear.DENSE_MAX`;
 #: read from this module at every step, so it can be changed here)
 DENSE_MAX = DENSE_MAX
@@ -132,125 +130,6 @@ def mass_matrix(body) -> sp.csr_matrix:
         Me = (me[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]).reshape(g.n_cells, 3 * nn, 3 * nn)
         data += np.bincount(pat.slots[bi], weights=Me.ravel(), minlength=pat.nnz)
     return pat.matrix(data)
-
-
-class MuscleState:
-    """Dynamic state of one muscle: stretch history per quadrature point, delay line, α."""
-
-    def __init__(self, body, muscle, t0: float, history_dt: float):
-        self.body, self.muscle = body, muscle
-        self.region = muscle.region
-        self.invariant = self.region.material.invariants[0]  # the law's fibre-stretch invariant
-        self.n_blocks = len(body.geometry)
-        sr = self.stretch(body.u)
-        self.sr = sr  # at t_n
-        self.sr_prev = None  # at t_{n-1}
-        self.h_prev = None
-        self.rate = [np.zeros_like(a) for a in sr]
-        self.td = float(muscle.td)
-        self.line = DelayLine(self.td, history_dt, self._pack(sr, self.rate), t0) if self.td > 0 else None
-        self.hill = muscle.model == "hill"
-        self.activation = float(self.region.state.get("activation", 0.0)) if self.hill else None
-        self._trial = None
-        self._saved_state = dict(self.region.state)
-
-    def _pack(self, sr, rate):
-        return np.concatenate([np.concatenate([a.ravel() for a in sr]), np.concatenate([a.ravel() for a in rate])])
-
-    def _unpack(self, flat):
-        n = flat.size // 2
-        out, i = ([], []), 0
-        for a in self.sr:
-            out[0].append(flat[i:i + a.size].reshape(a.shape))
-            out[1].append(flat[n + i:n + i + a.size].reshape(a.shape))
-            i += a.size
-        return out
-
-    def stretch(self, u):
-        """Fibre stretch of the law (full or isochoric) per block, (region cells in block, nq)."""
-        Fs = self.body.deformation_gradient(u)
-        out = []
-        for bi, (pos, _) in enumerate(self.region.block_cells):
-            if len(pos) == 0:
-                out.append(np.zeros((0, self.body.geometry[bi].element.n_qp)))
-                continue
-            kin = Kinematics(Fs[bi][pos], self.body.fibre_field(self.region)[bi][pos], tangent=False)
-            out.append(np.sqrt(kin.invariant(self.invariant).value))
-        return out
-
-    def prepare(self, t_new: float, dt: float, command: float | None):
-        """Set the region state for a trial step to t_new (command at t_new)."""
-        st = self.region.state
-        self._saved_state = dict(st)
-        if command is not None:
-            self.muscle.validate(command)
-        if self.hill:
-            u_exc = self.muscle.command if command is None else float(command)
-            alpha = (float(hill.activation_step(u_exc, self.activation, dt)) if self.muscle.activation_dynamics
-                     else u_exc)
-            st["activation"] = alpha
-            self._trial = (alpha, u_exc)
-        else:
-            if command is not None:
-                st["threshold"] = self.muscle.state_value(command)
-            self._trial = (None, command)
-        # BDF2 (variable step) for the current stretch rate, backward Euler on the first step
-        if self.sr_prev is None:
-            g = 1.0 / dt
-            offset = [-g * a for a in self.sr]
-        else:
-            h1, h2 = self.h_prev, dt
-            g = (2.0 * h2 + h1) / (h2 * (h1 + h2))
-            c0, c1 = (h1 + h2) / (h1 * h2), h2 / (h1 * (h1 + h2))
-            offset = [-c0 * a + c1 * b for a, b in zip(self.sr, self.sr_prev)]
-        st["stretch_rate_gain"] = g
-        st["stretch_rate_offset"] = offset
-        self._gain, self._offset = g, offset
-        if self.line is not None:
-            sr_d, rate_d = self._unpack(self.line.at(t_new - self.td))
-            st["delayed_stretch"] = sr_d
-            st["delayed_stretch_rate"] = rate_d
-
-    def accept(self, t_new: float, dt: float, u):
-        sr = self.stretch(u)
-        self.rate = [self._gain * a + b for a, b in zip(sr, self._offset)]
-        self.sr_prev, self.sr, self.h_prev = self.sr, sr, dt
-        if self.line is not None:
-            self.line.push(t_new, self._pack(sr, self.rate))
-        alpha, command = self._trial
-        if self.hill:
-            self.activation = alpha
-        if command is not None:
-            self.muscle.command = float(command)
-
-    def reject(self):
-        self.region.state.clear()
-        self.region.state.update(self._saved_state)
-
-    def detach(self):
-        for k in DYNAMIC_KEYS:
-            self.region.state.pop(k, None)
-
-    @property
-    def nbytes(self) -> int:
-        n = sum(a.nbytes for a in self.sr) * (3 if self.sr_prev is not None else 2)
-        return n + (self.line.nbytes if self.line is not None else 0)
-
-    def mean_stretch(self) -> float:
-        return _mean(self.sr, self.body, self.region)
-
-    def mean_stretch_rate(self) -> float:
-        return _mean(self.rate, self.body, self.region)
-
-
-def _mean(values, body, region) -> float:
-    num = den = 0.0
-    for bi, (pos, _) in enumerate(region.block_cells):
-        if len(pos):
-            dV = body.geometry[bi].dV[pos]
-            num += float((values[bi] * dV).sum())
-            den += float(dV.sum())
-    return num / den if den else float("nan")
 
 
 @dataclass
