@@ -16,6 +16,14 @@ From the ninth iteration on, ‖R‖ > 10³ ‖R_prev‖ is divergence.  Every f
 ``tangent_reuse`` chooses how the direction K Δu = −R is solved: "off" (a fresh factorisation
 every iteration), "krylov" (GMRES on the current tangent preconditioned by a kept
 factorisation, :class:`KeptFactorisation`) or "modified" (the kept factorisation as is).
+
+What stays with the drivers: the evaluations and scales, the line search (statics: inversion
+or energy backtracking on residual-only evaluations; dynamics: halving an inverting trial,
+whose evaluation also assembles the next tangent), whether the first iterate is tested
+(dynamics), when a kept factorisation is renewed under "modified" (statics: a kept-factor step
+that does not reduce ‖R‖ is refused, one that contracts by less than ``reuse_contraction`` marks
+it stale; dynamics: any iteration that contracts by less marks it stale), and the cut-backs
+(statics: halved load steps, doubled again after a success; dynamics: recursive halving).
 """
 
 from __future__ import annotations
