@@ -175,7 +175,7 @@ def test_contact_forces_and_tangent_by_finite_differences(geo):
     u[up, 2] = -2e-4 + 1e-5 * rng.standard_normal(len(up))  # upper lip pushed down into the lower
     u[lo, 2] = 2e-4 + 1e-5 * rng.standard_normal(len(lo))
     u[up, :2] += 1e-5 * rng.standard_normal((len(up), 2))
-    f, (r, col, val) = c.forces(u)
+    f, (r, col, val) = c.forces(u), c.tangent(u)
     assert (c.gaps(u) < 0).sum() > 10
     h = 1e-9
     for d in rng.choice(3 * np.r_[up, lo][:, None] + np.arange(3), 12, replace=False).ravel()[:12]:

@@ -204,9 +204,9 @@ def test_palate_contact_orientation_rest_and_derivatives(geometry):
     u[:, 2] = 0.008
     c.refresh(u)
     assert (c.gaps(u) < 0).sum() > 10
-    f, (r, col, v) = c.forces(u)
+    f, (r, col, v) = c.forces(u), c.tangent(u)
     du = np.random.default_rng(0).normal(scale=1e-6, size=u.shape)
     assert (c.energy(u + du) - c.energy(u - du)) / 2 == pytest.approx(f @ du.ravel(), rel=1e-6)
     K = sp.coo_matrix((v, (r, col)), shape=(f.size, f.size)).tocsr()
-    df = (c.forces(u + du, False)[0] - c.forces(u - du, False)[0]) / 2
+    df = (c.forces(u + du) - c.forces(u - du)) / 2
     assert np.abs(df - K @ du.ravel()).max() <= 1e-6 * np.abs(K @ du.ravel()).max()

@@ -309,6 +309,7 @@ class FEMEnv(gym.Env):
         self._failed = None
         self._command = self.relaxed_action()
         self.reset_task(dict(options or {}))
+        self.model.before_step()  # the model's state-dependent pairs (contact) at the relaxed state
         obs, n_obs_clip, finite = self._observation()
         if not finite:  # the relaxed state is finite by construction; guard anyway
             raise NumericalError("the relaxed initial state has a non-finite observation")
@@ -358,6 +359,7 @@ class FEMEnv(gym.Env):
         it0, cut0, n0 = dyn.iterations, dyn.cutbacks, dyn.n_steps
         failure = None
         forces = self._forces_callable()
+        self.model.before_step()  # e.g. contact pairs of the current state, fixed within the control step
         try:
             dyn.advance(t_end, commands=commands, forces=forces)
         except NumericalError as e:

@@ -24,8 +24,8 @@ Reward per control step (its terms are in ``info``)::
     reward_failure  = −failure_penalty                 (only on a step ending in a numerical failure)
 
 Lip contact: the penalty pairs (:class:`~epcontrol.models.face.LipContact`) are re-formed at the
-start of every control step (and at rest on reset), as the protocol re-forms them per output
-interval; within a control step they are fixed.
+start of every control step and on reset (:meth:`FEMEnv.step` calls the model's ``before_step``);
+within a control step they are fixed.
 """
 
 from __future__ import annotations
@@ -242,13 +242,6 @@ class LipProtrusionEnv(FEMEnv):
             self.target = float(p)
         else:
             self.target = float(self.np_random.uniform(lo, hi))
-        if self.model.contact is not None:
-            self.model.contact.refresh(self.model.body.u)  # the rest pairs
-
-    def step(self, action):
-        if self._episode_started and self._failed is None and self.model.contact is not None:
-            self.model.contact.refresh(self.model.body.u)  # contact pairs of the current state
-        return super().step(action)
 
     # --- observation and reward -------------------------------------------------------------
     def protrusion(self) -> float:

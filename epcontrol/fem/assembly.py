@@ -29,6 +29,7 @@ tests/test_fast_core.py).  Measured (benchmarks/): ~10× faster tangent assembly
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,6 +37,7 @@ import scipy.sparse as sp
 from ..errors import InvertedElementError, MeshError
 from . import elements as el
 from . import kernels
+from .contact import ItemBlock, add_items
 from .kinematics import (Kinematics, VoigtKinematics, cofactor3_cf, det3_cf, voigt_full,
                          voigt_to_tensor)
 from .materials.base import VoigtResponse, add_voigt_response, stress_and_tangent
@@ -104,6 +106,11 @@ class SparsityPattern:
         self.row = r
         splits = np.cumsum([b.dofs.shape[1] ** 2 * b.n_cells for b in blocks])[:-1]
         self.slots = np.split(inverse, splits)
+
+    @cached_property
+    def key(self) -> np.ndarray:
+        """Sorted row·n_dof + column of every stored entry (to look up an entry's slot)."""
+        return self.row.astype(np.int64) * self.n_dof + self.indices
 
     def matrix(self, data):
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n_dof, self.n_dof))
@@ -340,8 +347,11 @@ class Assembler:
 
     def __init__(self, body, *, compiled: bool | None = None):
         self.body = body
-        self.pattern = SparsityPattern(body.geometry, 3 * body.mesh.n_nodes)
-        self.kernels = [_BlockKernel(g, s) for g, s in zip(body.geometry, self.pattern.slots, strict=True)]
+        # the pattern holds the elements and the couplings of the body's assembled items (contact)
+        items = [ItemBlock(it.dofs) for it in getattr(body, "items", ())]
+        self.pattern = SparsityPattern(list(body.geometry) + items, 3 * body.mesh.n_nodes)
+        n_blocks = len(body.geometry)
+        self.kernels = [_BlockKernel(g, s) for g, s in zip(body.geometry, self.pattern.slots[:n_blocks], strict=True)]
         self._chunk_cache: dict = {}
         #: None: the compiled kernels (:mod:`epcontrol.fem.kernels`) unless :data:`COMPILED` is
         #: off or a law is unknown to them; False: always the numpy path below
@@ -464,14 +474,19 @@ class Assembler:
         return self._compiled if self._compiled.supported() else None
 
     def internal_forces(self, u, *, tangent=True, passive_only=False):
-        """Return (f_int (n_dof,), K (CSR) or None); ``passive_only`` skips active laws."""
+        """Return (f_int (n_dof,), K (CSR) or None); ``passive_only`` skips active laws (the
+        body's assembled items, e.g. contact, are always included)."""
         kern = self.compiled_path
         if kern is not None:
-            return kern.internal_forces(u, tangent=tangent, passive_only=passive_only)
-        return self.numpy_internal_forces(u, tangent=tangent, passive_only=passive_only)
+            f, K = kern.internal_forces(u, tangent=tangent, passive_only=passive_only)
+        else:
+            f, K = self.numpy_internal_forces(u, tangent=tangent, passive_only=passive_only)
+        # hook: the body's assembled items (fem/contact.py), summed here for both paths
+        return add_items(getattr(self.body, "items", ()), self.pattern, u, f, K)
 
     def numpy_internal_forces(self, u, *, tangent=True, passive_only=False):
-        """:meth:`internal_forces` by the vectorised numpy path (the compiled kernels' peer)."""
+        """The elements' part of :meth:`internal_forces` by the vectorised numpy path (the
+        compiled kernels' peer)."""
         body = self.body
         n_dof = 3 * body.mesh.n_nodes
         f = np.zeros(n_dof)

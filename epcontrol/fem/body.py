@@ -114,6 +114,8 @@ class Body:
         self.fibres_qp = [np.zeros((g.n_cells, g.element.n_qp, 3)) for g in self.geometry]
         self._fibres_set = np.zeros(mesh.n_cells, dtype=bool)
         self._assembler = None
+        #: assembled items summed with the elements (:meth:`add_item`; e.g. penalty contact)
+        self.items: list = []
         #: nodes no cell uses: no stiffness, no mass -- their DOFs are held at 0 (else the
         #: system is singular) and loads on them are refused
         self.stray_nodes = np.asarray(mesh.unreferenced_nodes(), dtype=np.int64)
@@ -169,6 +171,22 @@ class Body:
             m = (local >= 0) & (local < g.n_cells)
             out.append((local[m], np.nonzero(m)[0]))
         return out
+
+    def add_item(self, item):
+        """Sum ``item`` (``dofs``, ``forces(u)``, ``tangent(u)``, ``refresh(u)``; e.g.
+        :class:`~epcontrol.fem.contact.PenaltyContact`) into the residual and tangent; its
+        ``dofs`` join the sparsity pattern (the assembler is rebuilt)."""
+        for a in ("dofs", "forces", "tangent", "refresh"):
+            if not hasattr(item, a):
+                raise InputError(f"an assembled item needs '{a}'", value=type(item).__name__)
+        self.items.append(item)
+        self._assembler = None
+        return item
+
+    def refresh_items(self):
+        """Renew every item's state (contact pairs) at the current displacement."""
+        for item in self.items:
+            item.refresh(self.u)
 
     # --- materials and fibres ---------------------------------------------------------
     def add_material(self, material: Material, cells="all", *, state=None, name=None, fibres=None) -> Region:

@@ -582,8 +582,8 @@ def _eligible(dyn):
     from .dynamics import DENSE_MAX
 
     b = dyn.body
-    if not COMPILED or len(b.geometry) != 1 or b.corner_check:
-        return None
+    if not COMPILED or len(b.geometry) != 1 or b.corner_check or getattr(b, "items", None):
+        return None  # (assembled items, e.g. contact, are summed by the Assembler only)
     kern = b.assembler.compiled_path
     if kern is None:
         return None

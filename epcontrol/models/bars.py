@@ -148,6 +148,12 @@ class MuscleModel:
     def commands(self) -> dict:
         return {n: m.command for n, m in self.muscles.items()}
 
+    def before_step(self, _dynamics=None):
+        """Renew what is held fixed within a solve (the body's contact pairs) at the current
+        state; whoever steps the model calls it before a solve or time step (also usable as a
+        :meth:`~epcontrol.fem.dynamics.Dynamics.advance` callback)."""
+        self.body.refresh_items()
+
     def equilibrate(self, commands: dict | None = None, *, forces=None, prescribed=None, n_steps: int = 4):
         """Static equilibrium for muscle ``commands`` (ramped linearly from the current ones)."""
         commands = dict(commands or {})

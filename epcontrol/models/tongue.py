@@ -76,15 +76,8 @@ from ..fem.muscle import Muscle
 from ..fem.solvers import NewtonOptions
 from ..muscles import lambda_model
 from .bars import MuscleModel
-from .face import (
-    ContactBody,
-    cauchy_stress,
-    closest_points,
-    face_normals,
-    strain_tensor,
-    von_mises_strain,
-    von_mises_stress,
-)
+from ..fem.contact import PairSet, PenaltyContact, closest_points, face_normals
+from ..fem.measures import cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 
 GROUPS = ("GGP", "GGM", "GGA", "STY", "GH", "MH", "HG", "VERT", "TRANS", "IL", "SL")
 LANDMARKS = ("tip", "blade", "dorsum", "back", "root")
@@ -353,24 +346,25 @@ def orient_triangles(V: np.ndarray, T: np.ndarray, towards: np.ndarray) -> np.nd
     return T
 
 
-class PalateContact:
-    """Frictionless penalty contact of the tongue's free surface nodes against the rigid palate
-    (``contact/ICPPalate3.obj``, triangles oriented by :func:`orient_triangles`, normals towards
-    the tongue).
+class PalateContact(PenaltyContact):
+    """Penalty contact (:class:`~epcontrol.fem.contact.PenaltyContact`) of the tongue's free
+    surface nodes against the rigid palate (``contact/ICPPalate3.obj``, triangles oriented by
+    :func:`orient_triangles`, normals towards the tongue).
 
-    Each tongue node a (surface nodes not fixed) is paired with its closest point c on the
-    palate and that triangle's unit normal n when it lies within ``search`` (m) and not on the
-    palate's open border; the pairs are formed by :meth:`refresh` (at rest and by whoever steps the
-    model, e.g. before every dynamic step) and fixed within a solve.  Gap g = (x_a − c)·n (< 0:
-    inside the palate), energy ½ k_a ⟨−g⟩², k_a = penalty · E · A_a / h with E = 6·C10, A_a the
-    node's share of the tongue's surface area and h the mean surface edge length; the tangent
-    k_a n nᵀ sits on the node's own 3×3 block.  At rest the tongue's lateral margins overlap the
-    palate surface by up to 0.71 mm (data README: "Rest contact"); that rest overlap is taken as
-    each node's zero (``offset``), so the rest state is contact-free.
+    :meth:`refresh` pairs each tongue node a (surface nodes not fixed) with its closest point c
+    on the palate and that triangle's unit normal n when it lies within ``search`` (m) and not
+    on the palate's open border.  g = (x_a − c)·n − g0_a, k_a = penalty · E · A_a / h with
+    E = 6·C10, A_a the node's share of the tongue's surface area and h the mean surface edge
+    length.  At rest the tongue's lateral margins overlap the palate by up to 0.71 mm (data
+    README: "Rest contact"); that rest overlap is each node's zero g0 (``offset``), so the rest
+    state is contact-free.
     """
+
+    name = "tongue-palate contact"
 
     def __init__(self, geometry: TongueGeometry, *, E: float, penalty: float = 100.0, search: float = 5e-3):
         mesh = geometry.mesh
+        super().__init__(mesh.points, search=search)
         V, T = read_obj(geometry.palate_path)
         used = np.unique(T)
         self.vertices = V
@@ -379,22 +373,20 @@ class PalateContact:
         self.normals = n / np.linalg.norm(n, axis=1)[:, None]
         self.n_unused_vertices = len(V) - len(used)
         bf = mesh.boundary_faces()["quad4"][0]
-        X = mesh.points
+        X = self.X
         area = np.zeros(len(X))
         np.add.at(area, bf.ravel(), np.repeat(np.linalg.norm(face_normals(X, bf), axis=1) / 4.0, 4))
         self.h = float(np.linalg.norm(X[np.roll(bf, -1, axis=1)] - X[bf], axis=2).mean())
         self.nodes = np.setdiff1d(np.unique(bf), geometry.fixed)
         self.k = penalty * E * area[self.nodes] / self.h
-        self.X = X.copy()
-        self.n_nodes = len(X)
-        self.search = float(search)
         e = np.sort(np.vstack([self.triangles[:, [0, 1]], self.triangles[:, [1, 2]], self.triangles[:, [2, 0]]]), axis=1)
         uq, cnt = np.unique(e, axis=0, return_counts=True)
         self._border = {(int(a), int(b)) for a, b in uq[cnt == 1]}
         self.offset = np.zeros(len(self.nodes))
         self.refresh()
-        i = self._pairs[0]
+        i = self._index
         self.offset[i] = np.minimum(self.gaps(np.zeros_like(X)), 0.0)  # the rest overlap is not a contact
+        self._pairs = [self._pairs[0]._replace(g0=self.offset[i])]
 
     @property
     def dofs(self) -> np.ndarray:
@@ -402,38 +394,13 @@ class PalateContact:
 
     def refresh(self, u=None):
         """Pair the nodes with their closest palate points at displacement ``u`` (default 0)."""
-        x = self.X + (0.0 if u is None else np.asarray(u).reshape(-1, 3))
+        x = self.positions(u)
         k, W, d, on_b = closest_points(x[self.nodes], self.triangles, self.vertices, self._border)
         ok = (d <= self.search) & ~on_b
         c = np.einsum("nj,nji->ni", W, self.vertices[self.triangles[k]])
-        self._pairs = (np.flatnonzero(ok), c[ok], self.normals[k[ok]])
-
-    def gaps(self, u) -> np.ndarray:
-        """Gaps (m) of the current pairs (< 0: inside the palate)."""
-        i, c, n = self._pairs
-        x = self.X[self.nodes[i]] + np.asarray(u).reshape(-1, 3)[self.nodes[i]]
-        return np.einsum("pi,pi->p", x - c, n) - self.offset[i]
-
-    def energy(self, u) -> float:
-        g = self.gaps(u)
-        return float((0.5 * self.k[self._pairs[0]] * np.minimum(g, 0.0) ** 2).sum())
-
-    def forces(self, u, tangent: bool = True):
-        """(f (n_dof,), COO (rows, cols, values) of the tangent or None)."""
-        f = np.zeros(3 * self.n_nodes)
-        i, c, n = self._pairs
-        g = self.gaps(u)
-        act = g < 0.0
-        a, n, k, g = self.nodes[i[act]], n[act], self.k[i[act]], g[act]
-        d3 = np.arange(3)
-        dofs = 3 * a[:, None] + d3
-        np.add.at(f, dofs.ravel(), ((k * g)[:, None] * n).ravel())
-        if not tangent:
-            return f, None
-        rows = np.repeat(dofs, 3, axis=1).ravel()
-        cols = np.tile(dofs, (1, 3)).ravel()
-        vals = (k[:, None, None] * n[:, :, None] * n[:, None, :]).ravel()
-        return f, (rows, cols, vals)
+        i = np.flatnonzero(ok)
+        self._index = i  # positions in ``nodes`` of the paired nodes
+        self._pairs = [PairSet(self.nodes[i], None, self.normals[k[ok]], self.k[i], c[ok], self.offset[i])]
 
 
 # ====================================================================== the model
@@ -452,12 +419,11 @@ class TongueModel(MuscleModel):
         if contact not in CONTACT:
             raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
         g = geometry
+        body = Body(g.mesh, density=tissue.density)
+        self.contact = None
         if contact == "palate":
-            self.contact = PalateContact(g, E=6.0 * tissue.c10, penalty=contact_penalty, search=contact_search)
-            body = ContactBody(g.mesh, self.contact, density=tissue.density)
-        else:
-            self.contact = None
-            body = Body(g.mesh, density=tissue.density)
+            self.contact = body.add_item(PalateContact(g, E=6.0 * tissue.c10, penalty=contact_penalty,
+                                                       search=contact_search))
         body.add_material(MooneyRivlin(c10=tissue.c10, c20=tissue.c20, K=tissue.bulk_ratio * tissue.c10,
                                        volumetric_kind=tissue.volumetric), "all", name="tissue")
         self.parameters = group_parameters(g, law)
@@ -535,13 +501,11 @@ class TongueModel(MuscleModel):
                 del m.region.state[k]
             m.set_command(m.l0 if self.model == "dlm" else 0.0)
         self._dynamics = None
-        if self.contact is not None:
-            self.contact.refresh()
+        self.before_step()
 
     def refresh_contact(self):
-        """Re-pair the palate contact at the current state (call between solves or steps)."""
-        if self.contact is not None:
-            self.contact.refresh(self.body.u)
+        """Re-pair the palate contact at the current state (:meth:`before_step`)."""
+        self.before_step()
 
     # ---------------------------------------------------------------- outputs
     def landmark_positions(self) -> np.ndarray:

@@ -230,8 +230,7 @@ def quasi_static_stepper(model: FaceModel, command_at, t0: float, t1: float, *, 
     c0, c1 = command_at(t0), command_at(t1)
     if c1 == model.muscles[OOP].command and c1 == c0:
         return None
-    if model.contact is not None:
-        model.contact.refresh(model.body.u)  # lip contact pairs of the current state
+    model.before_step()  # the lip contact pairs of the current state
     return model.equilibrate({OOP: c1}, n_steps=n_steps)
 
 
@@ -264,13 +263,9 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
                                                       newton=newton), t0=t0)
         model._dynamics = dyn
     it0, cut0 = dyn.iterations, dyn.cutbacks
-    refresh = None
-    if model.contact is not None:  # the lip contact pairs of the current state before every step
-        model.contact.refresh(model.body.u)
-
-        def refresh(_dyn):
-            model.contact.refresh(model.body.u)
-    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)}, callback=refresh)
+    model.before_step()  # the lip contact pairs of the current state, renewed before every step
+    renew = model.before_step if model.body.items else None  # None: the compiled interval stays usable
+    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)}, callback=renew)
     return _DynamicReport(dyn.iterations - it0, dyn.cutbacks - cut0)
 
 
@@ -509,7 +504,7 @@ def badin_geometry(p: LipModelParams, source=None, *, prefix: str = "model"):
     (``mesh_name``), the OOP list (``oop_list``), then the files themselves."""
     from ..data import require_data_dir
     from ..errors import InputError
-    from ..models.face import _require
+    from ..models.badin import _require
 
     d = require_data_dir("badinface", p.data_dir, key=f"{prefix}.data_dir", file=source)
     for key, names, what, sub in (("mesh_name", [f"{p.mesh_name}.node", f"{p.mesh_name}.elem"], "mesh file", None),
@@ -656,7 +651,7 @@ _NAMES = {"hill": "Hill", "dlm": "DLM"}
 
 
 def _edges_where(g, mask_nodes):
-    from ..models.face import mesh_edges
+    from ..models.face_geometry import mesh_edges
 
     e = mesh_edges(g.mesh)
     return e[mask_nodes[e].all(axis=1)]

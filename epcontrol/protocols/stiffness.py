@@ -241,8 +241,7 @@ def lips_rows(p: LipsStiffnessParams, rows: list, flush):
     bar = progress.stage("lips", total=len(p.lambda_ratios), unit="λ")
     for ratio in p.lambda_ratios:
         lam = float(ratio) * l0
-        if face.contact is not None:
-            face.contact.refresh(face.body.u)  # lip contact pairs of the current state
+        face.before_step()  # the lip contact pairs of the current state
         analysis.equilibrium(face, {OOP: lam}, n_steps=p.load_steps, points=[])
         for point, direction in lips_loads(p):
             k = analysis.apparent_stiffness(face, point, direction)
