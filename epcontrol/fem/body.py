@@ -85,8 +85,8 @@ class Body:
     ``corner_check``: the solvers also refuse a step that folds a cell at a corner
     (:meth:`folded_cells`; det F is always checked at the quadrature points).  Off by default:
     on a real mesh a smooth deformation folds corners of a few distorted cells that the
-    quadrature points integrate without trouble (Badin face, Hill activation 0.3: one cell
-    with a well-shaped corner at −0.17 of its reference Jacobian, 8 cells in all).
+    quadrature points integrate without trouble (docs/face.md).  ``items``: terms summed with
+    the elements (:meth:`add_item`, e.g. contact).
     """
 
     def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0,
@@ -343,10 +343,9 @@ class Body:
 
         The solvers check det F at the quadrature points on every evaluation; a node pushed
         through its element can fold a corner while every quadrature point keeps det F > 0.
-        With ``corner_check`` the solvers run it once per accepted step.  Corners that are already poor in the
-        reference mesh (a distorted hex: on the Badin face 196 of 6 024 hexes have a corner
-        below 0.2 of their mean) are not judged: they turn negative under small, smooth
-        deformations that the quadrature points integrate without trouble."""
+        With ``corner_check`` the solvers run it once per accepted step.  Corners that are already
+        poor in the reference mesh (distorted hexes) are not judged: they turn negative under
+        small, smooth deformations that the quadrature points integrate without trouble."""
         if getattr(self, "_corner_data", None) is None:
             data = []
             for g in self.geometry:

@@ -96,8 +96,8 @@ class LipContact(SurfaceContact):
 
     k_a = penalty · E · (A_a/2) / h, E = 6·c10 the tissue's small-strain Young's modulus, h the
     mean edge length of the lip surfaces; pairs beyond ``search`` (m) at rest never form.
-    Renewing the pairs between solves, not at every evaluation, keeps the tangent exact (pairing
-    at every evaluation makes Newton stall on the Badin mesh).  Where the surfaces meet at a
+    Renewing the pairs between solves, not at every evaluation, keeps the tangent exact (why:
+    docs/face.md).  Where the surfaces meet at a
     sharp angle (near the Badin commissures) the tangent plane at the nearest node is a coarse
     stand-in, and :meth:`FaceModel.lip_gap` may see overlaps of a few tenths of a millimetre.
     """

@@ -251,8 +251,8 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
     before every step (small sliding within a step).  A run that starts at t0 = 0 starts from rest;
     ``n_steps`` (static load steps) is not used.  ``tangent_reuse`` ("off", "krylov",
     "modified"; :class:`~epcontrol.fem.solvers.NewtonOptions`) keeps the factorised effective
-    matrix across iterations and steps on large bodies (Badin: one SuperLU factorisation is
-    ~90 % of a Newton iteration); the model's linear solver is used."""
+    matrix across iterations and steps on large bodies (docs/face.md); the model's linear
+    solver is used."""
     from ..fem.dynamics import Dynamics, DynamicsOptions
 
     dyn = getattr(model, "_dynamics", None)
