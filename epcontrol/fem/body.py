@@ -175,7 +175,8 @@ class Body:
     def add_item(self, item):
         """Sum ``item`` (``dofs``, ``forces(u)``, ``tangent(u)``, ``refresh(u)``; e.g.
         :class:`~epcontrol.fem.contact.PenaltyContact`) into the residual and tangent; its
-        ``dofs`` join the sparsity pattern (the assembler is rebuilt)."""
+        ``dofs`` join the sparsity pattern (the assembler is rebuilt: add items before making a
+        solver or an integrator for the body)."""
         for a in ("dofs", "forces", "tangent", "refresh"):
             if not hasattr(item, a):
                 raise InputError(f"an assembled item needs '{a}'", value=type(item).__name__)
