@@ -86,6 +86,7 @@ class Body:
     (:meth:`folded_cells`; det F is always checked at the quadrature points).  Off by default:
     on a real mesh a smooth deformation folds corners of a few distorted cells that the
     quadrature points integrate without trouble (measured on the Badin face: docs/solver_notes.md).
+    ``items``: terms summed with the elements (:meth:`add_item`, e.g. contact).
     """
 
     def __init__(self, mesh, *, formulation: str = "mean_dilatation", density: float = 1040.0,
@@ -113,6 +114,8 @@ class Body:
         self.fibres_qp = [np.zeros((g.n_cells, g.element.n_qp, 3)) for g in self.geometry]
         self._fibres_set = np.zeros(mesh.n_cells, dtype=bool)
         self._assembler = None
+        #: assembled items summed with the elements (:meth:`add_item`; e.g. penalty contact)
+        self.items: list = []
         #: nodes no cell uses: no stiffness, no mass -- their DOFs are held at 0 (else the
         #: system is singular) and loads on them are refused
         self.stray_nodes = np.asarray(mesh.unreferenced_nodes(), dtype=np.int64)
@@ -168,6 +171,23 @@ class Body:
             m = (local >= 0) & (local < g.n_cells)
             out.append((local[m], np.nonzero(m)[0]))
         return out
+
+    def add_item(self, item):
+        """Sum ``item`` (``dofs``, ``forces(u)``, ``tangent(u)``, ``refresh(u)``; e.g.
+        :class:`~epcontrol.fem.contact.PenaltyContact`) into the residual and tangent; its
+        ``dofs`` join the sparsity pattern (the assembler is rebuilt: add items before making a
+        solver or an integrator for the body)."""
+        for a in ("dofs", "forces", "tangent", "refresh"):
+            if not hasattr(item, a):
+                raise InputError(f"an assembled item needs '{a}'", value=type(item).__name__)
+        self.items.append(item)
+        self._assembler = None
+        return item
+
+    def refresh_items(self):
+        """Renew every item's state (contact pairs) at the current displacement."""
+        for item in self.items:
+            item.refresh(self.u)
 
     # --- materials and fibres ---------------------------------------------------------
     def add_material(self, material: Material, cells="all", *, state=None, name=None, fibres=None) -> Region:
@@ -324,9 +344,9 @@ class Body:
 
         The solvers check det F at the quadrature points on every evaluation; a node pushed
         through its element can fold a corner while every quadrature point keeps det F > 0.
-        With ``corner_check`` the solvers run it once per accepted step.  Corners that are already poor in the
-        reference mesh (a distorted hex) are not judged: they turn negative under small, smooth
-        deformations that the quadrature points integrate without trouble."""
+        With ``corner_check`` the solvers run it once per accepted step.  Corners that are already
+        poor in the reference mesh (distorted hexes) are not judged: they turn negative under
+        small, smooth deformations that the quadrature points integrate without trouble."""
         if getattr(self, "_corner_data", None) is None:
             data = []
             for g in self.geometry:
