@@ -226,19 +226,7 @@ class EPSequence:
     @classmethod
     def from_toml(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
-        text = _read_text(p)
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as e:
-            raise ScriptError(f"not valid TOML ({' '.join(str(e).split())})", file=str(p)) from None
-        except (ValueError, RecursionError, MemoryError) as e:  # a 5 000-digit integer, arrays nested 500 deep
-            from ..config import MAX_NESTING, _locate_unparsable
-
-            line, key = _locate_unparsable(text)
-            what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
-                    else "an integer of more than 4300 digits" if "digits" in str(e) else " ".join(str(e).split())[:100])
-            raise ScriptError(f"line {line}: {what}", file=f"{p}:{line}", key=key,
-                              allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
+        data = _toml_table(p)
         unknown = sorted(set(data) - {"target", "L0", "kind", "description"})
         if unknown:
             raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
@@ -251,34 +239,7 @@ class EPSequence:
     @classmethod
     def from_csv(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
-        text = _read_text(p)
-        # '#' starts a comment, on its own line or after a row (no cell holds a '#')
-        lines = [(n, line.split("#", 1)[0]) for n, line in enumerate(text.splitlines(), start=1)]
-        lines = [(n, line) for n, line in lines if line.strip()]
-        if len(lines) > MAX_TARGETS + 1:
-            raise ScriptError(f"too many rows ({len(lines) - 1})", file=str(p), value=len(lines) - 1,
-                              allowed=f"at most {MAX_TARGETS} target rows")
-        if not lines:
-            raise ScriptError("empty EP script", file=str(p))
-        rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
-        header = [h.strip() for h in rows[0]]
-        if len(set(header)) != len(header):
-            raise ScriptError("duplicate column in EP script header", file=f"{p}:{lines[0][0]}", value=header)
-        targets = []
-        for (n, _), row in zip(lines[1:], rows[1:]):
-            if len(row) != len(header):
-                raise ScriptError(f"line {n} has {len(row)} fields, the header has {len(header)}",
-                                  file=f"{p}:{n}", value=row)
-            t = {}
-            for h, cell in zip(header, row):
-                try:
-                    t[h] = float(cell)
-                except ValueError:
-                    raise ScriptError(f"line {n}, column {h!r}: not a number", file=f"{p}:{n}", key=h,
-                                      value=cell.strip()) from None
-            targets.append((n, t))
-        if not targets:
-            raise ScriptError("an EP script needs at least one target row", file=str(p))
+        targets = _csv_table(p)
         try:
             return cls([t for _, t in targets], L0=L0, source=p)
         except ScriptError as e:  # name the line instead of the target index
@@ -362,6 +323,234 @@ class EPSequence:
 
     def __repr__(self):
         return f"EPSequence(kind={self.kind!r}, targets={len(self)}, duration={self.duration:g} s)"
+
+
+def _toml_table(p: Path) -> dict:
+    """The parsed TOML of a script; a syntax error or an unparsable value names the line."""
+    text = _read_text(p)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScriptError(f"not valid TOML ({' '.join(str(e).split())})", file=str(p)) from None
+    except (ValueError, RecursionError, MemoryError) as e:  # a 5 000-digit integer, arrays nested 500 deep
+        from ..config import MAX_NESTING, _locate_unparsable
+
+        line, key = _locate_unparsable(text)
+        what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
+                else "an integer of more than 4300 digits" if "digits" in str(e) else " ".join(str(e).split())[:100])
+        raise ScriptError(f"line {line}: {what}", file=f"{p}:{line}", key=key,
+                          allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
+
+
+def _csv_table(p: Path, text_columns=()) -> list:
+    """[(line number, {column: float, or str for ``text_columns``})] of a CSV script ('#' comments,
+    one header row)."""
+    text = _read_text(p)
+    # '#' starts a comment, on its own line or after a row (no cell holds a '#')
+    lines = [(n, line.split("#", 1)[0]) for n, line in enumerate(text.splitlines(), start=1)]
+    lines = [(n, line) for n, line in lines if line.strip()]
+    if len(lines) > MAX_TARGETS + 1:
+        raise ScriptError(f"too many rows ({len(lines) - 1})", file=str(p), value=len(lines) - 1,
+                          allowed=f"at most {MAX_TARGETS} target rows")
+    if not lines:
+        raise ScriptError("empty EP script", file=str(p))
+    rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
+    header = [h.strip() for h in rows[0]]
+    if len(set(header)) != len(header):
+        raise ScriptError("duplicate column in EP script header", file=f"{p}:{lines[0][0]}", value=header)
+    targets = []
+    for (n, _), row in zip(lines[1:], rows[1:]):
+        if len(row) != len(header):
+            raise ScriptError(f"line {n} has {len(row)} fields, the header has {len(header)}",
+                              file=f"{p}:{n}", value=row)
+        t = {}
+        for h, cell in zip(header, row):
+            if h in text_columns:
+                if cell.strip():
+                    t[h] = cell.strip()
+                continue
+            try:
+                t[h] = float(cell)
+            except ValueError:
+                raise ScriptError(f"line {n}, column {h!r}: not a number", file=f"{p}:{n}", key=h,
+                                  value=cell.strip()) from None
+        targets.append((n, t))
+    if not targets:
+        raise ScriptError("an EP script needs at least one target row", file=str(p))
+    return targets
+
+
+class TimedScript:
+    """λ targets per named channel (e.g. the tongue's muscle groups) at given times (s), moved
+    between at constant rate by :class:`EPSequence` (one ``shift`` duration for every target).
+
+    Target i names a time tᵢ (s; strictly increasing, t₀ = the starting command, held from
+    t = 0), optionally a named λ set ``target`` (one of ``presets``, e.g. a calibrated vowel or a
+    closure target) and λ per channel (m; these override the preset; channels it names nowhere
+    keep their value of the previous target, of ``base`` in target 0).  The shift to target i
+    starts at tᵢ and lasts ``shift``; the command is then held until tᵢ₊₁ (the last target for
+    ``final_hold``).  Channel names and λ boxes are checked here (``channels``: name -> (lo, hi) m).
+
+    TOML::
+
+        [[target]]
+        time = 0.0
+        target = "a"
+        [[target]]
+        time = 0.05
+        target = "k"
+        lambda = { STY = 0.035 }   # m, overrides the preset
+
+    CSV: columns ``time``, optional ``target`` (text) and ``lambda_<channel>`` (an empty cell
+    keeps the preset's or the previous value).
+    """
+
+    def __init__(self, rows, *, channels: dict, presets: dict | None = None, base: dict | None = None,
+                 source=None):
+        self.source = None if source is None else str(source)
+        src = self.source
+        self.channels = {str(k): (float(lo), float(hi)) for k, (lo, hi) in channels.items()}
+        self.presets = {str(k): dict(v) for k, v in (presets or {}).items()}
+        rows = list(rows)
+        if not rows:
+            raise ScriptError("a timed EP script needs at least one target", file=src, key="target", value=[])
+        if len(rows) > MAX_TARGETS:
+            raise ScriptError(f"too many targets ({len(rows)})", file=src, key="target", value=len(rows),
+                              allowed=f"at most {MAX_TARGETS} targets")
+        allowed = ", ".join(self.channels)
+        self.times, self.labels, self.overrides = [], [], []
+        for i, r in enumerate(rows):
+            key = f"target[{i}]"
+            if not isinstance(r, dict):
+                raise ScriptError("a target must be a table of values", file=src, key=key, value=r)
+            unknown = sorted(set(r) - {"time", "target", "lambda"} - {k for k in r if k.startswith("lambda_")})
+            if unknown:
+                raise ScriptError("unknown key in a timed target", file=src, key=f"{key}.{unknown[0]}",
+                                  value=unknown[0], allowed="time, target, lambda = {channel = λ}, lambda_<channel>")
+            if "time" not in r:
+                raise ScriptError("a timed target needs its time (s)", file=src, key=f"{key}.time", value=None)
+            t = _number(r["time"], file=src, key=f"{key}.time")
+            if i == 0 and t < 0.0:
+                raise ScriptError("times are >= 0 s", file=src, key=f"{key}.time", value=t, allowed=">= 0")
+            if i and not t > self.times[-1]:
+                raise ScriptError("target times must increase", file=src, key=f"{key}.time", value=t,
+                                  allowed=f"> {self.times[-1]:g} s (the previous target's time)")
+            if t > MAX_DURATION:
+                raise ScriptError("time beyond the longest sequence", file=src, key=f"{key}.time", value=t,
+                                  allowed=f"<= {MAX_DURATION:g} s")
+            name = r.get("target")
+            if name is not None and str(name) not in self.presets:
+                raise ScriptError("unknown named target", file=src, key=f"{key}.target", value=name,
+                                  allowed=", ".join(self.presets) or "(none defined)")
+            lam = {k[len("lambda_"):]: v for k, v in r.items() if k.startswith("lambda_")}
+            if "lambda" in r:
+                if not isinstance(r["lambda"], dict):
+                    raise ScriptError("lambda must be a table {channel = λ (m)}", file=src, key=f"{key}.lambda",
+                                      value=r["lambda"])
+                lam.update(r["lambda"])
+            for ch, v in lam.items():
+                if ch not in self.channels:
+                    raise ScriptError("unknown channel (muscle group) in EP script", file=src,
+                                      key=f"{key}.lambda.{ch}", value=ch, allowed=allowed)
+                lam[ch] = self._in_box(ch, _number(v, file=src, key=f"{key}.lambda.{ch}"), f"{key}.lambda.{ch}")
+            self.times.append(t)
+            self.labels.append(None if name is None else str(name))
+            self.overrides.append(lam)
+        for pname, pv in self.presets.items():
+            for ch in pv:
+                if ch not in self.channels:
+                    raise ScriptError("unknown channel in a named target", file=src, key=f"{pname}.{ch}",
+                                      value=ch, allowed=allowed)
+        self.base = dict(base or {})
+        missing = [ch for ch in self.channels if ch not in self.base]
+        if missing and self.labels[0] is None:
+            raise ScriptError("the first target must name a target or give every channel", file=src,
+                              key="target[0].target", value=None, allowed=", ".join(self.presets))
+
+    def _in_box(self, ch, v, key):
+        lo, hi = self.channels[ch]
+        if not lo <= v <= hi:
+            raise ScriptError(f"λ of {ch} outside its box", file=self.source, key=key, value=v,
+                              allowed=f"[{lo:.6g}, {hi:.6g}] m")
+        return v
+
+    @classmethod
+    def load(cls, path, **kw) -> "TimedScript":
+        """Read a TOML (``[[target]]`` tables) or CSV timed script (see the class docstring)."""
+        p = Path(path)
+        if not p.is_file() and len(p.parts) == 1:
+            from ..data import example_file
+
+            try:
+                p = example_file(p.name)
+            except InputError:
+                pass
+        if not p.is_file():
+            raise ScriptError("EP script not found (neither a file nor a script shipped in "
+                              "epcontrol/experiments)", file=str(p), value=str(p))
+        suffix = p.suffix.lower()
+        if suffix == ".toml":
+            data = _toml_table(p)
+            unknown = sorted(set(data) - {"target", "description"})
+            if unknown:
+                raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
+                                  allowed="target, description")
+            if not isinstance(data.get("target"), list):
+                raise ScriptError("an EP script needs a [[target]] array", file=str(p), key="target",
+                                  value=data.get("target"))
+            return cls(data["target"], source=p, **kw)
+        if suffix == ".csv":
+            rows = _csv_table(p, text_columns=("target",))
+            try:
+                return cls([t for _, t in rows], source=p, **kw)
+            except ScriptError as e:  # name the line instead of the target index
+                idx = _target_index(e.key)
+                if idx is None or idx >= len(rows):
+                    raise
+                n = rows[idx][0]
+                col = e.key.split(".", 1)[1].replace("lambda.", "lambda_") if "." in e.key else None
+                raise ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value,
+                                  allowed=e.allowed) from None
+        raise ScriptError("unknown EP script format", file=str(p), value=p.suffix, allowed=".toml, .csv")
+
+    def values(self, offsets: dict | None = None, *, what: str = "offsets") -> list:
+        """λ per channel (m) of every target: preset, overrides, carried-over values, plus
+        ``offsets`` (m per channel, e.g. a co-activation); each inside its box."""
+        out, prev = [], dict(self.base)
+        for i, (name, lam) in enumerate(zip(self.labels, self.overrides)):
+            v = dict(prev)
+            if name is not None:
+                v.update(self.presets[name])
+            v.update(lam)
+            out.append(v)
+            prev = v
+        for i, v in enumerate(out):
+            for ch, dv in (offsets or {}).items():
+                if ch not in self.channels:
+                    raise ScriptError("unknown channel", file=self.source, key=f"{what}.{ch}", value=ch,
+                                      allowed=", ".join(self.channels))
+                v[ch] = v[ch] + dv
+            for ch in self.channels:
+                self._in_box(ch, v[ch], f"target[{i}]" + (f" + {what}" if offsets else "") + f".lambda.{ch}")
+        return out
+
+    def sequence(self, shift: float, *, final_hold: float = 0.0, offsets: dict | None = None) -> EPSequence:
+        """The :class:`EPSequence` (kind "lambda") with constant-rate shifts of ``shift`` (s)."""
+        shift = _number(shift, file=self.source, key="shift")
+        gaps = np.diff(self.times)
+        if shift < 0.0 or (len(gaps) and shift > gaps.min() + 1e-12):
+            raise ScriptError("the shift duration must fit between the targets' times", file=self.source,
+                              key="shift", value=shift,
+                              allowed=f"0 .. {gaps.min():g} s" if len(gaps) else ">= 0")
+        vals = self.values(offsets)
+        ends = list(self.times[1:]) + [self.times[-1] + shift + float(final_hold)]
+        targets = [{"lambda": vals[0], "shift": 0.0, "hold": ends[0]}]
+        for i in range(1, len(vals)):
+            targets.append({"lambda": vals[i], "shift": shift, "hold": max(ends[i] - self.times[i] - shift, 0.0)})
+        return EPSequence(targets, kind="lambda", source=self.source)
+
+    def __len__(self):
+        return len(self.times)
 
 
 def _target_index(key):
