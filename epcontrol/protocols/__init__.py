@@ -72,7 +72,8 @@ REGISTRY: dict[str, Protocol] = {}
 BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification", "epcontrol.protocols.pair",
                                "epcontrol.protocols.force_length", "epcontrol.protocols.ep_movement",
                                "epcontrol.protocols.lip_protrusion", "epcontrol.protocols.stiffness",
-                               "epcontrol.protocols.unloading", "epcontrol.protocols.tongue_vowels"]
+                               "epcontrol.protocols.unloading", "epcontrol.protocols.tongue_vowels",
+                               "epcontrol.protocols.tongue_vcv"]
 
 #: Shipped configs run by ``epcontrol run`` with no argument: a name, or (name, overrides)
 #: -- the default job keeps pair_equilibrium to refinements 1 and 2 so it stays under a minute
