@@ -342,9 +342,9 @@ def _toml_table(p: Path) -> dict:
                           allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
 
 
-def _csv_table(p: Path, text_columns=()) -> list:
+def _csv_table(p: Path, text_columns=(), *, blank_ok: bool = False) -> list:
     """[(line number, {column: float, or str for ``text_columns``})] of a CSV script ('#' comments,
-    one header row)."""
+    one header row); ``blank_ok``: an empty cell is left out of its row."""
     text = _read_text(p)
     # '#' starts a comment, on its own line or after a row (no cell holds a '#')
     lines = [(n, line.split("#", 1)[0]) for n, line in enumerate(text.splitlines(), start=1)]
@@ -368,6 +368,8 @@ def _csv_table(p: Path, text_columns=()) -> list:
             if h in text_columns:
                 if cell.strip():
                     t[h] = cell.strip()
+                continue
+            if blank_ok and not cell.strip():
                 continue
             try:
                 t[h] = float(cell)
@@ -500,7 +502,7 @@ class TimedScript:
                                   value=data.get("target"))
             return cls(data["target"], source=p, **kw)
         if suffix == ".csv":
-            rows = _csv_table(p, text_columns=("target",))
+            rows = _csv_table(p, text_columns=("target",), blank_ok=True)
             try:
                 return cls([t for _, t in rows], source=p, **kw)
             except ScriptError as e:  # name the line instead of the target index
@@ -537,7 +539,7 @@ class TimedScript:
     def sequence(self, shift: float, *, final_hold: float = 0.0, offsets: dict | None = None) -> EPSequence:
         """The :class:`EPSequence` (kind "lambda") with constant-rate shifts of ``shift`` (s)."""
         shift = _number(shift, file=self.source, key="shift")
-        gaps = np.diff(self.times)
+        gaps = np.diff(self.times)[1:]  # the shift to target i (i >= 1) must end by t_{i+1}
         if shift < 0.0 or (len(gaps) and shift > gaps.min() + 1e-12):
             raise ScriptError("the shift duration must fit between the targets' times", file=self.source,
                               key="shift", value=shift,
