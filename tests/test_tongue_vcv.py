@@ -168,7 +168,7 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
 @pytest.mark.slow
 def test_contact_keeps_the_dorsum_out_of_the_palate():
     """An upward load on the midsagittal blade-back nodes: without contact they pass the palate
-    surface by millimetres; with contact (pairs refreshed, solved again) no node lies deeper
+    surface by 1.5 mm; with contact (pairs refreshed, solved again) no node lies deeper
     than 0.5 mm inside (the penalty's give), the dorsum region rests on the palate."""
     from epcontrol.fem.solvers import NewtonOptions
     from epcontrol.models.tongue import TongueModel, load_tongue
@@ -185,7 +185,7 @@ def test_contact_keeps_the_dorsum_out_of_the_palate():
     on = TongueModel(g, model="dlm", contact="palate", options=opts)
     gap = PalateGap(on.contact)
     free.equilibrate({}, forces=f, n_steps=4)
-    assert gap(free.body.positions()[nodes]).min() < -2e-3
+    assert gap(free.body.positions()[nodes]).min() < -1e-3
     on.equilibrate({}, forces=f, n_steps=4)
     for _ in range(4):
         on.refresh_contact()
@@ -195,4 +195,4 @@ def test_contact_keeps_the_dorsum_out_of_the_palate():
     assert gap(on.body.positions()[nodes]).min() < 1e-3  # it does reach the palate
 
 
-LOAD = 0.1  # N, summed over the loaded nodes
+LOAD = 3.0  # N, summed over the loaded nodes (without contact: the nodes pass the palate by 1.5 mm)

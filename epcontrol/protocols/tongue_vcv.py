@@ -19,11 +19,12 @@ velum, the case of Perrier et al. (2003), whose 2-D λ tongue drew a forward loo
 
 **Closure target** ``k`` (a documented rule, no search at run time): λ_k = λ of ``closure_from``
 (/u/, the high-back vowel) with λ/l0 lowered by ``closure_drop`` in the groups that raise the
-tongue body and back (styloglossus: up and back; posterior genioglossus: the root forward, the
-body bunched up).  Static solves without contact (DLM, /u/ + drop, see the config's comments)
-put the dorsum 4.6 mm below the palate at a drop of 0.1; the default drop aims beyond the palate,
-so that with contact the target cannot be reached and the palate's reaction holds the tongue
-(the EP view of a closure: the referent lies behind the obstacle).
+tongue body and dorsum (styloglossus: up and back; posterior genioglossus: the root forward, the
+body bunched up; mylohyoid: the floor up; transversus: the body narrowed, so higher).  The static
+solves that set the default drops (without contact, the config's comments) put the dorsum 1.3 mm
+below the palate at drops of 0.2; the default drops aim beyond it, so that with contact the
+target cannot be reached and the palate's reaction holds the tongue (the EP view of a closure:
+the referent lies behind the obstacle).
 
 **Co-activation** (C-like): the pair's C lowers both λ of an agonist-antagonist pair by the same
 amount.  Here ``coactivation`` (a λ/l0 drop, c) lowers λ of every group named in
@@ -111,14 +112,14 @@ def _check_ratio_table(name, table, lo, hi):
 class TongueVCVParams:
     model: TongueModelParams = field(default_factory=TongueModelParams)
     script: Path | None = field(default=None, metadata={"exists": True, "doc": "timed λ script (TOML/CSV); "
-                                                        "default: the shipped tongue_aka.toml"})
+                                                        "default: the shipped tongue_aka.csv"})
     calibration: Path | None = field(default=None, metadata={
         "exists": True, "doc": "calibration.csv of tongue_vowels (vowel, group, dlm_lambda); "
                                "default: the shipped tongue_vowel_lambdas.csv"})
     calibrate: bool = field(default=False, metadata={"doc": "compute the vowels' λ with the tongue_vowels code "
                                                             "(~6 min per vowel) instead of reading calibration"})
     closure_from: str = field(default="u", metadata={"doc": "vowel whose λ the closure target starts from"})
-    closure_drop: dict[str, float] = field(default_factory=lambda: {"STY": 0.25, "GGP": 0.25},
+    closure_drop: dict[str, float] = field(default_factory=lambda: {"STY": 0.25, "GGP": 0.3, "MH": 0.3, "TRANS": 0.3},
                                            metadata={"doc": "λ/l0 lowered per group for the closure target k"})
     shifts: list[float] = field(default_factory=lambda: [0.05, 0.1],
                                 metadata={"min_len": 1, "unit": "s", "doc": "shift durations (one case each)"})
@@ -171,7 +172,7 @@ class TongueVCVParams:
     def script_path(self) -> Path:
         from ..data import example_file
 
-        return self.script if self.script is not None else example_file("tongue_aka.toml")
+        return self.script if self.script is not None else example_file("tongue_aka.csv")
 
     def calibration_path(self) -> Path:
         from ..data import example_file
