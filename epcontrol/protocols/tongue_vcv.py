@@ -370,7 +370,8 @@ def start_state(model, commands, *, rounds: int = 3) -> np.ndarray:
     return model.body.u.copy()
 
 
-def fig_paths(writer, paths: pd.DataFrame, loops: pd.DataFrame, node: str, rest: np.ndarray, palate=None):
+def fig_paths(writer, paths: pd.DataFrame, loops: pd.DataFrame, node: str, rest: np.ndarray, palate=None,
+              title: str = "V-C-V"):
     from ..plotting import CYCLE, legend_outside, pyplot
 
     plt = pyplot()
@@ -383,10 +384,15 @@ def fig_paths(writer, paths: pd.DataFrame, loops: pd.DataFrame, node: str, rest:
         ax.plot(x, z, color=CYCLE[k % len(CYCLE)], ls=ls[d.coactivation.iloc[0]],
                 label=f"{case}: {lp.area_mm2:+.2f} mm², {lp.direction}")
         ax.plot(x[0], z[0], "o", color=CYCLE[k % len(CYCLE)], ms=4)
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(z)))])
+        for frac in (0.25, 0.75):  # the sense of travel, up and down
+            j = min(int(np.searchsorted(s, frac * s[-1])), len(x) - 2)
+            ax.annotate("", xy=(x[j + 1], z[j + 1]), xytext=(x[j], z[j]),
+                        arrowprops=dict(arrowstyle="-|>", color=CYCLE[k % len(CYCLE)], lw=1.2))
     if palate is not None and len(palate):
         ax.plot(palate[:, 0] * 1e3, palate[:, 1] * 1e3, color="0.5", lw=1, label="palate (midsagittal)")
     ax.set(xlabel="x (mm, posterior →; face on the left)", ylabel="z (mm, up)",
-           title=f"/aka/: {node} path in the midsagittal plane, seen from the subject's left")
+           title=f"{title}: {node} path in the midsagittal plane, seen from the subject's left (dot: start)")
     ax.set_aspect("equal", adjustable="datalim")
     legend_outside(ax, where="below", ncol=1, fontsize=8)
     fig.tight_layout()
@@ -416,8 +422,7 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
     geometry = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
     vowels = None
     if p.calibrate:
-        need = sorted({"a", p.closure_from} | {"i", "u"} & {p.closure_from})
-        vowels = compute_vowels(p, need, log)
+        vowels = compute_vowels(p, sorted({"a", p.closure_from}), log)  # the script's vowel and the closure's
     pl = plan(p, vowels, geometry)
     model = TongueModel(geometry, model="dlm", tissue=TongueTissue(bulk_ratio=p.model.bulk_ratio),
                         gravity=p.model.gravity, contact="palate", contact_penalty=p.contact_penalty,
@@ -469,11 +474,12 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
     lt = pd.DataFrame(loops)
     node = geometry.landmarks[p.path_node]
     d = paths[paths.node == p.path_node]
-    xr = ((rest[node, 0] + d.dx.min()) - 0.02, (rest[node, 0] + d.dx.max()) + 0.02)
-    fig_paths(writer, paths, lt, p.path_node, rest[node], palate_section(model.contact, xr))
+    xr = ((rest[node, 0] + d.dx.min()) - 0.008, (rest[node, 0] + d.dx.max()) + 0.008)
+    fig_paths(writer, paths, lt, p.path_node, rest[node], palate_section(model.contact, xr),
+              title=Path(p.script_path()).stem)
     table = lt[lt.node == p.path_node][["case", "shift", "coactivation", "direction", "area_mm2",
                                         "closure_reached", "min_gap_m", "max_contact_force_N"]]
-    summary = (f"tongue /aka/: {p.path_node} loops "
+    summary = (f"tongue {Path(p.script_path()).stem}: {p.path_node} loops "
                + "; ".join(f"{r.case} {r.area_mm2:+.2f} mm² {r.direction}"
                            f"{' (closure)' if r.closure_reached else ''}" for r in table.itertuples()))
     return RunOutcome(ok=True, tables={"loops": table}, summary=summary)
