@@ -265,7 +265,7 @@ CHEAP = {
                      "locking.fine": 4},
 }
 #: not run for real here: the face models are minutes per run (their loading is fuzzed)
-NOT_RUN = ("lip_protrusion", "lip_protrusion_badin", "tongue_vowels")  # minutes each, or external data
+NOT_RUN = ("lip_protrusion", "lip_protrusion_badin", "tongue_vowels", "tongue_vcv")  # minutes each, or external data
 
 
 def _conflicts(a: tuple, b: tuple) -> bool:

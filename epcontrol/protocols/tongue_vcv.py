@@ -166,8 +166,6 @@ class TongueVCVParams:
         if self.closure_from not in ("i", "a", "u"):
             raise ConfigError("unknown vowel", key="closure_from", value=self.closure_from, allowed="i, a, u")
         require_data_dir("tongue", self.model.data_dir)  # a missing folder fails here, before any output
-        if not self.calibrate:
-            plan(self)  # the script, the calibration file and every case's λ boxes, before any output
 
     def script_path(self) -> Path:
         from ..data import example_file
@@ -208,11 +206,21 @@ def read_calibration(path) -> dict:
     return out
 
 
+_L0_CACHE: dict = {}
+
+
 def group_l0(p: TongueVCVParams, geometry=None) -> dict:
+    """l0 (m) per group (cached per data folder)."""
+    from ..data import require_data_dir
     from ..models.tongue import group_parameters, load_tongue
 
-    g = geometry if geometry is not None else load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
-    return {k: v.l0 for k, v in group_parameters(g).items()}
+    if geometry is not None:
+        return {k: v.l0 for k, v in group_parameters(geometry).items()}
+    key = (str(require_data_dir("tongue", p.model.data_dir)), p.model.symmetric)
+    if key not in _L0_CACHE:
+        g = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
+        _L0_CACHE[key] = {k: v.l0 for k, v in group_parameters(g).items()}
+    return dict(_L0_CACHE[key])
 
 
 def closure_target(p: TongueVCVParams, vowels: dict, l0: dict) -> dict:
@@ -233,24 +241,47 @@ class Plan:
 
 
 def plan(p: TongueVCVParams, vowels: dict | None = None, geometry=None) -> Plan:
-    """Every case's λ sequence, validated (script names, boxes, timing); cheap: no solve."""
-    from ..controllers.sequence import TimedScript
+    """Every case's λ sequence, validated (script names, boxes, timing); cheap: no solve.  A box
+    or timing error names the config key that causes it (closure_drop, coactivation, shifts)."""
+    from ..controllers.sequence import ScriptError, TimedScript
 
     l0 = group_l0(p, geometry)
     if vowels is None:
         vowels = read_calibration(p.calibration_path())
-    presets = dict(vowels)
-    presets["k"] = closure_target(p, vowels, l0)
     lo, hi = p.lambda_box
     box = {g: (lo * l0[g], hi * l0[g]) for g in l0}
+    for v, lam in vowels.items():
+        for g, x in lam.items():
+            if not box[g][0] <= x <= box[g][1]:
+                raise InputError(f"vowel {v}: λ of {g} outside the lambda_box", file=str(p.calibration_path()),
+                                 key="calibration", value=x, allowed=f"[{box[g][0]:.6g}, {box[g][1]:.6g}] m")
+    presets = dict(vowels)
+    presets["k"] = closure_target(p, vowels, l0)
+    for g, x in presets["k"].items():
+        if not box[g][0] <= x <= box[g][1]:
+            raise ConfigError(f"the closure target's λ of {g} ({p.closure_from} - closure_drop) is outside "
+                              f"the lambda_box", key=f"closure_drop.{g}", value=p.closure_drop.get(g, 0.0),
+                              allowed=f"λ in [{box[g][0]:.6g}, {box[g][1]:.6g}] m")
     script = TimedScript.load(p.script_path(), channels=box, presets=presets,
                               base={g: l0[g] for g in l0})
     cases = []
-    for c in p.coactivation:
-        for s in p.shifts:
-            seq = script.sequence(s, final_hold=p.final_hold, offsets=p.offsets(c, l0))
+    for k, c in enumerate(p.coactivation):
+        for j, s in enumerate(p.shifts):
+            try:
+                seq = script.sequence(s, final_hold=p.final_hold, offsets=p.offsets(c, l0))
+            except ScriptError as e:
+                key = f"shifts[{j}]" if e.key == "shift" else f"coactivation[{k}]"
+                raise ConfigError(f"{e.message} ({e.key})", file=e.file, key=key, value=s if e.key == "shift" else c,
+                                  allowed=e.allowed) from None
             cases.append((f"shift={s * 1e3:g}ms,C={c:g}", s, c, seq))
     return Plan(l0, presets, script, cases)
+
+
+def check(config) -> None:
+    """Before the output folder exists: the script, the calibration and every case's λ boxes."""
+    p: TongueVCVParams = config.params
+    if not p.calibrate:
+        plan(p)
 
 
 # ====================================================================== vowels by the tongue_vowels code
@@ -486,4 +517,4 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
 
 
 register(Protocol("tongue_vcv", TongueVCVParams, run_tongue_vcv,
-                  "P7: /aka/ on the 3-D tongue by constant-rate lambda shifts, the dorsum's loop"))
+                  "P7: /aka/ on the 3-D tongue by constant-rate lambda shifts, the dorsum's loop", check=check))
