@@ -147,6 +147,7 @@ def test_bad_config_is_one_line_exit_2(tmp_path, capsys, sets, needle):
 
 
 @needs_data
+@pytest.mark.slow  # 110 s at load 11 (the start equilibrium is a static solve of the whole tongue)
 def test_very_short_run_writes_its_files(tmp_path, capsys):
     import pandas as pd
 
@@ -157,12 +158,12 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
     assert rc == 0, err
     path = pd.read_csv(out / "dorsum_path.csv")
     assert list(path.columns[:9]) == ["model", "case", "shift", "coactivation", "time", "node", "dx", "dy", "dz"]
-    assert {"gap", "contact_force", "closure"} <= set(path.columns)
+    assert {"gap", "contact_force", "closure", "max_penetration"} <= set(path.columns)
     assert np.allclose(sorted(path.time.unique()), [0.0, 0.01, 0.02, 0.03])
     loops = pd.read_csv(out / "loops.csv")
     assert {"direction", "area_mm2", "closure_reached", "min_gap_m", "shift", "coactivation"} <= set(loops.columns)
     assert (out / "dorsum_paths.png").is_file() and (out / "targets.csv").is_file()
-    assert (loops.max_penetration_end_m <= 5e-4).all()
+    assert (loops.max_penetration_m <= 5e-4).all() and (path.max_penetration <= 5e-4).all()
 
 
 @needs_data

@@ -44,9 +44,10 @@ forward, to the face, along the top of its path, i.e. during the closure) is cou
 in that view.
 
 Outputs: ``dorsum_path.csv`` (``model, case, shift, coactivation, time, node, dx, dy, dz, gap,
-contact_force, closure``: node the landmarks ``dorsum`` and ``back``; gap their signed distance to
-the palate (m, < 0 inside); contact_force the summed |contact force| on the tongue (N); closure:
-a midsagittal contour node from blade to back touches the palate); ``loops.csv`` (per case and
+contact_force, closure, max_penetration``: node the landmarks ``dorsum`` and ``back``; gap their
+signed distance to the palate (m, < 0 inside); contact_force the summed |contact force| on the
+tongue (N); closure: a midsagittal contour node from blade to back touches the palate;
+max_penetration: the deepest paired tongue node inside the palate (m)); ``loops.csv`` (per case and
 node: shift, coactivation, direction, forward, area_mm2, closure_reached, min_gap_m,
 max_penetration_m, path_length_mm, end_to_start_mm); ``targets.csv`` (λ per target and case);
 ``dorsum_paths.png``.
@@ -69,7 +70,7 @@ from . import Protocol, RunOutcome, register
 from .tongue_vowels import TongueModelParams
 
 PATH_COLUMNS = ["model", "case", "shift", "coactivation", "time", "node", "dx", "dy", "dz", "gap",
-                "contact_force", "closure"]
+                "contact_force", "closure", "max_penetration"]
 PATH_NODES = ("dorsum", "back")
 #: midsagittal contour part that can close against the palate: blade .. back
 CLOSURE_NODES = ("blade", "back")
@@ -357,10 +358,11 @@ def run_case(model, seq, u0, *, p: TongueVCVParams, case: str, shift: float, c: 
         closure = bool((gap(x[closure_idx]) <= 0.0).any())
         f = model.contact.forces(model.body.u, tangent=False)[0].reshape(-1, 3)
         fc = float(np.linalg.norm(f, axis=1).sum())
+        pen = max_penetration(model)
         for n, a, gg in zip(PATH_NODES, nodes, gl):
             du = model.body.u[a]
             rows.append(dict(zip(PATH_COLUMNS, ("dlm", case, shift, c, t, n, du[0], du[1], du[2], float(gg), fc,
-                                                closure))))
+                                                closure, pen))))
 
     def callback(d):
         record(d)
@@ -483,7 +485,6 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
             t0 = _time.perf_counter()
             case_rows = run_case(model, seq, starts[c], p=p, case=case, shift=s, c=c, gap=gap,
                                  closure_idx=closure_idx)
-            pen = max_penetration(model)
             rows.extend(case_rows)
             df = pd.DataFrame(case_rows)
             for n in PATH_NODES:
@@ -492,7 +493,7 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
                 loops.append(dict(case=case, node=n, shift=s, coactivation=c, direction=lm["direction"],
                                   forward=lm["forward"], area_mm2=lm["area"], closure_reached=bool(d.closure.any()),
                                   min_gap_m=float(d.gap.min()), max_contact_force_N=float(d.contact_force.max()),
-                                  max_penetration_end_m=pen, path_length_mm=lm["length"],
+                                  max_penetration_m=float(d.max_penetration.max()), path_length_mm=lm["length"],
                                   end_to_start_mm=lm["end_to_start"], wall_time_s=_time.perf_counter() - t0))
             lp = loops[-2] if PATH_NODES[0] == p.path_node else loops[-1]
             log(f"{case}: {p.path_node} loop {lp['area_mm2']:+.3f} mm² {lp['direction']}, closure "
