@@ -138,7 +138,7 @@ def test_bad_script_is_one_line_exit_2(tmp_path, capsys, script, needle):
     (("closure_drop.GGX=0.1",), "unknown tongue muscle group"),
     (("antagonists=[['GGP', 'XX']]",), "unknown tongue muscle group"),
     (("closure_drop.STY=0.45",), "closure_drop.STY"),
-    (("closure_drop.STY=0.3", "coactivation=[0.04]"), "coactivation[0]"),
+    (("closure_drop.STY=0.35", "coactivation=[0.1]"), "coactivation[0]"),
     (("shifts=[0.3]",), "shift"),
 ])
 def test_bad_config_is_one_line_exit_2(tmp_path, capsys, sets, needle):

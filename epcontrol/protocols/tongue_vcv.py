@@ -19,12 +19,14 @@ velum, the case of Perrier et al. (2003), whose 2-D λ tongue drew a forward loo
 
 **Closure target** ``k`` (a documented rule, no search at run time): λ_k = λ of ``closure_from``
 (/u/, the high-back vowel) with λ/l0 lowered by ``closure_drop`` in the groups that raise the
-tongue body and dorsum (styloglossus: up and back; posterior genioglossus: the root forward, the
-body bunched up; mylohyoid: the floor up; transversus: the body narrowed, so higher).  The static
-solves that set the default drops (without contact, the config's comments) put the dorsum 1.3 mm
-below the palate at drops of 0.2; the default drops aim beyond it, so that with contact the
-target cannot be reached and the palate's reaction holds the tongue (the EP view of a closure:
-the referent lies behind the obstacle).
+tongue body and dorsum: styloglossus 0.35 (up and back), posterior genioglossus 0.4 (the root
+forward, the body bunched up), transversus 0.5 (the body narrowed, so higher, its margins off the
+lateral palate), mylohyoid 0.1 (the floor up).  The config's comments list the static solves and
+dynamic runs that set them: with more MH and less TRANS the lateral margins pressed on the palate
+and held the midline 1.2-1.6 mm below it.  The drops aim beyond the palate, so that with contact
+the target cannot be reached and the palate's reaction holds the tongue (the EP view of a
+closure: the referent lies behind the obstacle).  STY then needs λ/l0 down to 0.43, hence the
+default ``lambda_box`` [0.4, 1.5].
 
 **Co-activation** (C-like): the pair's C lowers both λ of an agonist-antagonist pair by the same
 amount.  Here ``coactivation`` (a λ/l0 drop, c) lowers λ of every group named in
@@ -120,7 +122,7 @@ class TongueVCVParams:
     calibrate: bool = field(default=False, metadata={"doc": "compute the vowels' λ with the tongue_vowels code "
                                                             "(~6 min per vowel) instead of reading calibration"})
     closure_from: str = field(default="u", metadata={"doc": "vowel whose λ the closure target starts from"})
-    closure_drop: dict[str, float] = field(default_factory=lambda: {"STY": 0.25, "GGP": 0.3, "MH": 0.3, "TRANS": 0.3},
+    closure_drop: dict[str, float] = field(default_factory=lambda: {"STY": 0.35, "GGP": 0.4, "MH": 0.1, "TRANS": 0.5},
                                            metadata={"doc": "λ/l0 lowered per group for the closure target k"})
     shifts: list[float] = field(default_factory=lambda: [0.05, 0.1],
                                 metadata={"min_len": 1, "unit": "s", "doc": "shift durations (one case each)"})
@@ -130,7 +132,7 @@ class TongueVCVParams:
                                          metadata={"doc": "antagonist group pairs co-activated"})
     final_hold: float = field(default=0.15, metadata={"ge": 0.0, "le": 10.0, "unit": "s"})
     path_node: str = field(default="dorsum", metadata={"doc": "landmark whose loop the summary reports"})
-    lambda_box: list[float] = field(default_factory=lambda: [0.5, 1.5],
+    lambda_box: list[float] = field(default_factory=lambda: [0.4, 1.5],
                                     metadata={"gt": 0.0, "min_len": 2, "max_len": 2, "doc": "λ/l0 bounds"})
     dt: float = field(default=0.01, metadata={"gt": 0.0, "le": 0.02, "unit": "s"})
     damping_alpha: float = field(default=40.0, metadata={"ge": 0.0, "le": 1e3, "unit": "1/s"})
