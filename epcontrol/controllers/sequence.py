@@ -205,18 +205,7 @@ class EPSequence:
         """Read a TOML (``.toml``) or CSV (``.csv``) script; see the module docstring.  A bare
         file name that is not in the current folder may name a script shipped with the package
         (``EPSequence.load("rc_sequence.csv")``, :func:`epcontrol.data.example_file`)."""
-        p = Path(path)
-        if not p.is_file() and len(p.parts) == 1:
-            from ..data import example_file
-            from ..errors import InputError
-
-            try:
-                p = example_file(p.name)
-            except InputError:
-                pass
-        if not p.is_file():
-            raise ScriptError("EP script not found (neither a file nor a script shipped in "
-                              "epcontrol/experiments)", file=str(p), value=str(p))
+        p = _script_path(path)
         if p.suffix.lower() == ".toml":
             return cls.from_toml(p, L0=L0)
         if p.suffix.lower() == ".csv":
@@ -242,15 +231,8 @@ class EPSequence:
         targets = _csv_table(p)
         try:
             return cls([t for _, t in targets], L0=L0, source=p)
-        except ScriptError as e:  # name the line instead of the target index
-            idx = _target_index(e.key)
-            if idx is not None and idx < len(targets):
-                n = targets[idx][0]
-                col = e.key.split(".", 1)[1] if e.key and "." in e.key else None
-                col = col.replace("lambda.", "lambda_") if col else col
-                raise ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value,
-                                  allowed=e.allowed) from None
-            raise
+        except ScriptError as e:
+            raise _on_line(e, targets, p) from None
 
     # --- checks and evaluation -------------------------------------------------------------
     def check_lengths(self, L0: float):
@@ -323,6 +305,32 @@ class EPSequence:
 
     def __repr__(self):
         return f"EPSequence(kind={self.kind!r}, targets={len(self)}, duration={self.duration:g} s)"
+
+
+def _script_path(path) -> Path:
+    """``path``, or a script shipped in epcontrol/experiments of that bare name."""
+    p = Path(path)
+    if not p.is_file() and len(p.parts) == 1:
+        from ..data import example_file
+
+        try:
+            p = example_file(p.name)
+        except InputError:
+            pass
+    if not p.is_file():
+        raise ScriptError("EP script not found (neither a file nor a script shipped in "
+                          "epcontrol/experiments)", file=str(p), value=str(p))
+    return p
+
+
+def _on_line(e: "ScriptError", rows: list, p: Path) -> "ScriptError":
+    """The error of a CSV script's target named by its line and column instead of its index."""
+    idx = _target_index(e.key)
+    if idx is None or idx >= len(rows):
+        return e
+    n = rows[idx][0]
+    col = e.key.split(".", 1)[1].replace("lambda.", "lambda_") if "." in e.key else None
+    return ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value, allowed=e.allowed)
 
 
 def _toml_table(p: Path) -> dict:
@@ -479,17 +487,7 @@ class TimedScript:
     @classmethod
     def load(cls, path, **kw) -> "TimedScript":
         """Read a TOML (``[[target]]`` tables) or CSV timed script (see the class docstring)."""
-        p = Path(path)
-        if not p.is_file() and len(p.parts) == 1:
-            from ..data import example_file
-
-            try:
-                p = example_file(p.name)
-            except InputError:
-                pass
-        if not p.is_file():
-            raise ScriptError("EP script not found (neither a file nor a script shipped in "
-                              "epcontrol/experiments)", file=str(p), value=str(p))
+        p = _script_path(path)
         suffix = p.suffix.lower()
         if suffix == ".toml":
             data = _toml_table(p)
@@ -505,14 +503,8 @@ class TimedScript:
             rows = _csv_table(p, text_columns=("target",), blank_ok=True)
             try:
                 return cls([t for _, t in rows], source=p, **kw)
-            except ScriptError as e:  # name the line instead of the target index
-                idx = _target_index(e.key)
-                if idx is None or idx >= len(rows):
-                    raise
-                n = rows[idx][0]
-                col = e.key.split(".", 1)[1].replace("lambda.", "lambda_") if "." in e.key else None
-                raise ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value,
-                                  allowed=e.allowed) from None
+            except ScriptError as e:
+                raise _on_line(e, rows, p) from None
         raise ScriptError("unknown EP script format", file=str(p), value=p.suffix, allowed=".toml, .csv")
 
     def values(self, offsets: dict | None = None, *, what: str = "offsets") -> list:
