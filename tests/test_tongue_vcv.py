@@ -2,6 +2,7 @@
 loop's area and direction, a very short /aka/ run, palate contact.
 
 The study itself (4-9 cases of 0.5 s) is a documented experiment (README, "Tongue sequences").
+The short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11).
 """
 
 import math
@@ -147,7 +148,6 @@ def test_bad_config_is_one_line_exit_2(tmp_path, capsys, sets, needle):
 
 
 @needs_data
-@pytest.mark.slow  # 110 s at load 11 (the start equilibrium is a static solve of the whole tongue)
 def test_very_short_run_writes_its_files(tmp_path, capsys):
     import pandas as pd
 
@@ -167,7 +167,7 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
 
 
 @needs_data
-@pytest.mark.slow
+@pytest.mark.slow  # 170 s at load 11: six static solves of the whole tongue
 def test_contact_keeps_the_dorsum_out_of_the_palate():
     """An upward load on the midsagittal blade-back nodes: without contact they pass the palate
     surface by 1.5 mm; with contact (pairs refreshed, solved again) no node lies deeper
