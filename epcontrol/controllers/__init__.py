@@ -1,7 +1,7 @@
 """Controllers: equilibrium-point sequences and the λ controller, and the Hill baseline (SPEC §2)."""
 
 from .ep import EquilibriumPointController, HillActivationController
-from .sequence import EPSequence, ScriptError, Target, lambda_to_rc, rc_to_lambda
+from .sequence import EPSequence, ScriptError, Target, TimedScript, lambda_to_rc, rc_to_lambda
 
-__all__ = ["EPSequence", "EquilibriumPointController", "HillActivationController", "ScriptError", "Target",
+__all__ = ["EPSequence", "EquilibriumPointController", "HillActivationController", "ScriptError", "Target", "TimedScript",
            "lambda_to_rc", "rc_to_lambda"]

@@ -28,6 +28,10 @@ TOML::
 CSV (``#`` comments, also after a row; one header row): columns ``shift, hold`` and either
 ``R, C``, or ``lambda_<muscle>`` per muscle, or ``x``.
 
+Timed scripts over named channels (:class:`TimedScript`, e.g. the tongue's muscle groups): a
+time, a named λ set and per-channel overrides per target, one shift duration for all; they build
+an :class:`EPSequence` of kind "lambda", so the shifts are this module's.
+
 Files are UTF-8 (a byte-order mark is accepted).  Bounds: at most :data:`MAX_TARGETS`
 targets, each ``shift`` / ``hold`` at most :data:`MAX_SEGMENT` s, the whole sequence at most
 :data:`MAX_DURATION` s of simulated time.
