@@ -7,10 +7,10 @@ from A = 0 to A = 1 over ``n_steps`` equal load steps.  Law, identical in both c
     W = c10 (Ĩ1 − 3) + K/2 (J − 1)²          (sfepy: dw_tl_he_neohook µ = 2 c10, dw_tl_bulk_penalty K)
     S_fib = A f_max exp(−((ε − ε_opt)/s)²) a0⊗a0,  ε = ½(I4 − 1)    (sfepy: dw_tl_fib_a)
 
-The active term is sfepy's Gaussian fibre law, written here as an epcontrol material
-(:class:`GaussianFibre`) through the generic invariant machinery: sfepy has no term for the
-DLM's exponential invariant characteristic, so the closest exact match is to run sfepy's
-law in both codes.  Formulation: plain displacement (epcontrol ``formulation="displacement"``,
+The active term is sfepy's Gaussian fibre law, an epcontrol material
+(:class:`epcontrol.fem.materials.GaussianFibre`, compiled like every other law): sfepy has no
+term for the DLM's exponential invariant characteristic, so the closest exact match is to run
+sfepy's law in both codes.  Formulation: plain displacement (epcontrol ``formulation="displacement"``,
 sfepy's total-Lagrangian terms), 2×2×2 Gauss points in both -- the same discrete problem,
 so the tip displacements agree to the Newton tolerance.
 
@@ -32,8 +32,7 @@ import numpy as np
 
 from epcontrol.fem import mesh as meshes
 from epcontrol.fem.body import Body
-from epcontrol.fem.materials import Material, MooneyRivlin
-from epcontrol.fem.materials.base import check_range
+from epcontrol.fem.materials import GaussianFibre, MooneyRivlin
 from epcontrol.fem.solvers import NewtonOptions, StaticSolver, ramp_between
 
 L, W = 0.1, 0.01  # m
@@ -41,40 +40,6 @@ C10 = 2500.0  # Pa
 BULK = 100.0 * 2.0 * C10  # Pa, K = 100 µ
 FMAX, EPS_OPT, S_WIDTH = 2000.0, 0.0, 0.5  # Pa, -, -
 RTOL = 1e-8
-
-
-@dataclass(frozen=True)
-class GaussianFibre(Material):
-    """sfepy's active fibre law (dw_tl_fib_a): S = A f_max exp(−((ε − ε_opt)/s)²) a0⊗a0, ε = ½(I4 − 1).
-
-    As invariant coefficients: W_4 = τ/2, W_44 = τ'(ε)/4 with τ' = −2 (ε − ε_opt)/s² τ.
-    State ``activation`` A (dimensionless).
-    """
-
-    fmax: float = FMAX
-    eps_opt: float = EPS_OPT
-    s: float = S_WIDTH
-
-    invariants = ("I4",)
-    uses_fibres = True
-    active = True
-
-    def __post_init__(self):
-        check_range("GaussianFibre", "fmax", self.fmax, ge=0.0)
-        check_range("GaussianFibre", "s", self.s, gt=0.0)
-
-    @property
-    def scale(self):
-        return self.fmax
-
-    def coefficients(self, inv, state, tangent):
-        A = np.asarray(state["activation"], dtype=float)
-        eps = 0.5 * (inv["I4"] - 1.0)
-        tau = A * self.fmax * np.exp(-(((eps - self.eps_opt) / self.s) ** 2))
-        w1 = 0.5 * tau
-        if not tangent:
-            return {"I4": w1}, {}
-        return {"I4": w1}, {("I4", "I4"): -0.5 * (eps - self.eps_opt) / self.s**2 * tau}
 
 
 def bar_shape(n_dofs_target: int) -> tuple[int, int, int]:
@@ -115,7 +80,7 @@ def epcontrol_bar_body(shape, formulation="displacement"):
     body = Body(m, formulation=formulation)
     body.set_fibres([1.0, 0.0, 0.0])
     body.add_material(MooneyRivlin(c10=C10, K=BULK, volumetric_kind="quadratic"), name="matrix")
-    act = body.add_material(GaussianFibre(), state={"activation": 0.0}, name="fibre")
+    act = body.add_material(GaussianFibre(FMAX, EPS_OPT, S_WIDTH), state={"activation": 0.0}, name="fibre")
     body.fix("xmin", [0, 1, 2])
     return body, act
 

@@ -19,7 +19,7 @@ Hill (Blemker 2005, dimensionless)::
 
 Energy derivatives W_a = ∂W/∂I_a, W_ab = ∂²W/∂I_a∂I_b (Pa) of Mooney–Rivlin (5 parameters,
 on Ĩ1, Ĩ2), Blemker's passive fibre (Ĩ4), Criscione's shear (Ĩ1, Ĩ4, Ĩ5), U(J) and the active
-fibre laws (DLM on I4 or Ĩ4, Hill on Ĩ4).
+fibre laws (DLM on I4 or Ĩ4, Hill on Ĩ4, sfepy's Gaussian fibre law on I4).
 """
 
 from __future__ import annotations
@@ -323,6 +323,15 @@ def hill_active(I4b, activation, sigma_max, lofl, use_fv, rate, gain, f1, f2, f3
 
 
 @_jit
+def gaussian_fibre(I4, activation, fmax, eps_opt, s):
+    """(W_4, W_44) of sfepy's active fibre law (``dw_tl_fib_a``): S = τ a0⊗a0,
+    τ = A·fmax·exp(−((ε − ε_opt)/s)²), ε = ½(I4 − 1); W_4 = τ/2, W_44 = τ'(ε)/4."""
+    x = (0.5 * (I4 - 1.0) - eps_opt) / s
+    tau = activation * fmax * math.exp(-(x * x))
+    return 0.5 * tau, -0.5 * x / s * tau
+
+
+@_jit
 def _threshold_loop(a):
     out = np.empty((1, a.shape[1]))
     for i in range(a.shape[1]):
@@ -538,7 +547,17 @@ def _stretch_to_invariant_loop(a):
     return out
 
 
-LOOPS = {"stretch_to_invariant": _stretch_to_invariant_loop, "threshold": _threshold_loop, "ic_activation": _ic_activation_loop, "ic": _ic_loop, "ic_slope": _ic_slope_loop, "ic_length": _ic_length_loop, "fv": _fv_loop, "fv_slope": _fv_slope_loop, "f_act": _f_act_loop, "f_act_slope": _f_act_slope_loop, "f_pas": _f_pas_loop, "f_pas_slope": _f_pas_slope_loop, "f_pas_energy": _f_pas_energy_loop, "activation_tau": _activation_tau_loop, "activation_rate": _activation_rate_loop, "activation_step": _activation_step_loop, "mooney_rivlin": _mooney_rivlin_loop, "mooney_rivlin_energy": _mooney_rivlin_energy_loop, "volumetric": _volumetric_loop, "blemker_fibre": _blemker_fibre_loop, "criscione": _criscione_loop, "criscione_energy": _criscione_energy_loop, "dlm_active": _dlm_active_loop, "dlm_fibre_stress": _dlm_fibre_stress_loop, "hill_active": _hill_active_loop}
+@_jit
+def _gaussian_fibre_loop(a):
+    out = np.empty((2, a.shape[1]))
+    for i in range(a.shape[1]):
+        r = gaussian_fibre(a[0, i], a[1, i], a[2, i], a[3, i], a[4, i])
+        out[0, i] = r[0]
+        out[1, i] = r[1]
+    return out
+
+
+LOOPS = {"stretch_to_invariant": _stretch_to_invariant_loop, "threshold": _threshold_loop, "ic_activation": _ic_activation_loop, "ic": _ic_loop, "ic_slope": _ic_slope_loop, "ic_length": _ic_length_loop, "fv": _fv_loop, "fv_slope": _fv_slope_loop, "f_act": _f_act_loop, "f_act_slope": _f_act_slope_loop, "f_pas": _f_pas_loop, "f_pas_slope": _f_pas_slope_loop, "f_pas_energy": _f_pas_energy_loop, "activation_tau": _activation_tau_loop, "activation_rate": _activation_rate_loop, "activation_step": _activation_step_loop, "mooney_rivlin": _mooney_rivlin_loop, "mooney_rivlin_energy": _mooney_rivlin_energy_loop, "volumetric": _volumetric_loop, "blemker_fibre": _blemker_fibre_loop, "criscione": _criscione_loop, "criscione_energy": _criscione_energy_loop, "dlm_active": _dlm_active_loop, "dlm_fibre_stress": _dlm_fibre_stress_loop, "hill_active": _hill_active_loop, "gaussian_fibre": _gaussian_fibre_loop}
 
 
 def apply(name, *args):

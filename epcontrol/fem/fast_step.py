@@ -585,7 +585,7 @@ def _eligible(dyn):
     if not COMPILED or len(b.geometry) != 1 or b.corner_check:
         return None
     kern = b.assembler.compiled_path
-    if kern is None:
+    if kern is None or kern.tables[0].own:  # regions with their own fibre field: the Python integrator
         return None
     ff, _ = dyn._static._maps()
     if len(dyn._static._free) > DENSE_MAX:

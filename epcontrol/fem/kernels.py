@@ -4,13 +4,16 @@ Per cell and quadrature point (total Lagrangian, SI):
 
     F = I + Σ_a u_a ⊗ ∇N_a,  C = FᵀF,  Ĩ_k = J^(−2m/3) I_k  (m = 1: I1, I4; m = 2: I2, I5)
     S = 2 Σ_a W_a ∂I_a/∂C + p J C⁻¹,   ℂ = 4 Σ_ab W_ab D_a⊗D_b + 4 Σ_a W_a ∂²I_a/∂C∂C + ℂ_vol
-    f_a = Σ_q F S ∇N_a dV,   K_e = Σ_q [Bᵀ 𝔻 B + (∇N_a·S·∇N_b) I] dV  (+ U''(J̄)/V · b bᵀ)
+    f_a = Σ_q F S ∇N_a dV,   K_e = Σ_q Σ_ab ∇N_a·𝔸·∇N_b dV  (+ U''(J̄)/V · b bᵀ)
+    𝔸_iJkL = F_iI ℂ_IJKL F_kK + δ_ik S_JL   (first elasticity tensor: material + geometric part)
 
-The laws add their W_a, W_ab (:mod:`epcontrol.laws`) into one accumulator per point; S and
-the Voigt tangent 𝔻 are formed once from it (isochoric invariants by the chain rule through
-J, as in :mod:`epcontrol.fem.kinematics`).  The element matrix is added serially into the
-data vector of the assembler's fixed CSR pattern, so reruns are bit-identical.  Any element
-(hex8, wedge6) and both formulations ("mean_dilatation" with the cell's J̄ = v/V, or
+Per point the laws run in groups of one fibre direction a0 each (the body's field, or a
+region's own: bundles sharing a cell each pull along their own direction); a group adds its
+W_a, W_ab (:mod:`epcontrol.laws`) into one accumulator with its own I4, I5, from which its
+part of S and of the Voigt tangent 𝔻 is formed (isochoric invariants by the chain rule
+through J, as in :mod:`epcontrol.fem.kinematics`).  The element matrix is added serially into
+the data vector of the assembler's fixed CSR pattern, so reruns are bit-identical.  Any
+element (hex8, wedge6) and both formulations ("mean_dilatation" with the cell's J̄ = v/V, or
 "displacement").
 
 Material table: one row per region of the body, ``code`` (see :data:`CODES`), parameters
@@ -27,12 +30,13 @@ import numba
 import numpy as np
 
 from .. import laws
-from .materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
+from .materials import BlemkerFibre, CriscioneShear, DLMActive, GaussianFibre, HillActive, MooneyRivlin
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
 #: material codes of the compiled kernels
-CODES = {"MooneyRivlin": 0, "BlemkerFibre": 1, "CriscioneShear": 2, "DLMActive": 3, "HillActive": 4}
+CODES = {"MooneyRivlin": 0, "BlemkerFibre": 1, "CriscioneShear": 2, "DLMActive": 3, "HillActive": 4,
+         "GaussianFibre": 5}
 N_PAR = 16
 N_STATE = 7
 ST_THRESHOLD, ST_ACTIVATION, ST_GAIN, ST_OFFSET, ST_DELAYED, ST_SR_D, ST_RATE_D = range(7)
@@ -64,10 +68,12 @@ def det3(F):
 
 
 @_jit
-def _add_law(code, par, st, inv, w, ww):
-    """Add W_a (w[8]) and W_ab (ww[8, 8]) of one law at one point; ``inv`` the 8 invariant values."""
+def _add_law(code, pars, r, states, row, q, inv, w, ww):
+    """Add W_a (w[8]) and W_ab (ww[8, 8]) of law ``r`` (code, ``pars[r]``) at point q of state
+    row ``row``; ``inv`` the 8 invariant values."""
     if code == 0:  # Mooney–Rivlin on Ĩ1, Ĩ2
-        w1, w2, w11, w12, w22 = laws.mooney_rivlin(inv[I1B], inv[I2B], par[0], par[1], par[2], par[3], par[4])
+        w1, w2, w11, w12, w22 = laws.mooney_rivlin(inv[I1B], inv[I2B], pars[r, 0], pars[r, 1], pars[r, 2],
+                                                   pars[r, 3], pars[r, 4])
         w[I1B] += w1
         w[I2B] += w2
         ww[I1B, I1B] += w11
@@ -75,11 +81,11 @@ def _add_law(code, par, st, inv, w, ww):
         ww[I1B, I2B] += w12
         ww[I2B, I1B] += w12
     elif code == 1:  # Blemker passive fibre on Ĩ4
-        w4, w44 = laws.blemker_fibre(inv[I4B], par[0], par[1], par[2], par[3], par[4])
+        w4, w44 = laws.blemker_fibre(inv[I4B], pars[r, 0], pars[r, 1], pars[r, 2], pars[r, 3], pars[r, 4])
         w[I4B] += w4
         ww[I4B, I4B] += w44
     elif code == 2:  # Criscione shear on Ĩ1, Ĩ4, Ĩ5
-        d = laws.criscione(inv[I1B], inv[I4B], inv[I5B], par[0], par[1])
+        d = laws.criscione(inv[I1B], inv[I4B], inv[I5B], pars[r, 0], pars[r, 1])
         w[I1B] += d[0]
         w[I4B] += d[1]
         w[I5B] += d[2]
@@ -93,178 +99,234 @@ def _add_law(code, par, st, inv, w, ww):
         ww[I5B, I4B] += d[7]
         ww[I5B, I5B] += d[8]
     elif code == 3:  # DLM active fibre on I4 (par[11] = 0) or Ĩ4 (1)
-        k = I4 if par[11] == 0.0 else I4B
+        k = I4 if pars[r, 11] == 0.0 else I4B
         sr = math.sqrt(inv[k])
-        gain = st[ST_GAIN]
-        rate = gain * sr + st[ST_OFFSET]
-        flag = st[ST_DELAYED]
-        rate_d = rate if flag == 2.0 else st[ST_RATE_D]
-        w4, w44 = laws.dlm_active(inv[k], st[ST_THRESHOLD], rate, gain, flag != 0.0, st[ST_SR_D], rate_d,
-                                  par[0], par[1], par[2], par[3], par[4], par[5], par[6], par[7], par[8])
+        gain = states[row, q, ST_GAIN]
+        rate = gain * sr + states[row, q, ST_OFFSET]
+        flag = states[row, q, ST_DELAYED]
+        rate_d = rate if flag == 2.0 else states[row, q, ST_RATE_D]
+        w4, w44 = laws.dlm_active(inv[k], states[row, q, ST_THRESHOLD], rate, gain, flag != 0.0,
+                                  states[row, q, ST_SR_D], rate_d, pars[r, 0], pars[r, 1], pars[r, 2], pars[r, 3],
+                                  pars[r, 4], pars[r, 5], pars[r, 6], pars[r, 7], pars[r, 8])
         w[k] += w4
         ww[k, k] += w44
     elif code == 4:  # Hill active fibre on Ĩ4 (par[2] = 1: × FV of the stretch rate)
         sr = math.sqrt(inv[I4B])
-        gain = st[ST_GAIN]
-        rate = gain * sr + st[ST_OFFSET]
-        w4, w44 = laws.hill_active(inv[I4B], st[ST_ACTIVATION], par[0], par[1], par[2] != 0.0, rate, gain,
-                                   par[3], par[4], par[5], par[6], par[7])
+        gain = states[row, q, ST_GAIN]
+        rate = gain * sr + states[row, q, ST_OFFSET]
+        w4, w44 = laws.hill_active(inv[I4B], states[row, q, ST_ACTIVATION], pars[r, 0], pars[r, 1],
+                                   pars[r, 2] != 0.0, rate, gain, pars[r, 3], pars[r, 4], pars[r, 5], pars[r, 6],
+                                   pars[r, 7])
         w[I4B] += w4
         ww[I4B, I4B] += w44
+    elif code == 5:  # sfepy's Gaussian active fibre law on I4
+        w4, w44 = laws.gaussian_fibre(inv[I4], states[row, q, ST_ACTIVATION], pars[r, 0], pars[r, 1], pars[r, 2])
+        w[I4] += w4
+        ww[I4, I4] += w44
 
 
 @_jit
 def point_work():
-    """The work arrays of :func:`point_response` (allocated once per kernel call)."""
-    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(8), np.empty(3), np.empty(6), np.empty(6), np.empty(6))
+    """The work arrays of :func:`cell_response` (allocated once per kernel call)."""
+    return (np.empty((3, 3)), np.empty(8), np.empty(6), np.empty(6), np.empty(6), np.empty(6), np.empty(6),
+            np.empty(3))
 
 
 @_jit
-def point_buffers():
-    """F, S (3, 3), 𝔻 (6, 6), w (8), ww (8, 8), d1 (8, 6) and the work tuple of :func:`point_response`."""
-    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((6, 6)), np.empty(8), np.empty((8, 8)), np.empty((8, 6)),
-            point_work())
+def cell_response(Fq, Jq, p_cell, fib, has_fibre, ent, codes, pars, states, vols, md, tangent, Sq, Dq, w, ww, d1,
+                  Ci, inv, C6, Ci6, S6, E6, t, a):
+    """S (nq, 3, 3) and 𝔻 (nq, 6, 6 Voigt, with ``tangent``) at every point of a cell (F, J:
+    ``Fq``, ``Jq``) from the laws of ``ent`` (region, state row, fibre row).
 
-
-@_jit
-def point_response(F, a, has_fibre, entries, codes, pars, states, q, pJ, cc_vol, S, D, tangent, w, ww, d1, wk):
-    """S (3×3) and 𝔻 (6×6 Voigt) at one point from the laws of ``entries`` (region, state row).
-
-    ``pJ``: p·J of the volumetric part (Pa); ``cc_vol``: its C⁻¹⊗C⁻¹ coefficient
-    (pJ for mean dilatation, J²U'' + pJ for the displacement form); −2pJ C⁻¹⊙C⁻¹ always.
-    ``w``, ``ww``, ``d1``: work arrays (8), (8, 8), (8, 6); ``wk``: :func:`point_work`.
+    The laws are taken in runs of equal fibre row (``fib[row, q]`` their direction a0, ignored
+    without ``has_fibre``): each run has its own I4, I5 and ∂I4/∂C, ∂I5/∂C, so several bundles
+    sharing a cell each act along their own direction.  Volumetric part: with mean dilatation
+    (``md``) p = ``p_cell`` (Σ U'(J̄)), pJ = p·J and C⁻¹⊗C⁻¹ coefficient pJ; else
+    pJ = Σ U'(J)·J and J²U'' + pJ; −2pJ C⁻¹⊙C⁻¹ always.  ``w``, ``ww``, ``d1``: work arrays
+    (8), (8, 8), (8, 6) (d1: the ∂I/∂C of the invariants, Voigt); ``Ci`` … ``a``: those of
+    :func:`point_work`.  One call per cell: a call per point would pay the reference counting
+    of its array arguments at every point.
     """
     VI = (0, 1, 2, 0, 1, 0)
     VJ = (0, 1, 2, 1, 2, 2)
-    C, Ci, inv, Ca, S6, E6, t = wk
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = F[0, i] * F[0, j] + F[1, i] * F[1, j] + F[2, i] * F[2, j]
-    J = det3(F)
-    i0 = C[1, 1] * C[2, 2] - C[1, 2] * C[1, 2]
-    i1 = C[0, 0] * C[2, 2] - C[0, 2] * C[0, 2]
-    i2 = C[0, 0] * C[1, 1] - C[0, 1] * C[0, 1]
-    i3 = C[1, 2] * C[0, 2] - C[0, 1] * C[2, 2]
-    i4 = C[0, 1] * C[0, 2] - C[0, 0] * C[1, 2]
-    i5 = C[0, 1] * C[1, 2] - C[1, 1] * C[0, 2]
-    detC = C[0, 0] * i0 + C[0, 1] * i3 + C[0, 2] * i5
-    Ci[0, 0], Ci[1, 1], Ci[2, 2] = i0 / detC, i1 / detC, i2 / detC
-    Ci[0, 1] = Ci[1, 0] = i3 / detC
-    Ci[1, 2] = Ci[2, 1] = i4 / detC
-    Ci[0, 2] = Ci[2, 0] = i5 / detC
-    inv[:] = 0.0
-    Ib1 = C[0, 0] + C[1, 1] + C[2, 2]
-    trCC = 0.0
-    for i in range(3):
-        for j in range(3):
-            trCC += C[i, j] * C[i, j]
-    inv[I1] = Ib1
-    inv[I2] = 0.5 * (Ib1 * Ib1 - trCC)
-    Ca[:] = 0.0
-    if has_fibre:
-        for i in range(3):
-            Ca[i] = C[i, 0] * a[0] + C[i, 1] * a[1] + C[i, 2] * a[2]
-        inv[I4] = a[0] * Ca[0] + a[1] * Ca[1] + a[2] * Ca[2]
-        inv[I5] = Ca[0] * Ca[0] + Ca[1] * Ca[1] + Ca[2] * Ca[2]
-    g1 = J ** (-2.0 / 3.0)
-    g2 = J ** (-4.0 / 3.0)
-    inv[I1B] = g1 * inv[I1]
-    inv[I2B] = g2 * inv[I2]
-    inv[I4B] = g1 * inv[I4]
-    inv[I5B] = g2 * inv[I5]
-    w[:] = 0.0
-    ww[:, :] = 0.0
-    for e in range(entries.shape[0]):
-        r = entries[e, 0]
-        _add_law(codes[r], pars[r], states[entries[e, 1], q], inv, w, ww)
-    # first derivatives ∂I/∂C (Voigt) of the base invariants, then of the isochoric ones
-    for p in range(6):
-        I, Jj = VI[p], VJ[p]
-        dl = 1.0 if I == Jj else 0.0
-        d1[I1, p] = dl
-        d1[I2, p] = Ib1 * dl - C[I, Jj]
-        d1[I4, p] = a[I] * a[Jj]
-        d1[I5, p] = a[I] * Ca[Jj] + Ca[I] * a[Jj]
-        d1[I1B, p] = g1 * (d1[I1, p] - inv[I1] / 3.0 * Ci[I, Jj])
-        d1[I2B, p] = g2 * (d1[I2, p] - 2.0 * inv[I2] / 3.0 * Ci[I, Jj])
-        d1[I4B, p] = g1 * (d1[I4, p] - inv[I4] / 3.0 * Ci[I, Jj])
-        d1[I5B, p] = g2 * (d1[I5, p] - 2.0 * inv[I5] / 3.0 * Ci[I, Jj])
-    S6[:] = 0.0
-    for k in range(8):
-        if w[k] != 0.0:
-            for p in range(6):
-                S6[p] += 2.0 * w[k] * d1[k, p]
-    for p in range(6):
-        S6[p] += pJ * Ci[VI[p], VJ[p]]
-    for p in range(6):
-        S[VI[p], VJ[p]] = S6[p]
-        S[VJ[p], VI[p]] = S6[p]
-    if not tangent:
-        return J
-    # 𝔻 = 4 Σ W_ab d1_a⊗d1_b + c2 ∂²I2 + c5 ∂²I5 − (C⁻¹⊗E + E⊗C⁻¹) + cc C⁻¹⊗C⁻¹ + oo C⁻¹⊙C⁻¹
-    E6[:] = 0.0
-    c2 = 4.0 * w[I2] + 4.0 * w[I2B] * g2
-    c5 = 4.0 * w[I5] + 4.0 * w[I5B] * g2
-    cc = cc_vol
-    oo = -2.0 * pJ
-    for kb, base, kk, g in ((I1B, I1, 1.0 / 3.0, g1), (I2B, I2, 2.0 / 3.0, g2),
-                            (I4B, I4, 1.0 / 3.0, g1), (I5B, I5, 2.0 / 3.0, g2)):
-        if w[kb] != 0.0:
-            om = 4.0 * w[kb] * g
-            for p in range(6):
-                E6[p] += om * kk * d1[base, p]
-            cc += om * kk * kk * inv[base]
-            oo += om * kk * inv[base]
-    for p in range(6):
-        for qq in range(6):
-            D[p, qq] = 0.0
-    for ka in range(8):
-        nz = False
-        for kb in range(8):
-            if ww[ka, kb] != 0.0:
-                nz = True
-        if not nz:
-            continue
-        for qq in range(6):
-            s = 0.0
-            for kb in range(8):
-                s += 4.0 * ww[ka, kb] * d1[kb, qq]
-            t[qq] = s
+    for q in range(Fq.shape[0]):
+        c00 = Fq[q, 0, 0] * Fq[q, 0, 0] + Fq[q, 1, 0] * Fq[q, 1, 0] + Fq[q, 2, 0] * Fq[q, 2, 0]
+        c11 = Fq[q, 0, 1] * Fq[q, 0, 1] + Fq[q, 1, 1] * Fq[q, 1, 1] + Fq[q, 2, 1] * Fq[q, 2, 1]
+        c22 = Fq[q, 0, 2] * Fq[q, 0, 2] + Fq[q, 1, 2] * Fq[q, 1, 2] + Fq[q, 2, 2] * Fq[q, 2, 2]
+        c01 = Fq[q, 0, 0] * Fq[q, 0, 1] + Fq[q, 1, 0] * Fq[q, 1, 1] + Fq[q, 2, 0] * Fq[q, 2, 1]
+        c12 = Fq[q, 0, 1] * Fq[q, 0, 2] + Fq[q, 1, 1] * Fq[q, 1, 2] + Fq[q, 2, 1] * Fq[q, 2, 2]
+        c02 = Fq[q, 0, 0] * Fq[q, 0, 2] + Fq[q, 1, 0] * Fq[q, 1, 2] + Fq[q, 2, 0] * Fq[q, 2, 2]
+        J = Jq[q]
+        pJ, cc_vol = p_cell * J, p_cell * J
+        if not md:
+            pJ = 0.0
+            cc_vol = 0.0
+            for e in range(ent.shape[0]):
+                r = ent[e, 0]
+                if vols[r, 0] > 0.0:
+                    _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
+                    pJ += dU * J
+                    cc_vol += J * J * d2U + dU * J
+        i0 = c11 * c22 - c12 * c12
+        i1 = c00 * c22 - c02 * c02
+        i2 = c00 * c11 - c01 * c01
+        i3 = c12 * c02 - c01 * c22
+        i4 = c01 * c02 - c00 * c12
+        i5 = c01 * c12 - c11 * c02
+        rdet = 1.0 / (c00 * i0 + c01 * i3 + c02 * i5)
+        C6[0], C6[1], C6[2], C6[3], C6[4], C6[5] = c00, c11, c22, c01, c12, c02
+        k0, k1, k2, k3, k4, k5 = i0 * rdet, i1 * rdet, i2 * rdet, i3 * rdet, i4 * rdet, i5 * rdet
+        Ci6[0], Ci6[1], Ci6[2], Ci6[3], Ci6[4], Ci6[5] = k0, k1, k2, k3, k4, k5
+        Ci[0, 0], Ci[1, 1], Ci[2, 2] = k0, k1, k2
+        Ci[0, 1] = Ci[1, 0] = k3
+        Ci[1, 2] = Ci[2, 1] = k4
+        Ci[0, 2] = Ci[2, 0] = k5
+        Ib1 = c00 + c11 + c22
+        I2v = 0.5 * (Ib1 * Ib1 - (c00 * c00 + c11 * c11 + c22 * c22 + 2.0 * (c01 * c01 + c12 * c12 + c02 * c02)))
+        g1 = J ** (-2.0 / 3.0)
+        g2 = g1 * g1
+        inv[I1] = Ib1
+        inv[I2] = I2v
+        inv[I1B] = g1 * Ib1
+        inv[I2B] = g2 * I2v
+        h1 = Ib1 * (1.0 / 3.0)
+        h2 = I2v * (2.0 / 3.0)
         for p in range(6):
-            for qq in range(p, 6):
-                D[p, qq] += d1[ka, p] * t[qq]
-    for p in range(6):  # the upper triangle, mirrored (𝔻 is symmetric)
-        I, Jj = VI[p], VJ[p]
-        cip = Ci[I, Jj]
-        for qq in range(p, 6):
-            K, L = VI[qq], VJ[qq]
-            ciq = Ci[K, L]
-            v = D[p, qq] - (cip * E6[qq] + E6[p] * ciq) + cc * cip * ciq
-            v += oo * 0.5 * (Ci[I, K] * Ci[Jj, L] + Ci[I, L] * Ci[Jj, K])
-            dIK = 1.0 if I == K else 0.0
-            dJL = 1.0 if Jj == L else 0.0
-            dIL = 1.0 if I == L else 0.0
-            dJK = 1.0 if Jj == K else 0.0
-            if c2 != 0.0:
-                dIJ = 1.0 if I == Jj else 0.0
-                dKL = 1.0 if K == L else 0.0
-                v += c2 * (dIJ * dKL - 0.5 * (dIK * dJL + dIL * dJK))
+            dl = 1.0 if p < 3 else 0.0
+            d1[I1, p] = dl
+            d1[I2, p] = Ib1 * dl - C6[p]
+            d1[I1B, p] = g1 * (dl - h1 * Ci6[p])
+            d1[I2B, p] = g2 * (d1[I2, p] - h2 * Ci6[p])
+            S6[p] = 0.0
+        if tangent:
+            for p in range(6):
+                E6[p] = 0.0
+                for qq in range(p, 6):
+                    Dq[q, p, qq] = 0.0
+        cc = cc_vol
+        oo = -2.0 * pJ
+        c2 = 0.0
+        n_ent = ent.shape[0]
+        e0 = 0
+        while e0 < n_ent:  # one run of laws sharing a fibre direction
+            fr = ent[e0, 2]
+            e1 = e0 + 1
+            while e1 < n_ent and ent[e1, 2] == fr:
+                e1 += 1
+            a0, a1, a2 = 0.0, 0.0, 0.0
+            if has_fibre:
+                a0, a1, a2 = fib[fr, q, 0], fib[fr, q, 1], fib[fr, q, 2]
+            a[0], a[1], a[2] = a0, a1, a2
+            ca0 = c00 * a0 + c01 * a1 + c02 * a2
+            ca1 = c01 * a0 + c11 * a1 + c12 * a2
+            ca2 = c02 * a0 + c12 * a1 + c22 * a2
+            I4v = a0 * ca0 + a1 * ca1 + a2 * ca2
+            I5v = ca0 * ca0 + ca1 * ca1 + ca2 * ca2
+            inv[I4] = I4v
+            inv[I5] = I5v
+            inv[I4B] = g1 * I4v
+            inv[I5B] = g2 * I5v
+            h4 = I4v * (1.0 / 3.0)
+            h5 = I5v * (2.0 / 3.0)
+            d1[I4, 0], d1[I4, 1], d1[I4, 2] = a0 * a0, a1 * a1, a2 * a2
+            d1[I4, 3], d1[I4, 4], d1[I4, 5] = a0 * a1, a1 * a2, a0 * a2
+            d1[I5, 0], d1[I5, 1], d1[I5, 2] = 2.0 * a0 * ca0, 2.0 * a1 * ca1, 2.0 * a2 * ca2
+            d1[I5, 3], d1[I5, 4], d1[I5, 5] = a0 * ca1 + ca0 * a1, a1 * ca2 + ca1 * a2, a0 * ca2 + ca0 * a2
+            for p in range(6):
+                d1[I4B, p] = g1 * (d1[I4, p] - h4 * Ci6[p])
+                d1[I5B, p] = g2 * (d1[I5, p] - h5 * Ci6[p])
+            for k in range(8):
+                w[k] = 0.0
+                for kb in range(8):
+                    ww[k, kb] = 0.0
+            for e in range(e0, e1):
+                r = ent[e, 0]
+                _add_law(codes[r], pars, r, states, ent[e, 1], q, inv, w, ww)
+            e0 = e1
+            for k in range(8):
+                if w[k] != 0.0:
+                    wk2 = 2.0 * w[k]
+                    for p in range(6):
+                        S6[p] += wk2 * d1[k, p]
+            if not tangent:
+                continue
+            # 𝔻 += 4 Σ W_ab d1_a⊗d1_b + c5 ∂²I5 (this run's a0); the C⁻¹ terms into E, cc, oo
+            c2 += 4.0 * w[I2] + 4.0 * w[I2B] * g2
+            c5 = 4.0 * w[I5] + 4.0 * w[I5B] * g2
+            for kb, base, kk, g in ((I1B, I1, 1.0 / 3.0, g1), (I2B, I2, 2.0 / 3.0, g2),
+                                    (I4B, I4, 1.0 / 3.0, g1), (I5B, I5, 2.0 / 3.0, g2)):
+                if w[kb] != 0.0:
+                    om = 4.0 * w[kb] * g
+                    for p in range(6):
+                        E6[p] += om * kk * d1[base, p]
+                    cc += om * kk * kk * inv[base]
+                    oo += om * kk * inv[base]
+            for ka in range(8):
+                nz = False
+                for kb in range(8):
+                    if ww[ka, kb] != 0.0:
+                        nz = True
+                if not nz:
+                    continue
+                for qq in range(6):
+                    s = 0.0
+                    for kb in range(8):
+                        s += 4.0 * ww[ka, kb] * d1[kb, qq]
+                    t[qq] = s
+                for p in range(6):
+                    dp = d1[ka, p]
+                    for qq in range(p, 6):
+                        Dq[q, p, qq] += dp * t[qq]
             if c5 != 0.0:
-                v += c5 * 0.5 * (a[I] * a[K] * dJL + a[I] * a[L] * dJK + dIK * a[Jj] * a[L] + dIL * a[Jj] * a[K])
-            D[p, qq] = v
-            D[qq, p] = v
-    return J
+                for p in range(6):
+                    I, Jj = VI[p], VJ[p]
+                    for qq in range(p, 6):
+                        K, L = VI[qq], VJ[qq]
+                        dIK = 1.0 if I == K else 0.0
+                        dJL = 1.0 if Jj == L else 0.0
+                        dIL = 1.0 if I == L else 0.0
+                        dJK = 1.0 if Jj == K else 0.0
+                        Dq[q, p, qq] += c5 * 0.5 * (a[I] * a[K] * dJL + a[I] * a[L] * dJK + dIK * a[Jj] * a[L]
+                                                + dIL * a[Jj] * a[K])
+        for p in range(6):
+            S6[p] += pJ * Ci6[p]
+        Sq[q, 0, 0], Sq[q, 1, 1], Sq[q, 2, 2] = S6[0], S6[1], S6[2]
+        Sq[q, 0, 1] = Sq[q, 1, 0] = S6[3]
+        Sq[q, 1, 2] = Sq[q, 2, 1] = S6[4]
+        Sq[q, 0, 2] = Sq[q, 2, 0] = S6[5]
+        if not tangent:
+            continue
+        # 𝔻 += c2 ∂²I2 − (C⁻¹⊗E + E⊗C⁻¹) + cc C⁻¹⊗C⁻¹ + oo C⁻¹⊙C⁻¹
+        for p in range(6):  # the upper triangle, mirrored (𝔻 is symmetric)
+            I, Jj = VI[p], VJ[p]
+            cip = Ci6[p]
+            for qq in range(p, 6):
+                K, L = VI[qq], VJ[qq]
+                ciq = Ci6[qq]
+                v = Dq[q, p, qq] - (cip * E6[qq] + E6[p] * ciq) + cc * cip * ciq
+                v += oo * 0.5 * (Ci[I, K] * Ci[Jj, L] + Ci[I, L] * Ci[Jj, K])
+                if c2 != 0.0:
+                    dIK = 1.0 if I == K else 0.0
+                    dJL = 1.0 if Jj == L else 0.0
+                    dIL = 1.0 if I == L else 0.0
+                    dJK = 1.0 if Jj == K else 0.0
+                    dIJ = 1.0 if p < 3 else 0.0
+                    dKL = 1.0 if qq < 3 else 0.0
+                    v += c2 * (dIJ * dKL - 0.5 * (dIK * dJL + dIL * dJK))
+                Dq[q, p, qq] = v
+                Dq[q, qq, p] = v
 
 
 @_jit
 def cell_laws(entries, cell_ptr, c, active, passive_only, ent):
-    """The (region, state row) pairs of the laws of cell c into ``ent`` (active laws left out
-    with ``passive_only``); returns their number."""
+    """The (region, state row, fibre row) triples of the laws of cell c into ``ent`` (active laws
+    left out with ``passive_only``); returns their number."""
     k = 0
     for e in range(cell_ptr[c], cell_ptr[c + 1]):
         if not (passive_only and active[entries[e, 0]] != 0):
             ent[k, 0] = entries[e, 0]
             ent[k, 1] = entries[e, 1]
+            ent[k, 2] = entries[e, 2]
             k += 1
     return k
 
@@ -273,12 +335,24 @@ def cell_laws(entries, cell_ptr, c, active, passive_only, ent):
 def cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq):
     """F and J of cell c at every point (into Fq, Jq); (ok, p, κ): ok False when det F ≤ 0 at
     a point; with mean dilatation p = Σ U'(J̄), κ = Σ U''(J̄) of the cell's laws at J̄ = v/V."""
-    nq = dNdX.shape[1]
+    nq, nn = dNdX.shape[1], dNdX.shape[2]
     ok = True
     vbar = 0.0
     vref = 0.0
     for q in range(nq):
-        deformation_gradient(u, cells, dNdX, c, q, Fq[q])
+        for i in range(3):
+            for j in range(3):
+                Fq[q, i, j] = 1.0 if i == j else 0.0
+    for an in range(nn):  # F = I + Σ_a u_a ⊗ ∇N_a at every point, node by node
+        node = cells[c, an]
+        u0, u1, u2 = u[node, 0], u[node, 1], u[node, 2]
+        for q in range(nq):
+            for j in range(3):
+                g = dNdX[c, q, an, j]
+                Fq[q, 0, j] += u0 * g
+                Fq[q, 1, j] += u1 * g
+                Fq[q, 2, j] += u2 * g
+    for q in range(nq):
         Jq[q] = det3(Fq[q])
         if not (Jq[q] > 0.0):
             ok = False
@@ -300,137 +374,137 @@ def cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq):
 
 
 @_jit
-def point_pressure(J, p_cell, ent, vols, md):
-    """(pJ, cc_vol) of :func:`point_response` at a point of determinant J."""
-    if md:
-        return p_cell * J, p_cell * J
-    pJ = 0.0
-    ccv = 0.0
-    for e in range(ent.shape[0]):
-        r = ent[e, 0]
-        if vols[r, 0] > 0.0:
-            _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
-            pJ += dU * J
-            ccv += J * J * d2U + dU * J
-    return pJ, ccv
+def cell_work(nq, nn, n_entries):
+    """The work arrays of :func:`cell_element` (one set per thread)."""
+    ne = 3 * nn
+    return (point_work(), np.empty(8), np.empty((8, 8)), np.empty((8, 6)), np.empty((nq, 3, 3)),
+            np.empty((nq, 6, 6)), np.empty((9, 6)), np.empty((9, 9)), np.empty((9, ne)), np.empty(ne),
+            np.empty((3, 3)), np.empty((nq, 3, 3)), np.empty(nq), np.empty((max(n_entries, 1), 3), dtype=np.int64))
+
+
+@_jit
+def cell_element(u, cells, dNdX, dV, V, fib, has_fibre, cell_ptr, entries, codes, pars, vols, active, states,
+                 md, tangent, passive_only, c, fe, Ke, wb):
+    """f_e (3nn) and, with ``tangent``, the symmetric K_e (3nn, 3nn) of cell c into ``fe``, ``Ke``;
+    False (nothing written) when det F ≤ 0 at a point.  ``wb``: :func:`cell_work`.
+
+    Per point, K_e = Σ_ab ∇N_a·𝔸·∇N_b dV with the first elasticity tensor
+    𝔸_iJkL = F_iI ℂ_IJKL F_kK + δ_ik S_JL (material and geometric parts at once), the upper
+    triangle only (mirrored at the end)."""
+    VV = (0, 3, 5, 3, 1, 4, 5, 4, 2)
+    nq, nn = dNdX.shape[1], dNdX.shape[2]
+    ne = 3 * nn
+    (Ci, inv, C6, Ci6, S6, E6, t, a), w, ww, d1, Sq, Dq, T, A, H, bvec, cof, Fq, Jq, ent_buf = wb
+    n_keep = cell_laws(entries, cell_ptr, c, active, passive_only, ent_buf)
+    ent = ent_buf[:n_keep]
+    ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
+    if not ok:
+        return False
+    cell_response(Fq, Jq, p_cell, fib, has_fibre, ent, codes, pars, states, vols, md, tangent, Sq, Dq, w, ww, d1,
+                  Ci, inv, C6, Ci6, S6, E6, t, a)
+    for x in range(ne):
+        fe[x] = 0.0
+    if tangent:
+        for x in range(ne):
+            bvec[x] = 0.0
+            for y in range(x, ne):
+                Ke[x, y] = 0.0
+    for q in range(nq):
+        dv = dV[c, q]
+        # P = F S;  f_ai += Σ_J P_iJ ∂N_a/∂X_J dV
+        for i in range(3):
+            for jj in range(3):
+                Pd = (Fq[q, i, 0] * Sq[q, 0, jj] + Fq[q, i, 1] * Sq[q, 1, jj] + Fq[q, i, 2] * Sq[q, 2, jj]) * dv
+                for an in range(nn):
+                    fe[3 * an + i] += Pd * dNdX[c, q, an, jj]
+        if not tangent:
+            continue
+        # T_(iJ)m = Σ_I F_iI 𝔻_(IJ)m,  𝔸_(iJ)(kL) = (Σ_K T_(iJ)(KL) F_kK + δ_ik S_JL) dV
+        for i in range(3):
+            f0, f1, f2 = Fq[q, i, 0], Fq[q, i, 1], Fq[q, i, 2]
+            for jj in range(3):
+                r0, r1, r2 = VV[jj], VV[3 + jj], VV[6 + jj]
+                for m in range(6):
+                    T[3 * i + jj, m] = f0 * Dq[q, r0, m] + f1 * Dq[q, r1, m] + f2 * Dq[q, r2, m]
+        for r in range(9):
+            for k in range(3):
+                fk0, fk1, fk2 = Fq[q, k, 0], Fq[q, k, 1], Fq[q, k, 2]
+                for L in range(3):
+                    A[r, 3 * k + L] = (T[r, VV[L]] * fk0 + T[r, VV[3 + L]] * fk1 + T[r, VV[6 + L]] * fk2) * dv
+        for jj in range(3):
+            for L in range(3):
+                sd = Sq[q, jj, L] * dv
+                for i in range(3):
+                    A[3 * i + jj, 3 * i + L] += sd
+        # H_(iJ)(bk) = Σ_L 𝔸_(iJ)(kL) ∂N_b/∂X_L;  K_(ai)(bk) += Σ_J ∂N_a/∂X_J H_(iJ)(bk)
+        for r in range(9):
+            for bn in range(nn):
+                g0, g1, g2 = dNdX[c, q, bn, 0], dNdX[c, q, bn, 1], dNdX[c, q, bn, 2]
+                for k in range(3):
+                    H[r, 3 * bn + k] = A[r, 3 * k] * g0 + A[r, 3 * k + 1] * g1 + A[r, 3 * k + 2] * g2
+        for an in range(nn):
+            g0, g1, g2 = dNdX[c, q, an, 0], dNdX[c, q, an, 1], dNdX[c, q, an, 2]
+            for i in range(3):
+                x = 3 * an + i
+                for y in range(x, ne):
+                    Ke[x, y] += g0 * H[3 * i, y] + g1 * H[3 * i + 1, y] + g2 * H[3 * i + 2, y]
+        if md and kappa != 0.0:
+            # b_ai += Σ_J cof(F)_iJ ∂N_a/∂X_J dV,  cof F = J F⁻ᵀ
+            cof[0, 0] = Fq[q, 1, 1] * Fq[q, 2, 2] - Fq[q, 1, 2] * Fq[q, 2, 1]
+            cof[0, 1] = Fq[q, 1, 2] * Fq[q, 2, 0] - Fq[q, 1, 0] * Fq[q, 2, 2]
+            cof[0, 2] = Fq[q, 1, 0] * Fq[q, 2, 1] - Fq[q, 1, 1] * Fq[q, 2, 0]
+            cof[1, 0] = Fq[q, 0, 2] * Fq[q, 2, 1] - Fq[q, 0, 1] * Fq[q, 2, 2]
+            cof[1, 1] = Fq[q, 0, 0] * Fq[q, 2, 2] - Fq[q, 0, 2] * Fq[q, 2, 0]
+            cof[1, 2] = Fq[q, 0, 1] * Fq[q, 2, 0] - Fq[q, 0, 0] * Fq[q, 2, 1]
+            cof[2, 0] = Fq[q, 0, 1] * Fq[q, 1, 2] - Fq[q, 0, 2] * Fq[q, 1, 1]
+            cof[2, 1] = Fq[q, 0, 2] * Fq[q, 1, 0] - Fq[q, 0, 0] * Fq[q, 1, 2]
+            cof[2, 2] = Fq[q, 0, 0] * Fq[q, 1, 1] - Fq[q, 0, 1] * Fq[q, 1, 0]
+            for an in range(nn):
+                for i in range(3):
+                    bvec[3 * an + i] += dv * (cof[i, 0] * dNdX[c, q, an, 0] + cof[i, 1] * dNdX[c, q, an, 1]
+                                              + cof[i, 2] * dNdX[c, q, an, 2])
+    if not tangent:
+        return True
+    if md and kappa != 0.0:
+        kv = kappa / V[c]
+        for x in range(ne):
+            for y in range(x, ne):
+                Ke[x, y] += kv * bvec[x] * bvec[y]
+    for x in range(ne):
+        for y in range(x):
+            Ke[x, y] = Ke[y, x]
+    return True
 
 
 @_jit
 def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active,
                    states, md, tangent, passive_only, f, data, slots, bad):
     """Add the block's f_int into ``f`` (n_dof) and, with ``tangent``, K_e into ``data`` (CSR
-    data of the fixed pattern, entry slots ``slots``); ``bad[c]`` = True for a cell with
-    det F ≤ 0 at a point (its contribution is then skipped).  Returns the number of bad cells.
+    data of the fixed pattern, entry slots ``slots``), cell by cell (:func:`cell_element`);
+    ``bad[c]`` = True for a cell with det F ≤ 0 at a point (its contribution is then skipped).
+    Returns the number of bad cells.
 
-    ``cell_ptr``/``entries``: per cell the (region, state row) pairs of the laws covering it;
-    ``vols``: per region (K, kind) of U(J) (K = 0: none); ``active``: per region 1 for active laws.
+    ``cell_ptr``/``entries``: per cell the (region, state row, fibre row) triples of the laws
+    covering it; ``fibres``: the fibre rows (n_rows, nq, 3); ``vols``: per region (K, kind) of
+    U(J) (K = 0: none); ``active``: per region 1 for active laws.
     """
     nc, nq, nn, _ = dNdX.shape
     ne = 3 * nn
     n_bad = 0
-    F, S, D, w, ww, d1, wk = point_buffers()
+    wb = cell_work(nq, nn, entries.shape[0])
     Ke = np.empty((ne, ne))
     fe = np.empty(ne)
-    B = np.empty((6, ne))
-    DB = np.empty((6, ne))
-    SdN = np.empty((nn, 3))
-    cof = np.empty((3, 3))
-    bvec = np.empty(ne)
-    Fq = np.empty((nq, 3, 3))
-    Jq = np.empty(nq)
-    a0 = np.zeros(3)
-    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
     for c in range(nc):
-        n_keep = cell_laws(entries, cell_ptr, c, active, passive_only, ent_buf)
-        ent = ent_buf[:n_keep]
-        ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
-        if not ok:
+        if not cell_element(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active,
+                            states, md, tangent, passive_only, c, fe, Ke, wb):
             bad[c] = True
             n_bad += 1
             continue
-        fe[:] = 0.0
-        if tangent:
-            Ke[:, :] = 0.0
-            bvec[:] = 0.0
-        for q in range(nq):
-            for i in range(3):
-                for j in range(3):
-                    F[i, j] = Fq[q, i, j]
-            pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
-            if has_fibre:
-                a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
-            point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, tangent, w, ww, d1, wk)
-            dv = dV[c, q]
-            # P = F S;  f_ai += Σ_J P_iJ ∂N_a/∂X_J dV
-            for i in range(3):
-                for jj in range(3):
-                    P = F[i, 0] * S[0, jj] + F[i, 1] * S[1, jj] + F[i, 2] * S[2, jj]
-                    Pd = P * dv
-                    for an in range(nn):
-                        fe[3 * an + i] += Pd * dNdX[c, q, an, jj]
-            if not tangent:
-                continue
-            for an in range(nn):
-                g0, g1, g2 = dNdX[c, q, an, 0], dNdX[c, q, an, 1], dNdX[c, q, an, 2]
-                for i in range(3):
-                    B[0, 3 * an + i] = F[i, 0] * g0
-                    B[1, 3 * an + i] = F[i, 1] * g1
-                    B[2, 3 * an + i] = F[i, 2] * g2
-                    B[3, 3 * an + i] = F[i, 0] * g1 + F[i, 1] * g0
-                    B[4, 3 * an + i] = F[i, 1] * g2 + F[i, 2] * g1
-                    B[5, 3 * an + i] = F[i, 0] * g2 + F[i, 2] * g0
-            # material part: K_xy += Σ_p B_px (𝔻 B dV)_py, whole rows (fixed-length loops vectorise;
-            # only the upper triangle y ≥ x is kept, K_e is symmetric)
-            DB[:, :] = 0.0
-            for p in range(6):
-                for qq in range(6):
-                    dq = D[p, qq] * dv
-                    for x in range(ne):
-                        DB[p, x] += dq * B[qq, x]
-            for x in range(ne):
-                for p in range(6):
-                    bpx = B[p, x]
-                    for y in range(ne):
-                        Ke[x, y] += bpx * DB[p, y]
-            # geometric part: (∇N_a·S·∇N_b dV) δ_ik
-            for bn in range(nn):
-                for I in range(3):
-                    SdN[bn, I] = (S[I, 0] * dNdX[c, q, bn, 0] + S[I, 1] * dNdX[c, q, bn, 1]
-                                  + S[I, 2] * dNdX[c, q, bn, 2]) * dv
-            for an in range(nn):
-                for bn in range(an, nn):
-                    s = (dNdX[c, q, an, 0] * SdN[bn, 0] + dNdX[c, q, an, 1] * SdN[bn, 1]
-                         + dNdX[c, q, an, 2] * SdN[bn, 2])
-                    for i in range(3):
-                        Ke[3 * an + i, 3 * bn + i] += s
-            if md and kappa != 0.0:
-                # b_ai += Σ_J cof(F)_iJ ∂N_a/∂X_J dV,  cof F = J F⁻ᵀ
-                cof[0, 0] = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
-                cof[0, 1] = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
-                cof[0, 2] = F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]
-                cof[1, 0] = F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2]
-                cof[1, 1] = F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0]
-                cof[1, 2] = F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]
-                cof[2, 0] = F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1]
-                cof[2, 1] = F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2]
-                cof[2, 2] = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
-                for an in range(nn):
-                    for i in range(3):
-                        bvec[3 * an + i] += dv * (cof[i, 0] * dNdX[c, q, an, 0] + cof[i, 1] * dNdX[c, q, an, 1]
-                                                  + cof[i, 2] * dNdX[c, q, an, 2])
         for an in range(nn):
             for i in range(3):
                 f[3 * cells[c, an] + i] += fe[3 * an + i]
         if not tangent:
             continue
-        if md and kappa != 0.0:
-            kv = kappa / V[c]
-            for x in range(ne):
-                for y in range(x, ne):
-                    Ke[x, y] += kv * bvec[x] * bvec[y]
-        for x in range(ne):
-            for y in range(x):
-                Ke[x, y] = Ke[y, x]
         base = c * ne * ne
         for x in range(ne):
             for y in range(ne):
@@ -445,11 +519,11 @@ def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, cod
     a muscle's axial force times its rest length (:meth:`epcontrol.models.bars.MusclePair.muscle_forces`).
     Returns False when a cell has det F ≤ 0 at a point."""
     nc, nq, nn, _ = dNdX.shape
-    F, S, D, w, ww, d1, wk = point_buffers()
+    (Ci, inv, C6, Ci6, S6, E6, t, a), w, ww, d1, Sq, Dq = point_work(), np.empty(8), np.empty((8, 8)), \
+        np.empty((8, 6)), np.empty((nq, 3, 3)), np.empty((nq, 6, 6))
     Fq = np.empty((nq, 3, 3))
     Jq = np.empty(nq)
-    a0 = np.zeros(3)
-    ent_buf = np.empty((max(entries.shape[0], 1), 2), dtype=np.int64)
+    ent_buf = np.empty((max(entries.shape[0], 1), 3), dtype=np.int64)
     for m in range(m_pos.shape[0]):
         total = 0.0
         for k in range(m_n[m]):
@@ -459,15 +533,13 @@ def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, cod
             ok, p_cell, kappa = cell_kinematics(u, cells, dNdX, dV, c, ent, vols, md, Fq, Jq)
             if not ok:
                 return False
+            cell_response(Fq, Jq, p_cell, fibres, has_fibre, ent, codes, pars, states, vols, md, False, Sq, Dq, w, ww,
+                          d1, Ci, inv, C6, Ci6, S6, E6, t, a)
             for q in range(nq):
-                F[:, :] = Fq[q]
-                pJ, ccv = point_pressure(Jq[q], p_cell, ent, vols, md)
-                if has_fibre:
-                    a0[0], a0[1], a0[2] = fibres[c, q, 0], fibres[c, q, 1], fibres[c, q, 2]
-                point_response(F, a0, has_fibre, ent, codes, pars, states, q, pJ, ccv, S, D, False, w, ww, d1, wk)
-                total += (F[0, 0] * S[0, 0] + F[0, 1] * S[1, 0] + F[0, 2] * S[2, 0]) * dV[c, q]
+                total += (Fq[q, 0, 0] * Sq[q, 0, 0] + Fq[q, 0, 1] * Sq[q, 1, 0] + Fq[q, 0, 2] * Sq[q, 2, 0]) * dV[c, q]
         out[m] = total
     return True
+
 
 
 # ----------------------------------------------------------------------------------------
@@ -476,7 +548,8 @@ def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, cod
 
 #: {law class: its coefficients method}, taken at import: a law whose method is replaced later
 #: (a test breaking it on purpose) goes through the numpy path
-_KNOWN = {cls: cls.coefficients for cls in (MooneyRivlin, BlemkerFibre, CriscioneShear, DLMActive, HillActive)}
+_KNOWN = {cls: cls.coefficients for cls in (MooneyRivlin, BlemkerFibre, CriscioneShear, DLMActive, HillActive,
+                                            GaussianFibre)}
 
 
 def _known():
@@ -505,6 +578,8 @@ def material_row(material):
     elif name == "HillActive":
         par[:3] = (m.sigma_max, m.lofl, 0.0 if m.fv is None else 1.0)
         par[3:8] = (1.0, 0.0, 0.0, 0.0, 0.0) if m.fv is None else m.fv
+    elif name == "GaussianFibre":
+        par[:3] = (m.fmax, m.eps_opt, m.s)
     vol = m.volumetric
     v = (0.0, 0.0) if vol is None or vol.K == 0.0 else (vol.K, float(vol.kind_code))
     return CODES[name], par, v, 1 if m.active else 0
@@ -517,10 +592,12 @@ def fill_state(material, st, n, nq, out):
         if "threshold" not in st:
             raise ValueError("DLMActive needs state['threshold'] (λ*, m)")
         out[..., ST_THRESHOLD] = np.broadcast_to(np.asarray(st["threshold"], dtype=float), (n, nq))
-    elif name == "HillActive":
+    elif name in ("HillActive", "GaussianFibre"):
         if "activation" not in st:
-            raise ValueError("HillActive needs state['activation'] (α in [0, 1])")
+            raise ValueError(f"{name} needs state['activation']" + (" (α in [0, 1])" if name == "HillActive" else ""))
         out[..., ST_ACTIVATION] = np.broadcast_to(np.asarray(st["activation"], dtype=float), (n, nq))
+        if name == "GaussianFibre":
+            return
     else:
         return
     if "stretch_rate_gain" in st:
@@ -541,28 +618,53 @@ def fill_state(material, st, n, nq, out):
 
 
 class BlockTable:
-    """Per block: the laws covering each cell ((region, state row) pairs, CSR by cell) and the
-    state rows of every region (``rows[r]`` = slice of region r's cells in this block)."""
+    """Per block: the laws covering each cell ((region, state row, fibre row) triples, CSR by
+    cell) and the state rows of every region (``rows[r]`` = slice of region r's cells in this
+    block).
+
+    Fibre rows: row c (< n_cells) is cell c of the body's field; a region with its own field
+    (:meth:`~epcontrol.fem.body.Body.add_material` ``fibres=``) has rows n_cells + its state
+    rows.  Within a cell the triples are ordered by fibre row (stable), so the laws on one
+    direction form one run of :func:`cell_response`."""
 
     def __init__(self, body, bi):
         geo = body.geometry[bi]
         nc, nq = geo.n_cells, geo.element.n_qp
         per_cell = [[] for _ in range(nc)]
         self.rows = []
+        self.own = []  # (region index, its rows) of the regions with their own fibre field
         row = 0
         for r, region in enumerate(body.regions):
             pos, _ = region.block_cells[bi]
             self.rows.append(slice(row, row + len(pos)))
+            own = region.material.uses_fibres and getattr(region, "fibres_qp", None) is not None
+            if own and len(pos):
+                self.own.append((r, slice(row, row + len(pos))))
             for k, c in enumerate(pos):
-                per_cell[int(c)].append((r, row + k))
+                per_cell[int(c)].append((r, row + k, nc + row + k if own else int(c)))
             row += len(pos)
         self.n_rows = max(row, 1)
         self.cell_ptr = np.zeros(nc + 1, dtype=np.int64)
         self.cell_ptr[1:] = np.cumsum([len(p) for p in per_cell])
-        self.entries = np.array([e for p in per_cell for e in p], dtype=np.int64).reshape(-1, 2)
+        self.entries = np.array([e for p in per_cell for e in sorted(p, key=lambda t: t[2])],
+                                dtype=np.int64).reshape(-1, 3)
         self.has_fibre = any(region.material.uses_fibres for region in body.regions)
         self.states = np.zeros((self.n_rows, nq, N_STATE))
         self.nq = nq
+        self._fib = None
+        if self.own:
+            self._fib = np.zeros((nc + self.n_rows, nq, 3))
+            for r, sl in self.own:
+                region = body.regions[r]
+                self._fib[nc + sl.start:nc + sl.stop] = region.fibres_qp[bi][region.block_cells[bi][0]]
+
+    def fibres(self, body, bi):
+        """The fibre rows of the kernels: the body's field, then the regions' own fields."""
+        if self._fib is None:
+            return body.fibres_qp[bi]
+        nc = body.geometry[bi].n_cells
+        self._fib[:nc] = body.fibres_qp[bi]
+        return self._fib
 
 
 def _regions_key(body):
@@ -589,10 +691,7 @@ class KernelAssembler:
         if key == self._key:
             return
         rows = [material_row(r.material) for r in body.regions]
-        # one fibre field per body: a region with its own (several bundles sharing cells, each
-        # along its own direction) goes through the numpy assembler
-        self._ok = (all(x is not None for x in rows)
-                    and all(getattr(r, "fibres_qp", None) is None for r in body.regions))
+        self._ok = all(x is not None for x in rows)
         if self._ok:
             n = len(rows)
             self.codes = np.array([x[0] for x in rows], dtype=np.int64).reshape(n)
@@ -630,7 +729,7 @@ class KernelAssembler:
         for bi, geo in enumerate(body.geometry):
             tab = self.tables[bi]
             bad = np.zeros(geo.n_cells, dtype=np.bool_)
-            n_bad = assemble_block(u, geo.cells, geo.dNdX, geo.dV, geo.V, body.fibres_qp[bi], tab.has_fibre,
+            n_bad = assemble_block(u, geo.cells, geo.dNdX, geo.dV, geo.V, tab.fibres(body, bi), tab.has_fibre,
                                    tab.cell_ptr, tab.entries, self.codes, self.pars, self.vols, self.active,
                                    tab.states, md, tangent, passive_only, f, data, self.pattern.slots[bi], bad)
             if n_bad:
