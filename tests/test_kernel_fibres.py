@@ -1,0 +1,116 @@
+"""Compiled kernels on bodies with several fibre fields (regions with their own directions,
+cells shared by several of them): the same residual and tangent as the numpy assembler, the
+tangent equal to a finite difference of the residual, and the ICP tongue on the compiled path
+(skipped without the data package)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from epcontrol.data import find_data_dir
+from epcontrol.fem import mesh as meshes
+from epcontrol.fem.body import Body
+from epcontrol.fem.materials import BlemkerFibre, DLMActive, HillActive, MooneyRivlin
+
+TONGUE = find_data_dir("tongue")
+
+
+def _close(body, u):
+    """Compiled and numpy (f, K) at u: equal to round-off (the test tolerances of test_fast_core)."""
+    assert body.assembler.compiled_path is not None, "the compiled kernels should take this body"
+    f, K = body.internal_forces(u, tangent=True)
+    fn, Kn = body.assembler.numpy_internal_forces(u, tangent=True)
+    np.testing.assert_allclose(f, fn, rtol=0, atol=1e-12 * np.abs(fn).max())
+    np.testing.assert_allclose(K.toarray() if K.shape[0] < 3000 else K.data, Kn.toarray() if K.shape[0] < 3000
+                               else Kn.data, rtol=0, atol=1e-12 * abs(Kn).max())
+    return f, K
+
+
+def two_bundle_body(formulation="mean_dilatation"):
+    """A bar whose tissue is shared by two active bundles along different directions (each its own
+    field, overlapping on the middle cells), plus a passive fibre law on the body's field."""
+    m = meshes.bar(0.02, 0.006, 0.006, 5, 2, 2)
+    b = Body(m, formulation=formulation)
+    b.set_fibres([1.0, 0.0, 0.0])
+    b.add_material(MooneyRivlin(c10=1000.0, c20=300.0, K=2e5), "all", name="tissue")
+    b.add_material(BlemkerFibre(sigma_max=2e3), "all", name="passive")
+    x = m.points[m.blocks[0].cells].mean(axis=1)[:, 0]
+    ca = np.flatnonzero(x < 0.014)
+    cb = np.flatnonzero(x > 0.006)
+    rng = np.random.default_rng(3)
+    da = np.array([1.0, 0.3, 0.1]) + 0.2 * rng.normal(size=(len(ca), 3))
+    db = np.array([0.2, 1.0, -0.4]) + 0.2 * rng.normal(size=(len(cb), 3))
+    b.add_material(DLMActive(sigma_max=5e4, l0=0.02), ca, state={"threshold": 0.017}, name="A", fibres=da)
+    b.add_material(HillActive(sigma_max=5e4), cb, state={"activation": 0.6}, name="B", fibres=db)
+    b.fix("xmin", [0, 1, 2])
+    return b
+
+
+@pytest.mark.parametrize("formulation", ["mean_dilatation", "displacement"])
+def test_two_fibre_fields_compiled_equal_numpy(formulation):
+    b = two_bundle_body(formulation)
+    shared = np.intersect1d(b.region("A").cells, b.region("B").cells)
+    assert len(shared) > 0
+    u = np.random.default_rng(4).normal(scale=3e-4, size=b.n_dof)
+    _close(b, u)
+    # the directions matter: a rotated bundle gives another residual
+    f, _ = b.internal_forces(u, tangent=False)
+    b2 = two_bundle_body(formulation)
+    b2.regions[-1].fibres_qp[0][...] = b2.regions[-2].fibres_qp[0][...].mean(axis=(0, 1))
+    f2, _ = b2.internal_forces(u, tangent=False)
+    assert np.abs(f - f2).max() > 1e-3 * np.abs(f).max()
+
+
+def test_two_fibre_fields_tangent_is_the_derivative_of_the_residual():
+    b = two_bundle_body()
+    rng = np.random.default_rng(5)
+    u = rng.normal(scale=3e-4, size=b.n_dof)
+    du = rng.normal(size=b.n_dof)
+    du *= 1e-4 / np.abs(du).max()
+    _, K = b.internal_forces(u, tangent=True)
+    h = 1e-3
+    fp, _ = b.internal_forces(u + h * du, tangent=False)
+    fm, _ = b.internal_forces(u - h * du, tangent=False)
+    fd = (fp - fm) / (2 * h)
+    Kdu = K @ du
+    assert np.abs(Kdu - fd).max() <= 1e-6 * np.abs(Kdu).max()
+
+
+def test_one_own_field_equals_the_body_field_compiled():
+    """A law on its own field equal to the body's gives the body-field result bit for bit."""
+    m = meshes.bar(0.02, 0.005, 0.005, 4, 2, 2)
+    d = np.random.default_rng(1).normal(size=(m.n_cells, 3))
+    u = np.random.default_rng(2).normal(scale=2e-4, size=3 * m.n_nodes)
+    out = []
+    for own in (False, True):
+        b = Body(m)
+        b.add_material(MooneyRivlin(c10=1000.0, K=1e5), "all")
+        if own:
+            b.add_material(HillActive(sigma_max=1e5), "all", state={"activation": 0.4}, fibres=d)
+        else:
+            b.set_fibres(d)
+            b.add_material(HillActive(sigma_max=1e5), "all", state={"activation": 0.4})
+        out.append(_close(b, u))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1].data, out[1][1].data)
+
+
+@pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
+                    reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) is not available")
+@pytest.mark.parametrize("model", ["dlm", "hill"])
+def test_tongue_on_the_compiled_path(model):
+    from epcontrol.models.tongue import TongueModel, load_tongue
+
+    t = TongueModel(load_tongue(TONGUE), model=model)
+    b = t.body
+    assert any(r.fibres_qp is not None for r in b.regions)
+    rng = np.random.default_rng(6)
+    for name, m in t.muscles.items():
+        if model == "dlm":
+            m.region.state["threshold"] = m.l0 * rng.uniform(0.8, 1.0)
+        else:
+            m.region.state["activation"] = rng.uniform(0.0, 0.5)
+    u = rng.normal(scale=2e-4, size=b.n_dof)
+    u[b.bc_mask] = 0.0
+    _close(b, u)
