@@ -6,7 +6,8 @@ The ICP / ArtiSynth tongue (946 nodes, 740 hex8, 2 838 DOFs; data package found 
 :mod:`epcontrol.data`; skipped without it; cite Buchaillard et al. 2009, Stavness et al. 2011)
 shaped to /i/ by the ``tongue_vowels`` excitations (Hill, ramped over 0.1 s) and by a DLM
 command (GGP, MH, TRANS at λ = 0.97·l0), generalised-α at dt = 10 ms (the source's largest
-step) with the tongue's Rayleigh damping, over ``t_end`` = 1 s (``--quick``: 0.1 s):
+step) with the tongue's Rayleigh damping and the velocity predictor, over ``t_end`` = 1 s
+(``--quick``: 0.1 s); the compiled kernels assemble it (each bundle along its own fibres):
 
 * ``time_per_solve_s``: wall time per simulated second; the peer is the issue's target of 10 s
   (10x real time, ArtiSynth's figure for this mesh with a linear, stiffness-warped material),
@@ -28,6 +29,9 @@ from pathlib import Path
 import numpy as np
 
 REUSE_MODES = ("krylov", "off")
+#: first Newton guess u_n + Δt·v_n: 3.5 instead of 4.2 Newton iterations per step on this motion
+#: (0.2 s, Hill, krylov), the same converged steps
+PREDICTOR = "velocity"
 TARGET_S = 10.0
 STRETCH_TARGET_S = 5.0
 
@@ -72,7 +76,8 @@ def run(quick: bool = False, t_end: float | None = None, log=print, dt: float = 
                 end = dict(rest) | {n: 0.97 * rest[n] for n in DEFAULT_HILL["i"]}
                 cmd = ramp_commands(rest, end, 0.1)
             floor = _floor(m.body)
-            opts = DynamicsOptions(dt=dt, newton=NewtonOptions(max_iter=25, tangent_reuse=mode))
+            opts = DynamicsOptions(dt=dt, predictor=PREDICTOR,
+                                   newton=NewtonOptions(max_iter=25, tangent_reuse=mode))
             t0 = time.perf_counter()
             dyn = Dynamics(m, options=opts)
             dyn.advance(te, commands=cmd)
@@ -80,7 +85,8 @@ def run(quick: bool = False, t_end: float | None = None, log=print, dt: float = 
             per_sec = wall / te
             n = max(dyn.n_steps, 1)
             dors = m.landmark_displacements()["dorsum"] * 1e3
-            note = (f"tongue, {model}, tangent_reuse {mode}: {dyn.n_steps} steps of {dt * 1e3:g} ms to {te:g} s, "
+            note = (f"tongue, {model}, tangent_reuse {mode}, predictor {PREDICTOR}: {dyn.n_steps} steps of "
+                    f"{dt * 1e3:g} ms to {te:g} s, "
                     f"{dyn.cutbacks} cut-backs, {dyn.factorisations} factorisations; dorsum moved "
                     f"({dors[0]:+.2f}, {dors[2]:+.2f}) mm (x, z)")
             log(f"  tongue_step {model} reuse {mode}: {per_sec:.1f} s per simulated second "

@@ -315,8 +315,18 @@ class Body:
 
     def deformation_gradient(self, u=None):
         """F per block, list of (nc, nq, 3, 3)."""
-        u = (self.u if u is None else u).reshape(-1, 3)
-        return [np.eye(3) + np.einsum("cai,cqaJ->cqiJ", u[g.cells], g.dNdX) for g in self.geometry]
+        u = np.asarray(self.u if u is None else u, dtype=float).reshape(-1, 3)
+        # the last result is kept (read-only): the muscles of a dynamic step each ask for it at
+        # the same u (11 times per step on the tongue)
+        memo = getattr(self, "_F_memo", None)
+        if memo is not None and memo[0].shape == u.shape and np.array_equal(memo[0], u):
+            return list(memo[1])
+        # (c, 1, i, a) @ (c, q, a, J): a batched matmul (the plain einsum loops ~2x slower)
+        out = [np.eye(3) + np.swapaxes(u[g.cells], 1, 2)[:, None] @ g.dNdX for g in self.geometry]
+        for F in out:
+            F.setflags(write=False)
+        self._F_memo = (u.copy(), out)
+        return list(out)
 
     def folded_cells(self, u=None) -> np.ndarray:
         """Global ids of the cells folded at a corner: det(∂x/∂ξ) ≤ 0 at an element node whose
