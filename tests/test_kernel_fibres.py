@@ -114,3 +114,35 @@ def test_tongue_on_the_compiled_path(model):
     u = rng.normal(scale=2e-4, size=b.n_dof)
     u[b.bc_mask] = 0.0
     _close(b, u)
+
+
+@pytest.mark.parametrize("tangent", [True, False])
+def test_parallel_element_matrices_equal_serial_bit_for_bit(monkeypatch, tangent):
+    """The threaded kernel (cells in parallel, scattered serially) gives the serial result exactly,
+    over several chunks of cells, and reports the same inverted cells."""
+    from epcontrol.errors import InvertedElementError
+    from epcontrol.fem import kernels
+
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_CELLS", 1)
+    monkeypatch.setattr(kernels, "PARALLEL_CHUNK", 7)
+    b = two_bundle_body()
+    ka = b.assembler.compiled_path
+    u = np.random.default_rng(7).normal(scale=3e-4, size=b.n_dof)
+    out = []
+    for threads in (False, True):
+        ka.threads = threads
+        f, K = b.internal_forces(u, tangent=tangent)
+        out.append((f, None if K is None else K.data))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    if tangent:
+        np.testing.assert_array_equal(out[0][1], out[1][1])
+    bad = u.copy().reshape(-1, 3)
+    c = b.mesh.blocks[0].cells[5]
+    bad[c[6]] -= 0.05  # pushes one node through its cell
+    cells = []
+    for threads in (False, True):
+        ka.threads = threads
+        with pytest.raises(InvertedElementError) as e:
+            b.internal_forces(bad.ravel(), tangent=tangent)
+        cells.append(sorted(e.value.cells))
+    assert cells[0] == cells[1] and len(cells[0]) > 0

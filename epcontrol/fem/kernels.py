@@ -25,6 +25,7 @@ Material table: one row per region of the body, ``code`` (see :data:`CODES`), pa
 from __future__ import annotations
 
 import math
+import os
 
 import numba
 import numpy as np
@@ -512,6 +513,52 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     return n_bad
 
 
+_jit_parallel = numba.njit(cache=True, fastmath=False, nogil=True, parallel=True)
+
+
+@_jit_parallel
+def assemble_block_parallel(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active,
+                            states, md, tangent, passive_only, f, data, slots, bad, chunk, nt):
+    """:func:`assemble_block` with the element vectors and matrices of ``chunk`` cells at a time
+    computed in parallel (``nt`` numba threads, each a contiguous range of cells with its own work
+    arrays), then scattered serially in cell order: the same arithmetic per cell and the same
+    order of the additions, so the result equals the serial one bit for bit."""
+    nc, nq, nn, _ = dNdX.shape
+    ne = 3 * nn
+    fe_all = np.empty((chunk, ne))
+    Ke_all = np.empty((chunk if tangent else 1, ne, ne))
+    ok_all = np.empty(chunk, dtype=np.bool_)
+    n_bad = 0
+    for c0 in range(0, nc, chunk):
+        c1 = min(c0 + chunk, nc)
+        per = (c1 - c0 + nt - 1) // nt
+        for t in numba.prange(nt):
+            wb = cell_work(nq, nn, entries.shape[0])
+            lo = c0 + t * per
+            hi = min(lo + per, c1)
+            for c in range(lo, hi):
+                k = c - c0
+                ok_all[k] = cell_element(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols,
+                                         active, states, md, tangent, passive_only, c, fe_all[k],
+                                         Ke_all[k if tangent else 0], wb)
+        for c in range(c0, c1):
+            k = c - c0
+            if not ok_all[k]:
+                bad[c] = True
+                n_bad += 1
+                continue
+            for an in range(nn):
+                for i in range(3):
+                    f[3 * cells[c, an] + i] += fe_all[k, 3 * an + i]
+            if not tangent:
+                continue
+            base = c * ne * ne
+            for x in range(ne):
+                for y in range(ne):
+                    data[slots[base + x * ne + y]] += Ke_all[k, x, y]
+    return n_bad
+
+
 @_jit
 def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states,
                    md, m_pos, m_n, out):
@@ -671,14 +718,24 @@ def _regions_key(body):
     return tuple((id(r), id(r.material), id(r.block_cells)) for r in body.regions)
 
 
+#: parallel element matrices for large blocks (off with EPCONTROL_FE_THREADS=0; the thread
+#: count is numba's, NUMBA_NUM_THREADS); results are bit-identical to the serial kernel
+THREADS = os.environ.get("EPCONTROL_FE_THREADS", "1") not in ("0", "") and numba.config.NUMBA_NUM_THREADS > 1
+PARALLEL_MIN_CELLS = 2048
+PARALLEL_CHUNK = 1024
+
+
 class KernelAssembler:
     """Residual and tangent of a body by the compiled kernels (same contract as
     :meth:`epcontrol.fem.assembly.Assembler.internal_forces`)."""
 
-    def __init__(self, body, pattern):
+    def __init__(self, body, pattern, *, threads: bool | None = None):
         self.body = body
         self.pattern = pattern
         self._key = None
+        #: element matrices in parallel (:func:`assemble_block_parallel`) for blocks of at least
+        #: :data:`PARALLEL_MIN_CELLS` cells; None: :data:`THREADS`
+        self.threads = THREADS if threads is None else bool(threads)
         announce_compile()
 
     def supported(self) -> bool:
@@ -729,9 +786,13 @@ class KernelAssembler:
         for bi, geo in enumerate(body.geometry):
             tab = self.tables[bi]
             bad = np.zeros(geo.n_cells, dtype=np.bool_)
-            n_bad = assemble_block(u, geo.cells, geo.dNdX, geo.dV, geo.V, tab.fibres(body, bi), tab.has_fibre,
-                                   tab.cell_ptr, tab.entries, self.codes, self.pars, self.vols, self.active,
-                                   tab.states, md, tangent, passive_only, f, data, self.pattern.slots[bi], bad)
+            args = (u, geo.cells, geo.dNdX, geo.dV, geo.V, tab.fibres(body, bi), tab.has_fibre, tab.cell_ptr,
+                    tab.entries, self.codes, self.pars, self.vols, self.active, tab.states, md, tangent, passive_only,
+                    f, data, self.pattern.slots[bi], bad)
+            if self.threads and geo.n_cells >= PARALLEL_MIN_CELLS:
+                n_bad = assemble_block_parallel(*args, PARALLEL_CHUNK, numba.get_num_threads())
+            else:
+                n_bad = assemble_block(*args)
             if n_bad:
                 bad_all.append(np.nonzero(bad)[0] + geo.offset)
         if bad_all:
