@@ -24,6 +24,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
 
 
 def trajectory(g, model, dt, t_end):
@@ -31,16 +32,10 @@ def trajectory(g, model, dt, t_end):
     from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
     from epcontrol.fem.solvers import NewtonOptions
     from epcontrol.models.tongue import LANDMARKS, TongueModel
-    from epcontrol.protocols.tongue_vowels import DEFAULT_HILL, ramp_commands
+    from tongue_step import shaping
 
     m = TongueModel(g, model=model)
-    if model == "hill":
-        end = {n: 0.0 for n in m.muscles} | DEFAULT_HILL["i"]
-        cmd = ramp_commands({n: 0.0 for n in end}, end, 0.1)
-    else:
-        rest = m.rest_commands()
-        end = dict(rest) | {n: 0.97 * rest[n] for n in DEFAULT_HILL["i"]}
-        cmd = ramp_commands(rest, end, 0.1)
+    cmd = shaping(m, model)
     opts = DynamicsOptions(dt=dt, predictor="velocity", newton=NewtonOptions(max_iter=25, tangent_reuse="krylov"))
     dyn = Dynamics(m, options=opts)
     ts, ds = [], []

@@ -51,12 +51,24 @@ def _floor(body):
     return best
 
 
+def shaping(m, model):
+    """The /i/ shaping commands (a callable of t) of a TongueModel ``m``: the Hill excitations of
+    ``tongue_vowels``, or GGP, MH, TRANS at λ = 0.97·l0 (DLM), ramped over 0.1 s."""
+    from epcontrol.protocols.tongue_vowels import DEFAULT_HILL, ramp_commands
+
+    if model == "hill":
+        end = {n: 0.0 for n in m.muscles} | DEFAULT_HILL["i"]
+        return ramp_commands({n: 0.0 for n in end}, end, 0.1)
+    rest = m.rest_commands()
+    end = dict(rest) | {n: 0.97 * rest[n] for n in DEFAULT_HILL["i"]}
+    return ramp_commands(rest, end, 0.1)
+
+
 def run(quick: bool = False, t_end: float | None = None, log=print, dt: float = 0.01):
     from epcontrol.data import find_data_dir
     from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
     from epcontrol.fem.solvers import NewtonOptions
     from epcontrol.models.tongue import TongueModel, load_tongue
-    from epcontrol.protocols.tongue_vowels import DEFAULT_HILL, ramp_commands
 
     d = find_data_dir("tongue")
     if d is None or not (d / "mesh").is_dir():
@@ -68,13 +80,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print, dt: float = 
     for model in ("hill", "dlm"):
         for mode in REUSE_MODES:
             m = TongueModel(g, model=model)
-            if model == "hill":
-                end = {n: 0.0 for n in m.muscles} | DEFAULT_HILL["i"]
-                cmd = ramp_commands({n: 0.0 for n in end}, end, 0.1)
-            else:
-                rest = m.rest_commands()
-                end = dict(rest) | {n: 0.97 * rest[n] for n in DEFAULT_HILL["i"]}
-                cmd = ramp_commands(rest, end, 0.1)
+            cmd = shaping(m, model)
             floor = _floor(m.body)
             opts = DynamicsOptions(dt=dt, predictor=PREDICTOR,
                                    newton=NewtonOptions(max_iter=25, tangent_reuse=mode))

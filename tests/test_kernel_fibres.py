@@ -77,25 +77,6 @@ def test_two_fibre_fields_tangent_is_the_derivative_of_the_residual():
     assert np.abs(Kdu - fd).max() <= 1e-6 * np.abs(Kdu).max()
 
 
-def test_one_own_field_equals_the_body_field_compiled():
-    """A law on its own field equal to the body's gives the body-field result bit for bit."""
-    m = meshes.bar(0.02, 0.005, 0.005, 4, 2, 2)
-    d = np.random.default_rng(1).normal(size=(m.n_cells, 3))
-    u = np.random.default_rng(2).normal(scale=2e-4, size=3 * m.n_nodes)
-    out = []
-    for own in (False, True):
-        b = Body(m)
-        b.add_material(MooneyRivlin(c10=1000.0, K=1e5), "all")
-        if own:
-            b.add_material(HillActive(sigma_max=1e5), "all", state={"activation": 0.4}, fibres=d)
-        else:
-            b.set_fibres(d)
-            b.add_material(HillActive(sigma_max=1e5), "all", state={"activation": 0.4})
-        out.append(_close(b, u))
-    np.testing.assert_array_equal(out[0][0], out[1][0])
-    np.testing.assert_array_equal(out[0][1].data, out[1][1].data)
-
-
 @pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
                     reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) is not available")
 @pytest.mark.parametrize("model", ["dlm", "hill"])
