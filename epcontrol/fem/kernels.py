@@ -514,14 +514,17 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
 
 
 _jit_parallel = numba.njit(cache=True, fastmath=False, nogil=True, parallel=True)
+#: cells per parallel work item of :func:`assemble_block_parallel`
+PARALLEL_BATCH = 16
 
 
 @_jit_parallel
 def assemble_block_parallel(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active,
                             states, md, tangent, passive_only, f, data, slots, bad, chunk, nt):
     """:func:`assemble_block` with the element vectors and matrices of ``chunk`` cells at a time
-    computed in parallel (``nt`` numba threads, each a contiguous range of cells with its own work
-    arrays), then scattered serially in cell order: the same arithmetic per cell and the same
+    computed in parallel (batches of :data:`PARALLEL_BATCH` cells, each with its own work arrays,
+    handed out one at a time to the ``nt`` numba threads: a thread slowed by a busy core takes
+    fewer), then scattered serially in cell order: the same arithmetic per cell and the same
     order of the additions, so the result equals the serial one bit for bit."""
     nc, nq, nn, _ = dNdX.shape
     ne = 3 * nn
@@ -529,10 +532,10 @@ def assemble_block_parallel(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, 
     Ke_all = np.empty((chunk if tangent else 1, ne, ne))
     ok_all = np.empty(chunk, dtype=np.bool_)
     n_bad = 0
+    per = PARALLEL_BATCH
     for c0 in range(0, nc, chunk):
         c1 = min(c0 + chunk, nc)
-        per = (c1 - c0 + nt - 1) // nt
-        for t in numba.prange(nt):
+        for t in numba.prange((c1 - c0 + per - 1) // per):
             wb = cell_work(nq, nn, entries.shape[0])
             lo = c0 + t * per
             hi = min(lo + per, c1)
@@ -718,9 +721,10 @@ def _regions_key(body):
     return tuple((id(r), id(r.material), id(r.block_cells)) for r in body.regions)
 
 
-#: parallel element matrices for large blocks (off with EPCONTROL_FE_THREADS=0; the thread
-#: count is numba's, NUMBA_NUM_THREADS); results are bit-identical to the serial kernel
-THREADS = os.environ.get("EPCONTROL_FE_THREADS", "1") not in ("0", "") and numba.config.NUMBA_NUM_THREADS > 1
+#: parallel element matrices for large blocks, on with EPCONTROL_FE_THREADS=1 (thread count:
+#: NUMBA_NUM_THREADS); bit-identical to the serial kernel.  Off by default: on a shared 2-core
+#: machine (load 3-5) the threaded kernel was 0.7-0.9x the serial one (benchmarks/RESULTS.md)
+THREADS = os.environ.get("EPCONTROL_FE_THREADS", "0") not in ("0", "") and numba.config.NUMBA_NUM_THREADS > 1
 PARALLEL_MIN_CELLS = 2048
 PARALLEL_CHUNK = 1024
 
@@ -790,7 +794,11 @@ class KernelAssembler:
                     tab.entries, self.codes, self.pars, self.vols, self.active, tab.states, md, tangent, passive_only,
                     f, data, self.pattern.slots[bi], bad)
             if self.threads and geo.n_cells >= PARALLEL_MIN_CELLS:
-                n_bad = assemble_block_parallel(*args, PARALLEL_CHUNK, numba.get_num_threads())
+                prev = numba.set_parallel_chunksize(1)  # dynamic: one batch at a time per thread
+                try:
+                    n_bad = assemble_block_parallel(*args, PARALLEL_CHUNK, numba.get_num_threads())
+                finally:
+                    numba.set_parallel_chunksize(prev)
             else:
                 n_bad = assemble_block(*args)
             if n_bad:
