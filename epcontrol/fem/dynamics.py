@@ -30,7 +30,7 @@ period the first-mode amplitude loses ~0.2 % per period.  Newton per step (the c
 * the fibre stretch SR and its rate.  The current rate is the second-order backward
   difference (BDF2, variable step) of the stretch history, dSR/dt₁ = g·SR₁ + r, so the
   active laws get it as an affine function of the current stretch and their tangent is
-  consistent (``stretch_rate_gain``/``stretch_rate_offset`` state, see materials.active).
+  consistent (``stretch_rate_gain``/``stretch_rate_offset`` state, see materials.dlm_active).
   It feeds FV (always the current rate) and, without delay, µ·dSR/dt;
 * with a reflex delay td > 0 (``Muscle.td``), SR(t − td) and dSR/dt(t − td) read from a
   :class:`~epcontrol.fem.history.DelayLine` (bounded ring buffer on a uniform grid of

@@ -4,8 +4,9 @@ from .base import Material, Volumetric, check_range, stress_and_tangent
 from .blemker_fibre import BlemkerFibre
 from .criscione_shear import CriscioneShear
 from .dlm_active import DLMActive
+from .gaussian_fibre import GaussianFibre
 from .hill_active import HillActive
 from .mooney_rivlin import MooneyRivlin
 
-__all__ = ["BlemkerFibre", "CriscioneShear", "DLMActive", "HillActive", "Material",
+__all__ = ["BlemkerFibre", "CriscioneShear", "DLMActive", "GaussianFibre", "HillActive", "Material",
            "MooneyRivlin", "Volumetric", "check_range", "stress_and_tangent"]
