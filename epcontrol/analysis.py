@@ -51,7 +51,7 @@ import numpy as np
 from .controllers.sequence import rc_to_lambda
 from .errors import ConvergenceError, InputError, NumericalError
 from .fem import elements as el
-from .fem.assembly import region_state_for_block
+from .fem.region_state import region_state_for_block
 from .fem.kinematics import Kinematics
 from .fem.materials.base import stress_and_tangent
 from .fem.solvers import linear_solve

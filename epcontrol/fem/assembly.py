@@ -37,6 +37,7 @@ import scipy.sparse as sp
 from ..errors import InvertedElementError, MeshError
 from . import elements as el
 from . import kernels
+from .region_state import region_state_for_block  # noqa: F401  (also public here)
 from .contact import ItemBlock, add_items
 from .kinematics import (Kinematics, VoigtKinematics, cofactor3_cf, det3_cf, voigt_full,
                          voigt_to_tensor)
@@ -139,26 +140,6 @@ def _voigt_B(F, dNdX):
     B = np.einsum("cqip,cqap->cqpai", FI, dJ) + np.einsum("cqip,cqap->cqpai", FJ, dI)
     B[:, :, :3] *= 0.5
     return B.reshape(nc, nq, 6, 3 * nn)
-
-
-def region_state_for_block(state: dict, sel: np.ndarray, block_index: int, nq: int) -> dict:
-    """Slice a region's state to the region cells that lie in one block.
-
-    A state value is a scalar, an array over the region's cells (n_region_cells,) or
-    (n_region_cells, 1), or a list with one (n_cells_in_block, nq) array per block.
-    """
-    out = {}
-    for k, v in state.items():
-        if isinstance(v, list):
-            out[k] = v[block_index]
-        else:
-            a = np.asarray(v, dtype=float)
-            if a.ndim == 0:
-                out[k] = a
-            else:
-                a = a[sel]
-                out[k] = a[:, None] if a.ndim == 1 else a
-    return out
 
 
 class ReferenceAssembler:

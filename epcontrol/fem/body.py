@@ -13,7 +13,8 @@ import numpy as np
 from ..checks import check_bool
 from ..errors import InputError, MeshError
 from . import elements as el
-from .assembly import FORMULATIONS, Assembler, block_geometry, region_state_for_block
+from .assembly import FORMULATIONS, Assembler, block_geometry
+from .region_state import region_state_for_block
 from .kinematics import Kinematics
 from .materials.base import Material
 

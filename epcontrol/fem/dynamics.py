@@ -205,6 +205,11 @@ class Dynamics:
 
     # --- state ------------------------------------------------------------------------
     @property
+    def dense_limit(self) -> int:
+        """Free DOFs up to which the effective matrix is solved dense (this module's :data:`DENSE_MAX`)."""
+        return DENSE_MAX
+
+    @property
     def v(self):
         return self._v.reshape(-1, 3)
 

@@ -4,7 +4,7 @@ Same equations, order of operations and decisions as :class:`~epcontrol.fem.dyna
 (generalised-α, Newton on the effective tangent with the inversion line search, the muscle
 state: commands, activation dynamics, BDF2 stretch rate, reflex-delay ring buffer, and the
 recursive halving of a failing step), for bodies of one cell block whose free DOFs fit the
-dense solver (≤ :data:`~epcontrol.fem.dynamics.DENSE_MAX`).  The effective matrix is
+dense solver (≤ :attr:`Dynamics.dense_limit <epcontrol.fem.dynamics.Dynamics.dense_limit>`).  The effective matrix is
 factorised by a banded Cholesky (right-looking, on the lower band of the free block in reverse
 Cuthill–McKee order), with LU (``numpy.linalg.solve``)
 when it is not positive definite.
@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from .. import laws
+from . import assembly
 from ..muscles.hill import TAU_ACT, TAU_DEACT
 from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
                       assemble_block, deformation_gradient, det3, section_forces)
@@ -578,17 +579,14 @@ class LoadSchedule:
 
 
 def _eligible(dyn):
-    from .assembly import COMPILED
-    from .dynamics import DENSE_MAX
-
     b = dyn.body
-    if not COMPILED or len(b.geometry) != 1 or b.corner_check or getattr(b, "items", None):
+    if not assembly.COMPILED or len(b.geometry) != 1 or b.corner_check or getattr(b, "items", None):
         return None  # (assembled items, e.g. contact, are summed by the Assembler only)
     kern = b.assembler.compiled_path
     if kern is None or kern.tables[0].own:  # regions with their own fibre field: the Python integrator
         return None
     ff, _ = dyn._static._maps()
-    if len(dyn._static._free) > DENSE_MAX:
+    if len(dyn._static._free) > dyn.dense_limit:
         return None
     for s in dyn.states.values():
         if type(s.region.material).__name__ not in ("DLMActive", "HillActive"):

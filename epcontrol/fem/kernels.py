@@ -32,6 +32,7 @@ import numpy as np
 
 from .. import laws
 from .materials import BlemkerFibre, CriscioneShear, DLMActive, GaussianFibre, HillActive, MooneyRivlin
+from .region_state import region_state_for_block
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
 
@@ -764,8 +765,6 @@ class KernelAssembler:
 
     def fill_states(self):
         """Write every region's current state into the block tables."""
-        from .assembly import region_state_for_block
-
         body = self.body
         for bi, tab in enumerate(self.tables):
             for r, region in enumerate(body.regions):
