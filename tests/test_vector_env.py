@@ -216,3 +216,53 @@ def test_two_fresh_processes_give_identical_vector_rollouts():
     out = [subprocess.run([sys.executable, "-c", ROLLOUT], capture_output=True, text=True, env=env, check=True,
                           timeout=600).stdout.strip() for _ in range(2)]
     assert len(out[0]) == 64 and out[0] == out[1]
+
+
+def test_batched_infos_equal_gymnasium_add_info_env_by_env():
+    """The vector info built key by key is what ``VectorEnv._add_info`` builds env by env:
+    the same arrays, dtypes (set by the first env holding a key) and ``_key`` masks, nested dicts
+    and same-step ``final_obs`` included."""
+    envs = ThreadVectorEnv(ENV_ID, 4, num_threads=1, **FAST)
+    try:
+        obs = np.arange(9.0)
+        pairs = [(0, {"a": 1, "b": 2.5, "s": "x", "v": np.ones(3), "d": {"p": 1.0, "q": True}}),
+                 (1, {"final_obs": obs, "final_info": {"a": 3, "failure": "boom"}}),
+                 (1, {"a": 2.7, "b": np.float64(1.5), "n": np.int32(4)}),
+                 (3, {"v": np.zeros(3), "d": {"q": False}, "s": None, "flag": False})]
+        ref: dict = {}
+        for i, info in pairs:
+            ref = envs._add_info(ref, info, i)
+        got = envs._batch_infos(pairs)
+        assert list(got) == list(ref)
+        for k in ref:
+            assert_same(got[k], ref[k], f"info[{k!r}]")
+            if isinstance(ref[k], np.ndarray):
+                assert got[k].dtype == ref[k].dtype, k
+        assert got["a"].dtype == np.int64 and list(got["a"]) == [1, 2, 0, 0]  # 2.7 cast as _add_info does
+    finally:
+        envs.close()
+
+
+def test_the_worker_pool_runs_every_item_in_order_and_raises_the_first_error():
+    from epcontrol.envs.vector import _Workers
+
+    pool = _Workers(3)
+    threads = list(pool._threads)
+    try:
+        assert pool.map(lambda i: i * i, 10) == [i * i for i in range(10)]
+        assert pool.map(lambda i: -i, 1) == [0]
+        seen = []
+
+        def f(i):
+            seen.append(i)
+            if i in (2, 5):
+                raise ValueError(f"item {i}")
+            return i
+
+        with pytest.raises(ValueError, match="item 2"):
+            pool.map(f, 8)
+        assert sorted(seen) == list(range(8))  # the other items still ran
+        assert pool.map(lambda i: i, 4) == [0, 1, 2, 3]  # the pool survives an error
+    finally:
+        pool.shutdown()
+    assert len(threads) == 2 and not any(t.is_alive() for t in threads)  # the caller is the third

@@ -26,8 +26,10 @@ same seed and actions, whatever ``num_threads``.
 
 from __future__ import annotations
 
+import itertools
 import os
-from concurrent.futures import ThreadPoolExecutor
+import queue
+import threading
 from copy import deepcopy
 from typing import Any
 
@@ -69,6 +71,63 @@ def default_threads() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
+class _Workers:
+    """``num_threads − 1`` persistent worker threads plus the caller's: :meth:`map` runs
+    ``fn(0) … fn(n − 1)`` on all of them, each thread taking the next index from a shared
+    counter (no per-item dispatch, the caller works too, uneven items balance out)."""
+
+    def __init__(self, num_threads: int):
+        self._tasks = [queue.SimpleQueue() for _ in range(num_threads - 1)]
+        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._threads = [threading.Thread(target=self._serve, args=(q,), daemon=True,
+                                          name=f"epcontrol-env-{k + 1}") for k, q in enumerate(self._tasks)]
+        for t in self._threads:
+            t.start()
+
+    def _serve(self, tasks):
+        while True:
+            job = tasks.get()
+            if job is None:
+                return
+            try:
+                job()
+            finally:
+                self._done.put(None)
+
+    def map(self, fn, n: int) -> list:
+        """``[fn(i) for i in range(n)]`` (in order); every call runs, then the exception of the
+        lowest index that raised is raised."""
+        results: list = [None] * n
+        errors: list = []
+        counter = itertools.count()  # next() is atomic under the GIL
+
+        def work():
+            while (i := next(counter)) < n:
+                try:
+                    results[i] = fn(i)
+                except BaseException as e:  # noqa: BLE001 - re-raised below
+                    errors.append((i, e))
+
+        helpers = self._tasks[:n - 1]
+        for q in helpers:
+            q.put(work)
+        try:
+            work()
+        finally:
+            for _ in helpers:
+                self._done.get()
+        if errors:
+            raise min(errors, key=lambda x: x[0])[1]
+        return results
+
+    def shutdown(self):
+        for q in self._tasks:
+            q.put(None)
+        for t in self._threads:
+            t.join()
+        self._tasks, self._threads = [], []
+
+
 class ThreadVectorEnv(VectorEnv):
     """N envs ``gymnasium.make(env_id, **env_kwargs)`` stepped in a thread pool (see the module).
 
@@ -90,14 +149,19 @@ class ThreadVectorEnv(VectorEnv):
         self.num_threads = min(default_threads() if threads is None else threads, self.num_envs)
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.copy = bool(copy)
-        self._pool = ThreadPoolExecutor(self.num_threads, thread_name_prefix="epcontrol-env") \
-            if self.num_threads > 1 else None
-        # the first env validates the arguments (a bad one raises before any thread starts)
+        self._pool = None
+
         def make():  # EpisodeHorizon: the env places its task (load pulses) within max_episode_steps
             return EpisodeHorizon(gym.make(env_id, **env_kwargs))
 
-        first = make()
-        self.envs = [first] + self._map(lambda _: make(), range(self.num_envs - 1))
+        first = make()  # validates the arguments: a bad one raises before any thread starts
+        self._pool = _Workers(self.num_threads) if self.num_threads > 1 else None
+        try:
+            self.envs = [first] + self._map(lambda _: make(), range(self.num_envs - 1))
+        except BaseException:
+            first.close()
+            self.close_extras()
+            raise
 
         self.metadata = dict(first.metadata)
         self.metadata["autoreset_mode"] = self.autoreset_mode
@@ -121,12 +185,7 @@ class ThreadVectorEnv(VectorEnv):
         items = list(items)
         if self._pool is None or len(items) < 2:
             return [fn(x) for x in items]
-        futures = [self._pool.submit(fn, x) for x in items]
-        errors = [f.exception() for f in futures]
-        for e in errors:
-            if e is not None:
-                raise e
-        return [f.result() for f in futures]
+        return self._pool.map(lambda k: fn(items[k]), len(items))
 
     # --- gymnasium VectorEnv API ----------------------------------------------------------------
     @property
@@ -163,11 +222,10 @@ class ThreadVectorEnv(VectorEnv):
         env_options = options or None
         idx = np.nonzero(mask)[0].tolist()
         results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=env_options), idx)
-        infos: dict = {}
-        for i, (obs, info) in zip(idx, results):
+        for i, (obs, _) in zip(idx, results):
             self._env_obs[i] = obs
             self._terminations[i] = self._truncations[i] = self._autoreset_envs[i] = False
-            infos = self._add_info(infos, info, i)
+        infos = self._batch_infos([(i, info) for i, (_, info) in zip(idx, results)])
         self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
         return (deepcopy(self._observations) if self.copy else self._observations), infos
 
@@ -190,18 +248,58 @@ class ThreadVectorEnv(VectorEnv):
         if len(actions) != self.num_envs:
             raise InputError(f"actions need num_envs = {self.num_envs} rows", key="actions", value=len(actions))
         results = self._map(lambda i: self._step_one(i, actions[i]), range(self.num_envs))
-        infos: dict = {}
+        env_infos = []
         for i, (obs, reward, terminated, truncated, info, reset_pair) in enumerate(results):
             self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
             if reset_pair is not None:  # same-step autoreset: final obs/info, then the reset's
-                infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, i)
+                env_infos.append((i, {"final_obs": obs, "final_info": info}))
                 obs, info = reset_pair
             self._env_obs[i] = obs
-            infos = self._add_info(infos, info, i)
+            env_infos.append((i, info))
+        infos = self._batch_infos(env_infos)
         self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         return ((deepcopy(self._observations) if self.copy else self._observations), np.copy(self._rewards),
                 np.copy(self._terminations), np.copy(self._truncations), infos)
+
+    def _batch_infos(self, env_infos: list) -> dict:
+        """The vector info of ``[(env index, info), ...]``: what :meth:`VectorEnv._add_info`
+        builds when called on each pair in turn (the same arrays, dtypes and ``_key`` masks),
+        built key by key instead of env by env."""
+        n = self.num_envs
+        out: dict = {}
+        keys: dict = {}  # key -> [(i, value), ...], keys in the order first seen
+        for i, info in env_infos:
+            for k, v in info.items():
+                keys.setdefault(k, []).append((i, v))
+        for k, items in keys.items():
+            mask = np.zeros(n, dtype=np.bool_)
+            if k == "final_obs":
+                array = np.full(n, fill_value=None, dtype=object)
+                for i, v in items:
+                    array[i] = v
+                    mask[i] = True
+                out[k], out["_" + k] = array, mask
+                continue
+            for i, _ in items:
+                mask[i] = True
+            dicts = [isinstance(v, dict) for _, v in items]
+            if any(dicts) and not all(dicts):
+                raise TypeError(f"info[{k!r}] is a dict in some envs and a value in others")
+            first = items[0][1]
+            if dicts[0]:
+                array = self._batch_infos(items)
+            else:  # the first env's value sets the batch type, as in _add_info
+                if type(first) in (int, float, bool) or issubclass(type(first), np.number):
+                    array = np.zeros(n, dtype=type(first))
+                elif isinstance(first, np.ndarray):
+                    array = np.zeros((n, *first.shape), dtype=first.dtype)
+                else:
+                    array = np.full(n, fill_value=None, dtype=object)
+                for i, v in items:
+                    array[i] = v
+            out[k], out["_" + k] = array, mask
+        return out
 
     def render(self):
         """The frames of all envs (a tuple), or None without a render mode."""
@@ -232,7 +330,7 @@ class ThreadVectorEnv(VectorEnv):
         for env in getattr(self, "envs", []):
             env.close()
         if getattr(self, "_pool", None) is not None:
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown()
             self._pool = None
 
     def __repr__(self) -> str:

@@ -648,6 +648,25 @@ class FastStepper:
             self.pos.append(np.asarray(s.region.block_cells[0][0], dtype=np.int64))
         self.nrows_arr = np.array(self.nrows, dtype=np.int64)
         self.key = _key(dyn)
+        # the per-muscle arrays of the compiled call, allocated once and refilled at every interval
+        # (the write-back copies out of them); the static entries are set here
+        n_m, nq = len(self.names), geo.element.n_qp
+        maxr = max(self.nrows) if n_m else 1
+        self.m_int0 = np.zeros((n_m, 9), dtype=np.int64)
+        self.m_pos = np.zeros((n_m, maxr), dtype=np.int64)
+        for m, s in enumerate(dyn.states.values()):
+            self.m_int0[m, MI_ROW0], self.m_int0[m, MI_NROWS] = self.rows[m], self.nrows[m]
+            self.m_int0[m, MI_ISO] = 0 if s.invariant == "I4" else 1
+            self.m_int0[m, MI_HILL] = int(s.hill)
+            self.m_pos[m, :self.nrows[m]] = self.pos[m]
+        self.m_int = np.zeros_like(self.m_int0)
+        self.m_flt = np.zeros((n_m, 10))
+        self.sr, self.sr_prev, self.rate = (np.zeros((n_m, maxr, nq)) for _ in range(3))
+        self.lbuf = np.zeros((n_m, 1, 2 * maxr * nq))
+        self.ly_last, self.ly0 = np.zeros((n_m, 2 * maxr * nq)), np.zeros((n_m, 2 * maxr * nq))
+        self.counters = np.zeros(4, dtype=np.int64)
+        self.sec = np.empty(n_m)
+        self.no_unit, self.no_loads = np.zeros(b.n_dof), np.zeros((0, 3))
 
     def run(self, t_end, commands, schedule):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
@@ -659,18 +678,20 @@ class FastStepper:
         kern.fill_states()
         states = tab.states.copy()
         n_m = len(self.names)
-        nq = geo.element.n_qp
-        maxr = max(self.nrows) if n_m else 1
-        m_int = np.zeros((n_m, 9), dtype=np.int64)
-        m_flt = np.zeros((n_m, 10))
-        m_pos = np.zeros((n_m, maxr), dtype=np.int64)
-        sr = np.zeros((n_m, maxr, nq))
-        sr_prev = np.zeros_like(sr)
-        rate = np.zeros_like(sr)
+        m_int, m_flt, m_pos = self.m_int, self.m_flt, self.m_pos
+        sr, sr_prev, rate = self.sr, self.sr_prev, self.rate
+        m_int[...] = self.m_int0
+        m_flt.fill(0.0)
+        sr.fill(0.0)
+        sr_prev.fill(0.0)
+        rate.fill(0.0)
         lsize = max([s.line.size for s in dyn.states.values() if s.line is not None] or [1])
-        lbuf = np.zeros((n_m, lsize, 2 * maxr * nq))
-        ly_last = np.zeros((n_m, 2 * maxr * nq))
-        ly0 = np.zeros((n_m, 2 * maxr * nq))
+        if self.lbuf.shape[1] != lsize:
+            self.lbuf = np.zeros((n_m, lsize, self.lbuf.shape[2]))
+        lbuf, ly_last, ly0 = self.lbuf, self.ly_last, self.ly0
+        lbuf.fill(0.0)
+        ly_last.fill(0.0)
+        ly0.fill(0.0)
         cmds = {}
         for m, (name, s) in enumerate(dyn.states.items()):
             mu = s.muscle
@@ -679,12 +700,8 @@ class FastStepper:
                 mu.validate(c)
             cmds[name] = c
             nr = self.nrows[m]
-            m_int[m, MI_ROW0], m_int[m, MI_NROWS] = self.rows[m], nr
-            m_int[m, MI_ISO] = 0 if s.invariant == "I4" else 1
-            m_int[m, MI_HILL] = int(s.hill)
             m_int[m, MI_ACTDYN] = int(bool(mu.activation_dynamics))
             m_int[m, MI_HAS_PREV] = int(s.sr_prev is not None)
-            m_pos[m, :nr] = self.pos[m]
             if s.hill:
                 m_flt[m, MF_COMMAND] = mu.command if c is None else float(c)
                 m_flt[m, MF_ALPHA] = s.activation
@@ -708,13 +725,14 @@ class FastStepper:
                 ly_last[m, :n2] = ln._y_last
                 ly0[m, :n2] = ln._y0
         if schedule is None:
-            base_f, unit, loads = b.forces.ravel().copy(), np.zeros(b.n_dof), np.zeros((0, 3))
+            base_f, unit, loads = b.forces.ravel().copy(), self.no_unit, self.no_loads
         else:
             base_f, unit, loads = schedule.base.ravel().copy(), schedule.unit.ravel().copy(), schedule.loads
         u_n = b.u.ravel().copy()
         v_n, a_n = dyn._v.copy(), dyn._a.copy()
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
-        counters = np.zeros(4, dtype=np.int64)
+        counters = self.counters
+        counters.fill(0)
         t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
@@ -726,7 +744,7 @@ class FastStepper:
         if counters[0] == 0:
             return True
         # the muscles' section forces of the new state (the env's observation), same laws
-        sec = np.empty(n_m)
+        sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below
         if section_forces(u_new, geo.cells, geo.dNdX, geo.dV, b.fibres_qp[0], tab.has_fibre, tab.cell_ptr, tab.entries,
                           kern.codes, kern.pars, kern.vols, kern.active, states, self.iopt[IO_MD] != 0, m_pos,
