@@ -15,7 +15,7 @@ An experiment, not a test: it writes into ``--out`` (a new folder, or one this s
   held-out targets (uniform in the env's target range, drawn with ``--eval-seed``, never seen
   in training: training targets come from the env seeds) for PPO, the static inverse of the EP
   controller (:meth:`EquilibriumPointController.for_env`; in "activation" mode the Hill inverse
-  with PD feedback, :meth:`HillActivationController.for_env`) and uniform random actions;
+  with PD feedback, :meth:`HillActivationController.for_env`) and uniform random actions (``--ppo-only``: PPO alone);
 * ``summary.json``: the arguments, the seeds, wall times and the table.
 
 Actions are normalised to [−1, 1] (``normalize_actions=True``); observations and rewards are
@@ -320,6 +320,8 @@ def parse(argv):
     ap.add_argument("--episode-steps", type=int, default=None,
                     help="control steps per episode (default: the registered 100 = 1 s)")
     ap.add_argument("--fast", action="store_true", help="coarse time steps (dt = 5 ms, 2 per control step)")
+    ap.add_argument("--ppo-only", action="store_true",
+                    help="evaluate only the trained policy (not the static inverse and random actions)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     for k in ("timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "eval_targets"):
@@ -365,8 +367,9 @@ def main(argv=None) -> dict:
         inverse = InversePolicy(mode, {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"},
                                 args.num_envs)
         space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float64)
-        policies = {"PPO": PPOPolicy(res["model"], res["vecnorm"]), inverse.name: inverse,
-                    "random actions": RandomPolicy(space, args.eval_seed)}
+        policies = {"PPO": PPOPolicy(res["model"], res["vecnorm"])}
+        if not args.ppo_only:
+            policies.update({inverse.name: inverse, "random actions": RandomPolicy(space, args.eval_seed)})
         bar = tqdm(total=len(targets) * len(policies), desc=f"evaluate {mode}", unit="episode", disable=args.quiet)
         for name, pol in policies.items():
             err, failed = evaluate(pol, targets, mode, num_envs=args.num_envs, num_threads=args.num_threads,

@@ -667,6 +667,29 @@ class FastStepper:
         self.counters = np.zeros(4, dtype=np.int64)
         self.sec = np.empty(n_m)
         self.no_unit, self.no_loads = np.zeros(b.n_dof), np.zeros((0, 3))
+        # the kernel state rows left by the last interval and the region-state objects written
+        # with them: while the regions hold exactly those objects, the rows are what
+        # ``fill_states`` would write (so it is skipped)
+        self._states_out, self._states_of = None, None
+
+    def _state_objects(self) -> list:
+        objs: list = [self.dyn.body.regions]
+        for r in self.dyn.body.regions:
+            objs.append(r.state)
+            objs.extend(r.state.items())
+        return objs
+
+    def _kernel_states(self):
+        """The kernel state rows of the current region states (the compiled call updates them)."""
+        out, of = self._states_out, self._states_of
+        self._states_out = self._states_of = None
+        if out is not None:
+            now = self._state_objects()
+            if len(now) == len(of) and all(a is b or (type(a) is tuple and a[0] == b[0] and a[1] is b[1])
+                                           for a, b in zip(now, of)):
+                return out
+        self.kern.fill_states()
+        return self.kern.tables[0].states.copy()
 
     def run(self, t_end, commands, schedule):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
@@ -675,8 +698,7 @@ class FastStepper:
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
-        kern.fill_states()
-        states = tab.states.copy()
+        states = self._kernel_states()
         n_m = len(self.names)
         m_int, m_flt, m_pos = self.m_int, self.m_flt, self.m_pos
         sr, sr_prev, rate = self.sr, self.sr_prev, self.rate
@@ -742,6 +764,7 @@ class FastStepper:
         if status != OK:
             return False
         if counters[0] == 0:
+            self._states_out, self._states_of = states, self._state_objects()
             return True
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
@@ -788,6 +811,7 @@ class FastStepper:
                 ln._y_last = ly_last[m, :n2].copy()
                 st["delayed_stretch"] = [states[r0:r0 + nr, :, ST_SR_D].copy()]
                 st["delayed_stretch_rate"] = [states[r0:r0 + nr, :, ST_RATE_D].copy()]
+        self._states_out, self._states_of = states, self._state_objects()
         return True
 
 
