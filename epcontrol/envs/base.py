@@ -409,9 +409,10 @@ class FEMEnv(gym.Env):
 
     def _observation(self):
         raw = np.asarray(self.observe(), dtype=np.float64)
-        finite = bool(np.all(np.isfinite(raw)))
+        fin = np.isfinite(raw)
+        finite = bool(fin.all())
         lo, hi = self.observation_space.low, self.observation_space.high
-        obs = np.clip(np.where(np.isfinite(raw), raw, 0.0), lo, hi)
+        obs = np.clip(raw if finite else np.where(fin, raw, 0.0), lo, hi)
         n = int(np.count_nonzero(obs != raw))
         return obs, n, finite
 

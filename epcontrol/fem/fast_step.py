@@ -714,7 +714,7 @@ class FastStepper:
         lbuf.fill(0.0)
         ly_last.fill(0.0)
         ly0.fill(0.0)
-        cmds = {}
+        cmds, thresholds = {}, {}
         for m, (name, s) in enumerate(dyn.states.items()):
             mu = s.muscle
             c = commands.get(name) if commands else None
@@ -731,7 +731,9 @@ class FastStepper:
                 thr = s.region.state.get("threshold")
                 if c is None and np.ndim(thr) != 0:
                     return False  # a per-point threshold without a command: the Python path
-                m_flt[m, MF_COMMAND] = float(thr) if c is None else mu.state_value(c)
+                if c is not None:
+                    thresholds[name] = mu.state_value(c)  # λ*, written back on success
+                m_flt[m, MF_COMMAND] = float(thr) if c is None else thresholds[name]
             m_flt[m, MF_TD] = s.td
             m_flt[m, MF_HPREV] = s.h_prev if s.h_prev is not None else 0.0
             sr[m, :nr] = s.sr[0]
@@ -799,7 +801,7 @@ class FastStepper:
                 s.activation = float(m_flt[m, MF_ALPHA])
                 st["activation"] = s.activation
             elif c is not None:
-                st["threshold"] = s.muscle.state_value(c)
+                st["threshold"] = thresholds[name]
             if c is not None:
                 s.muscle.command = float(c)
             if s.line is not None:
