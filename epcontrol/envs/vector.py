@@ -2,8 +2,9 @@
 
 ``gym.make_vec("epcontrol/MusclePair-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 returns a :class:`ThreadVectorEnv`.  It holds N envs made by ``gymnasium.make(env_id, **kwargs)``
-(each with its own time limit and seed) and steps them in ``num_threads`` worker threads (default
-one per core).  An env step whose heavy work releases the GIL (a compiled whole-step call) then
+(each with its own time limit and seed) and steps them in ``num_threads`` threads (default one per
+core): the caller and ``num_threads − 1`` persistent workers, each taking the next env from a
+shared counter.  An env step whose heavy work releases the GIL (a compiled whole-step call) then
 runs in parallel; a pure-Python step still works, only without the speed-up.
 
 Semantics are those of :class:`gymnasium.vector.SyncVectorEnv` (gymnasium 1.x):
