@@ -281,9 +281,13 @@ def plot_curves(curves: dict, path: Path) -> None:
     ax2.set_xlabel("env steps (control steps, 10 ms)")
     ax2.set_ylabel("final |x − x*| (mm)")
     ax2.set_yscale("log")
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
     for ax in (ax1, ax2):
         ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.01), ncol=2, fontsize=7, frameon=False)
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # thousands separated: 15 000 steps never run together
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}".replace(",", "\u2009")))
     fig.tight_layout()
     fig.savefig(path)
 
