@@ -86,11 +86,13 @@ def time_vector(envs, steps):
 def _process_worker(env_id, kw, steps, seed, barrier, out):
     env = gym.make(env_id, **kw)
     env.reset(seed=seed)
-    acts = actions_for(env.action_space, steps + 1, 1, seed)
-    env.step(acts[0, 0])
+    warm = 10  # a fresh process: the first steps load numba's cached functions
+    acts = actions_for(env.action_space, steps + warm, 1, seed)
+    for k in range(warm):
+        env.step(acts[k, 0])
     barrier.wait()
     t0 = time.perf_counter()
-    for k in range(1, steps + 1):
+    for k in range(warm, steps + warm):
         _, _, term, trunc, _ = env.step(acts[k, 0])
         if term or trunc:
             env.reset()
@@ -174,7 +176,7 @@ def run(env, sizes, steps, threads, sync, rounds=1, processes=False):
             if sync:
                 sync_r[n].append(time_vector(gym.make_vec(env_id, num_envs=n, vectorization_mode="sync", **kw), steps))
         if processes:
-            proc_r.append(time_processes(env_id, kw, max(steps, 5), n_threads))
+            proc_r.append(time_processes(env_id, kw, max(steps, 30), n_threads))
         print(f"  round {r + 1}: single {single_r[-1]:.1f} steps/s; "
               + ", ".join(f"N = {n}: {rate_r[n][-1]:.1f}" for n in sizes)
               + (f"; {n_threads} processes: {proc_r[-1]:.1f}" if processes else "")
