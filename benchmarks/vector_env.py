@@ -56,19 +56,28 @@ def actions_for(space, n_steps, n, seed=0):
     return rng.uniform(space.low, space.high, size=(n_steps, n) + space.shape)
 
 
-def time_single(env_id, kw, steps, seed=0):
+def step_alone(env_id, kw, steps, seed=0, warm=1, clock=time.perf_counter, ready=None):
+    """``clock()`` time (s) of ``steps`` steps of one env (``gym.make``) after ``warm`` warm-up
+    steps (first-call compilation, caches); ``ready()`` is called just before the timing starts."""
     env = gym.make(env_id, **kw)
     env.reset(seed=seed)
-    acts = actions_for(env.action_space, steps + 1, 1, seed)
-    env.step(acts[0, 0])  # warm-up (first-call compilation, caches)
-    t0 = time.perf_counter()
-    for k in range(1, steps + 1):
+    acts = actions_for(env.action_space, steps + warm, 1, seed)
+    for k in range(warm):
+        env.step(acts[k, 0])
+    if ready is not None:
+        ready()
+    t0 = clock()
+    for k in range(warm, steps + warm):
         _, _, term, trunc, _ = env.step(acts[k, 0])
         if term or trunc:
             env.reset()
-    wall = time.perf_counter() - t0
+    elapsed = clock() - t0
     env.close()
-    return steps / wall
+    return elapsed
+
+
+def time_single(env_id, kw, steps):
+    return steps / step_alone(env_id, kw, steps)
 
 
 def time_vector(envs, steps):
@@ -84,19 +93,8 @@ def time_vector(envs, steps):
 
 
 def _process_worker(env_id, kw, steps, seed, barrier, out):
-    env = gym.make(env_id, **kw)
-    env.reset(seed=seed)
-    warm = 10  # a fresh process: the first steps load numba's cached functions
-    acts = actions_for(env.action_space, steps + warm, 1, seed)
-    for k in range(warm):
-        env.step(acts[k, 0])
-    barrier.wait()
-    t0 = time.perf_counter()
-    for k in range(warm, steps + warm):
-        _, _, term, trunc, _ = env.step(acts[k, 0])
-        if term or trunc:
-            env.reset()
-    out.put(steps / (time.perf_counter() - t0))
+    # warm-up: a fresh process's first steps load numba's cached functions
+    out.put(steps / step_alone(env_id, kw, steps, seed, warm=10, ready=barrier.wait))
 
 
 def time_processes(env_id, kw, steps, n_proc):
@@ -129,18 +127,7 @@ def phases(env_id, kw, steps, n):
     out = {}
     fast_step.advance = timed
     try:
-        env = gym.make(env_id, **kw)
-        env.reset(seed=0)
-        acts = actions_for(env.action_space, steps + 1, 1)
-        env.step(acts[0, 0])
-        acc.clear()
-        t0 = time.thread_time()
-        for k in range(1, steps + 1):
-            _, _, term, trunc, _ = env.step(acts[k, 0])
-            if term or trunc:
-                env.reset()
-        total = time.thread_time() - t0
-        env.close()
+        total = step_alone(env_id, kw, steps, clock=time.thread_time, ready=acc.clear)
         comp = sum(acc.values())
         out["alone"] = {"compiled": comp / steps, "rest": (total - comp) / steps}
         envs = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)
