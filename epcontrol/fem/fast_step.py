@@ -646,6 +646,48 @@ class FastStepper:
             self.pos.append(np.asarray(s.region.block_cells[0][0], dtype=np.int64))
         self.nrows_arr = np.array(self.nrows, dtype=np.int64)
         self.key = _key(dyn)
+        # the per-muscle arrays of the compiled call, allocated once and refilled at every interval
+        # (the write-back copies out of them); the static entries are set here
+        n_m, nq = len(self.names), geo.element.n_qp
+        maxr = max(self.nrows) if n_m else 1
+        self.m_int0 = np.zeros((n_m, 9), dtype=np.int64)
+        self.m_pos = np.zeros((n_m, maxr), dtype=np.int64)
+        for m, s in enumerate(dyn.states.values()):
+            self.m_int0[m, MI_ROW0], self.m_int0[m, MI_NROWS] = self.rows[m], self.nrows[m]
+            self.m_int0[m, MI_ISO] = 0 if s.invariant == "I4" else 1
+            self.m_int0[m, MI_HILL] = int(s.hill)
+            self.m_pos[m, :self.nrows[m]] = self.pos[m]
+        self.m_int = np.zeros_like(self.m_int0)
+        self.m_flt = np.zeros((n_m, 10))
+        self.sr, self.sr_prev, self.rate = (np.zeros((n_m, maxr, nq)) for _ in range(3))
+        self.lbuf = np.zeros((n_m, 1, 2 * maxr * nq))
+        self.ly_last, self.ly0 = np.zeros((n_m, 2 * maxr * nq)), np.zeros((n_m, 2 * maxr * nq))
+        self.counters = np.zeros(4, dtype=np.int64)
+        self.sec = np.empty(n_m)
+        self.no_unit, self.no_loads = np.zeros(b.n_dof), np.zeros((0, 3))
+        # the kernel state rows left by the last interval and the region-state objects written
+        # with them: while the regions hold exactly those objects, the rows are what
+        # ``fill_states`` would write (so it is skipped)
+        self._states_out, self._states_of = None, None
+
+    def _state_objects(self) -> list:
+        objs: list = [self.dyn.body.regions]
+        for r in self.dyn.body.regions:
+            objs.append(r.state)
+            objs.extend(r.state.items())
+        return objs
+
+    def _kernel_states(self):
+        """The kernel state rows of the current region states (the compiled call updates them)."""
+        out, of = self._states_out, self._states_of
+        self._states_out = self._states_of = None
+        if out is not None:
+            now = self._state_objects()
+            if len(now) == len(of) and all(a is b or (type(a) is tuple and a[0] == b[0] and a[1] is b[1])
+                                           for a, b in zip(now, of)):
+                return out
+        self.kern.fill_states()
+        return self.kern.tables[0].states.copy()
 
     def run(self, t_end, commands, schedule):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
@@ -654,22 +696,23 @@ class FastStepper:
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
-        kern.fill_states()
-        states = tab.states.copy()
+        states = self._kernel_states()
         n_m = len(self.names)
-        nq = geo.element.n_qp
-        maxr = max(self.nrows) if n_m else 1
-        m_int = np.zeros((n_m, 9), dtype=np.int64)
-        m_flt = np.zeros((n_m, 10))
-        m_pos = np.zeros((n_m, maxr), dtype=np.int64)
-        sr = np.zeros((n_m, maxr, nq))
-        sr_prev = np.zeros_like(sr)
-        rate = np.zeros_like(sr)
+        m_int, m_flt, m_pos = self.m_int, self.m_flt, self.m_pos
+        sr, sr_prev, rate = self.sr, self.sr_prev, self.rate
+        m_int[...] = self.m_int0
+        m_flt.fill(0.0)
+        sr.fill(0.0)
+        sr_prev.fill(0.0)
+        rate.fill(0.0)
         lsize = max([s.line.size for s in dyn.states.values() if s.line is not None] or [1])
-        lbuf = np.zeros((n_m, lsize, 2 * maxr * nq))
-        ly_last = np.zeros((n_m, 2 * maxr * nq))
-        ly0 = np.zeros((n_m, 2 * maxr * nq))
-        cmds = {}
+        if self.lbuf.shape[1] != lsize:
+            self.lbuf = np.zeros((n_m, lsize, self.lbuf.shape[2]))
+        lbuf, ly_last, ly0 = self.lbuf, self.ly_last, self.ly0
+        lbuf.fill(0.0)
+        ly_last.fill(0.0)
+        ly0.fill(0.0)
+        cmds, thresholds = {}, {}
         for m, (name, s) in enumerate(dyn.states.items()):
             mu = s.muscle
             c = commands.get(name) if commands else None
@@ -677,12 +720,8 @@ class FastStepper:
                 mu.validate(c)
             cmds[name] = c
             nr = self.nrows[m]
-            m_int[m, MI_ROW0], m_int[m, MI_NROWS] = self.rows[m], nr
-            m_int[m, MI_ISO] = 0 if s.invariant == "I4" else 1
-            m_int[m, MI_HILL] = int(s.hill)
             m_int[m, MI_ACTDYN] = int(bool(mu.activation_dynamics))
             m_int[m, MI_HAS_PREV] = int(s.sr_prev is not None)
-            m_pos[m, :nr] = self.pos[m]
             if s.hill:
                 m_flt[m, MF_COMMAND] = mu.command if c is None else float(c)
                 m_flt[m, MF_ALPHA] = s.activation
@@ -690,7 +729,9 @@ class FastStepper:
                 thr = s.region.state.get("threshold")
                 if c is None and np.ndim(thr) != 0:
                     return False  # a per-point threshold without a command: the Python path
-                m_flt[m, MF_COMMAND] = float(thr) if c is None else mu.state_value(c)
+                if c is not None:
+                    thresholds[name] = mu.state_value(c)  # λ*, written back on success
+                m_flt[m, MF_COMMAND] = float(thr) if c is None else thresholds[name]
             m_flt[m, MF_TD] = s.td
             m_flt[m, MF_HPREV] = s.h_prev if s.h_prev is not None else 0.0
             sr[m, :nr] = s.sr[0]
@@ -706,13 +747,14 @@ class FastStepper:
                 ly_last[m, :n2] = ln._y_last
                 ly0[m, :n2] = ln._y0
         if schedule is None:
-            base_f, unit, loads = b.forces.ravel().copy(), np.zeros(b.n_dof), np.zeros((0, 3))
+            base_f, unit, loads = b.forces.ravel().copy(), self.no_unit, self.no_loads
         else:
             base_f, unit, loads = schedule.base.ravel().copy(), schedule.unit.ravel().copy(), schedule.loads
         u_n = b.u.ravel().copy()
         v_n, a_n = dyn._v.copy(), dyn._a.copy()
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
-        counters = np.zeros(4, dtype=np.int64)
+        counters = self.counters
+        counters.fill(0)
         t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
@@ -722,9 +764,10 @@ class FastStepper:
         if status != OK:
             return False
         if counters[0] == 0:
+            self._states_out, self._states_of = states, self._state_objects()
             return True
         # the muscles' section forces of the new state (the env's observation), same laws
-        sec = np.empty(n_m)
+        sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below
         if section_forces(u_new, geo.cells, geo.dNdX, geo.dV, b.fibres_qp[0], tab.has_fibre, tab.cell_ptr, tab.entries,
                           kern.codes, kern.pars, kern.vols, kern.active, states, self.iopt[IO_MD] != 0, m_pos,
@@ -756,7 +799,7 @@ class FastStepper:
                 s.activation = float(m_flt[m, MF_ALPHA])
                 st["activation"] = s.activation
             elif c is not None:
-                st["threshold"] = s.muscle.state_value(c)
+                st["threshold"] = thresholds[name]
             if c is not None:
                 s.muscle.command = float(c)
             if s.line is not None:
@@ -768,6 +811,7 @@ class FastStepper:
                 ln._y_last = ly_last[m, :n2].copy()
                 st["delayed_stretch"] = [states[r0:r0 + nr, :, ST_SR_D].copy()]
                 st["delayed_stretch_rate"] = [states[r0:r0 + nr, :, ST_RATE_D].copy()]
+        self._states_out, self._states_of = states, self._state_objects()
         return True
 
 
