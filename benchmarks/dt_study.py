@@ -4,7 +4,7 @@
 
 For each action mode (lambda, rc, activation) and a reflex delay (lambda, td = 10 ms), one
 rollout of N control steps (control period 10 ms; the same random actions, uniform in the
-middle 60 % of the box; activation mode: excitations 0.02–0.08, see tests/test_fast_step.py)
+middle 60 % of the box; activation mode: excitations 0.02–0.08, see tests/fem/test_fast_step.py)
 is run with dt = 10 ms / frame_skip and with dt/4.  Error = max over the control instants of
 |x − x_ref| (junction displacement) over the motion max x_ref − min x_ref; the muscle forces'
 error relative to their range is printed too.  Criterion (issue 18): displacement error ≤ 1 %.

@@ -21,6 +21,7 @@ import pytest
 
 TESTS_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS_DIR))
+sys.path.insert(0, str(TESTS_DIR / "sweeps"))
 from test_output_safety import signal_when  # noqa: E402
 from test_sweep import PROTOCOLS_ENV, demo_sweep, records  # noqa: E402
 

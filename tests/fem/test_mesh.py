@@ -27,7 +27,7 @@ from epcontrol.fem.mesh_io import from_meshio, read, read_ansys, write_vtu, writ
 
 DATA = Path(
     os.environ.get("EPCONTROL_BADIN_DIR")
-    or Path(__file__).resolve().parents[2] / "shared" / "data" / "badinface"
+    or Path(__file__).resolve().parents[3] / "shared" / "data" / "badinface"
 )
 BADIN = DATA / "mesh" / "badinface_oop_csa_midsagittal"
 needs_data = pytest.mark.skipif(not (BADIN.with_suffix(".elem")).exists(),

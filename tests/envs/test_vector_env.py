@@ -25,7 +25,7 @@ from epcontrol.errors import InputError
 
 ENV_ID = "epcontrol/MusclePair-v0"
 FAST = dict(dt=0.005, frame_skip=2, action_mode="rc")
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def native(n, threads=2, **kw):

@@ -37,7 +37,7 @@ from epcontrol.protocols import lip_protrusion as lp
 def _badin_dir() -> Path:
     from epcontrol.data import find_data_dir
 
-    for c in (find_data_dir("badinface"), Path(__file__).resolve().parents[2] / "shared" / "data" / "badinface"):
+    for c in (find_data_dir("badinface"), Path(__file__).resolve().parents[3] / "shared" / "data" / "badinface"):
         if c and (Path(c) / "mesh" / "badinface_oop_csa_midsagittal.elem").is_file():
             return Path(c)
     return Path("/nonexistent/badinface")
