@@ -40,6 +40,9 @@ Muscle force (N): F_m = (1/l0) ∫ P_f dV0, the fibre's nominal stress P_f = (F 
 of the muscle's active law integrated over its reference volume and divided by the muscle's
 rest length (the force of a uniform 1-D muscle with the same work rate; the IC force for a
 uniform bar).
+
+Size: the EP map, its inverse and the apparent stiffness share one snapshot-and-solve machinery over
+any muscle model; the step response is a few lines on top.
 """
 
 from __future__ import annotations

@@ -11,6 +11,9 @@ failure, a failed check or an internal error (partial results written; an intern
 traceback goes to ``error.txt`` unless ``EPCONTROL_TRACEBACK=1``); 130 interrupted -- Ctrl-C
 or SIGTERM (partial results written).  ``sweep``: 0 when the sweep completed, even with failed points; 1 when every
 point failed; 2 invalid sweep file; 130 interrupted (tables of what finished written).
+
+Size: every subcommand's argparse definition next to its handler, so `epcontrol <cmd> --help` and
+the code that runs it are read together.
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ Hill (Blemker 2005, dimensionless)::
 Energy derivatives W_a = ∂W/∂I_a, W_ab = ∂²W/∂I_a∂I_b (Pa) of Mooney–Rivlin (5 parameters,
 on Ĩ1, Ĩ2), Blemker's passive fibre (Ĩ4), Criscione's shear (Ĩ1, Ĩ4, Ĩ5), U(J) and the active
 fibre laws (DLM on I4 or Ĩ4, Hill on Ĩ4, sfepy's Gaussian fibre law on I4).
+
+Size: every law in one file on purpose: the one-definition rule is checked by reading one file, and
+numba refreshes cached callers per file (see fem/kernels.py).
 """
 
 from __future__ import annotations

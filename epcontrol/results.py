@@ -22,6 +22,9 @@ Safety rules:
         out.write_csv("results.csv", df)
         out.save_figure("force.png", fig)
     # committed with status "ok"; on an exception: committed with the error, re-raised
+
+Size: the output-safety contract (staging, lock, atomic commit, status file, restore) is one state
+machine; its invariants would otherwise span files.
 """
 
 from __future__ import annotations

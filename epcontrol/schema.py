@@ -20,6 +20,9 @@ Every error is a :class:`~epcontrol.errors.ConfigError` whose message is one lin
 
 A leaf module (it imports only :mod:`epcontrol.errors`): :mod:`epcontrol.config`,
 :mod:`epcontrol.protocols` and :mod:`epcontrol.sweeps.spec` build on it.
+
+Size: one converter per supported field type, each with its one-line error; they share the message
+helpers.
 """
 
 from __future__ import annotations

@@ -35,6 +35,9 @@ an :class:`EPSequence` of kind "lambda", so the shifts are this module's.
 Files are UTF-8 (a byte-order mark is accepted).  Bounds: at most :data:`MAX_TARGETS`
 targets, each ``shift`` / ``hold`` at most :data:`MAX_SEGMENT` s, the whole sequence at most
 :data:`MAX_DURATION` s of simulated time.
+
+Size: EP sequences, their TOML and CSV scripts and the timed scripts over named groups share the
+readers and the line-numbered errors.
 """
 
 from __future__ import annotations

@@ -24,6 +24,9 @@ points, builds S and the 6×6 Voigt 𝔻 directly, components first
 matmuls; :class:`ReferenceAssembler` is the plain version on full fourth-order tensors and
 einsums, kept as the reference the fast one is tested against (equal to round-off,
 tests/test_fast_core.py).  Measured (benchmarks/): ~10× faster tangent assembly.
+
+Size: the sparsity pattern, the assembler's dispatch to the compiled kernels and the numpy path they
+are checked against.
 """
 
 from __future__ import annotations

@@ -44,6 +44,8 @@ is not finite) is undone and replaced by two half steps, recursively, up to
 ``max_cutbacks`` halvings; then :class:`~epcontrol.errors.ConvergenceError` (or
 :class:`~epcontrol.errors.InvertedElementError`) names the step, the time and the cells,
 and the body keeps the last accepted state.
+
+Size: the generalised-α integrator: its options, predictors, recursive halving and muscle updates.
 """
 
 from __future__ import annotations

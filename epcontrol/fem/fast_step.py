@@ -12,6 +12,10 @@ when it is not positive definite.
 A step that fails after every cut-back is *not* reported from here: the caller re-runs the
 interval through the Python integrator from the unchanged start state, which raises the
 usual :class:`~epcontrol.errors.NumericalError` with its message.
+
+Size: one compiled call (numba caches callers per file, see kernels.py): the interval, its Newton
+loop, the banded Cholesky and the muscle state stay in one file, with the Python class that packs
+their arguments.
 """
 
 from __future__ import annotations

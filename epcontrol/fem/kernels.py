@@ -20,6 +20,10 @@ Material table: one row per region of the body, ``code`` (see :data:`CODES`), pa
 ``par`` (row of :data:`N_PAR`), and per (region cell, quadrature point) a state row of
 :data:`N_STATE` numbers: λ*, α, rate gain g, rate offset r (dSR/dt = g·SR + r), delayed flag
 (0: none, 1: SR_d and rate_d given, 2: SR_d given, rate_d = the current rate), SR_d, rate_d.
+
+Size: numba caches a compiled function with its file and refreshes a caller only when the caller's
+own file changes; kernels that call each other stay in one file so that an edit recompiles all of
+them.
 """
 
 from __future__ import annotations

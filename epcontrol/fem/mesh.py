@@ -19,6 +19,9 @@ repeated nodes in a cell, non-finite coordinates, duplicate ids, sets naming cel
 that do not exist); :meth:`Mesh.validate` (called by every reader) also rejects stray and
 duplicate nodes, inverted, collapsed and duplicated cells; the generators refuse meshes of
 more than :data:`MAX_CELLS` cells.
+
+Size: most of it is the Mesh's validation, one message per kind of malformed input (readers and
+writers are in mesh_io.py).
 """
 
 from __future__ import annotations

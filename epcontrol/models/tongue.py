@@ -56,6 +56,9 @@ Mirror map (:attr:`TongueGeometry.mirror`): the node nearest to each node's refl
 (README: every node has a partner within 4.2 µm, the file's rounding).  ``symmetric=True``
 replaces the points by their mirror means and the ``_R`` directions by the mirrored ``_L``
 ones, so a symmetric command gives a symmetric answer to round-off (the tests' check).
+
+Size: one data package, one file: the reader of the ICP tongue, the muscle groups and their σmax /
+l0 rules, and the palate contact.
 """
 
 from __future__ import annotations

@@ -53,6 +53,9 @@ max_penetration: the deepest paired tongue node inside the palate (m)); ``loops.
 node: shift, coactivation, direction, forward, area_mm2, closure_reached, min_gap_m,
 max_penetration_m, path_length_mm, end_to_start_mm); ``targets.csv`` (λ per target and case);
 ``dorsum_paths.png``.
+
+Size: the protocol with its loop measures (path, signed area, direction) and the palate gap they
+need.
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@
 Everything a sweep will run is resolved and validated here, before anything runs: the base
 config, the fixed ``[set]`` values, every grid value and random draw, and each point's whole
 config (so a value out of range at the 37th point is an exit-2 error, not a failed run).
+
+Size: the sweep file's schema (grid, random, set, plot) and its checks against the protocol's config
+schema.
 """
 
 from __future__ import annotations
