@@ -16,7 +16,7 @@ For each activation level a (``levels``, e.g. 0.3 and 1.0):
   (mean forward displacement of the upper- and lower-lip landmarks), matched within
   ``calibration_rtol``·objective_hill (default 0.5 %, inside the 1 % of the issue).
 
-**Time integration.**  The trajectories come from :func:`simulate`, which advances the body
+**Time integration** (:mod:`epcontrol.models.face_run`).  The trajectories come from :func:`simulate`, which advances the body
 between output times through ONE function, the *stepper*: ``stepper(model, command_at, t0, t1)``.
 ``integrator = "dynamic"`` (default) uses :func:`dynamic_stepper`: the implicit dynamics of
 :mod:`epcontrol.fem.dynamics` (generalised-α, steps of at most ``dt``, mass 1040 kg/m³,
@@ -100,19 +100,22 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 
-from .. import laws
-from ..errors import ConfigError, NumericalError
+from ..errors import ConfigError
 from ..fem.mesh_io import write_vtu_series
 from ..fem.solvers import NewtonOptions
 from .. import progress
-from ..models.face import LANDMARKS, OOP, FaceModel, FaceTissue, OOPLaw, load_badin
+from ..models.face import LANDMARKS, FaceModel, FaceTissue, OOPLaw, load_badin
+from ..models.face_figures import fig_shapes, fig_stress_strain, fig_time
+from ..models.face_figures import level_tag as _level_tag
 from ..models.lips import LipGeometry, lip_geometry
+# the steppers, the run and the calibration live in the library (re-exported here)
+from ..models.face_run import (HISTORY_FREE, LANDMARK_COLUMNS, MODELS, STEPPERS, Trajectory, calibrate_dlm,  # noqa: F401
+                               calibrate_dlm_dynamic, dynamic_stepper, final_objective, illinois_search,
+                               quasi_static_stepper, ramp, simulate)
 from . import Protocol, RunOutcome, register
 
-LANDMARK_COLUMNS = ["model", "level", "time", "node", "von_mises_stress", "von_mises_strain", "dx", "dy", "dz"]
 CALIBRATION_COLUMNS = ["level", "hill_activation", "dlm_lambda", "objective_hill", "objective_dlm"]
 GAP_COLUMNS = ["model", "level", "time", "min_gap", "contact_gap"]
-MODELS = ("hill", "dlm")
 
 
 # ====================================================================== configuration
@@ -210,282 +213,6 @@ class LipProtrusionParams:
         return np.unique(np.round(np.append(t, self.ramp_time), 12))
 
 
-# ====================================================================== commands
-def ramp(start: float, end: float, ramp_time: float):
-    """Command schedule c(t) = start + (end − start)·min(t/ramp_time, 1)."""
-    def command_at(t: float) -> float:
-        return float(start + (end - start) * min(max(t / ramp_time, 0.0), 1.0))
-    return command_at
-
-
-# ====================================================================== the time-stepping seam
-def quasi_static_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1) -> None:
-    """Advance ``model`` from t0 to t1 QUASI-STATICALLY: static equilibrium at the command
-    ``command_at(t1)`` (ramped from the current one over ``n_steps`` load steps).
-
-    No inertia, damping, reflex delay or velocity terms.  If the command has not changed
-    since t0 the equilibrium is unchanged and no solve is made.  This is the seam where the
-    implicit dynamic integrator will plug in (same signature, see :data:`STEPPERS`).
-    """
-    c0, c1 = command_at(t0), command_at(t1)
-    if c1 == model.muscles[OOP].command and c1 == c0:
-        return None
-    model.before_step()  # the lip contact pairs of the current state
-    return model.equilibrate({OOP: c1}, n_steps=n_steps)
-
-
-@dataclass
-class _DynamicReport:
-    iterations: int
-    cutbacks: int
-
-
-def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_steps: int = 1,
-                    dt: float = 0.005, alpha: float = 19.0, beta: float = 0.055,
-                    tangent_reuse: str = "off") -> _DynamicReport:
-    """Advance ``model`` from t0 to t1 with the implicit dynamics (:mod:`epcontrol.fem.dynamics`:
-    mass 1040 kg/m³, Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s,
-    β = 0.055 s of SPEC §1.3 by default, generalised-α, steps of at most ``dt``), the OOP command
-    ``command_at(t)`` at every step (λ for the DLM; for the Hill model the excitation, which the
-    activation follows with its first-order dynamics).  With lip contact its pairs are renewed
-    before every step (small sliding within a step).  A run that starts at t0 = 0 starts from rest;
-    ``n_steps`` (static load steps) is not used.  ``tangent_reuse`` ("off", "krylov",
-    "modified"; :class:`~epcontrol.fem.solvers.NewtonOptions`) keeps the factorised effective
-    matrix across iterations and steps on large bodies (docs/face.md); the model's linear
-    solver is used."""
-    from ..fem.dynamics import Dynamics, DynamicsOptions
-
-    dyn = getattr(model, "_dynamics", None)
-    if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
-        newton = NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse,
-                               linear_solver=model.solver.options.linear_solver)
-        dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=alpha, beta=beta,
-                                                      newton=newton), t0=t0)
-        model._dynamics = dyn
-    it0, cut0 = dyn.iterations, dyn.cutbacks
-    model.before_step()  # the lip contact pairs of the current state, renewed before every step
-    renew = model.before_step if model.body.items else None  # None: the compiled interval stays usable
-    dyn.advance(t1, commands=lambda t: {OOP: command_at(t)}, callback=renew)
-    return _DynamicReport(dyn.iterations - it0, dyn.cutbacks - cut0)
-
-
-#: A stepper advances a model's body from t0 to t1 under ``command_at(t)``.  ``history_free``
-#: steppers (statics) depend on the final command only, so the calibration may warm-start.
-STEPPERS = {"quasi_static": quasi_static_stepper, "dynamic": dynamic_stepper}
-HISTORY_FREE = {"quasi_static": True, "dynamic": False}
-
-
-@dataclass
-class Trajectory:
-    times: list = field(default_factory=list)
-    landmarks: list = field(default_factory=list)  # rows for landmarks.csv
-    gaps: list = field(default_factory=list)  # (time, min_gap, contact_gap)
-    frames: list = field(default_factory=list)  # VTU frames (time, point_data, cell_data)
-    final_u: np.ndarray | None = None
-
-
-def simulate(model: FaceModel, command_at, times, *, stepper, label: str, level: float,
-             strain_measure: str = "hencky", n_steps: int = 1, vtu: bool = False, log=None) -> Trajectory:
-    """Run ``model`` from rest through ``times`` (s) under ``command_at``; record the outputs
-    (``log``: optional progress callback, one line per output time)."""
-    model.reset()
-    traj = Trajectory()
-    t_prev = float(times[0])
-    for k, t in enumerate(times):
-        t = float(t)
-        rep = None
-        if k > 0:
-            try:
-                rep = stepper(model, command_at, t_prev, t, n_steps=n_steps)
-            except NumericalError as e:
-                raise type(e)(f"{label} model, level {level:g}, t = {t:g} s: {e}") from e
-        t_prev = t
-        tensors = model.cell_measures(strain_measure)
-        meas = model.landmark_measures(strain_measure, tensors)
-        disp = model.landmark_displacements()
-        for n in LANDMARKS:
-            s, e = meas[n]
-            d = disp[n]
-            traj.landmarks.append(dict(zip(LANDMARK_COLUMNS, (label, level, t, n, s, e, d[0], d[1], d[2]))))
-        traj.gaps.append((t, model.lip_gap(), model.contact_gap()))
-        traj.times.append(t)
-        if log:
-            its = f", {rep.iterations} Newton iterations, {rep.cutbacks} cut-backs" if rep is not None else ""
-            log(f"  {label} level {level:g}: t = {t:.3f} s, protrusion {model.protrusion() * 1e3:.4f} mm{its}")
-        if vtu:
-            svm, evm = model.cell_von_mises(strain_measure, tensors)
-            traj.frames.append((t, {"displacement": model.body.u.copy()},
-                                {"von_mises_stress": svm, "von_mises_strain": evm,
-                                 "oop": np.isin(np.arange(model.body.mesh.n_cells), model.geometry.oop_cells)}))
-    traj.final_u = model.body.u.copy()
-    return traj
-
-
-# ====================================================================== calibration
-def final_objective(model: FaceModel, command: float, *, stepper, duration: float, warm: bool, n_steps: int) -> float:
-    """Protrusion objective at t = duration for a constant final command (the schedule's
-    ramp is irrelevant for a history-free stepper; otherwise it is re-run from rest)."""
-    if not warm:
-        model.reset()
-    start = model.muscles[OOP].command
-    try:
-        stepper(model, ramp(start, command, duration), 0.0, duration, n_steps=n_steps)
-    except NumericalError:
-        if not warm:
-            raise
-        # a warm start from a distant command failed: statics is path-independent, so retry
-        # from rest with twice the load steps
-        model.reset()
-        stepper(model, ramp(model.muscles[OOP].command, command, duration), 0.0, duration, n_steps=2 * n_steps)
-    return model.protrusion()
-
-
-def calibrate_dlm(model: FaceModel, target: float, *, level: float, stepper, duration: float, warm: bool,
-                  rtol: float, max_iter: int, n_steps: int, log=None):
-    """λ (m) with protrusion(λ) = target at the final (static) state, |mismatch| ≤ rtol·target:
-    :func:`illinois_search` on :func:`final_objective`.  Returns (λ, objective, evaluations)."""
-    def objective(x):
-        return final_objective(model, x, stepper=stepper, duration=duration, warm=warm, n_steps=n_steps)
-
-    return illinois_search(objective, target, l0=model.l0, lc=model.lc, level=level, rtol=rtol,
-                           max_iter=max_iter, log=log)
-
-
-def illinois_search(objective, target: float, *, l0: float, lc: float, level: float, rtol: float,
-                    max_iter: int, log=None, what: str = ""):
-    """λ (m) with objective(λ) = target, |mismatch| ≤ rtol·target: Illinois regula falsi
-    on [λ_lo, λ_hi], starting from objective(l0) = 0 (no active force) and the guess
-    λ = l0·(1 − (lc/l0)·ln(1 + a)) (the DLM stress at rest equal to a·σmax); while the objective
-    is short of the target, λ_lo moves down along the secant of the last two points (1.5× its
-    step, at most 1.6× as far from l0).  Returns (λ, objective, evaluations) of the best point."""
-    if not target > 0:
-        raise NumericalError(f"calibration: the Hill model did not protrude the lips at level {level:g} "
-                             f"(objective {target:.3g} m)")
-    hi, f_hi = l0, -target  # f(λ) = protrusion(λ) − target
-    lam = l0 - laws.ic_length(float(level), 0.0, float(lc), 1.0)  # inverse IC at F = a·Fmax
-    evals = 0
-
-    def f(x):
-        nonlocal evals
-        evals += 1
-        v = objective(x)
-        if log:
-            log(f"  calibration level {level:g}{what}: λ = {x * 1e3:.4f} mm -> protrusion {v * 1e3:.4f} mm "
-                f"(target {target * 1e3:.4f} mm, mismatch {(v - target) / target * 100:+.3f} %)")
-        return v - target, v
-
-    f_lo, obj = f(lam)
-    lo = lam
-    while f_lo < 0:  # not enough protrusion yet: move λ down (more activation)
-        if evals >= max_iter:
-            raise NumericalError(f"calibration: no bracket for level {level:g} after {evals} evaluations "
-                                 f"(λ = {lo:.6g} m gives protrusion {obj:.4g} m < target {target:.4g} m)")
-        # secant through the last two points, overshooting by half; at most 1.6× as far from l0
-        slope = (f_lo - f_hi) / (hi - lo)  # d(protrusion)/d(−λ) > 0
-        step = 1.5 * (-f_lo) / slope if slope > 0 else 0.6 * (l0 - lo)
-        new = max(lo - step, l0 - 1.6 * (l0 - lo))
-        hi, f_hi = lo, f_lo
-        lo = new
-        if lo <= 0:
-            raise NumericalError(f"calibration: λ would become <= 0 for level {level:g}")
-        f_lo, obj = f(lo)
-    best = (lo, obj, abs(f_lo))
-    side = 0
-    while abs(f_lo) > rtol * target:
-        if evals >= max_iter:
-            raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g} "
-                                 f"in {evals} evaluations (best λ = {best[0]:.6g} m, mismatch "
-                                 f"{best[2] / target:.3g})")
-        x = hi - f_hi * (lo - hi) / (f_lo - f_hi)
-        fx, ox = f(x)
-        if abs(fx) < best[2]:
-            best = (x, ox, abs(fx))
-        if abs(fx) <= rtol * target:
-            lo, f_lo, obj = x, fx, ox
-            break
-        if fx > 0:  # too much protrusion: x is a new lower end (λ too small)
-            lo, f_lo = x, fx
-            if side == -1:
-                f_hi *= 0.5
-            side = -1
-        else:
-            hi, f_hi = x, fx
-            if side == 1:
-                f_lo *= 0.5
-            side = 1
-        obj = ox
-    lam_best, obj_best, _ = best
-    return lam_best, obj_best, evals
-
-
-def calibrate_dlm_dynamic(model: FaceModel, target: float, *, level: float, run, rtol: float, max_iter: int,
-                          n_steps: int, duration: float, seed: str = "static", log=None):
-    """λ (m) whose *dynamic* run ends at protrusion(t = duration) = target within rtol·target.
-
-    The dynamic objective needs a whole run from rest per evaluation, so the search starts
-    where statics puts it: (1) :func:`calibrate_dlm` with the quasi-static stepper gives λ_qs
-    (cheap, warm-started) and the static slope s = dP/dλ there (one more static solve);
-    (2) secant iterations on the dynamic objective f(λ) = P_dyn(λ) − target from λ_qs, the
-    first step λ_qs − f(λ_qs)/s.  ``run(λ)`` simulates the DLM from rest and returns its
-    :class:`Trajectory`; the trajectory of the accepted λ is returned, so the calibrated run
-    is not repeated.  Returns (λ, objective, evaluations, trajectory); evaluations counts the
-    dynamic runs.
-
-    ``seed = "formula"`` skips the static search (on the Badin face one static evaluation with
-    lip contact costs more than a whole dynamic run with ``dynamic_tangent_reuse``): the
-    bracketed :func:`illinois_search` runs on the dynamic objective itself, from the guess of
-    the lumped law.
-    """
-    if seed == "formula":
-        trajs = {}  # λ -> trajectory of every evaluation (Badin: ~20 MB each with its VTU frames)
-
-        def objective(x):
-            trajs[x] = run(x)
-            return model.protrusion()
-
-        lam, obj, n = illinois_search(objective, target, l0=model.l0, lc=model.lc, level=level, rtol=rtol,
-                                      max_iter=max_iter, log=log, what=" (dynamic)")
-        if abs(obj - target) > rtol * target:  # illinois_search raises first; kept as a guard
-            raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g}")
-        return lam, obj, n, trajs[lam]
-    lam, _, n_qs = calibrate_dlm(model, target, level=level, stepper=quasi_static_stepper, duration=duration,
-                                 warm=True, rtol=min(rtol, 1e-3), max_iter=max_iter, n_steps=n_steps)
-    dlam = 0.01 * (model.l0 - lam)
-    p_a = final_objective(model, lam, stepper=quasi_static_stepper, duration=duration, warm=True, n_steps=n_steps)
-    p_b = final_objective(model, lam - dlam, stepper=quasi_static_stepper, duration=duration, warm=True,
-                          n_steps=n_steps)
-    slope = (p_a - p_b) / dlam  # dP/dλ < 0: less λ, more protrusion
-    if log:
-        log(f"  calibration level {level:g}: quasi-static λ = {lam * 1e3:.4f} mm ({n_qs} static evaluations), "
-            f"dP/dλ = {slope:.4g}")
-    if not slope < 0:
-        raise NumericalError(f"calibration: the static protrusion does not grow as λ falls at level {level:g} "
-                             f"(dP/dλ = {slope:.3g})")
-    best = None
-    prev = None
-    for k in range(1, max_iter + 1):
-        traj = run(lam)
-        obj = model.protrusion()
-        f = obj - target
-        if log:
-            log(f"  calibration level {level:g}: dynamic run {k}: λ = {lam * 1e3:.4f} mm -> protrusion "
-                f"{obj * 1e3:.4f} mm (target {target * 1e3:.4f} mm, mismatch {f / target * 100:+.3f} %)")
-        if best is None or abs(f) < abs(best[1] - target):
-            best = (lam, obj, traj)
-        if abs(f) <= rtol * target:
-            return lam, obj, k, traj
-        if prev is not None and prev[0] != lam:
-            sec = (f - prev[1]) / (lam - prev[0])
-            if sec < 0:
-                slope = sec
-        prev = (lam, f)
-        lam = lam - f / slope
-        if not 0 < lam < model.l0:
-            break
-    raise NumericalError(f"calibration did not reach {rtol:g} relative mismatch for level {level:g} in "
-                         f"{max_iter} dynamic runs (best λ = {best[0]:.6g} m, mismatch "
-                         f"{abs(best[1] - target) / target:.3g})")
-
 
 # ====================================================================== building the models
 def badin_data_dir(m: LipModelParams, *, key: str = "model.data_dir", file=None) -> Path | None:
@@ -556,10 +283,6 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
 
 
 # ====================================================================== analysis
-def _level_tag(level: float) -> str:
-    return f"{level:g}".replace(".", "p")
-
-
 def stress_strain_gap(hill: pd.DataFrame, dlm: pd.DataFrame) -> float:
     """Largest |σ_dlm(ε) − σ_hill(ε)| over the common strain range, relative to max σ_hill
     (curves as recorded over time; the DLM curve interpolated at the Hill strains)."""
@@ -631,133 +354,6 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
                              min_lip_gap=min_gap, min_contact_gap=min_contact, interpenetrates=inter,
                              kept=not (inter and p.drop_interpenetrating)))
     return pd.DataFrame(rows)
-
-
-# ====================================================================== figures
-def _plt():
-    from ..plotting import pyplot
-
-    return pyplot()
-
-
-def _style(model: str) -> dict:
-    from ..plotting import colour
-
-    return dict(color=colour(model), ls="-" if model == "hill" else "--")
-
-
-_STYLE = {m: _style(m) for m in MODELS}
-_NAMES = {"hill": "Hill", "dlm": "DLM"}
-
-
-def _edges_where(g, mask_nodes):
-    from ..models.face_geometry import mesh_edges
-
-    e = mesh_edges(g.mesh)
-    return e[mask_nodes[e].all(axis=1)]
-
-
-def fig_shapes(writer, g, finals: dict, level: float, mag: float):
-    """Rest and final shapes of both models: sagittal (midsagittal section) and frontal
-    (skin) views around the mouth, displacements × ``mag``."""
-    plt = _plt()
-    from matplotlib.collections import LineCollection
-
-    P = g.mesh.points
-    tol = 1e-4 * g.mesh.size
-    lm = g.landmarks
-    centre = 0.5 * (P[lm["upper_lip"]] + P[lm["lower_lip"]])
-    half = 1.5 * abs(P[lm["lip_corner"], 1] - centre[1])
-    near = np.linalg.norm(P - centre, axis=1) < 1.6 * half
-    mid = (np.abs(P[:, 1]) <= tol) & near
-    skin = (g.layer == g.layer.max()) & near
-    views = ((mid, (0, 2), "sagittal section (y = 0)"), (skin, (1, 2), "frontal view (skin)"))
-    spans = []
-    for mask, (a, b), _ in views:  # panel widths in proportion to the data (equal aspect)
-        Q = np.concatenate([P[mask]] + [(P + mag * u)[mask] for u in finals.values()])
-        spans.append(max(np.ptp(Q[:, a]), 1e-9) / max(np.ptp(Q[:, b]), 1e-9))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={"width_ratios": spans})
-    for ax, (mask, (a, b), title) in zip(axes, views):
-        e = _edges_where(g, mask)
-        ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.7", lw=0.6, label="rest"))
-        for name, u in finals.items():
-            X = P + mag * u
-            st = _STYLE[name]
-            ax.add_collection(LineCollection(X[e][:, :, [a, b]] * 1e3, colors=st["color"], linestyles=st["ls"],
-                                             lw=0.8, label=f"{_NAMES.get(name, name)}, final"))
-            for k in LANDMARKS:
-                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=4)
-        for k in LANDMARKS:
-            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=4)
-            if a == 1:  # name the landmarks once, in the frontal view
-                ax.annotate(k.replace("_", " "), (P[lm[k], a] * 1e3, P[lm[k], b] * 1e3), xytext=(4, 4),
-                            textcoords="offset points", fontsize=8)
-        ax.autoscale()
-        ax.set_aspect("equal")
-        ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
-    axes[0].plot([], [], "ko", ms=4, ls="none", label="landmarks at rest")
-    for name in finals:
-        axes[0].plot([], [], "o", color=_STYLE[name]["color"], ms=4, ls="none",
-                     label=f"landmarks, {_NAMES.get(name, name)} final")
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
-    fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g}); "
-                 "landmarks: lip corner, upper lip, lower lip")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    writer.save_figure(f"shapes_level_{_level_tag(level)}.png", fig)
-
-
-def fig_time(writer, df: pd.DataFrame, levels):
-    plt = _plt()
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
-    shades = dict(zip(levels, np.linspace(0.45, 1.0, len(levels))))
-    for j, node in enumerate(LANDMARKS):
-        for level in levels:
-            for m in MODELS:
-                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
-                st = _STYLE[m]
-                kw = dict(color=st["color"], ls=st["ls"], alpha=shades[level],
-                          label=f"{_NAMES.get(m, m)}, level {level:g}")
-                axes[0, j].plot(d.time, d.von_mises_stress, **kw)
-                axes[1, j].plot(d.time, d.von_mises_strain, **kw)
-        axes[0, j].set(title=node.replace("_", " "), ylabel="von Mises stress (Pa)")
-        axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain (–)")
-    axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
-    fig.tight_layout()
-    writer.save_figure("stress_strain_time.png", fig)
-
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True)
-    for j, node in enumerate(LANDMARKS):
-        for level in levels:
-            for m in MODELS:
-                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
-                st = _STYLE[m]
-                axes[j].plot(d.time, np.sqrt(d.dx**2 + d.dy**2 + d.dz**2) * 1e3, color=st["color"], ls=st["ls"],
-                             alpha=shades[level], label=f"{_NAMES.get(m, m)}, level {level:g}")
-        axes[j].set(title=node.replace("_", " "), xlabel="time (s)", ylabel="|displacement| (mm)")
-    axes[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.tight_layout()
-    writer.save_figure("displacement_time.png", fig)
-
-
-def fig_stress_strain(writer, df: pd.DataFrame, levels):
-    plt = _plt()
-    shown = [min(levels), max(levels)] if len(levels) > 1 else list(levels)
-    fig, axes = plt.subplots(len(shown), 3, figsize=(13, 3.8 * len(shown)), squeeze=False)
-    for i, level in enumerate(shown):
-        for j, node in enumerate(LANDMARKS):
-            for m in MODELS:
-                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
-                st = _STYLE[m]
-                axes[i, j].plot(d.von_mises_strain, d.von_mises_stress, marker=".", ms=3, color=st["color"],
-                                ls=st["ls"], label=_NAMES.get(m, m))
-            axes[i, j].set(title=f"{node.replace('_', ' ')}, level {level:g}", xlabel="von Mises strain (–)",
-                           ylabel="von Mises stress (Pa)")
-        axes[i, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
-    fig.tight_layout()
-    writer.save_figure("stress_vs_strain.png", fig)
 
 
 # ====================================================================== the protocol

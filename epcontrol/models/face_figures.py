@@ -1,0 +1,143 @@
+"""Figures of face-model runs (DLM vs Hill): rest and final shapes, landmark stress, strain and
+displacement over time, stress against strain.  Inputs are the landmark rows of
+:data:`epcontrol.models.face_run.LANDMARK_COLUMNS`; each figure is saved through the writer
+(:mod:`epcontrol.results`), styled by :mod:`epcontrol.plotting`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .face import LANDMARKS
+from .face_run import MODELS
+
+
+def level_tag(level: float) -> str:
+    """A level as a file-name tag: 0.3 -> "0p3"."""
+    return f"{level:g}".replace(".", "p")
+
+
+def _plt():
+    from ..plotting import pyplot
+
+    return pyplot()
+
+
+def _style(model: str) -> dict:
+    from ..plotting import colour
+
+    return dict(color=colour(model), ls="-" if model == "hill" else "--")
+
+
+_STYLE = {m: _style(m) for m in MODELS}
+_NAMES = {"hill": "Hill", "dlm": "DLM"}
+
+
+def _edges_where(g, mask_nodes):
+    from .face_geometry import mesh_edges
+
+    e = mesh_edges(g.mesh)
+    return e[mask_nodes[e].all(axis=1)]
+
+
+def fig_shapes(writer, g, finals: dict, level: float, mag: float):
+    """Rest and final shapes of both models: sagittal (midsagittal section) and frontal
+    (skin) views around the mouth, displacements × ``mag``."""
+    plt = _plt()
+    from matplotlib.collections import LineCollection
+
+    P = g.mesh.points
+    tol = 1e-4 * g.mesh.size
+    lm = g.landmarks
+    centre = 0.5 * (P[lm["upper_lip"]] + P[lm["lower_lip"]])
+    half = 1.5 * abs(P[lm["lip_corner"], 1] - centre[1])
+    near = np.linalg.norm(P - centre, axis=1) < 1.6 * half
+    mid = (np.abs(P[:, 1]) <= tol) & near
+    skin = (g.layer == g.layer.max()) & near
+    views = ((mid, (0, 2), "sagittal section (y = 0)"), (skin, (1, 2), "frontal view (skin)"))
+    spans = []
+    for mask, (a, b), _ in views:  # panel widths in proportion to the data (equal aspect)
+        Q = np.concatenate([P[mask]] + [(P + mag * u)[mask] for u in finals.values()])
+        spans.append(max(np.ptp(Q[:, a]), 1e-9) / max(np.ptp(Q[:, b]), 1e-9))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={"width_ratios": spans})
+    for ax, (mask, (a, b), title) in zip(axes, views):
+        e = _edges_where(g, mask)
+        ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.7", lw=0.6, label="rest"))
+        for name, u in finals.items():
+            X = P + mag * u
+            st = _STYLE[name]
+            ax.add_collection(LineCollection(X[e][:, :, [a, b]] * 1e3, colors=st["color"], linestyles=st["ls"],
+                                             lw=0.8, label=f"{_NAMES.get(name, name)}, final"))
+            for k in LANDMARKS:
+                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=4)
+        for k in LANDMARKS:
+            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=4)
+            if a == 1:  # name the landmarks once, in the frontal view
+                ax.annotate(k.replace("_", " "), (P[lm[k], a] * 1e3, P[lm[k], b] * 1e3), xytext=(4, 4),
+                            textcoords="offset points", fontsize=8)
+        ax.autoscale()
+        ax.set_aspect("equal")
+        ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
+    axes[0].plot([], [], "ko", ms=4, ls="none", label="landmarks at rest")
+    for name in finals:
+        axes[0].plot([], [], "o", color=_STYLE[name]["color"], ms=4, ls="none",
+                     label=f"landmarks, {_NAMES.get(name, name)} final")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
+    fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g}); "
+                 "landmarks: lip corner, upper lip, lower lip")
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    writer.save_figure(f"shapes_level_{level_tag(level)}.png", fig)
+
+
+def fig_time(writer, df: pd.DataFrame, levels):
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+    shades = dict(zip(levels, np.linspace(0.45, 1.0, len(levels))))
+    for j, node in enumerate(LANDMARKS):
+        for level in levels:
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                kw = dict(color=st["color"], ls=st["ls"], alpha=shades[level],
+                          label=f"{_NAMES.get(m, m)}, level {level:g}")
+                axes[0, j].plot(d.time, d.von_mises_stress, **kw)
+                axes[1, j].plot(d.time, d.von_mises_strain, **kw)
+        axes[0, j].set(title=node.replace("_", " "), ylabel="von Mises stress (Pa)")
+        axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain (–)")
+    axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
+    fig.tight_layout()
+    writer.save_figure("stress_strain_time.png", fig)
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True)
+    for j, node in enumerate(LANDMARKS):
+        for level in levels:
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                axes[j].plot(d.time, np.sqrt(d.dx**2 + d.dy**2 + d.dz**2) * 1e3, color=st["color"], ls=st["ls"],
+                             alpha=shades[level], label=f"{_NAMES.get(m, m)}, level {level:g}")
+        axes[j].set(title=node.replace("_", " "), xlabel="time (s)", ylabel="|displacement| (mm)")
+    axes[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.tight_layout()
+    writer.save_figure("displacement_time.png", fig)
+
+
+def fig_stress_strain(writer, df: pd.DataFrame, levels):
+    plt = _plt()
+    shown = [min(levels), max(levels)] if len(levels) > 1 else list(levels)
+    fig, axes = plt.subplots(len(shown), 3, figsize=(13, 3.8 * len(shown)), squeeze=False)
+    for i, level in enumerate(shown):
+        for j, node in enumerate(LANDMARKS):
+            for m in MODELS:
+                d = df[(df.node == node) & (df.level == level) & (df.model == m)]
+                st = _STYLE[m]
+                axes[i, j].plot(d.von_mises_strain, d.von_mises_stress, marker=".", ms=3, color=st["color"],
+                                ls=st["ls"], label=_NAMES.get(m, m))
+            axes[i, j].set(title=f"{node.replace('_', ' ')}, level {level:g}", xlabel="von Mises strain (–)",
+                           ylabel="von Mises stress (Pa)")
+        axes[i, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
+    fig.tight_layout()
+    writer.save_figure("stress_vs_strain.png", fig)
