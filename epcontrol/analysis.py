@@ -1,6 +1,6 @@
 """Equilibrium analysis (SPEC §1–§2): the EP map, its inverse, and the apparent stiffness.
 
-Generic over a :class:`~epcontrol.models.bars.MuscleModel` (a body and named muscles, each
+Generic over a :class:`~epcontrol.models.muscle_model.MuscleModel` (a body and named muscles, each
 driven by one command: λ in m for the DLM, the activation α for the Hill model).
 
 * :func:`equilibrium` -- the EP map: commands c and dead external loads -> the static

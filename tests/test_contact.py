@@ -12,7 +12,7 @@ from epcontrol.fem.assembly import Assembler
 from epcontrol.fem.body import Body
 from epcontrol.fem.contact import PairSet, PenaltyContact
 from epcontrol.fem.materials import MooneyRivlin
-from epcontrol.models.bars import MuscleModel
+from epcontrol.models.muscle_model import MuscleModel
 
 L = 0.1  # m
 

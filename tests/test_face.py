@@ -20,7 +20,7 @@ from epcontrol import cli
 from epcontrol.fem.body import Body
 from epcontrol.fem.materials import MooneyRivlin
 from epcontrol.fem.mesh import box
-from epcontrol.models import bars
+from epcontrol.models import muscle_model
 from epcontrol.models.face import (
     LANDMARKS,
     FaceModel,
@@ -84,8 +84,8 @@ def test_von_mises_fe_uniaxial_mooney_rivlin():
     m = box((0.01, 0.01, 0.01), (2, 2, 2))
     body = Body(m)
     body.add_material(MooneyRivlin(c10=c10, c20=c20, K=1e4 * c10))
-    model = bars.MuscleModel(body, {})
-    bars.hold_axially(body, "xmin")
+    model = muscle_model.MuscleModel(body, {})
+    muscle_model.hold_axially(body, "xmin")
     body.fix("xmax", [0], 0.0)
     target = body.bc_value.copy()
     target[3 * m.node_sets["xmax"]] = (lam - 1.0) * 0.01

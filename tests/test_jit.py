@@ -18,7 +18,7 @@ env = gym.make("epcontrol/MusclePair-v0", n_length=1, frame_skip=2)
 env.reset(seed=0)
 obs, *_ = env.step(np.array([0.09, 0.1]))
 u = env.unwrapped
-from epcontrol.models.bars import MusclePair
+from epcontrol.models.pair import MusclePair
 pair = MusclePair(n_length=2, n_width=1)
 pair.equilibrate({"agonist": 0.09, "antagonist": 0.1})
 print(json.dumps({"jit_off": bool(numba.config.DISABLE_JIT), "fast": bool(u.dynamics._fast),
@@ -59,7 +59,7 @@ def test_cold_cache_announces_compilation_once(tmp_path):
 def test_a_static_run_with_cached_kernels_says_nothing(tmp_path):
     """The notice is about the kernels a run uses: a static solve whose element kernel is cached
     says nothing, although the env's compiled step (which it never calls) is not compiled."""
-    code = ("from epcontrol.models.bars import MusclePair\n"
+    code = ("from epcontrol.models.pair import MusclePair\n"
             "MusclePair(n_length=2, n_width=1).equilibrate({'agonist': 0.09, 'antagonist': 0.1})")
     first = _run(code, NUMBA_CACHE_DIR=str(tmp_path))
     assert first.stderr.count("compiling FE kernels") == 1

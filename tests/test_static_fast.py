@@ -23,7 +23,7 @@ from epcontrol.fem.solvers import (
     gmres,
     ramp_between,
 )
-from epcontrol.models.bars import FibreBar
+from epcontrol.models.bar import FibreBar
 
 RTOL = 1e-9
 SOLVERS = ["superlu"] + (["pardiso"] if importlib.util.find_spec("pypardiso") else [])

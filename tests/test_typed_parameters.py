@@ -9,7 +9,7 @@ from epcontrol.errors import InputError
 from epcontrol.fem import mesh as fem_mesh
 from epcontrol.fem.body import Body
 from epcontrol.models import FibreBar, MuscleLaw, MusclePair
-from epcontrol.models.bars import PassiveTissue
+from epcontrol.models.muscle_model import PassiveTissue
 from epcontrol.models.face import FaceTissue, OOPLaw
 
 CASES = [

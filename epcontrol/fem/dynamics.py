@@ -155,7 +155,7 @@ class Dynamics:
     """Time integrator over a body (see the module docstring for the scheme).
 
     ``body``: a :class:`~epcontrol.fem.body.Body` or any object with ``.body`` and
-    ``.muscles`` (a :class:`~epcontrol.models.bars.MuscleModel`); ``muscles``: dict name ->
+    ``.muscles`` (a :class:`~epcontrol.models.muscle_model.MuscleModel`); ``muscles``: dict name ->
     :class:`~epcontrol.fem.muscle.Muscle` (default: the model's).  The state starts at rest
     (v = 0) at the body's current displacement, with the consistent initial acceleration.
 

@@ -442,7 +442,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
 def section_forces(u, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states,
                    md, m_pos, m_n, out):
     """out[m] = Σ_(cells m_pos[m, :m_n[m]]) Σ_q P_xX dV (N·m; P = F S, every law of the cell):
-    a muscle's axial force times its rest length (:meth:`epcontrol.models.bars.MusclePair.muscle_forces`).
+    a muscle's axial force times its rest length (:meth:`epcontrol.models.pair.MusclePair.muscle_forces`).
     Returns False when a cell has det F ≤ 0 at a point."""
     nc, nq, nn, _ = dNdX.shape
     F, S, D, w, ww, d1, wk = point_buffers()

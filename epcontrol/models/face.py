@@ -31,7 +31,7 @@ from ..fem.materials import BlemkerFibre, MooneyRivlin
 from ..fem.measures import STRAIN_MEASURES, cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 from ..fem.solvers import NewtonOptions
 from .badin import BADIN_MESH, BADIN_OOP, default_badin_dir, load_badin, read_id_list
-from .bars import MuscleLaw, MuscleModel, add_muscle
+from .muscle_model import MuscleLaw, MuscleModel, add_muscle
 from .face_geometry import (FaceGeometry, adjacency, cell_centroids, derive_geometry, face_normals,
                             find_landmarks, loop_fibres, mesh_edges, mouth_slit, node_layers, signed_distances,
                             split_lips)

@@ -75,7 +75,7 @@ from ..fem.mesh_io import read_ansys
 from ..fem.muscle import Muscle
 from ..fem.solvers import NewtonOptions
 from ..muscles import lambda_model
-from .bars import MuscleModel
+from .muscle_model import MuscleModel
 from ..fem.contact import PairSet, PenaltyContact, closest_points, face_normals
 from ..fem.measures import cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 

@@ -74,7 +74,8 @@ import numpy as np
 import pandas as pd
 
 from ..fem.solvers import NewtonOptions
-from ..models.bars import FibreBar, MuscleLaw, PassiveTissue
+from ..models.bar import FibreBar
+from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
 from . import Protocol, RunOutcome, register
 

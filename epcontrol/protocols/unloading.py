@@ -38,7 +38,8 @@ import numpy as np
 import pandas as pd
 
 from ..fem.solvers import NewtonOptions
-from ..models.bars import FibreBar, MuscleLaw, PassiveTissue
+from ..models.bar import FibreBar
+from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
 from . import Protocol, RunOutcome, register
 from . import force_length as P1

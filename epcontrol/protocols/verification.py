@@ -25,7 +25,7 @@ from ..fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive
                              stress_and_tangent)
 from ..fem.tensor import random_rotation
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
-from ..models.bars import hold_axially
+from ..models.muscle_model import hold_axially
 from ..muscles import lambda_model
 from .. import progress
 from . import Protocol, RunOutcome, register

@@ -1,0 +1,174 @@
+"""The muscle-model base: a body with named muscles (:class:`MuscleModel`), the parameter sets
+of its tissue and muscle laws (:class:`PassiveTissue`, :class:`MuscleLaw`) and the builders
+the ready-made bodies share (:func:`add_tissue`, :func:`add_muscle`, :func:`hold_axially`,
+:func:`clamp`).  The bodies: :mod:`epcontrol.models.bar` (:class:`~epcontrol.models.bar.FibreBar`),
+:mod:`epcontrol.models.pair` (:class:`~epcontrol.models.pair.MusclePair`), the face and the tongue.
+
+Frame: fibres and bars along x.  The pair's agonist occupies x ∈ [−L0, 0], the
+antagonist x ∈ [0, L0]; the junction is the plane x = 0, so a displacement towards the
+agonist is negative (l_ag = L0 + x, l_ant = L0 − x).
+
+End conditions (SPEC §3): ``"axial"`` -- the end face's axial displacement fixed, lateral
+motion free, rigid-body modes removed by a minimal set (uniaxial stress: the lumped theory
+holds at any mesh); ``"clamped"`` -- every component of the end face fixed (mesh-dependent,
+converges under refinement).
+
+Passive tissue (``passive=True``): Mooney–Rivlin matrix (face values c10 = 2500 Pa,
+c20 = 1175 Pa, K = bulk_ratio·c10), Blemker passive fibre (σmax of the muscle) and
+Criscione shear (G1 = G2 = 500 Pa).  Without it, a matrix of vanishing stiffness
+(c10 = 1 Pa, K = 1 kPa) carries the cross-fibre directions (SPEC §3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..checks import check_bool, check_choice, check_fields, check_int
+from ..errors import InputError
+from ..fem.body import Body
+from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
+from ..fem.muscle import Muscle
+from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
+from ..muscles import lambda_model
+
+ENDS = ("clamped", "axial")
+
+
+@dataclass(frozen=True)
+class PassiveTissue:
+    """Passive-tissue parameters (Pa); ``bulk_ratio`` = K / c10."""
+    c10: float = 2500.0
+    c20: float = 1175.0
+    bulk_ratio: float = 1000.0
+    G1: float = 500.0
+    G2: float = 500.0
+    fibre: bool = True
+    shear: bool = True
+    matrix: bool = True
+
+    def __post_init__(self):
+        check_fields(self)
+
+
+VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
+
+
+@dataclass(frozen=True)
+class MuscleLaw:
+    """Active-law parameters shared by the muscles of a model (SI): σmax (Pa), lc (m), µ (s),
+    reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too;
+    ``hill_activation_dynamics``: in dynamics a Hill command is the excitation that the
+    activation follows (True, SPEC §1.4) or the activation itself (False)."""
+    sigma_max: float = 2.0e5
+    lc: float = lambda_model.LC_3D
+    mu: float = 0.0
+    stretch: str = "full"
+    fv: tuple = lambda_model.FV_PARAMETERS
+    td: float = 0.0
+    hill_fv: bool = True
+    hill_activation_dynamics: bool = True
+
+    def __post_init__(self):
+        check_fields(self)
+        check_choice("stretch", self.stretch, ("full", "isochoric"), owner="MuscleLaw")
+
+
+def hold_axially(body: Body, nodes, axis: int = 0):
+    """Fix the axial component of ``nodes`` (a face); remove the lateral rigid-body modes with
+    a minimal set: one corner fixed in both lateral directions, a second corner in one."""
+    nodes = body._nodes(nodes)
+    body.fix(nodes, [axis])
+    lat = [a for a in range(3) if a != axis]
+    X = body.mesh.points[nodes]
+    o = nodes[np.argmin(X[:, lat[0]] + X[:, lat[1]])]
+    far = nodes[np.argmax(X[:, lat[0]] - X[:, lat[1]])]
+    body.fix([o], lat)
+    body.fix([far], [lat[1]])
+
+
+def clamp(body: Body, nodes):
+    body.fix(nodes, [0, 1, 2])
+
+
+def _check(name, value, lo=0.0):
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
+        raise InputError(f"{name} must be a finite number > {lo}", value=value)
+
+
+def _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue):
+    check_choice("ends", ends, ENDS)
+    check_bool("passive", passive)
+    check_choice("model", model, ("dlm", "hill"))
+    for k, v in (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)):
+        check_int(k, v, ge=1)
+    if not isinstance(law, MuscleLaw):
+        raise InputError("must be a MuscleLaw", key="law", value=law)
+    if not isinstance(tissue, PassiveTissue):
+        raise InputError("must be a PassiveTissue", key="tissue", value=tissue)
+
+
+def add_tissue(body: Body, cells, passive: bool, tissue: PassiveTissue, sigma_max: float):
+    if not passive:
+        body.add_material(VANISHING_MATRIX, cells, name="matrix")
+        return
+    if tissue.matrix:
+        body.add_material(MooneyRivlin(c10=tissue.c10, c20=tissue.c20, K=tissue.bulk_ratio * tissue.c10),
+                          cells, name="matrix")
+    else:
+        body.add_material(VANISHING_MATRIX, cells, name="matrix")
+    if tissue.fibre:
+        body.add_material(BlemkerFibre(sigma_max=sigma_max), cells, name="passive_fibre")
+    if tissue.shear:
+        body.add_material(CriscioneShear(G1=tissue.G1, G2=tissue.G2), cells, name="shear")
+
+
+def add_muscle(body: Body, name: str, cells, l0: float, model: str, law: MuscleLaw) -> Muscle:
+    if model == "dlm":
+        mat = DLMActive(sigma_max=law.sigma_max, l0=l0, lc=law.lc, mu=law.mu, fv=law.fv, stretch=law.stretch)
+        region = body.add_material(mat, cells, state={"threshold": l0}, name=name)
+    elif model == "hill":
+        region = body.add_material(HillActive(sigma_max=law.sigma_max, fv=law.fv if law.hill_fv else None),
+                                   cells, state={"activation": 0.0}, name=name)
+    else:
+        raise InputError("unknown muscle model", value=model, allowed="dlm, hill")
+    muscle = Muscle(name, region, model, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics)
+    muscle.command = l0 if model == "dlm" else 0.0
+    return muscle
+
+
+class MuscleModel:
+    """A body with named muscles, end conditions and a static solver."""
+
+    def __init__(self, body: Body, muscles: dict, options: NewtonOptions | None = None):
+        self.body = body
+        self.muscles = muscles
+        self.solver = StaticSolver(body, options)
+
+    @property
+    def commands(self) -> dict:
+        return {n: m.command for n, m in self.muscles.items()}
+
+    def before_step(self, _dynamics=None):
+        """Renew what is held fixed within a solve (the body's contact pairs) at the current
+        state; whoever steps the model calls it before a solve or time step (also usable as a
+        :meth:`~epcontrol.fem.dynamics.Dynamics.advance` callback)."""
+        self.body.refresh_items()
+
+    def equilibrate(self, commands: dict | None = None, *, forces=None, prescribed=None, n_steps: int = 4):
+        """Static equilibrium for muscle ``commands`` (ramped linearly from the current ones)."""
+        commands = dict(commands or {})
+        for n in commands:
+            if n not in self.muscles:
+                raise InputError("unknown muscle", value=n, allowed=", ".join(self.muscles))
+        states = []
+        for n, c in commands.items():
+            m = self.muscles[n]
+            states.append((m.region, m.key, m.state_value(c)))
+        report = self.solver.solve(ramp_between(self.body, forces=forces, prescribed=prescribed, states=states),
+                                   n_steps=n_steps)
+        for n, c in commands.items():
+            self.muscles[n].command = float(c)
+        return report
