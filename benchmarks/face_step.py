@@ -84,7 +84,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
                 t0 = time.perf_counter()
                 dynamic_stepper(face, cmd, 0.0, te, tangent_reuse=mode)
                 wall = time.perf_counter() - t0
-                dyn = face._dynamics
+                dyn = face.integrator
                 per_step = per_mode[mode] = wall / max(dyn.n_steps, 1)
                 iters = dyn.iterations / max(dyn.n_steps, 1)
                 solver = "superlu" if mode == "off" else f"superlu, {mode} reuse"

@@ -404,22 +404,6 @@ class CommandSolution:
     equilibrium: EquilibriumResult
 
 
-def _snapshot(model):
-    return (model.body.u.copy(), model.body.forces.copy(), model.body.bc_value.copy(),
-            {n: (m.command, m.region.state[m.key]) for n, m in model.muscles.items()})
-
-
-def _restore(model, snap):
-    u, f, bc, cmds = snap
-    model.body.u[...] = u
-    model.body.forces[...] = f
-    model.body.bc_value[...] = bc
-    for n, (c, s) in cmds.items():
-        m = model.muscles[n]
-        m.command = c
-        m.region.state[m.key] = s
-
-
 def _valid(model, commands) -> bool:
     try:
         for n, c in commands.items():
@@ -535,7 +519,7 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
         if not np.all(np.isfinite(ds)) or not np.any(G):
             raise ConvergenceError("commands_for: the target does not depend on the commands here "
                                    f"(zero sensitivity at {model.commands})", step=it)
-        snap = _snapshot(model)
+        snap = model.state()
         alpha = 1.0
         fallback = None  # the best admissible trial, if none reduces the error
         for _ in range(12):
@@ -544,7 +528,7 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
                 try:
                     report = model.equilibrate(trial, forces=f, n_steps=step_steps)
                 except NumericalError:
-                    _restore(model, snap)
+                    model.set_state(snap)
                 else:
                     iters += report.iterations
                     trial_err = measure() - targets
@@ -552,15 +536,15 @@ def commands_for(model, target, *, point=None, axis="x", along=None, base=None, 
                     if norm < float(np.linalg.norm(err)):
                         break
                     if fallback is None or norm < fallback[0]:
-                        fallback = (norm, alpha, _snapshot(model), trial_err)
-                    _restore(model, snap)
+                        fallback = (norm, alpha, model.state(), trial_err)
+                    model.set_state(snap)
             alpha *= 0.5
         else:
             if fallback is None:
                 raise ConvergenceError("commands_for: no admissible Newton step (commands out of range or "
                                        f"equilibrium failing) from {model.commands}", step=it)
             _, alpha, best, trial_err = fallback
-            _restore(model, best)
+            model.set_state(best)
         s = s + alpha * ds
         it += 1
         err = trial_err
@@ -647,8 +631,7 @@ def step_response(model, point, direction="x", *, load: float = 0.1, duration: f
     body = model.body
     pt = resolve_point(model, point, weights)
     d = _direction(direction)
-    snap = _snapshot(model)
-    state = {n: dict(m.region.state) for n, m in model.muscles.items()}
+    snap = model.state()
     x0 = float(d @ (pt.weights @ body.u[pt.nodes]))
     forces = body.forces + load * _unit_load(body, pt, d).reshape(-1, 3)
     ts, xs = [0.0], [0.0]
@@ -660,10 +643,7 @@ def step_response(model, point, direction="x", *, load: float = 0.1, duration: f
             xs.append(float(d @ (pt.weights @ body.u[pt.nodes])) - x0)
         dyn.advance(duration, forces=forces, callback=record)
     finally:
-        _restore(model, snap)
-        for n, m in model.muscles.items():
-            m.region.state.clear()
-            m.region.state.update(state[n])
+        model.set_state(snap)  # also drops the integrator's keys from the muscle regions
     xs_ = np.asarray(xs)
     final = float(xs_[-1])
     peak = float(xs_[np.argmax(np.sign(load) * xs_)])

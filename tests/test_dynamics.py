@@ -313,7 +313,7 @@ def test_tangent_reuse_keeps_the_trajectory_with_fewer_factorisations(mode):
         for m in ("off", mode):
             face = FaceModel(g, model=model)
             dynamic_stepper(face, cmd(face.l0), 0.0, 0.04, tangent_reuse=m)
-            runs[m] = (face.body.u.copy(), face._dynamics)
+            runs[m] = (face.body.u.copy(), face.integrator)
         (u0, d0), (u1, d1) = runs["off"], runs[mode]
         assert d1.n_steps == d0.n_steps == 8 and d0.cutbacks == d1.cutbacks == 0
         assert np.abs(u0).max() > 1e-4  # the lips moved (m)

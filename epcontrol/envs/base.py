@@ -2,7 +2,7 @@
 
 :class:`FEMEnv` owns what every task shares (the shape of gymnasium's MuJoCo base env):
 
-* the model (a :class:`~epcontrol.models.bars.MuscleModel`: body + named muscles) and its
+* the model (a :class:`~epcontrol.models.muscle_model.MuscleModel`: body + named muscles) and its
   time integrator (:class:`~epcontrol.fem.dynamics.Dynamics`, generalised-α);
 * the **control step**: one action is held (zero-order hold) for ``frame_skip`` solver steps
   of ``dt``, so the control period is Δ = frame_skip·dt (s);
@@ -279,24 +279,11 @@ class FEMEnv(gym.Env):
 
     # --- state ------------------------------------------------------------------------
     def _snapshot(self):
-        b = self.model.body
-        regions = [{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in r.state.items()}
-                   for r in b.regions]
-        return (b.u.copy(), b.forces.copy(), b.bc_value.copy(), regions,
-                {n: m.command for n, m in self.model.muscles.items()})
+        return self.model.state()
 
     def _restore_relaxed(self):
-        u, f, bc, regions, commands = self._relaxed
-        b = self.model.body
-        b.u[...] = u
-        b.forces[...] = f
-        b.bc_value[...] = bc
-        for r, st in zip(b.regions, regions):
-            r.state.clear()
-            r.state.update({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in st.items()})
-        for n, c in commands.items():
-            self.model.muscles[n].command = c
-        self._base_forces = f.copy()
+        self.model.set_state(self._relaxed)
+        self._base_forces = self._relaxed.body.forces.copy()
         self.dynamics = Dynamics(self.model, options=self.dynamics_options)
 
     # --- gymnasium API ------------------------------------------------------------------------

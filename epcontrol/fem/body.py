@@ -37,6 +37,23 @@ class Region:
     fibres_qp: list | None = None
 
 
+def _copy_state(state: dict) -> dict:
+    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
+
+
+@dataclass(frozen=True)
+class BodyState:
+    """A copy of what solvers change in a body (:meth:`Body.state`): the displacement ``u``
+    (n_nodes, 3) (m), the nodal ``forces`` (n_nodes, 3) (N), the prescribed values
+    ``bc_value`` (3·n_nodes,) and each region's ``state`` (commands, an integrator's keys).
+    Not in it: velocities and accelerations (the integrator's) and the items' state (contact
+    pairs, renewed by :meth:`Body.refresh_items`)."""
+    u: np.ndarray
+    forces: np.ndarray
+    bc_value: np.ndarray
+    regions: tuple
+
+
 def _finite(name, value, *, gt=None, unit=""):
     try:
         v = float(value)
@@ -183,6 +200,21 @@ class Body:
         self.items.append(item)
         self._assembler = None
         return item
+
+    # --- state ----------------------------------------------------------------------
+    def state(self) -> BodyState:
+        """A copy of the body's state (:class:`BodyState`), to put back with :meth:`set_state`."""
+        return BodyState(self.u.copy(), self.forces.copy(), self.bc_value.copy(),
+                         tuple(_copy_state(r.state) for r in self.regions))
+
+    def set_state(self, state: BodyState) -> None:
+        """Put back a :meth:`state` of this body (in place; region states replaced by copies)."""
+        self.u[...] = state.u
+        self.forces[...] = state.forces
+        self.bc_value[...] = state.bc_value
+        for r, st in zip(self.regions, state.regions):
+            r.state.clear()
+            r.state.update(_copy_state(st))
 
     def refresh_items(self):
         """Renew every item's state (contact pairs) at the current displacement."""

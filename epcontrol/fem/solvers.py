@@ -298,16 +298,14 @@ class StaticSolver:
         cut = 0
         while t < 1.0 - 1e-14:
             t_new = min(t + dt, 1.0)
-            u_saved = body.u.copy()
-            saved = _snapshot(body)
+            saved = body.state()
             if ramp is not None:
                 ramp(t_new)
             try:
                 rec = self._newton(step + 1, t_new)
             except StepFailed as e:
                 self.kept.drop()  # a failed step's factorisation is not reused
-                body.u = u_saved
-                _restore(body, saved)
+                body.set_state(saved)
                 if ramp is not None:
                     ramp(t)
                 cut += 1
@@ -335,15 +333,6 @@ class StaticSolver:
 
 #: smallest load step (fraction of the load range) a cut-back may reach before the solve gives up
 MIN_LOAD_STEP = 1e-9
-
-
-def _snapshot(body):
-    return body.forces.copy(), body.bc_value.copy()
-
-
-def _restore(body, saved):
-    body.forces[...] = saved[0]
-    body.bc_value[...] = saved[1]
 
 
 def ramp_between(body, *, forces=None, prescribed=None, states=None):

@@ -174,20 +174,6 @@ class FaceModel(MuscleModel):
         """The command with no active force: λ = l0 (DLM) or α = 0 (Hill)."""
         return self.l0 if self.model == "dlm" else 0.0
 
-    def reset(self):
-        """Back to the rest state: u = 0, the rest command, and no time history -- the muscle
-        regions keep only their command state (λ* or α; rates and delayed values a time
-        integrator stored there are dropped) and a cached integrator (``_dynamics``) is
-        discarded, so a new run starts from rest."""
-        self.body.u[...] = 0.0
-        m = self.muscles[OOP]
-        for key in [k for k in m.region.state if k != m.key]:
-            del m.region.state[key]
-        m.set_command(self.rest_command)
-        if getattr(self, "_dynamics", None) is not None:
-            self._dynamics = None
-        self.before_step()
-
     # ---------------------------------------------------------------- outputs
     @property
     def landmarks(self) -> dict:

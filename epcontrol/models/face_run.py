@@ -78,13 +78,13 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
     solver is used."""
     from ..fem.dynamics import Dynamics, DynamicsOptions
 
-    dyn = getattr(model, "_dynamics", None)
+    dyn = model.integrator  # the integrator of the last interval, continued if it ended at t0
     if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
         newton = NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse,
                                linear_solver=model.solver.options.linear_solver)
         dyn = Dynamics(model, options=DynamicsOptions(dt=min(dt, max(t1 - t0, 1e-6)), alpha=alpha, beta=beta,
                                                       newton=newton), t0=t0)
-        model._dynamics = dyn
+        model.integrator = dyn
     it0, cut0 = dyn.iterations, dyn.cutbacks
     model.before_step()  # the lip contact pairs of the current state, renewed before every step
     renew = model.before_step if model.body.items else None  # None: the compiled interval stays usable

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..checks import check_bool, check_choice, check_fields, check_int
 from ..errors import InputError
-from ..fem.body import Body
+from ..fem.body import Body, BodyState
 from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
 from ..fem.muscle import Muscle
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
@@ -139,17 +139,51 @@ def add_muscle(body: Body, name: str, cells, l0: float, model: str, law: MuscleL
     return muscle
 
 
+@dataclass(frozen=True)
+class ModelState:
+    """A copy of a model's state (:meth:`MuscleModel.state`): the body's and each muscle's command."""
+    body: BodyState
+    commands: dict
+
+
 class MuscleModel:
-    """A body with named muscles, end conditions and a static solver."""
+    """A body with named muscles, end conditions and a static solver.
+
+    ``integrator``: the time integrator (:class:`~epcontrol.fem.dynamics.Dynamics`) that a
+    stepper keeps moving this model between calls, or None; :meth:`reset` discards it."""
 
     def __init__(self, body: Body, muscles: dict, options: NewtonOptions | None = None):
         self.body = body
         self.muscles = muscles
         self.solver = StaticSolver(body, options)
+        self.integrator = None
 
     @property
     def commands(self) -> dict:
         return {n: m.command for n, m in self.muscles.items()}
+
+    def state(self) -> ModelState:
+        """A copy of the model's state (body and commands), to put back with :meth:`set_state`."""
+        return ModelState(self.body.state(), {n: m.command for n, m in self.muscles.items()})
+
+    def set_state(self, state: ModelState) -> None:
+        """Put back a :meth:`state` (the muscles' region states come back with the body's)."""
+        self.body.set_state(state.body)
+        for n, c in state.commands.items():
+            self.muscles[n].command = c
+
+    def reset(self):
+        """Back to rest: u = 0 and each muscle's rest command (λ = l0 or α = 0); the muscle regions
+        keep only their command state (the rates and delayed values a time integrator stored
+        there are dropped) and :attr:`integrator` is discarded, so a new run starts from rest.
+        Loads and prescribed values stay."""
+        self.body.u[...] = 0.0
+        for m in self.muscles.values():
+            for k in [k for k in m.region.state if k != m.key]:
+                del m.region.state[k]
+            m.set_command(m.l0 if m.model == "dlm" else 0.0)
+        self.integrator = None
+        self.before_step()
 
     def before_step(self, _dynamics=None):
         """Renew what is held fixed within a solve (the body's contact pairs) at the current

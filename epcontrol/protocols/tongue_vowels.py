@@ -215,7 +215,6 @@ def simulate(model, commands_at, times, *, p: TongueVowelsParams, label: str, vo
     run.end_positions = model.landmark_positions().copy()
     run.end_speed = float(np.linalg.norm(dyn.v, axis=1).max())
     run.iterations = dyn.iterations
-    model._dynamics = None
     dyn.detach()
     return run
 
