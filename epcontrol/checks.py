@@ -1,7 +1,9 @@
 """Type checks for Python-API parameters: one :class:`~epcontrol.errors.InputError` line naming
 the parameter, the value and what is allowed (``MusclePair(passive="yes")`` is refused, not
 read as True).  The TOML configs are checked by :mod:`epcontrol.config`; these guard the
-constructors a script calls directly."""
+constructors a script calls directly.  :func:`validate` checks a dataclass against the
+bounds its fields declare once, in their metadata (``gt``, ``ge``, ``lt``, ``le``, ``unit``:
+the keys of the config schema, :mod:`epcontrol.schema`)."""
 
 from __future__ import annotations
 
@@ -10,9 +12,11 @@ import numbers
 
 import numpy as np
 
-from .errors import InputError
+import dataclasses
 
-__all__ = ["check_bool", "check_choice", "check_int", "check_number", "check_fields"]
+from .errors import InputError, ParameterError
+
+__all__ = ["check_bool", "check_choice", "check_int", "check_number", "check_fields", "check_range", "validate"]
 
 
 def check_bool(name: str, value, *, owner: str | None = None) -> bool:
@@ -52,8 +56,6 @@ def check_choice(name: str, value, allowed, *, owner: str | None = None):
 def check_fields(obj) -> None:
     """Check a dataclass's ``bool``, ``int``, ``float`` and ``str`` fields against their
     annotations (for a ``__post_init__``); ``float | None`` fields may be None."""
-    import dataclasses
-
     owner = type(obj).__name__
     for f in dataclasses.fields(obj):
         t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
@@ -70,6 +72,57 @@ def check_fields(obj) -> None:
             check_number(f.name, v, owner=owner)
         elif t == "str" and not isinstance(v, str):
             raise InputError("must be a string", key=f"{owner}.{f.name}", value=v)
+
+
+def check_range(owner: str, name: str, value, *, gt=None, ge=None, lt=None, le=None):
+    """Raise :class:`ParameterError` unless ``value`` is finite and within the bounds."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{owner}.{name} must be a number", value=value) from None
+    bounds = []
+    if gt is not None:
+        bounds.append(f"> {gt}")
+    if ge is not None:
+        bounds.append(f">= {ge}")
+    if lt is not None:
+        bounds.append(f"< {lt}")
+    if le is not None:
+        bounds.append(f"<= {le}")
+    allowed = " and ".join(bounds) if bounds else "a finite number"
+    ok = math.isfinite(v)
+    ok = ok and (gt is None or v > gt) and (ge is None or v >= ge)
+    ok = ok and (lt is None or v < lt) and (le is None or v <= le)
+    if not ok:
+        raise ParameterError(f"{owner}.{name} is out of range", value=value, allowed=allowed)
+
+
+BOUNDS = ("gt", "ge", "lt", "le")
+
+
+def validate(obj, *, report=None) -> None:
+    """Check every field of the dataclass ``obj`` whose metadata declares bounds (``gt``, ``ge``,
+    ``lt``, ``le``) or ``finite=True``: a finite number (not a bool or a string; None where the
+    field is optional) within them (:func:`check_range`: one
+    :class:`ParameterError` line naming ``Owner.field``, the value and the allowed range).
+    Bounds that depend on other fields stay with the owner's ``__post_init__``.  ``report(name,
+    value, allowed)``: an owner that keeps its own error type raises it there instead."""
+    owner = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        bounds = {k: f.metadata[k] for k in BOUNDS if k in f.metadata}
+        if not (bounds or f.metadata.get("finite")):
+            continue
+        v = getattr(obj, f.name)
+        if v is None and "None" in str(f.type):  # an optional field left unset
+            continue
+        try:
+            if isinstance(v, (bool, np.bool_, str)):
+                raise ParameterError(f"{owner}.{f.name} must be a number", value=v)
+            check_range(owner, f.name, v, **bounds)
+        except ParameterError as e:
+            if report is None:
+                raise
+            report(f.name, v, e.allowed or "a finite number " + _bounds(**bounds).strip())
 
 
 def _key(owner, name):

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
+from ..checks import validate
 from ..errors import InputError, InvertedElementError
 from . import fast_step
 from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
@@ -81,11 +82,11 @@ class DynamicsOptions:
     ``dt``); ``max_cutbacks``: halvings of a failing step before giving up.
     """
 
-    dt: float = 1.0e-3
-    rho_inf: float = 0.8
-    alpha: float = 40.0
-    beta: float = 0.03
-    history_dt: float | None = None
+    dt: float = field(default=1.0e-3, metadata={"gt": 0.0, "unit": "s"})
+    rho_inf: float = field(default=0.8, metadata={"ge": 0.0, "le": 1.0})
+    alpha: float = field(default=40.0, metadata={"ge": 0.0, "unit": "1/s"})
+    beta: float = field(default=0.03, metadata={"ge": 0.0, "unit": "s"})
+    history_dt: float | None = field(default=None, metadata={"gt": 0.0, "unit": "s"})
     max_cutbacks: int = 8
     newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iter=25))
     #: first Newton guess: "constant" (u_n) or "velocity" (u_n + Δt·v_n)
@@ -95,16 +96,7 @@ class DynamicsOptions:
         if self.predictor not in ("constant", "velocity"):
             raise InputError("unknown dynamics option predictor", key="predictor", value=self.predictor,
                              allowed="constant, velocity")
-        checks = (("dt", self.dt, 0.0, None, False), ("rho_inf", self.rho_inf, 0.0, 1.0, True),
-                  ("alpha", self.alpha, 0.0, None, True), ("beta", self.beta, 0.0, None, True))
-        for name, v, lo, hi, closed in checks:
-            ok = isinstance(v, (int, float)) and math.isfinite(v) and (v >= lo if closed else v > lo)
-            ok = ok and (hi is None or v <= hi)
-            if not ok:
-                rng = f"{'>=' if closed else '>'} {lo}" + (f" and <= {hi}" if hi is not None else "")
-                raise InputError(f"dynamics option {name} is out of range", key=name, value=v, allowed=rng)
-        if self.history_dt is not None and not (math.isfinite(self.history_dt) and self.history_dt > 0):
-            raise InputError("dynamics option history_dt must be > 0 s", key="history_dt", value=self.history_dt)
+        validate(self)  # dt, rho_inf, alpha, beta, history_dt: the bounds of their fields
         mc = self.max_cutbacks
         if (isinstance(mc, bool) or not isinstance(mc, (int, float)) or not math.isfinite(mc)
                 or int(mc) != mc or mc < 0):

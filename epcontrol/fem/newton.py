@@ -28,10 +28,11 @@ it stale; dynamics: any iteration that contracts by less marks it stale), and th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import validate
 from ..errors import ConfigError, ConvergenceError, InvertedElementError
 from .linear import LINEAR_SOLVERS, PERMC_SPECS, Factorisation, _good, _norm, gmres, linear_solve
 
@@ -41,10 +42,11 @@ LINE_SEARCHES = ("inversion", "energy", "off")
 
 @dataclass(frozen=True)
 class NewtonOptions:
-    """Newton–Raphson settings (all validated on construction; ConfigError names the bad key)."""
+    """Newton–Raphson settings, validated on construction: the tolerances by the bounds of their
+    fields (:func:`epcontrol.checks.validate`), the counts and choices; ConfigError names the bad key."""
 
-    rtol: float = 1e-9
-    utol: float = 1e-9
+    rtol: float = field(default=1e-9, metadata={"gt": 0.0})
+    utol: float = field(default=1e-9, metadata={"gt": 0.0})
     max_iter: int = 30
     #: "inversion": backtrack only when the full step inverts an element or is not finite
     #: (default, see docs/solver_notes.md); "energy": also an energy line search; "off"
@@ -53,9 +55,9 @@ class NewtonOptions:
     max_cutbacks: int = 10
     #: absolute residual floor, relative to the body's force scale Σ(stiffness)·size²
     #: (a stress-free solution, e.g. a rigid rotation, has no force to be relative to)
-    atol: float = 1e-14
+    atol: float = field(default=1e-14, metadata={"ge": 0.0})
     #: accept a Newton iteration that stagnates below this relative residual (round-off floor)
-    stagnation_rtol: float = 1e-6
+    stagnation_rtol: float = field(default=1e-6, metadata={"gt": 0.0})
     permc_spec: str = "MMD_AT_PLUS_A"
     #: sparse direct back-end: "superlu" (scipy), "pardiso" (optional pypardiso), "auto"
     #: (PARDISO from 2 000 unknowns where installed); None: environment variable
@@ -66,37 +68,23 @@ class NewtonOptions:
     tangent_reuse: str = "off"
     #: "krylov": forcing term η, relative linear residual ‖K Δu + R‖ / ‖R‖ (0 < η < 1); near
     #: convergence it is relaxed to 0.1 · rtol · f_scale / ‖R‖ (no more accurate than needed)
-    krylov_rtol: float = 1e-3
+    krylov_rtol: float = field(default=1e-3, metadata={"gt": 0.0, "lt": 1.0})
     #: "krylov": GMRES iterations before a fresh factorisation; the factorisation is also
     #: renewed for the next iteration when GMRES needed more than half of them
     krylov_maxiter: int = 12
     #: "modified": refactorise when ‖R_k‖ > reuse_contraction · ‖R_{k−1}‖ (0 < value < 1)
-    reuse_contraction: float = 0.25
+    reuse_contraction: float = field(default=0.25, metadata={"gt": 0.0, "lt": 1.0})
 
     def __post_init__(self):
         def bad(key, allowed):
             raise ConfigError("invalid Newton option", key=key, value=getattr(self, key), allowed=allowed)
-
-        def positive(key, lt=None):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (v > 0) \
-                    or not np.isfinite(v) \
-                    or (lt is not None and not v < lt):
-                bad(key, "a finite number > 0" + (f" and < {lt}" if lt is not None else ""))
 
         def count(key, low):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 bad(key, f"an integer ≥ {low}")
 
-        for k in ("rtol", "utol", "stagnation_rtol"):
-            positive(k)
-        a = self.atol
-        if isinstance(a, bool) or not isinstance(a, (int, float, np.integer, np.floating)) or not (a >= 0) \
-                or not np.isfinite(a):
-            bad("atol", "a finite number ≥ 0")
-        positive("krylov_rtol", lt=1.0)
-        positive("reuse_contraction", lt=1.0)
+        validate(self, report=lambda key, value, allowed: bad(key, allowed))  # the tolerances: their field bounds
         count("max_iter", 1)
         count("max_line_search", 1)
         count("max_cutbacks", 0)

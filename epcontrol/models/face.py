@@ -20,7 +20,7 @@ The geometry, Badin-reading and measure names once defined here are re-exported 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -52,16 +52,17 @@ class FaceTissue:
     data README's static check; the mean-dilatation (Q1P0) formulation keeps it lock-free.
     ``volumetric``: U(J) = K/2 (ln J)² ("log") or K/2 (J − 1)² ("quadratic").
     """
-    c10: float = 2500.0
-    c20: float = 1175.0
-    bulk_ratio: float = 100.0
-    density: float = 1040.0
+    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=100.0, metadata={"ge": 0.0})
+    density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
     volumetric: str = "log"
 
     def __post_init__(self):
-        from ..checks import check_choice, check_fields
+        from ..checks import check_choice, check_fields, validate
 
         check_fields(self)
+        validate(self)
         check_choice("volumetric", self.volumetric, ("log", "quadratic"), owner="FaceTissue")
 
 
@@ -73,18 +74,19 @@ class OOPLaw:
     stretch ("full"
     |F a0| or "isochoric"); ``passive_fibre``: Blemker's passive fibre term on the OOP cells
     (the same for both models)."""
-    sigma_max: float = 1.0e5
-    lc: float | None = None
-    mu: float = 0.01
+    sigma_max: float = field(default=1.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m"})
+    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
     stretch: str = "full"
     passive_fibre: bool = True
-    td: float = 0.0
+    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     activation_dynamics: bool = True
 
     def __post_init__(self):
-        from ..checks import check_choice, check_fields
+        from ..checks import check_choice, check_fields, validate
 
         check_fields(self)
+        validate(self)
         check_choice("stretch", self.stretch, ("full", "isochoric"), owner="OOPLaw")
 
 

@@ -22,11 +22,11 @@ Criscione shear (G1 = G2 = 500 Pa).  Without it, a matrix of vanishing stiffness
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import check_bool, check_choice, check_fields, check_int
+from ..checks import check_bool, check_choice, check_fields, check_int, validate
 from ..errors import InputError
 from ..fem.body import Body, BodyState
 from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
@@ -40,17 +40,18 @@ ENDS = ("clamped", "axial")
 @dataclass(frozen=True)
 class PassiveTissue:
     """Passive-tissue parameters (Pa); ``bulk_ratio`` = K / c10."""
-    c10: float = 2500.0
-    c20: float = 1175.0
-    bulk_ratio: float = 1000.0
-    G1: float = 500.0
-    G2: float = 500.0
+    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=1000.0, metadata={"ge": 0.0})
+    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
     fibre: bool = True
     shear: bool = True
     matrix: bool = True
 
     def __post_init__(self):
         check_fields(self)
+        validate(self)
 
 
 VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
@@ -62,17 +63,18 @@ class MuscleLaw:
     reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too;
     ``hill_activation_dynamics``: in dynamics a Hill command is the excitation that the
     activation follows (True, SPEC §1.4) or the activation itself (False)."""
-    sigma_max: float = 2.0e5
-    lc: float = lambda_model.LC_3D
-    mu: float = 0.0
+    sigma_max: float = field(default=2.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
+    mu: float = field(default=0.0, metadata={"ge": 0.0, "unit": "s"})
     stretch: str = "full"
     fv: tuple = lambda_model.FV_PARAMETERS
-    td: float = 0.0
+    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     hill_fv: bool = True
     hill_activation_dynamics: bool = True
 
     def __post_init__(self):
         check_fields(self)
+        validate(self)
         check_choice("stretch", self.stretch, ("full", "isochoric"), owner="MuscleLaw")
 
 

@@ -14,39 +14,17 @@ the mean-dilatation (Q1P0) or the plain displacement formulation.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
 import numpy as np
 
 from ... import laws
+from ...checks import check_range, validate  # noqa: F401  (check_range: re-exported)
 from ...errors import ParameterError
 from ..kinematics import Kinematics, VoigtKinematics, voigt_odot
 from ..tensor import outer
 
-
-def check_range(owner: str, name: str, value, *, gt=None, ge=None, lt=None, le=None):
-    """Raise :class:`ParameterError` unless ``value`` is finite and within the bounds."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{owner}.{name} must be a number", value=value) from None
-    bounds = []
-    if gt is not None:
-        bounds.append(f"> {gt}")
-    if ge is not None:
-        bounds.append(f">= {ge}")
-    if lt is not None:
-        bounds.append(f"< {lt}")
-    if le is not None:
-        bounds.append(f"<= {le}")
-    allowed = " and ".join(bounds) if bounds else "a finite number"
-    ok = math.isfinite(v)
-    ok = ok and (gt is None or v > gt) and (ge is None or v >= ge)
-    ok = ok and (lt is None or v < lt) and (le is None or v <= le)
-    if not ok:
-        raise ParameterError(f"{owner}.{name} is out of range", value=value, allowed=allowed)
 
 
 class Material:
@@ -201,11 +179,11 @@ def stretch_to_invariant(dW_dlam, d2W_dlam2, lam):
 class Volumetric:
     """Volumetric energy U(J): ``kind`` "log": K/2 (ln J)²; "quadratic": K/2 (J − 1)²."""
 
-    K: float
+    K: float = field(metadata={"ge": 0.0, "unit": "Pa"})
     kind: str = "log"
 
     def __post_init__(self):
-        check_range("Volumetric", "K", self.K, ge=0.0)
+        validate(self)
         if self.kind not in ("log", "quadratic"):
             raise ParameterError("Volumetric.kind is unknown", value=self.kind, allowed="'log', 'quadratic'")
 

@@ -6,34 +6,31 @@ stretch λ̃f = √Ĩ4; f_pas is :func:`epcontrol.muscles.hill.passive_force_len
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ... import laws
 from ...muscles import hill
-from .base import Material, check_range
+from .base import Material, check_range, validate
 
 
 @dataclass(frozen=True)
 class BlemkerFibre(Material):
     """Passive fibre stress; ``sigma_max`` in Pa."""
 
-    sigma_max: float = 3.0e5
-    lofl: float = hill.LOFL
-    llin: float = hill.LLIN
-    p1: float = hill.P1
-    p2: float = hill.P2
+    sigma_max: float = field(default=3.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lofl: float = field(default=hill.LOFL, metadata={"gt": 0.0})
+    llin: float = hill.LLIN  # > lofl: checked in __post_init__
+    p1: float = field(default=hill.P1, metadata={"ge": 0.0, "unit": "Pa"})
+    p2: float = field(default=hill.P2, metadata={"gt": 0.0})
 
     invariants = ("I4b",)
     uses_fibres = True
 
     def __post_init__(self):
-        check_range("BlemkerFibre", "sigma_max", self.sigma_max, ge=0.0)
-        check_range("BlemkerFibre", "lofl", self.lofl, gt=0.0)
+        validate(self)
         check_range("BlemkerFibre", "llin", self.llin, gt=self.lofl)
-        check_range("BlemkerFibre", "p1", self.p1, ge=0.0)
-        check_range("BlemkerFibre", "p2", self.p2, gt=0.0)
 
     @property
     def scale(self):

@@ -8,25 +8,24 @@ coded through B1² (no 0·∞ at the identity) and through a series of acosh² n
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ... import laws
-from .base import Material, check_range
+from .base import Material, validate
 
 
 @dataclass(frozen=True)
 class CriscioneShear(Material):
     """Along- and cross-fibre shear moduli G1, G2 (Pa)."""
 
-    G1: float = 500.0
-    G2: float = 500.0
+    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
 
     invariants = ("I1b", "I4b", "I5b")
     uses_fibres = True
 
     def __post_init__(self):
-        check_range("CriscioneShear", "G1", self.G1, ge=0.0)
-        check_range("CriscioneShear", "G2", self.G2, ge=0.0)
+        validate(self)
 
     @property
     def scale(self):

@@ -22,13 +22,13 @@ deformation and only FV does).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ... import laws
 from ...muscles import lambda_model
-from .base import Material, ParameterError, check_range, stretch_rate
+from .base import Material, ParameterError, check_range, stretch_rate, validate
 
 _STRETCH = {"full": "I4", "isochoric": "I4b"}
 
@@ -37,10 +37,10 @@ _STRETCH = {"full": "I4", "isochoric": "I4b"}
 class DLMActive(Material):
     """λ-model active fibre stress; σmax in Pa, l0 and lc in m, µ in s."""
 
-    sigma_max: float = 2.0e5
-    l0: float = 0.1
-    lc: float = lambda_model.LC_3D
-    mu: float = lambda_model.MU
+    sigma_max: float = field(default=2.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    l0: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
+    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
+    mu: float = field(default=lambda_model.MU, metadata={"ge": 0.0, "unit": "s"})
     fv: tuple = lambda_model.FV_PARAMETERS
     stretch: str = "full"
 
@@ -48,10 +48,7 @@ class DLMActive(Material):
     active = True
 
     def __post_init__(self):
-        check_range("DLMActive", "sigma_max", self.sigma_max, ge=0.0)
-        check_range("DLMActive", "l0", self.l0, gt=0.0)
-        check_range("DLMActive", "lc", self.lc, gt=0.0)
-        check_range("DLMActive", "mu", self.mu, ge=0.0)
+        validate(self)
         if len(self.fv) != 5:
             raise ParameterError("DLMActive.fv needs 5 values f1..f5", value=self.fv)
         for i, f in enumerate(self.fv):

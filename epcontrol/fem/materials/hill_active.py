@@ -7,21 +7,21 @@ stretch-rate keys.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ... import laws
 from ...muscles import hill
-from .base import Material, ParameterError, check_range, stretch_rate
+from .base import Material, ParameterError, check_range, stretch_rate, validate
 
 
 @dataclass(frozen=True)
 class HillActive(Material):
     """Blemker active fibre stress scaled by the activation α; σmax in Pa."""
 
-    sigma_max: float = 3.0e5
-    lofl: float = hill.LOFL
+    sigma_max: float = field(default=3.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lofl: float = field(default=hill.LOFL, metadata={"gt": 0.0})
     #: optional force–velocity factor (f1..f5 of SPEC §1.1, on the stretch rate), None: off
     fv: tuple | None = None
 
@@ -30,8 +30,7 @@ class HillActive(Material):
     active = True
 
     def __post_init__(self):
-        check_range("HillActive", "sigma_max", self.sigma_max, ge=0.0)
-        check_range("HillActive", "lofl", self.lofl, gt=0.0)
+        validate(self)
         if self.fv is not None:
             if len(self.fv) != 5:
                 raise ParameterError("HillActive.fv needs 5 values f1..f5 (or None)", value=self.fv)

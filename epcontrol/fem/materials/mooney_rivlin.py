@@ -8,33 +8,31 @@ Small-strain shear modulus µ = 2(c10 + c01).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ... import laws
-from .base import Material, Volumetric, check_range
+from .base import Material, Volumetric, check_range, validate
 
 
 @dataclass(frozen=True)
 class MooneyRivlin(Material):
-    c10: float = 2500.0
-    c01: float = 0.0
-    c20: float = 0.0
-    c11: float = 0.0
-    c02: float = 0.0
-    K: float = 2.5e6
+    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c01: float = field(default=0.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c20: float = field(default=0.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c11: float = 0.0  # Pa, >= −2√(c20·c02): checked in __post_init__
+    c02: float = field(default=0.0, metadata={"ge": 0.0, "unit": "Pa"})
+    K: float = field(default=2.5e6, metadata={"ge": 0.0, "unit": "Pa"})
     volumetric_kind: str = "log"
 
     invariants = ("I1b", "I2b")
 
     def __post_init__(self):
-        for name in ("c10", "c01", "c20", "c02"):
-            check_range("MooneyRivlin", name, getattr(self, name), ge=0.0)
+        validate(self)
         # W >= 0 for every isochoric state (Ĩ1 − 3, Ĩ2 − 3 >= 0): the quadratic part must be
         # copositive, c11 >= −2√(c20·c02) (with c10, c01 >= 0 the linear part is >= 0 too)
         check_range("MooneyRivlin", "c11", self.c11, ge=-2.0 * float(np.sqrt(self.c20 * self.c02)))
-        check_range("MooneyRivlin", "K", self.K, ge=0.0)
         if self.c10 + self.c01 <= 0.0:
             check_range("MooneyRivlin", "c10 + c01", self.c10 + self.c01, gt=0.0)
         Volumetric(self.K, self.volumetric_kind)  # validates the kind
