@@ -67,7 +67,7 @@ def _alive(pid: int) -> bool:
 
 def _env():
     return dict(os.environ, MPLBACKEND="Agg", EPCONTROL_PROTOCOLS=PROTOCOLS_ENV,
-                PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]))
+                PYTHONPATH=os.pathsep.join([str(TESTS_DIR / "sweeps"), str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]))
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs /proc")

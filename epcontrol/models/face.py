@@ -20,7 +20,7 @@ The geometry, Badin-reading and measure names once defined here are re-exported 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from ..fem.materials import BlemkerFibre, MooneyRivlin
 from ..fem.measures import STRAIN_MEASURES, cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 from ..fem.solvers import NewtonOptions
 from .badin import BADIN_MESH, BADIN_OOP, default_badin_dir, load_badin, read_id_list
-from .bars import MuscleLaw, MuscleModel, add_muscle
+from .muscle_model import MuscleLaw, MuscleModel, add_muscle
 from .face_geometry import (FaceGeometry, adjacency, cell_centroids, derive_geometry, face_normals,
                             find_landmarks, loop_fibres, mesh_edges, mouth_slit, node_layers, signed_distances,
                             split_lips)
@@ -52,16 +52,17 @@ class FaceTissue:
     data README's static check; the mean-dilatation (Q1P0) formulation keeps it lock-free.
     ``volumetric``: U(J) = K/2 (ln J)² ("log") or K/2 (J − 1)² ("quadratic").
     """
-    c10: float = 2500.0
-    c20: float = 1175.0
-    bulk_ratio: float = 100.0
-    density: float = 1040.0
+    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=100.0, metadata={"ge": 0.0})
+    density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
     volumetric: str = "log"
 
     def __post_init__(self):
-        from ..checks import check_choice, check_fields
+        from ..checks import check_choice, check_fields, validate
 
         check_fields(self)
+        validate(self)
         check_choice("volumetric", self.volumetric, ("log", "quadratic"), owner="FaceTissue")
 
 
@@ -73,18 +74,19 @@ class OOPLaw:
     stretch ("full"
     |F a0| or "isochoric"); ``passive_fibre``: Blemker's passive fibre term on the OOP cells
     (the same for both models)."""
-    sigma_max: float = 1.0e5
-    lc: float | None = None
-    mu: float = 0.01
+    sigma_max: float = field(default=1.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m"})
+    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
     stretch: str = "full"
     passive_fibre: bool = True
-    td: float = 0.0
+    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     activation_dynamics: bool = True
 
     def __post_init__(self):
-        from ..checks import check_choice, check_fields
+        from ..checks import check_choice, check_fields, validate
 
         check_fields(self)
+        validate(self)
         check_choice("stretch", self.stretch, ("full", "isochoric"), owner="OOPLaw")
 
 
@@ -173,20 +175,6 @@ class FaceModel(MuscleModel):
     def rest_command(self) -> float:
         """The command with no active force: λ = l0 (DLM) or α = 0 (Hill)."""
         return self.l0 if self.model == "dlm" else 0.0
-
-    def reset(self):
-        """Back to the rest state: u = 0, the rest command, and no time history -- the muscle
-        regions keep only their command state (λ* or α; rates and delayed values a time
-        integrator stored there are dropped) and a cached integrator (``_dynamics``) is
-        discarded, so a new run starts from rest."""
-        self.body.u[...] = 0.0
-        m = self.muscles[OOP]
-        for key in [k for k in m.region.state if k != m.key]:
-            del m.region.state[key]
-        m.set_command(self.rest_command)
-        if getattr(self, "_dynamics", None) is not None:
-            self._dynamics = None
-        self.before_step()
 
     # ---------------------------------------------------------------- outputs
     @property
