@@ -1,6 +1,6 @@
 """``epcontrol/MusclePair-v0``: reach and hold a junction position with the agonist–antagonist pair.
 
-The body is :class:`~epcontrol.models.bars.MusclePair` (agonist x ∈ [−L0, 0], antagonist
+The body is :class:`~epcontrol.models.pair.MusclePair` (agonist x ∈ [−L0, 0], antagonist
 x ∈ [0, L0], junction at x = 0; a displacement towards the agonist is negative) in the
 implicit dynamics of :mod:`epcontrol.fem.dynamics`.  Each episode starts relaxed (λ = L0,
 or zero activation: no active force, junction at rest at 0) and samples a target junction
@@ -24,7 +24,8 @@ from ..controllers.sequence import rc_to_lambda
 from ..checks import check_bool
 from ..errors import InputError
 from ..fem.fast_step import LoadSchedule
-from ..models.bars import ENDS, MuscleLaw, MusclePair, PassiveTissue
+from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
+from ..models.pair import MusclePair
 from ..muscles import lambda_model
 from .base import FEMEnv
 
