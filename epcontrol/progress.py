@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 import time
 
-__all__ = ["configure", "quiet", "stage", "Stage"]
+__all__ = ["configure", "quiet", "run_log", "stage", "Stage"]
 
 _state = {"quiet": False, "label": "", "tty": None}
 
@@ -104,3 +104,15 @@ class Stage:
 
 def stage(name: str, total: float | None = None, unit: str = "step") -> Stage:
     return Stage(name, total, unit)
+
+
+def run_log(name: str, enabled: bool = True):
+    """A ``log(msg)`` for a run's milestones: ``[epcontrol] <name>: <msg> (<elapsed> s)`` on stderr,
+    silent when ``enabled`` is False or the run is quiet."""
+    t0 = time.perf_counter()
+
+    def log(msg):
+        if enabled and not _state["quiet"]:
+            print(f"[epcontrol] {name}: {msg} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    return log

@@ -90,8 +90,6 @@ comparison figures (calibration, gaps and summary keep them); ``false`` keeps th
 from __future__ import annotations
 
 import math
-import sys
-import time as _time
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -360,12 +358,7 @@ def summarise(df: pd.DataFrame, gaps: pd.DataFrame, p: LipProtrusionParams) -> p
 def run_lip_protrusion(config, writer) -> RunOutcome:
     p: LipProtrusionParams = config.params
     source = str(config.source) if config.source is not None else None
-    t_start = _time.perf_counter()
-
-    def log(msg):
-        if p.progress and not progress.quiet():
-            print(f"[epcontrol] {config.name}: {msg} ({_time.perf_counter() - t_start:.0f} s)",
-                  file=sys.stderr, flush=True)
+    log = progress.run_log(config.name, p.progress)
 
     models = build_models(p, source)
     g = models["hill"].geometry

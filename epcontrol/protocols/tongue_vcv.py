@@ -71,6 +71,7 @@ import pandas as pd
 
 from ..errors import ConfigError, InputError, NumericalError
 from ..fem.solvers import NewtonOptions
+from .. import progress
 from . import Protocol, RunOutcome, register
 from .tongue_vowels import TongueModelParams
 
@@ -450,12 +451,7 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
     from ..models.tongue import TongueModel, TongueTissue, load_tongue
 
     p: TongueVCVParams = config.params
-    t_start = _time.perf_counter()
-
-    def log(msg):
-        if p.progress:
-            print(f"[epcontrol] {config.name}: {msg} ({_time.perf_counter() - t_start:.0f} s)",
-                  file=sys.stderr, flush=True)
+    log = progress.run_log(config.name, p.progress)
 
     geometry = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
     vowels = None

@@ -62,6 +62,7 @@ import pandas as pd
 
 from ..errors import ConfigError, NumericalError
 from ..fem.solvers import NewtonOptions
+from .. import progress
 from . import Protocol, RunOutcome, register
 
 VOWELS = ("i", "a", "u")
@@ -336,12 +337,7 @@ def run_tongue_vowels(config, writer) -> RunOutcome:
     from ..fem.mesh_io import write_vtu_series
 
     p: TongueVowelsParams = config.params
-    t_start = _time.perf_counter()
-
-    def log(msg):
-        if p.progress:
-            print(f"[epcontrol] {config.name}: {msg} ({_time.perf_counter() - t_start:.0f} s)",
-                  file=sys.stderr, flush=True)
+    log = progress.run_log(config.name, p.progress)
 
     models = build_models(p)
     hill, dlm = models["hill"], models["dlm"]

@@ -10,15 +10,10 @@ import math
 import numpy as np
 import pytest
 
-from epcontrol.cli import main
 from epcontrol.controllers.sequence import ScriptError, TimedScript
-from epcontrol.data import find_data_dir
 from epcontrol.protocols.tongue_vcv import loop_metrics
+from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
-TONGUE = find_data_dir("tongue")
-needs_data = pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
-                                reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) "
-                                       "is not available")
 
 BOX = {"GGP": (0.024, 0.072), "STY": (0.0225, 0.0676)}
 PRESETS = {"a": {"GGP": 0.05, "STY": 0.046}, "k": {"GGP": 0.036, "STY": 0.028}}
@@ -107,13 +102,7 @@ def test_open_path_is_closed_by_its_chord():
 
 # ---------------------------------------------------------------- the protocol
 def _run(tmp_path, capsys, *sets):
-    out = tmp_path / "out"
-    argv = ["run", "tongue_vcv", "--out", str(out), "-q"]
-    for s in sets:
-        argv += ["--set", s]
-    rc = main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    return rc, err, out
+    return run_protocol("tongue_vcv", tmp_path, capsys, *sets)
 
 
 def test_missing_data_folder(tmp_path, capsys):

@@ -7,23 +7,11 @@ no calibration target) is marked slow.
 
 import pytest
 
-from epcontrol.cli import main
-from epcontrol.data import find_data_dir
-
-TONGUE = find_data_dir("tongue")
-needs_data = pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
-                                reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) "
-                                       "is not available")
+from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
 
 def _run(tmp_path, capsys, *sets):
-    out = tmp_path / "out"
-    argv = ["run", "tongue_vowels", "--out", str(out), "-q"]
-    for s in sets:
-        argv += ["--set", s]
-    rc = main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    return rc, err, out
+    return run_protocol("tongue_vowels", tmp_path, capsys, *sets)
 
 
 def test_missing_data_folder(tmp_path, capsys):
