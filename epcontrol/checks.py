@@ -37,8 +37,7 @@ def check_int(name: str, value, *, ge: int | None = None, le: int | None = None,
 
 def check_number(name: str, value, *, gt=None, ge=None, le=None, unit: str = "", owner: str | None = None) -> float:
     """``value`` as a float if it is a finite real number (not a bool, not a string) within the bounds."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-    ok = ok and math.isfinite(float(value))
+    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and is_finite_number(value)
     ok = ok and (gt is None or value > gt) and (ge is None or value >= ge) and (le is None or value <= le)
     if not ok:
         what = "must be a finite number" + _bounds(gt=gt, ge=ge, le=le) + (f" {unit}" if unit else "")
@@ -133,3 +132,25 @@ def _bounds(**b) -> str:
     ops = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
     parts = [f"{ops[k]} {v}" for k, v in b.items() if v is not None]
     return (" " + " and ".join(parts)) if parts else ""
+
+
+def is_finite_number(value) -> bool:
+    """True for a finite real number (an integer beyond the float range is not)."""
+    try:
+        return math.isfinite(value)
+    except (OverflowError, TypeError):
+        return False
+
+
+def check_interval(name: str, value, *, inside=None) -> tuple[float, float]:
+    """``value`` as a (low, high) pair of finite floats with low < high, strictly inside the open
+    interval ``inside`` when given."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be a (low, high) pair", key=name, value=value) from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise InputError(f"{name} needs finite low < high", key=name, value=(lo, hi))
+    if inside is not None and not (inside[0] < lo and hi < inside[1]):
+        raise InputError(f"{name} must lie inside ({inside[0]:g}, {inside[1]:g})", key=name, value=(lo, hi))
+    return lo, hi

@@ -657,11 +657,14 @@ def test_env_constructor_refuses_non_finite_and_mistyped_arguments():
     # exception) before any model is built; the error names the argument
     import inspect
 
+    from epcontrol.envs.base import FEMEnv
     from epcontrol.envs.pair import MusclePairEnv
 
     flags = {"passive", "normalize_actions"}  # booleans: any value is truthy or not
     tried = 0
-    for name in inspect.signature(MusclePairEnv.__init__).parameters:
+    names = dict.fromkeys(n for cls in (MusclePairEnv, FEMEnv)  # the env's own and what it forwards
+                          for n, p in inspect.signature(cls.__init__).parameters.items() if p.kind != p.VAR_KEYWORD)
+    for name in names:
         if name == "self" or name in flags:
             continue
         for v in (np.nan, np.inf, -np.inf, "x", (1, 2, 3)):

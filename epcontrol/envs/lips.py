@@ -30,11 +30,11 @@ within a control step they are fixed.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
+from ..checks import check_interval, check_number, is_finite_number
 from ..errors import InputError
 from ..models.face import (
     CONTACT,
@@ -49,7 +49,6 @@ from ..models.face import (
 )
 from ..models.lips import LipGeometry, lip_geometry
 from .base import FEMEnv
-from .pair import _finite, _interval
 
 MUSCLE_MODELS = ("dlm", "hill")
 
@@ -66,13 +65,6 @@ GEOMETRIES = ("coarse", "protocol")
 POSITION_MARGIN = 0.02
 VELOCITY_LIMIT = 10.0
 AXES = ("x", "y", "z")
-
-
-def _is_finite_number(v) -> bool:
-    try:
-        return math.isfinite(v)
-    except OverflowError:  # an int beyond the float range
-        return False
 
 
 class LipProtrusionEnv(FEMEnv):
@@ -140,26 +132,26 @@ class LipProtrusionEnv(FEMEnv):
             raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
         self.muscle_model = muscle_model
         self.hold_lips, self.contact = hold_lips, contact
-        self.contact_penalty = _finite("contact_penalty", contact_penalty, lo=0.0, strict=True)
-        self.sigma_max = _finite("sigma_max", sigma_max, lo=0.0, strict=True)
-        self.lc = None if lc is None else _finite("lc", lc, lo=0.0, strict=True)
-        self.mu = _finite("mu", mu, lo=0.0)
+        self.contact_penalty = check_number("contact_penalty", contact_penalty, gt=0.0)
+        self.sigma_max = check_number("sigma_max", sigma_max, gt=0.0)
+        self.lc = None if lc is None else check_number("lc", lc, gt=0.0)
+        self.mu = check_number("mu", mu, ge=0.0)
         self.face_geometry = self._face_geometry(geometry, data_dir)
         self.l0 = float(self.face_geometry.l0)
         l0 = self.l0
-        self.lambda_range = _interval("lambda_range", (0.6 * l0, l0) if lambda_range is None else lambda_range)
+        self.lambda_range = check_interval("lambda_range", (0.6 * l0, l0) if lambda_range is None else lambda_range)
         if self.lambda_range[0] <= 0.0:
             raise InputError("lambda_range must be > 0 m", key="lambda_range", value=self.lambda_range,
                              allowed=f"0 < low < high (l0 = {l0:.6g} m)")
         if self.lambda_range[0] >= l0:
             raise InputError("lambda_range must reach below l0 (λ < l0 contracts the OOP)", key="lambda_range",
                              value=self.lambda_range, allowed=f"low < l0 = {l0:.6g} m")
-        self.target_range = _interval("target_range", target_range, inside=(-POSITION_MARGIN, POSITION_MARGIN))
+        self.target_range = check_interval("target_range", target_range, inside=(-POSITION_MARGIN, POSITION_MARGIN))
         if self.target_range[0] < 0.0:
             raise InputError("target_range must be >= 0 m (the OOP protrudes the lips, p > 0)", key="target_range",
                              value=self.target_range, allowed=f"0 <= low < high < {POSITION_MARGIN:g} m")
-        self.position_weight = _finite("position_weight", position_weight, lo=0.0)
-        self.effort_weight = _finite("effort_weight", effort_weight, lo=0.0)
+        self.position_weight = check_number("position_weight", position_weight, ge=0.0)
+        self.effort_weight = check_number("effort_weight", effort_weight, ge=0.0)
         self.action_names = ["lambda_OOP" if muscle_model == "dlm" else "excitation_OOP"]
         names = [f"{n}_{a}" for n in LANDMARKS for a in AXES] + [f"{n}_v{a}" for n in LANDMARKS for a in AXES]
         names += ["protrusion", "target"] + self.action_names
@@ -236,7 +228,7 @@ class LipProtrusionEnv(FEMEnv):
         lo, hi = self.target_range
         if "target" in options:
             p = options["target"]
-            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and _is_finite_number(p) and lo <= p <= hi):
+            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and is_finite_number(p) and lo <= p <= hi):
                 raise InputError("the target must lie in target_range (m)", key="options.target", value=p,
                                  allowed=f"[{lo:g}, {hi:g}]")
             self.target = float(p)

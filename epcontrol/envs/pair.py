@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from ..controllers.sequence import rc_to_lambda
-from ..checks import check_bool
+from ..checks import check_bool, check_interval, check_number, is_finite_number
 from ..errors import InputError
 from ..fem.fast_step import LoadSchedule
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
@@ -33,35 +33,6 @@ ACTION_MODES = ("lambda", "rc", "activation")
 MUSCLES = ("agonist", "antagonist")
 ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "C"],
                 "activation": ["excitation_agonist", "excitation_antagonist"]}
-
-
-def _finite(name, value, *, lo=None, strict=False):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and lo is not None:
-        ok = value > lo if strict else value >= lo
-    if not ok:
-        bound = "" if lo is None else f" {'>' if strict else '>='} {lo:g}"
-        raise InputError(f"{name} must be a finite number{bound}", key=name, value=value)
-    return float(value)
-
-
-def _interval(name, value, *, inside=None):
-    try:
-        lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a (low, high) pair", key=name, value=value) from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise InputError(f"{name} needs finite low < high", key=name, value=(lo, hi))
-    if inside is not None and not (inside[0] < lo and hi < inside[1]):
-        raise InputError(f"{name} must lie inside ({inside[0]:g}, {inside[1]:g})", key=name, value=(lo, hi))
-    return lo, hi
-
-
-def _is_finite_number(v) -> bool:
-    try:
-        return math.isfinite(v)
-    except OverflowError:  # an int beyond the float range
-        return False
 
 
 class MusclePairEnv(FEMEnv):
@@ -94,8 +65,6 @@ class MusclePairEnv(FEMEnv):
     ``lc``                  0.025                  DLM characteristic length (m)
     ``mu``                  0.01                   DLM damping coefficient µ (s)
     ``td``                  0.0                    DLM reflex delay (s; SPEC: 0.01–0.025; needs dt <= td; see below)
-    ``dt``                  0.002                  solver time step (s)
-    ``frame_skip``          5                      solver steps per control step (control period 10 ms)
     ``target_range``        (-0.01, 0.01)          target displacement range (m), sampled uniformly at reset
     ``lambda_range``        (0.6·L0, 1.1·L0)       action box of each λ (m), "lambda" mode
     ``R_range``             (-0.2·L0, 0.2·L0)      action box of R (m), "rc" mode
@@ -105,12 +74,14 @@ class MusclePairEnv(FEMEnv):
     ``load_duration``       0.1                    pulse duration (s); starts uniform over the horizon
     ``position_weight``     100.0                  w_pos (1/m)
     ``effort_weight``       0.01                   w_eff (1)
-    ``failure_penalty``     100.0                  reward_failure on a numerical failure
-    ``rho_inf``             0.8                    generalised-α spectral radius
-    ``alpha``, ``beta``     40.0, 0.03             Rayleigh damping (1/s on M, s on K0)
-    ``max_cutbacks``        8                      step halvings before a step counts as failed
-    ``normalize_actions``   False                  expose the action box as [−1, 1]² (affine map)
-    ``render_mode``         None                   None | "rgb_array" | "human" (see :mod:`.render`)
+    ``**options``                                  the rest goes to :class:`~epcontrol.envs.base.FEMEnv`
+                                                   with its defaults: ``dt`` 0.002 s (solver step),
+                                                   ``frame_skip`` 5 (control period 10 ms), ``alpha``,
+                                                   ``beta`` 40 /s, 0.03 s (Rayleigh damping),
+                                                   ``rho_inf`` 0.8, ``max_cutbacks`` 8,
+                                                   ``failure_penalty`` 100, ``normalize_actions``
+                                                   False, ``render_mode`` None | "rgb_array" |
+                                                   "human" (:mod:`.render`), ``tangent_reuse`` "off"
     ======================  =====================  ==========================================================
 
     Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
@@ -130,11 +101,10 @@ class MusclePairEnv(FEMEnv):
     def __init__(self, action_mode: str = "lambda", *, L0: float = 0.1, width: float = 0.01, n_length: int = 4,
                  n_width: int = 1, refinement: int = 1, ends: str = "clamped", passive: bool = True,
                  sigma_max: float = 2.0e5, lc: float = lambda_model.LC_3D, mu: float = 0.01, td: float = 0.0,
-                 dt: float = 0.002, frame_skip: int = 5, target_range=(-0.01, 0.01), lambda_range=None,
+                 target_range=(-0.01, 0.01), lambda_range=None,
                  R_range=None, C_range=None, load_pulses: int = 0, load_amplitude: float = 1.0,
                  load_duration: float = 0.1, position_weight: float = 100.0, effort_weight: float = 0.01,
-                 failure_penalty: float = 100.0, rho_inf: float = 0.8, alpha: float = 40.0, beta: float = 0.03,
-                 max_cutbacks: int = 8, normalize_actions: bool = False, render_mode: str | None = None):
+                 **options):
         if action_mode not in ACTION_MODES:
             raise InputError("unknown action mode", key="action_mode", value=action_mode,
                              allowed=", ".join(ACTION_MODES))
@@ -147,30 +117,30 @@ class MusclePairEnv(FEMEnv):
             raise InputError("load_pulses must be an integer >= 0", key="load_pulses", value=load_pulses)
         self.action_mode = action_mode
         self.muscle_model = "hill" if action_mode == "activation" else "dlm"
-        self.L0 = _finite("L0", L0, lo=0.0, strict=True)
-        self.width = _finite("width", width, lo=0.0, strict=True)
+        self.L0 = check_number("L0", L0, gt=0.0)
+        self.width = check_number("width", width, gt=0.0)
         self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
         self.passive = check_bool("passive", passive)
-        self.sigma_max = _finite("sigma_max", sigma_max, lo=0.0, strict=True)
-        self.lc = _finite("lc", lc, lo=0.0, strict=True)
-        self.mu = _finite("mu", mu, lo=0.0)
-        self.td = _finite("td", td, lo=0.0) if self.muscle_model == "dlm" else 0.0
+        self.sigma_max = check_number("sigma_max", sigma_max, gt=0.0)
+        self.lc = check_number("lc", lc, gt=0.0)
+        self.mu = check_number("mu", mu, ge=0.0)
+        self.td = check_number("td", td, ge=0.0) if self.muscle_model == "dlm" else 0.0
         self.fmax = self.sigma_max * self.width**2
-        self.target_range = _interval("target_range", target_range, inside=(-self.L0, self.L0))
+        self.target_range = check_interval("target_range", target_range, inside=(-self.L0, self.L0))
         L = self.L0
-        self.lambda_range = _interval("lambda_range", (0.6 * L, 1.1 * L) if lambda_range is None else lambda_range)
+        self.lambda_range = check_interval("lambda_range", (0.6 * L, 1.1 * L) if lambda_range is None else lambda_range)
         if self.lambda_range[0] <= 0.0:
             raise InputError("lambda_range must be > 0 m", key="lambda_range", value=self.lambda_range)
-        self.R_range = _interval("R_range", (-0.2 * L, 0.2 * L) if R_range is None else R_range)
-        self.C_range = _interval("C_range", (-0.1 * L, 0.3 * L) if C_range is None else C_range)
+        self.R_range = check_interval("R_range", (-0.2 * L, 0.2 * L) if R_range is None else R_range)
+        self.C_range = check_interval("C_range", (-0.1 * L, 0.3 * L) if C_range is None else C_range)
         if self.action_mode == "rc" and L - self.C_range[1] - max(abs(r) for r in self.R_range) <= 0.0:
             raise InputError("R_range and C_range allow λ = L0 − C ± R <= 0", key="C_range",
                              value=(self.R_range, self.C_range), allowed="C + |R| < L0")
         self.load_pulses = load_pulses
-        self.load_amplitude = _finite("load_amplitude", load_amplitude, lo=0.0)
-        self.load_duration = _finite("load_duration", load_duration, lo=0.0, strict=True)
-        self.position_weight = _finite("position_weight", position_weight, lo=0.0)
-        self.effort_weight = _finite("effort_weight", effort_weight, lo=0.0)
+        self.load_amplitude = check_number("load_amplitude", load_amplitude, ge=0.0)
+        self.load_duration = check_number("load_duration", load_duration, gt=0.0)
+        self.position_weight = check_number("position_weight", position_weight, ge=0.0)
+        self.effort_weight = check_number("effort_weight", effort_weight, ge=0.0)
         self.action_names = list(ACTION_NAMES[action_mode])
         names = ["displacement", "velocity", "stretch_agonist", "stretch_antagonist", "force_agonist",
                  "force_antagonist", "target"] + self.action_names
@@ -179,9 +149,7 @@ class MusclePairEnv(FEMEnv):
         self.observation_names = names
         self.target = 0.0
         self.loads: list = []
-        super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                         max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                         normalize_actions=normalize_actions, render_mode=render_mode)
+        super().__init__(**options)
         self._load_unit = self.model.junction_load_forces(1.0)
 
     # --- model ---------------------------------------------------------------------------
@@ -238,7 +206,7 @@ class MusclePairEnv(FEMEnv):
         lo, hi = self.target_range
         if "target" in options:
             x = options["target"]
-            if not (isinstance(x, (int, float)) and not isinstance(x, bool) and _is_finite_number(x) and lo <= x <= hi):
+            if not (isinstance(x, (int, float)) and not isinstance(x, bool) and is_finite_number(x) and lo <= x <= hi):
                 raise InputError("the target must lie in target_range (m)", key="options.target", value=x,
                                  allowed=f"[{lo:g}, {hi:g}]")
             self.target = float(x)

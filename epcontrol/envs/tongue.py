@@ -32,14 +32,13 @@ Reward per control step (terms in ``info``)::
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
+from ..checks import check_interval, check_number
 from ..errors import InputError
 from ..models.tongue import LANDMARKS, TongueGeometry, TongueModel, TongueTissue, load_tongue
 from .base import FEMEnv
-from .pair import _finite, _interval
 
 MUSCLE_MODELS = ("dlm", "hill")
 POSITION_MARGIN = 0.02
@@ -106,16 +105,16 @@ class TongueEnv(FEMEnv):
         self.muscle_model = muscle_model
         self.geometry = geometry if geometry is not None else load_tongue(data_dir, key="data_dir")
         self.sides, self.gravity = sides, bool(gravity)
-        self.lambda_box = _interval("lambda_box", lambda_box)
+        self.lambda_box = check_interval("lambda_box", lambda_box)
         if not (0.0 < self.lambda_box[0] < 1.0 < self.lambda_box[1]):
             raise InputError("lambda_box must hold the rest ratio 1", key="lambda_box", value=self.lambda_box,
                              allowed="0 < low < 1 < high (λ/l0)")
-        self.excitation_max = _finite("excitation_max", excitation_max, lo=0.0, strict=True)
+        self.excitation_max = check_number("excitation_max", excitation_max, gt=0.0)
         if self.excitation_max > 1.0:
             raise InputError("excitation_max must be <= 1", key="excitation_max", value=excitation_max,
                              allowed="(0, 1]")
-        self.position_weight = _finite("position_weight", position_weight, lo=0.0)
-        self.effort_weight = _finite("effort_weight", effort_weight, lo=0.0)
+        self.position_weight = check_number("position_weight", position_weight, ge=0.0)
+        self.effort_weight = check_number("effort_weight", effort_weight, ge=0.0)
         g = self.geometry
         self._nodes = np.array([g.landmarks[n] for n in LANDMARKS], dtype=np.int64)
         self._rest = g.mesh.points[self._nodes].copy()

@@ -32,7 +32,6 @@ import os
 import queue
 import threading
 from copy import deepcopy
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
