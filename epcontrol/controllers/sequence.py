@@ -107,6 +107,17 @@ def _number(v, *, file, key) -> float:
     return v
 
 
+def _target_list(targets, what: str, src) -> list:
+    """``targets`` as a list of 1 to :data:`MAX_TARGETS` entries, else a :class:`ScriptError`."""
+    targets = list(targets)
+    if not targets:
+        raise ScriptError(f"{what} needs at least one target", file=src, key="target", value=[])
+    if len(targets) > MAX_TARGETS:
+        raise ScriptError(f"too many targets ({len(targets)})", file=src, key="target", value=len(targets),
+                          allowed=f"at most {MAX_TARGETS} targets")
+    return targets
+
+
 class EPSequence:
     """A validated sequence of :class:`Target` (see the module docstring).
 
@@ -118,12 +129,7 @@ class EPSequence:
     def __init__(self, targets, *, kind: str | None = None, L0: float | None = None, source=None):
         self.source = None if source is None else str(source)
         src = self.source
-        targets = list(targets)
-        if not targets:
-            raise ScriptError("an EP sequence needs at least one target", file=src, key="target", value=[])
-        if len(targets) > MAX_TARGETS:
-            raise ScriptError(f"too many targets ({len(targets)})", file=src, key="target", value=len(targets),
-                              allowed=f"at most {MAX_TARGETS} targets")
+        targets = _target_list(targets, "an EP sequence", src)
         parsed = []
         for i, t in enumerate(targets):
             if isinstance(t, Target):
@@ -428,12 +434,7 @@ class TimedScript:
         src = self.source
         self.channels = {str(k): (float(lo), float(hi)) for k, (lo, hi) in channels.items()}
         self.presets = {str(k): dict(v) for k, v in (presets or {}).items()}
-        rows = list(rows)
-        if not rows:
-            raise ScriptError("a timed EP script needs at least one target", file=src, key="target", value=[])
-        if len(rows) > MAX_TARGETS:
-            raise ScriptError(f"too many targets ({len(rows)})", file=src, key="target", value=len(rows),
-                              allowed=f"at most {MAX_TARGETS} targets")
+        rows = _target_list(rows, "a timed EP script", src)
         allowed = ", ".join(self.channels)
         self.times, self.labels, self.overrides = [], [], []
         for i, r in enumerate(rows):

@@ -496,16 +496,6 @@ class TongueModel(MuscleModel):
         for n, v in commands.items():
             self.muscles[n].set_command(v)
 
-    def reset(self):
-        """Rest: u = 0, the rest commands, integrator keys dropped, a cached integrator discarded."""
-        self.body.u[...] = 0.0
-        for m in self.muscles.values():
-            for k in [k for k in m.region.state if k != m.key]:
-                del m.region.state[k]
-            m.set_command(m.l0 if self.model == "dlm" else 0.0)
-        self._dynamics = None
-        self.before_step()
-
     def refresh_contact(self):
         """Re-pair the palate contact at the current state (:meth:`before_step`)."""
         self.before_step()
