@@ -35,12 +35,14 @@ def check_int(name: str, value, *, ge: int | None = None, le: int | None = None,
     return int(value)
 
 
-def check_number(name: str, value, *, gt=None, ge=None, le=None, unit: str = "", owner: str | None = None) -> float:
+def check_number(name: str, value, *, gt=None, ge=None, lt=None, le=None, unit: str = "",
+                 owner: str | None = None) -> float:
     """``value`` as a float if it is a finite real number (not a bool, not a string) within the bounds."""
     ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and is_finite_number(value)
-    ok = ok and (gt is None or value > gt) and (ge is None or value >= ge) and (le is None or value <= le)
+    ok = ok and (gt is None or value > gt) and (ge is None or value >= ge)
+    ok = ok and (lt is None or value < lt) and (le is None or value <= le)
     if not ok:
-        what = "must be a finite number" + _bounds(gt=gt, ge=ge, le=le) + (f" {unit}" if unit else "")
+        what = "must be a finite number" + _bounds(gt=gt, ge=ge, lt=lt, le=le) + (f" {unit}" if unit else "")
         raise InputError(what, key=_key(owner, name), value=value)
     return float(value)
 

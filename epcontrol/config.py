@@ -216,6 +216,8 @@ def apply_override(raw: Mapping, override: str, file=None, *, schema=None) -> di
     try:
         tp = key_type(cls, key)
     except UnknownKey as e:
+        if e.moved is not None:
+            raise ConfigError(f"{e.moved} (from --set)", file=file, key=key) from None
         if e.not_table:
             raise ConfigError(f"'{'.'.join(e.walked)}' is not a table (from --set)", file=file, key=key,
                               allowed=f"'{'.'.join(e.walked)}' itself") from None

@@ -40,7 +40,8 @@ from typing import Any, Literal, Union, get_args, get_origin
 from .errors import ConfigError, InputError
 
 __all__ = ["INT_LIMIT", "META_KEYS", "RESERVED_KEYS", "ExperimentConfig", "UnknownKey", "check_schema", "from_dict",
-           "init_fields", "is_stringish", "key_type", "to_dict", "type_hints", "unwrap_optional"]
+           "init_fields", "is_stringish", "key_type", "moved_key", "moved_message", "to_dict", "type_hints",
+           "unwrap_optional"]
 
 
 #: Top-level keys that belong to the experiment rather than to the protocol.
@@ -191,13 +192,32 @@ def unwrap_optional(tp):
     return tp
 
 
+def moved_key(cls, name: str) -> str | None:
+    """Where the key ``name`` of the config dataclass ``cls`` moved (a dotted path relative to
+    ``cls``), from the class attribute ``MOVED_KEYS = {"mu": "law.mu", ...}`` (a value may be a
+    ``(path, note)`` pair when the value changes too); None if it did not.  An old key is an
+    error that names the new one (:func:`moved_message`), never accepted beside it."""
+    new = getattr(cls, "MOVED_KEYS", {}).get(name)
+    return new[0] if isinstance(new, tuple) else new
+
+
+def _moved_note(cls, name: str) -> str | None:
+    new = getattr(cls, "MOVED_KEYS", {}).get(name)
+    return new[1] if isinstance(new, tuple) else None
+
+
+def moved_message(old: str, new: str, note: str | None = None) -> str:
+    return f"{old} moved to {new}" + (f" ({note})" if note else "")
+
+
 class UnknownKey(LookupError):
     """A dotted key that names no field: ``walked`` (the parts that matched), ``allowed`` (the
-    dotted keys possible there), ``not_table`` (True when ``walked`` names a value, not a table)."""
+    dotted keys possible there), ``not_table`` (True when ``walked`` names a value, not a table),
+    ``moved`` (when the key moved, :func:`moved_key`: "<key> moved to <new key>")."""
 
-    def __init__(self, walked, allowed, not_table=False):
+    def __init__(self, walked, allowed, not_table=False, moved=None):
         super().__init__(".".join(walked))
-        self.walked, self.allowed, self.not_table = list(walked), list(allowed), not_table
+        self.walked, self.allowed, self.not_table, self.moved = list(walked), list(allowed), not_table, moved
 
 
 def key_type(schema, key: str):
@@ -205,13 +225,17 @@ def key_type(schema, key: str):
     tables give T); raises :class:`UnknownKey` where the key leaves the schema."""
     tp = schema
     walked: list[str] = []
-    for part in key.split("."):
+    parts = key.split(".")
+    for i, part in enumerate(parts):
         tp = unwrap_optional(tp)
         if dataclasses.is_dataclass(tp):
             names = [f.name for f in init_fields(tp)]
             if part not in names:
                 prefix = ".".join(walked)
-                raise UnknownKey(walked, [f"{prefix}.{n}" if prefix else n for n in names])
+                new = moved_key(tp, part)
+                if new is not None:
+                    new = moved_message(key, ".".join([*walked, new, *parts[i + 1:]]), _moved_note(tp, part))
+                raise UnknownKey(walked, [f"{prefix}.{n}" if prefix else n for n in names], moved=new)
             tp = type_hints(tp)[part]
         elif get_origin(tp) is dict:
             tp = (get_args(tp) or (str, Any))[1]
@@ -275,7 +299,9 @@ def _check_range(value, meta, *, file, key):
         raise ConfigError("value out of range", file=file, key=key, value=value, allowed=_range_text(meta))
 
 
-def _convert(tp, value, *, file, key, meta, base_dir):
+def _convert(tp, value, *, file, key, meta, base_dir, default=None):
+    """``value`` converted to ``tp``; ``default``: the field's default, whose values fill the keys
+    a nested table leaves out (so a table overrides the field's default, not the class's)."""
     origin = get_origin(tp)
 
     if tp is Any or tp is object:
@@ -288,7 +314,7 @@ def _convert(tp, value, *, file, key, meta, base_dir):
         members = [a for a in args if a is not type(None)]
         for a in members:
             try:
-                return _convert(a, value, file=file, key=key, meta=meta, base_dir=base_dir)
+                return _convert(a, value, file=file, key=key, meta=meta, base_dir=base_dir, default=default)
             except _TypeMismatch:
                 continue
         raise _TypeMismatch(f"expected {_type_name(tp)}", file=file, key=key, value=_shown(value))
@@ -405,17 +431,21 @@ def _convert(tp, value, *, file, key, meta, base_dir):
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
-        return from_dict(tp, value, file=file, prefix=key, base_dir=base_dir)
+        return from_dict(tp, value, file=file, prefix=key, base_dir=base_dir,
+                         defaults=default if isinstance(default, tp) else None)
 
     raise TypeError(f"unsupported config field type {tp!r} (key {key!r})")
 
 
-def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None):
+def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None, defaults=None):
     """Build the (frozen) dataclass ``cls`` from the nested dict ``data``, validating it.
 
     ``file`` names the source in error messages; relative ``Path`` fields are resolved
     against ``base_dir`` (default: the folder of ``file``, else the current folder).
-    ``prefix`` is the dotted key of ``data`` inside the whole config.
+    ``prefix`` is the dotted key of ``data`` inside the whole config.  ``defaults``: an
+    instance of ``cls`` whose values stand for the keys ``data`` leaves out (a nested table
+    overrides its field's default, e.g. ``law: MuscleLaw = field(default_factory=lambda:
+    MuscleLaw(lc=0.03))``).  A key listed in ``cls.MOVED_KEYS`` is an error naming its new place.
     """
     if base_dir is None:
         base_dir = Path(file).parent if file is not None else Path.cwd()
@@ -430,6 +460,9 @@ def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None):
 
     for k in data:
         if k not in names:
+            new = moved_key(cls, k)
+            if new is not None:
+                raise ConfigError(moved_message(dotted(k), dotted(new), _moved_note(cls, k)), file=file, key=dotted(k))
             raise ConfigError(
                 "unknown key", file=file, key=dotted(k),
                 allowed=", ".join(names) if names else "(no keys)",
@@ -437,21 +470,23 @@ def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None):
     kwargs = {}
     for f in fields:
         if f.name not in data:
-            if not _has_default(f):
+            if defaults is None and not _has_default(f):
                 raise ConfigError(
                     "missing required key", file=file, key=dotted(f.name),
                     allowed=_type_name(hints[f.name]),
                 )
             # Relative paths in defaults are resolved like those in the file, so that a
             # resolved config reloaded from another folder gives the same parameters.
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            default = _default(f, defaults)
             resolved = _absolutize(default, base_dir)
-            if resolved is not default:
+            if resolved is not default or defaults is not None:
                 kwargs[f.name] = resolved
             continue
+        nested = dataclasses.is_dataclass(unwrap_optional(hints[f.name]))
         kwargs[f.name] = _convert(
             hints[f.name], data[f.name], file=file, key=dotted(f.name),
             meta=dict(f.metadata), base_dir=base_dir,
+            default=_default(f, defaults) if nested and (defaults is not None or _has_default(f)) else None,
         )
     try:
         return cls(**kwargs)
@@ -467,6 +502,13 @@ def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None):
                           value=e.value, allowed=e.allowed) from e
     except ValueError as e:
         raise ConfigError(_one_line(e), file=file, key=prefix or None) from e
+
+
+def _default(f: dataclasses.Field, defaults=None):
+    """The default of field ``f``: from the instance ``defaults`` if given, else the field's own."""
+    if defaults is not None:
+        return getattr(defaults, f.name)
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
 
 
 def _absolutize(value, base_dir):

@@ -542,3 +542,83 @@ def test_env_var_names_unknown_module(monkeypatch):
     monkeypatch.setenv(protocols.ENV_VAR, "no_such_module_xyz")
     with pytest.raises(ConfigError, match="protocol module not found"):
         protocols.load_builtin()
+
+
+# --------------------------------------------------------------------------------------
+# Nested parameter sets: a table overrides its field's default; moved keys are errors
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Law:
+    mu: float = field(default=0.0, metadata={"ge": 0.0})
+    lc: float = field(default=0.025, metadata={"gt": 0.0})
+
+
+@dataclass(frozen=True)
+class _Body:
+    law: _Law = field(default_factory=lambda: _Law(lc=0.03))
+    MOVED_KEYS = {"mu": "law.mu", "kind": ("law.lc", "a number now")}
+
+
+@dataclass(frozen=True)
+class _Outer:
+    model: _Body = field(default_factory=_Body)
+
+
+def test_a_nested_table_overrides_the_fields_default_not_the_classes():
+    assert from_dict(_Outer, {}).model.law == _Law(lc=0.03)
+    assert from_dict(_Outer, {"model": {"law": {"mu": 0.1}}}).model.law == _Law(mu=0.1, lc=0.03)
+    assert from_dict(_Outer, {"model": {"law": {"lc": 0.02}}}).model.law == _Law(lc=0.02)
+    with pytest.raises(ConfigError, match=r"f.toml: key 'model.law.mu': value out of range"):
+        from_dict(_Outer, {"model": {"law": {"mu": -1.0}}}, file="f.toml")
+
+
+def test_a_moved_key_is_one_line_naming_file_old_and_new_key():
+    with pytest.raises(ConfigError) as info:
+        from_dict(_Outer, {"model": {"mu": 0.1}}, file="f.toml")
+    assert str(info.value) == "f.toml: key 'model.mu': model.mu moved to model.law.mu"
+    with pytest.raises(ConfigError, match=r"model.kind moved to model.law.lc \(a number now\)"):
+        from_dict(_Outer, {"model": {"kind": 1}}, file="f.toml")
+    with pytest.raises(ConfigError) as info:  # --set: the same message
+        apply_override({"protocol": "x"}, "model.mu=0.1", "f.toml", schema=_Outer)
+    assert "model.mu moved to model.law.mu (from --set)" in str(info.value) and "\n" not in str(info.value)
+    assert apply_override({"protocol": "x"}, "model.law.mu=0.1", "f.toml", schema=_Outer) == {
+        "protocol": "x", "model": {"law": {"mu": 0.1}}}
+
+
+@pytest.mark.parametrize("config, old, new", [
+    ("pair_equilibrium", "model.lc", "model.law.lc"),
+    ("isometric", "model.c10", "model.tissue.c10"),
+    ("stiffness", "pair.model.sigma_max", "pair.model.law.sigma_max"),
+    ("stiffness", "lips.model.bulk_ratio", "lips.model.tissue.bulk_ratio"),
+    ("lip_protrusion", "model.density", "model.tissue.density"),
+    ("lip_protrusion", "oop.hill_command", "oop.activation_dynamics"),
+])
+def test_the_protocols_old_flat_keys_name_their_new_place(config, old, new):
+    e = load_err(config, [f"{old}=1.0"])
+    assert e.key == old and f"{old} moved to {new}" in str(e) and "\n" not in str(e)
+    raw = {"protocol": config, **_nested(old, 1.0)}
+    with pytest.raises(ConfigError) as info:
+        cfgmod.config_from_dict(raw, file="old.toml")
+    assert str(info.value).startswith(f"old.toml: key '{old}': {old} moved to {new}")
+
+
+def _nested(key, value):
+    out = value
+    for part in reversed(key.split(".")):
+        out = {part: out}
+    return out
+
+
+def test_the_protocols_nested_parameter_sets_are_the_model_classes():
+    from epcontrol.models import MuscleLaw, PassiveTissue
+    from epcontrol.models.face import FaceTissue, OOPLaw
+
+    p = load_config("pair_equilibrium", ["model.law.mu=0.01", "model.tissue.G1=400.0"]).params
+    assert p.model.law == MuscleLaw(lc=0.025, mu=0.01) and p.model.tissue == PassiveTissue(G1=400.0)
+    p = load_config("lip_protrusion", ["oop.activation_dynamics=true"]).params
+    assert p.oop == OOPLaw(activation_dynamics=True) and p.model.tissue == FaceTissue()
+    assert load_config("lip_protrusion").params.oop == OOPLaw(activation_dynamics=False)
+    e = load_err("isometric", ["model.tissue.c10=0.0"])  # PassiveTissue's own check, with the key
+    assert e.key == "model.tissue.c10" and "matrix" in str(e)
+    e = load_err("ep_movement", ["model.law.td=0.01"])  # the protocol's own td sets it: one key per value
+    assert e.key == "model.law.td" and "allowed: td" in str(e)

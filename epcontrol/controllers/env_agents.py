@@ -20,10 +20,9 @@ mesh, laws and passive tissue), one static solve per target, cached:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from ..checks import check_number
 from ..errors import InputError
 from .ep import HillActivationController
 from .sequence import EPSequence
@@ -34,10 +33,7 @@ PAIR = ("agonist", "antagonist")
 def _positive(name, v, *, allow_none=False, zero=False):
     if v is None and allow_none:
         return None
-    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (v >= 0 if zero else v > 0)
-    if not ok:
-        raise InputError(f"{name} must be a finite number {'>=' if zero else '>'} 0", key=name, value=v)
-    return float(v)
+    return check_number(name, v, ge=0.0) if zero else check_number(name, v, gt=0.0)
 
 
 class _EnvAgent:
@@ -72,9 +68,7 @@ class EPEnvController(_EnvAgent):
 
     def __init__(self, env, *, C: float = 0.02, rate: float | None = None):
         super().__init__(env)
-        if not (isinstance(C, (int, float)) and math.isfinite(C)):
-            raise InputError("the co-activation C must be a finite length (m)", key="C", value=C)
-        self.C = float(C)
+        self.C = check_number("C", C, unit="m")
         if self.env.action_mode == "rc":
             lo, hi = self.env.C_range
             if not lo <= self.C <= hi:
@@ -125,11 +119,7 @@ class HillEnvController(_EnvAgent):
     def __init__(self, env, *, cocontraction: float = 0.3, kp: float = 100.0, kd: float = 1.0,
                  rate: float | None = None):
         super().__init__(env)
-        if not (isinstance(cocontraction, (int, float)) and math.isfinite(cocontraction)
-                and 0.0 < cocontraction < 1.0):
-            raise InputError("cocontraction (mean activation) must lie in (0, 1)", key="cocontraction",
-                             value=cocontraction)
-        self.cocontraction = float(cocontraction)
+        self.cocontraction = check_number("cocontraction", cocontraction, gt=0.0, lt=1.0)
         self.kp, self.kd = _positive("kp", kp, zero=True), _positive("kd", kd, zero=True)
         self.rate = _positive("rate", rate, allow_none=True)
         self.i_x = self.env.observation_index("displacement")

@@ -16,6 +16,7 @@ Reward per control step (its terms are in ``info``)::
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -26,13 +27,36 @@ from ..errors import InputError
 from ..fem.fast_step import LoadSchedule
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
 from ..models.pair import MusclePair
-from ..muscles import lambda_model
 from .base import FEMEnv
 
 ACTION_MODES = ("lambda", "rc", "activation")
 MUSCLES = ("agonist", "antagonist")
 ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "C"],
                 "activation": ["excitation_agonist", "excitation_antagonist"]}
+
+
+#: the pair env's muscle law: MuscleLaw's defaults but µ = 0.01 s
+DEFAULT_LAW = MuscleLaw(mu=0.01)
+
+
+def _parameter_set(name, value, cls):
+    if not isinstance(value, cls):
+        raise InputError(f"must be a {cls.__name__}", key=name, value=value)
+    return value
+
+
+def _muscle_law(law, **shorthands) -> MuscleLaw:
+    """``law`` (default :data:`DEFAULT_LAW`) with the given shorthands replacing its fields; a
+    shorthand beside an explicit ``law`` is an error (one place per value)."""
+    given = {k: v for k, v in shorthands.items() if v is not None}
+    if law is None:
+        return dataclasses.replace(DEFAULT_LAW, **given) if given else DEFAULT_LAW
+    law = _parameter_set("law", law, MuscleLaw)
+    if given:
+        k = next(iter(given))
+        raise InputError(f"{k} given beside law=: set it in the law (law=MuscleLaw(..., {k}=...))", key=k,
+                         value=given[k], allowed=f"law=MuscleLaw({k}=...) or {k}=... alone")
+    return law
 
 
 class MusclePairEnv(FEMEnv):
@@ -61,10 +85,14 @@ class MusclePairEnv(FEMEnv):
     ``refinement``          1                      multiplies both cell counts
     ``ends``                "clamped"              "clamped" | "axial" end faces
     ``passive``             True                   passive tissue (Mooney–Rivlin, Blemker fibre, shear) on/off
-    ``sigma_max``           2e5                    peak active stress σmax (Pa)
-    ``lc``                  0.025                  DLM characteristic length (m)
-    ``mu``                  0.01                   DLM damping coefficient µ (s)
-    ``td``                  0.0                    DLM reflex delay (s; SPEC: 0.01–0.025; needs dt <= td; see below)
+    ``tissue``              ``PassiveTissue()``    the passive tissue's parameters (:class:`~epcontrol.models.PassiveTissue`)
+    ``law``                 ``DEFAULT_LAW``        the muscles' law (:class:`~epcontrol.models.MuscleLaw`);
+                                                   the env's default is ``MuscleLaw(mu=0.01)``: σmax 2e5 Pa,
+                                                   lc 0.025 m, µ 0.01 s, td 0 s
+    ``sigma_max``           (the law's)            peak active stress σmax (Pa, > 0)
+    ``lc``                  (the law's)            DLM characteristic length (m)
+    ``mu``                  (the law's)            DLM damping coefficient µ (s)
+    ``td``                  (the law's)            DLM reflex delay (s; SPEC: 0.01–0.025; needs dt <= td; see below)
     ``target_range``        (-0.01, 0.01)          target displacement range (m), sampled uniformly at reset
     ``lambda_range``        (0.6·L0, 1.1·L0)       action box of each λ (m), "lambda" mode
     ``R_range``             (-0.2·L0, 0.2·L0)      action box of R (m), "rc" mode
@@ -84,6 +112,12 @@ class MusclePairEnv(FEMEnv):
                                                    "human" (:mod:`.render`), ``tangent_reuse`` "off"
     ======================  =====================  ==========================================================
 
+    ``sigma_max``, ``lc``, ``mu``, ``td`` are shorthands: each replaces that field of the
+    default law (``MusclePairEnv(td=0.02)`` is ``law=MuscleLaw(mu=0.01, td=0.02)``); with
+    ``law=`` given, a shorthand as well is an :class:`~epcontrol.errors.InputError` (say it in
+    the law).  Every value is checked by :class:`~epcontrol.models.MuscleLaw` itself; the
+    env asks σmax > 0 (the effort term divides by Fmax = σmax·width²).
+
     Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
     state, so the observation is no longer Markov), and during td a sudden large command jump
     acts on the soft tissue like a dead load: the integrator then cuts its steps back many
@@ -100,7 +134,9 @@ class MusclePairEnv(FEMEnv):
 
     def __init__(self, action_mode: str = "lambda", *, L0: float = 0.1, width: float = 0.01, n_length: int = 4,
                  n_width: int = 1, refinement: int = 1, ends: str = "clamped", passive: bool = True,
-                 sigma_max: float = 2.0e5, lc: float = lambda_model.LC_3D, mu: float = 0.01, td: float = 0.0,
+                 tissue: PassiveTissue | None = None, law: MuscleLaw | None = None,
+                 sigma_max: float | None = None, lc: float | None = None, mu: float | None = None,
+                 td: float | None = None,
                  target_range=(-0.01, 0.01), lambda_range=None,
                  R_range=None, C_range=None, load_pulses: int = 0, load_amplitude: float = 1.0,
                  load_duration: float = 0.1, position_weight: float = 100.0, effort_weight: float = 0.01,
@@ -121,10 +157,12 @@ class MusclePairEnv(FEMEnv):
         self.width = check_number("width", width, gt=0.0)
         self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
         self.passive = check_bool("passive", passive)
-        self.sigma_max = check_number("sigma_max", sigma_max, gt=0.0)
-        self.lc = check_number("lc", lc, gt=0.0)
-        self.mu = check_number("mu", mu, ge=0.0)
-        self.td = check_number("td", td, ge=0.0) if self.muscle_model == "dlm" else 0.0
+        self.tissue = _parameter_set("tissue", PassiveTissue() if tissue is None else tissue, PassiveTissue)
+        self.law = _muscle_law(law, sigma_max=sigma_max, lc=lc, mu=mu, td=td)
+        if self.muscle_model == "hill":  # the Hill muscles have no reflex
+            self.law = dataclasses.replace(self.law, td=0.0)
+        self.sigma_max = check_number("sigma_max", self.law.sigma_max, gt=0.0)
+        self.lc, self.mu, self.td = self.law.lc, self.law.mu, self.law.td  # the law's, for reading
         self.fmax = self.sigma_max * self.width**2
         self.target_range = check_interval("target_range", target_range, inside=(-self.L0, self.L0))
         L = self.L0
@@ -157,8 +195,7 @@ class MusclePairEnv(FEMEnv):
         """A fresh pair with this env's parameters (relaxed, at rest)."""
         return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
                           refinement=self.refinement, ends=self.ends, passive=self.passive, model=self.muscle_model,
-                          law=MuscleLaw(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu, td=self.td),
-                          tissue=PassiveTissue())
+                          law=self.law, tissue=self.tissue)
 
     def relaxed_commands(self) -> dict:
         c = self.L0 if self.muscle_model == "dlm" else 0.0

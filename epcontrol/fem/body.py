@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import check_bool
+from ..checks import check_bool, check_number
 from ..errors import InputError, MeshError
 from . import elements as el
 from .assembly import FORMULATIONS, Assembler, block_geometry
@@ -53,17 +53,6 @@ class BodyState:
     forces: np.ndarray
     bc_value: np.ndarray
     regions: tuple
-
-
-def _finite(name, value, *, gt=None, unit=""):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a number", value=value) from None
-    if not np.isfinite(v) or (gt is not None and not v > gt):
-        allowed = f"a finite number > {gt} {unit}".rstrip() if gt is not None else "a finite number"
-        raise InputError(f"{name} out of range", value=value, allowed=allowed)
-    return v
 
 
 def _finite_array(name, value, shape, *, unit=""):
@@ -115,7 +104,7 @@ class Body:
             raise InputError("a Body needs an epcontrol.fem.mesh.Mesh", value=type(mesh).__name__)
         if mesh.n_cells == 0:
             raise MeshError("mesh has no cells", file=getattr(mesh, "source", None))
-        density = _finite("density", density, gt=0.0, unit="kg/m³")
+        density = check_number("density", density, gt=0.0, unit="kg/m³", owner="Body")
         self.mesh = mesh
         self.formulation = formulation
         self.density = float(density)

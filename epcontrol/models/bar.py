@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import check_bool
+from ..checks import check_bool, check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
-from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check, _check_common, add_muscle, add_tissue,
-                           clamp, hold_axially)
+from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
+                           hold_axially)
 
 
 class FibreBar(MuscleModel):
@@ -25,7 +25,7 @@ class FibreBar(MuscleModel):
                  passive=True, active=True, model="dlm", law: MuscleLaw = MuscleLaw(),
                  tissue: PassiveTissue = PassiveTissue(), options=None):
         for k, v in (("length", length), ("width", width)):
-            _check(k, v)
+            check_number(k, v, gt=0.0, unit="m")
         _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
         check_bool("active", active)
         r = refinement

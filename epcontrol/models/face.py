@@ -52,9 +52,9 @@ class FaceTissue:
     data README's static check; the mean-dilatation (Q1P0) formulation keeps it lock-free.
     ``volumetric``: U(J) = K/2 (ln J)² ("log") or K/2 (J − 1)² ("quadratic").
     """
-    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
     c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
-    bulk_ratio: float = field(default=100.0, metadata={"ge": 0.0})
+    bulk_ratio: float = field(default=100.0, metadata={"gt": 0.0, "doc": "K / c10"})
     density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
     volumetric: str = "log"
 
@@ -81,6 +81,9 @@ class OOPLaw:
     passive_fibre: bool = True
     td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     activation_dynamics: bool = True
+
+    #: the lip protocol's key of before issue 19 (``[oop] hill_command``): an error naming the new key
+    MOVED_KEYS = {"hill_command": ("activation_dynamics", 'true for "excitation", false for "activation"')}
 
     def __post_init__(self):
         from ..checks import check_choice, check_fields, validate

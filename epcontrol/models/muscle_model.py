@@ -21,13 +21,12 @@ Criscione shear (G1 = G2 = 500 Pa).  Without it, a matrix of vanishing stiffness
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..checks import check_bool, check_choice, check_fields, check_int, validate
-from ..errors import InputError
+from ..errors import InputError, ParameterError
 from ..fem.body import Body, BodyState
 from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
 from ..fem.muscle import Muscle
@@ -52,6 +51,11 @@ class PassiveTissue:
     def __post_init__(self):
         check_fields(self)
         validate(self)
+        if self.matrix:  # a matrix without shear or bulk stiffness leaves the body singular
+            for name in ("c10", "bulk_ratio"):
+                if not getattr(self, name) > 0.0:
+                    raise ParameterError(f"PassiveTissue.{name} must be > 0 with the matrix on", key=name,
+                                         value=getattr(self, name), allowed="> 0 (or matrix = False)")
 
 
 VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
@@ -67,7 +71,7 @@ class MuscleLaw:
     lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
     mu: float = field(default=0.0, metadata={"ge": 0.0, "unit": "s"})
     stretch: str = "full"
-    fv: tuple = lambda_model.FV_PARAMETERS
+    fv: tuple[float, ...] = lambda_model.FV_PARAMETERS
     td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     hill_fv: bool = True
     hill_activation_dynamics: bool = True
@@ -93,11 +97,6 @@ def hold_axially(body: Body, nodes, axis: int = 0):
 
 def clamp(body: Body, nodes):
     body.fix(nodes, [0, 1, 2])
-
-
-def _check(name, value, lo=0.0):
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > lo):
-        raise InputError(f"{name} must be a finite number > {lo}", value=value)
 
 
 def _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue):

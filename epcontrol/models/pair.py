@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..checks import check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
 from ..muscles import lambda_model
-from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check, _check_common, add_muscle, add_tissue,
-                           clamp, hold_axially)
+from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
+                           hold_axially)
 
 
 class MusclePair(MuscleModel):
@@ -22,8 +23,8 @@ class MusclePair(MuscleModel):
     def __init__(self, *, L0=0.1, width=0.01, n_length=10, n_width=2, refinement=1, ends="clamped",
                  passive=False, model="dlm", law: MuscleLaw = MuscleLaw(), tissue: PassiveTissue = PassiveTissue(),
                  options=None):
-        _check("L0", L0)
-        _check("width", width)
+        check_number("L0", L0, gt=0.0, unit="m")
+        check_number("width", width, gt=0.0, unit="m")
         _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
         r = refinement
         m = meshes.box((2 * L0, width, width), (2 * n_length * r, n_width * r, n_width * r), origin=(-L0, 0.0, 0.0))

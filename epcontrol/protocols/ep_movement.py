@@ -17,6 +17,7 @@ x_eq of the held command from the static solver, x at the end of the hold, |x âˆ
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ from ..controllers import EPSequence, EquilibriumPointController, HillActivation
 from ..errors import ConfigError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
 from .. import progress
-from ..models import MuscleLaw, MusclePair, PassiveTissue
+from ..models import MusclePair
 from . import Protocol, RunOutcome, register
 from .pair import PairModelParams
 
@@ -80,6 +81,7 @@ class EPMovementParams:
     hill: HillParams = field(default_factory=HillParams)
 
     def __post_init__(self):
+        self.model.check_law_unset(mu="mu", td="td")
         if self.script is not None:  # validate the script with the config, before anything runs
             _script_sequence(self)
         if self.script is None:
@@ -130,8 +132,7 @@ def _pair(p: EPMovementParams, *, model="dlm", td=0.0) -> MusclePair:
     m = p.model
     return MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width, refinement=p.refinement,
                       ends=p.ends, passive=p.passive, model=model,
-                      law=MuscleLaw(sigma_max=m.sigma_max, lc=m.lc, mu=p.mu, td=td),
-                      tissue=PassiveTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, G1=m.G1, G2=m.G2))
+                      law=dataclasses.replace(m.law, mu=p.mu, td=td), tissue=m.tissue)
 
 
 def _options(p: EPMovementParams) -> DynamicsOptions:

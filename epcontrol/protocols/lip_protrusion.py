@@ -21,8 +21,8 @@ between output times through ONE function, the *stepper*: ``stepper(model, comma
 ``integrator = "dynamic"`` (default) uses :func:`dynamic_stepper`: the implicit dynamics of
 :mod:`epcontrol.fem.dynamics` (generalised-α, steps of at most ``dt``, mass 1040 kg/m³,
 Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s, β = 0.055 s of SPEC §1.3;
-Hill: the ramp drives the activation itself, as the issue states it (``oop.hill_command =
-"excitation"`` makes it the excitation that SPEC §1.4's first-order activation dynamics follow,
+Hill: the ramp drives the activation itself, as the issue states it (``oop.activation_dynamics =
+true`` makes it the excitation that SPEC §1.4's first-order activation dynamics follow,
 τact = 10 ms); DLM: µ and FV act through the fibre stretch rate, reflex delay ``oop.td``
 (default 0)).  The dynamic objective needs a whole run per
 evaluation, so :func:`calibrate_dlm_dynamic` starts from the quasi-static λ and iterates a
@@ -132,31 +132,25 @@ class LipModelParams:
                                                           "doc": "lip node pairs closer than this at rest "
                                                                  "may become contact pairs (the lips' sliding "
                                                                  "must stay within it)"})
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
-    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
-    bulk_ratio: float = field(default=100.0, metadata={"ge": 1.0, "doc": "K / c10"})
-    density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
+    tissue: FaceTissue = field(default_factory=FaceTissue)
     geometry: LipGeometry = field(default_factory=LipGeometry)
 
+    #: the flat keys of before issue 19: an error naming the new key
+    MOVED_KEYS = {"c10": "tissue.c10", "c20": "tissue.c20", "bulk_ratio": "tissue.bulk_ratio",
+                  "density": "tissue.density"}
 
-@dataclass(frozen=True)
-class OOPParams:
-    sigma_max: float = field(default=1.0e5, metadata={"gt": 0.0, "unit": "Pa"})
-    lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m", "doc": "DLM lc; default l0/4"})
-    mu: float = field(default=0.01, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
-    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 0.1, "unit": "s",
-                                             "doc": "DLM reflex delay (dynamic integrator; needs dt <= td)"})
-    stretch: Literal["full", "isochoric"] = "full"
-    passive_fibre: bool = True
-    hill_command: Literal["activation", "excitation"] = field(
-        default="activation", metadata={"doc": "dynamic Hill run: the ramp drives the activation itself, "
-                                               "or the excitation that the activation dynamics follow"})
+
+def _protocol_oop() -> OOPLaw:
+    """The protocol's OOP law: the Hill ramp drives the activation itself (SPEC P5)."""
+    return OOPLaw(activation_dynamics=False)
 
 
 @dataclass(frozen=True)
 class LipProtrusionParams:
     model: LipModelParams = field(default_factory=LipModelParams)
-    oop: OOPParams = field(default_factory=OOPParams)
+    oop: OOPLaw = field(default_factory=_protocol_oop, metadata={
+        "doc": "the OOP law (epcontrol.models.face.OOPLaw); activation_dynamics = false: the dynamic Hill "
+               "ramp drives the activation itself, true: the excitation that the activation dynamics follow"})
     levels: list[float] = field(default_factory=lambda: [0.3, 1.0],
                                 metadata={"gt": 0.0, "le": 1.0, "min_len": 1, "doc": "Hill activation levels"})
     ramp_time: float = field(default=0.4, metadata={"gt": 0.0, "le": 10.0, "unit": "s"})
@@ -269,13 +263,9 @@ def check(config) -> None:
 def build_models(p: LipProtrusionParams, source=None) -> dict:
     g = _geometry(p.model, source)
     m = p.model
-    tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
-    law = OOPLaw(sigma_max=p.oop.sigma_max, lc=p.oop.lc, mu=p.oop.mu, stretch=p.oop.stretch,
-                 passive_fibre=p.oop.passive_fibre, td=p.oop.td,
-                 activation_dynamics=p.oop.hill_command == "excitation")
     opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks,
                          tangent_reuse=p.tangent_reuse)
-    return {name: FaceModel(g, model=name, tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
+    return {name: FaceModel(g, model=name, tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
                             contact_penalty=m.contact_penalty, contact_search=m.contact_search, options=opts)
             for name in MODELS}
 

@@ -30,30 +30,38 @@ from . import Protocol, RunOutcome, register
 
 @dataclass(frozen=True)
 class PairModelParams:
-    """The pair body (SI): two bars of rest length L0 and a square section ``width``."""
+    """The pair body (SI): two bars of rest length L0 and a square section ``width``; the
+    muscles' law (``[model.law]``, :class:`~epcontrol.models.MuscleLaw`) and the passive tissue
+    (``[model.tissue]``, :class:`~epcontrol.models.PassiveTissue`), each checked by its own class."""
     L0: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
     n_length: int = field(default=10, metadata={"ge": 1, "le": 1000, "doc": "cells along each bar at refinement 1"})
     n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
-    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa"})
-    lc: float = field(default=0.025, metadata={"gt": 0.0, "unit": "m"})
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
-    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
-    bulk_ratio: float = field(default=1000.0, metadata={"ge": 10.0, "doc": "K / c10"})
-    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
-    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    law: MuscleLaw = field(default_factory=MuscleLaw)
+    tissue: PassiveTissue = field(default_factory=PassiveTissue)
     load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000})
+
+    #: the flat keys of before issue 19: an error naming the new key
+    MOVED_KEYS = {"sigma_max": "law.sigma_max", "lc": "law.lc", "c10": "tissue.c10", "c20": "tissue.c20",
+                  "bulk_ratio": "tissue.bulk_ratio", "G1": "tissue.G1", "G2": "tissue.G2"}
 
     @property
     def fmax(self) -> float:
-        return self.sigma_max * self.width**2
+        return self.law.sigma_max * self.width**2
+
+    def check_law_unset(self, prefix: str = "model", **protocol_keys: str) -> None:
+        """Raise unless the ``law`` fields that a protocol sets from its own keys (``mu="step_mu"``)
+        are left at their defaults: one key per value, not two."""
+        default = MuscleLaw()
+        for name, key in protocol_keys.items():
+            if getattr(self.law, name) != getattr(default, name):
+                raise ConfigError(f"{prefix}.law.{name} is set by the protocol's key {key}",
+                                  key=f"{prefix}.law.{name}", value=getattr(self.law, name),
+                                  allowed=f"{key} (leave {prefix}.law.{name} out)")
 
     def build(self, *, ends, passive, refinement) -> MusclePair:
         return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
-                          refinement=refinement, ends=ends, passive=passive,
-                          law=MuscleLaw(sigma_max=self.sigma_max, lc=self.lc),
-                          tissue=PassiveTissue(c10=self.c10, c20=self.c20, bulk_ratio=self.bulk_ratio,
-                                               G1=self.G1, G2=self.G2))
+                          refinement=refinement, ends=ends, passive=passive, law=self.law, tissue=self.tissue)
 
 
 @dataclass(frozen=True)
@@ -111,7 +119,8 @@ def _plt():
 def run_pair_equilibrium(config, writer) -> RunOutcome:
     p: PairEquilibriumParams = config.params
     rows = []
-    x_th, f_th = pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.lc, fmax=p.model.fmax)
+    x_th, f_th = pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.law.lc,
+                             fmax=p.model.fmax)
     cases = [(ends, passive, r) for ends in p.ends for passive in p.passive for r in sorted(set(p.refinements))]
     try:
         with progress.stage("cases", total=len(cases), unit="case") as bar:
@@ -174,7 +183,7 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
     f0, fn = df.force.iloc[0], df.force.iloc[-1]
     m = p.model
     # the lumped IC at the FE lengths: active force of the agonist, l_ag = L0 + x
-    ic = lambda_model.invariant_characteristic(m.L0 + df.displacement, df.lambda_agonist, lc=m.lc, fmax=m.fmax)
+    ic = lambda_model.invariant_characteristic(m.L0 + df.displacement, df.lambda_agonist, lc=m.law.lc, fmax=m.fmax)
     comp = {
         "displacement_variation": float((df.displacement.max() - df.displacement.min()) / abs(x0)),
         "displacement_ratio_end_start": float(xn / x0),

@@ -45,6 +45,7 @@ curve).  The default sweeps avoid R = 0 (the C sweep runs at the P2 state R = âˆ
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -57,14 +58,13 @@ from ..models.face import (
     LANDMARKS,
     OOP,
     FaceModel,
-    FaceTissue,
     OOPLaw,
 )
 from ..models.lips import lip_geometry
 from .. import progress
 from ..plotting import CYCLE
 from . import Protocol, RunOutcome, register
-from .lip_protrusion import LipModelParams, OOPParams, badin_data_dir, badin_geometry
+from .lip_protrusion import LipModelParams, badin_data_dir, badin_geometry
 from .pair import PairModelParams
 
 COLUMNS = ["body", "passive", "R", "C", "point", "direction", "stiffness", "stiffness_active",
@@ -98,6 +98,7 @@ class PairStiffnessParams:
     step_dt: float = field(default=0.0025, metadata={"ge": 1e-5, "le": 0.05, "unit": "s"})
 
     def __post_init__(self):
+        self.model.check_law_unset(mu="step_mu", td="step_td")
         if self.step_load and self.step_dt > self.step_duration:
             raise ValueError(f"step_dt = {self.step_dt:g} s must not exceed step_duration = "
                              f"{self.step_duration:g} s")
@@ -124,7 +125,7 @@ class LipsStiffnessParams:
     load_steps: int = field(default=2, metadata={"ge": 1, "le": 100,
                                                  "doc": "static load steps from one Î» to the next"})
     model: LipModelParams = field(default_factory=LipModelParams)
-    oop: OOPParams = field(default_factory=OOPParams)
+    oop: OOPLaw = field(default_factory=OOPLaw)
 
 
 @dataclass(frozen=True)
@@ -172,7 +173,7 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
     """Dynamic response of the junction to a step load (no passive tissue, R = ``R``): the
     settled deflection gives the static stiffness back; a reflex delay td makes it overshoot."""
     from ..fem.dynamics import DynamicsOptions
-    from ..models import MuscleLaw, MusclePair
+    from ..models import MusclePair
 
     m = p.model
     rows, curves = [], []
@@ -180,7 +181,7 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
         for td in p.step_td:
             pair = MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width,
                               refinement=p.refinement, ends=p.ends, passive=False,
-                              law=MuscleLaw(sigma_max=m.sigma_max, lc=m.lc, mu=p.step_mu, td=td))
+                              law=dataclasses.replace(m.law, mu=p.step_mu, td=td))
             analysis.equilibrium(pair, rc_to_lambda(p.R, C, m.L0), n_steps=m.load_steps)
             k = analysis.apparent_stiffness(pair, "junction", "x").total
             r = analysis.step_response(pair, "junction", "x", load=p.step_load, duration=p.step_duration,
@@ -218,10 +219,7 @@ def build_lips(p: LipsStiffnessParams, source=None):
         g = lip_geometry(m.geometry)
     else:
         g = badin_geometry(m, source, prefix="lips.model")
-    tissue = FaceTissue(c10=m.c10, c20=m.c20, bulk_ratio=m.bulk_ratio, density=m.density)
-    o = p.oop
-    law = OOPLaw(sigma_max=o.sigma_max, lc=o.lc, mu=o.mu, stretch=o.stretch, passive_fibre=o.passive_fibre)
-    return FaceModel(g, model="dlm", tissue=tissue, law=law, hold_lips=m.hold_lips, contact=m.contact,
+    return FaceModel(g, model="dlm", tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
                      contact_penalty=m.contact_penalty)
 
 

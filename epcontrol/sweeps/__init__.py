@@ -13,20 +13,20 @@
 
     [grid]                      # full factorial: every combination (file order, last key fastest)
     step = [0.00025, 0.0005, 0.001]                     # a list of values
-    "model.lc" = {start = 0.02, stop = 0.03, num = 3}   # linearly spaced, both ends included
-    "model.c10" = {start = 1000, stop = 4000, step = 1000}   # start, start+step, ... <= stop
-    "model.G1" = {start = 100.0, stop = 1000.0, num = 4, log = true}   # geometric spacing
+    "model.law.lc" = {start = 0.02, stop = 0.03, num = 3}   # linearly spaced, both ends included
+    "model.tissue.c10" = {start = 1000, stop = 4000, step = 1000}   # start, start+step, ... <= stop
+    "model.tissue.G1" = {start = 100.0, stop = 1000.0, num = 4, log = true}   # geometric spacing
     refinements = {values = [[1], [1, 2]]}              # values that are lists themselves
 
     [random]                    # optional: `samples` draws with numpy's default_rng(seed),
     seed = 1                    # keys drawn in file order; combined with every grid point
     samples = 8
-    "model.sigma_max" = {low = 1.0e5, high = 3.0e5}     # uniform (log = true: log-uniform;
+    "model.law.sigma_max" = {low = 1.0e5, high = 3.0e5}     # uniform (log = true: log-uniform;
     passive = {choices = [true, false]}                 # integer = true: integers low..high)
 
     [plot]                      # optional: the summary figure sweep.png
     x = "step"                  # a swept key (default: the first)
-    hue = "model.lc"            # a swept key: one line per value (default: the second)
+    hue = "model.law.lc"        # a swept key: one line per value (default: the second)
     y = ["force", "comparison.force_ratio_end_start"]   # output columns (default: up to four
     reference = {"comparison.force_ratio_end_start" = "comparison.ic_force_ratio_end_start"}
 

@@ -116,7 +116,7 @@ def _is_number(v) -> bool:
 
 
 def _flatten(table: dict, prefix: str, is_spec) -> dict:
-    """Flatten nested TOML tables into dotted keys (``[grid.model] lc = ...`` -> ``model.lc``).
+    """Flatten nested TOML tables into dotted keys (``[grid.model.law] lc = ...`` -> ``model.law.lc``).
 
     A table for which ``is_spec(table)`` is true is a leaf (a range / distribution).
     """
@@ -154,6 +154,8 @@ def _check_key(schema, key: str, *, sweep_file, where: str) -> None:
     try:
         key_type(schema, key)
     except UnknownKey as e:
+        if e.moved is not None:
+            raise _err(sweep_file, f"{e.moved} (in {where})", key=key) from None
         if e.not_table:
             raise _err(sweep_file, f"'{'.'.join(e.walked)}' is not a table (in {where})", key=key,
                        allowed=f"'{'.'.join(e.walked)}' itself") from None
@@ -285,7 +287,7 @@ def _random_values(random: dict, sweep_file) -> tuple[list, dict, int | None]:
     params = _flatten(table, "", _is_random_spec)
     if not params:
         raise _err(sweep_file, "[random] has no parameter to draw", key="random",
-                   allowed='dotted config keys with {low, high} or {choices = [...]}, e.g. "model.lc" = '
+                   allowed='dotted config keys with {low, high} or {choices = [...]}, e.g. "model.law.lc" = '
                            "{low = 0.02, high = 0.03}")
     rng = np.random.default_rng(seed)
     out = {}

@@ -192,18 +192,18 @@ x = {start = 0.001, stop = 1.0, num = 4, log = true}
     np.testing.assert_allclose(xs, [0.001, 0.01, 0.1, 1.0], rtol=1e-14)
     assert xs[0] == 0.001 and xs[-1] == 1.0
     # dotted keys as TOML tables are the same keys
-    g1 = write(tmp_path / "g1.toml", TINY_ISOMETRIC + '[grid]\n"model.lc" = [0.02, 0.03]\n')
-    g2 = write(tmp_path / "g2.toml", TINY_ISOMETRIC + "[grid.model]\nlc = [0.02, 0.03]\n")
+    g1 = write(tmp_path / "g1.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.02, 0.03]\n')
+    g2 = write(tmp_path / "g2.toml", TINY_ISOMETRIC + "[grid.model.law]\nlc = [0.02, 0.03]\n")
     assert [p.hash for p in load_sweep(g1).points] == [p.hash for p in load_sweep(g2).points]
-    assert load_sweep(g1).points[1].config.params.model.lc == 0.03
+    assert load_sweep(g1).points[1].config.params.model.law.lc == 0.03
 
 
 def test_hash_is_the_resolved_config(tmp_path):
     """The same resolved config gives the same hash however it was reached; any change, another."""
-    a = write(tmp_path / "a.toml", TINY_ISOMETRIC + '[grid]\n"model.lc" = [0.025, 0.03]\n')
+    a = write(tmp_path / "a.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.025, 0.03]\n')
     # 0.025 is isometric's default lc: the first point equals the base config itself
     b = write(tmp_path / "b.toml", TINY_ISOMETRIC.replace('"model.n_width" = 1', '"model.n_width" = 1\n'
-                                                          '"model.lc" = 0.025') + "[grid]\nstep = [0.0005]\n")
+                                                          '"model.law.lc" = 0.025') + "[grid]\nstep = [0.0005]\n")
     ha, hb = load_sweep(a).points, load_sweep(b).points
     assert ha[0].hash == hb[0].hash  # step 0.0005 is the default too
     assert ha[1].hash != ha[0].hash
@@ -262,10 +262,10 @@ def test_invalid_sweep_files_exit_2(tmp_path, capsys, body, key, value, fragment
 
 def test_invalid_sweep_values_found_before_running(tmp_path, capsys):
     """A bad value at the last point (and a protocol-level check) is found before point 0 runs."""
-    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.lc" = [0.02, 0.03, -0.01]\n')
+    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.02, 0.03, -0.01]\n')
     assert run_cli(f, "--out", tmp_path / "o") == 2
     line = one_line_error(capsys.readouterr().err)
-    assert "point 2: model.lc=-0.01" in line and "key 'model.lc'" in line and "(got -0.01)" in line
+    assert "point 2: model.law.lc=-0.01" in line and "key 'model.law.lc'" in line and "(got -0.01)" in line
     assert "allowed: > 0.0 [m]" in line
     f = write(tmp_path / "s2.toml", TINY_ISOMETRIC.replace("n_steps = 1", "n_steps = 10")
               + "[grid]\nstep = [0.001, 0.009]\n")  # 0.08 - 10 * 0.009 < 0: __post_init__
@@ -282,7 +282,7 @@ def test_invalid_sweep_values_found_before_running(tmp_path, capsys):
     (["--set", "model.nope=1"], "model.nope"),
 ])
 def test_invalid_arguments_exit_2(tmp_path, capsys, args, fragment):
-    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.lc" = [0.02]\n')
+    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.02]\n')
     assert run_cli(f, "--out", tmp_path / "o", *args) == 2
     assert fragment in one_line_error(capsys.readouterr().err)
 
@@ -313,9 +313,9 @@ def test_refuses_a_folder_that_is_not_a_sweeps(tmp_path, capsys):
 
 def test_shipped_example_validates():
     sw = load_sweep("isometric_coactivation")
-    assert sw.base.protocol == "isometric" and sw.keys == ("step", "model.lc")
+    assert sw.base.protocol == "isometric" and sw.keys == ("step", "model.law.lc")
     assert len(sw.points) == 12 and len(sw.unique_hashes) == 12
-    assert sw.plot["x"] == "step" and sw.plot["hue"] == "model.lc"
+    assert sw.plot["x"] == "step" and sw.plot["hue"] == "model.law.lc"
 
 
 # --------------------------------------------------------------------------------------
@@ -466,7 +466,7 @@ def test_localcluster_sweep_with_a_failing_point_and_resume(tmp_path, capsys):
     """The must-show: `epcontrol sweep` starts a LocalCluster (2 workers), one point fails
     (a Newton failure at run time), the others match a direct run; a re-run resumes."""
     pytest.importorskip("distributed")
-    f = write(tmp_path / "iso.toml", TINY_ISOMETRIC + '[grid]\n"model.bulk_ratio" = [1000.0, 2000.0, 1.0e15]\n')
+    f = write(tmp_path / "iso.toml", TINY_ISOMETRIC + '[grid]\n"model.tissue.bulk_ratio" = [1000.0, 2000.0, 1.0e15]\n')
     out = tmp_path / "out"
     assert run_cli(f, "--out", out, "--workers", "2", "-q") == 0
     err = capsys.readouterr().err
@@ -475,11 +475,11 @@ def test_localcluster_sweep_with_a_failing_point_and_resume(tmp_path, capsys):
     assert list(st.state) == ["done", "done", "failed"]
     assert re.match(r"(ConvergenceError|InvertedElementError): static solve failed", st.error[2])
     df = pd.read_csv(out / "sweep.csv")
-    assert list(df.columns[:3]) == ["point", "model.bulk_ratio", "state"]
+    assert list(df.columns[:3]) == ["point", "model.tissue.bulk_ratio", "state"]
     assert df.pid[0] != os.getpid() and df.blas_threads.astype(str)[0] == "1"
     for k in (0, 1):
         ref = reference_isometric(["n_steps=1", "model.n_length=2", "model.n_width=1",
-                                   f"model.bulk_ratio={float(df['model.bulk_ratio'][k])!r}"], tmp_path / f"ref{k}")
+                                   f"model.tissue.bulk_ratio={float(df['model.tissue.bulk_ratio'][k])!r}"], tmp_path / f"ref{k}")
         for col in ("displacement", "force", "lambda_agonist"):
             assert df[col][k] == pytest.approx(ref[col].iloc[-1], rel=1e-12, abs=0.0)
         assert df.n_rows[k] == 2 and df["final_step" if "final_step" in df else "step"][k] == 1
@@ -503,8 +503,8 @@ def test_localcluster_sweep_with_a_failing_point_and_resume(tmp_path, capsys):
 
 def test_same_tables_on_the_cluster_and_the_process_pool(tmp_path, cluster):
     """Identical tables (same back-end, one BLAS thread), timing and host columns excluded."""
-    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.lc" = [0.02, 0.03]\n'
-              '[random]\nseed = 3\nsamples = 2\n"model.c10" = {low = 2000.0, high = 3000.0}\n')
+    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.02, 0.03]\n'
+              '[random]\nseed = 3\nsamples = 2\n"model.tissue.c10" = {low = 2000.0, high = 3000.0}\n')
     assert run_cli(f, "--out", tmp_path / "pool", "--executor", "processes", "--workers", "2", "-q") == 0
     assert run_cli(f, "--out", tmp_path / "dask", "--scheduler", cluster.scheduler_address, "-q") == 0
     a = pd.read_csv(tmp_path / "pool" / "sweep.csv")
@@ -552,7 +552,7 @@ def test_shipped_example_runs(tmp_path):
     assert run_cli("isometric_coactivation", "--out", out, "--workers", "2", "-q") == 0
     df = pd.read_csv(out / "sweep.csv")
     assert (df.state == "done").all() and len(df) == 12
-    for _, g in df.groupby("model.lc"):
+    for _, g in df.groupby("model.law.lc"):
         g = g.sort_values("step")
         assert (np.diff(g.force) > 0).all()  # more co-activation, more force
         # FE force ratio close to the lumped IC's, displacement nearly constant (isometric)
@@ -560,5 +560,5 @@ def test_shipped_example_runs(tmp_path):
                                    rtol=5e-3)
         assert (g["comparison.displacement_variation"] < 0.02).all()
     for _, g in df.groupby("step"):
-        assert (np.diff(g.sort_values("model.lc").force) < 0).all()  # a stiffer IC (small lc), more force
+        assert (np.diff(g.sort_values("model.law.lc").force) < 0).all()  # a stiffer IC (small lc), more force
     assert (out / "sweep.png").stat().st_size > 20_000
