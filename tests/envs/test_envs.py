@@ -344,3 +344,28 @@ def test_bad_arguments_are_input_errors():
         env.reset(options={"speed": 1.0})
     with pytest.raises(RuntimeError, match="reset"):
         MusclePairEnv("lambda", **FAST).step(np.array([0.1, 0.1]))
+
+
+def test_law_and_tissue_are_parameter_sets_and_the_flat_keywords_their_shorthands():
+    from epcontrol.envs.pair import DEFAULT_LAW
+    from epcontrol.models import MuscleLaw, PassiveTissue
+
+    assert MusclePairEnv("lambda", **FAST).law == DEFAULT_LAW == MuscleLaw(mu=0.01)
+    env = MusclePairEnv("lambda", td=0.01, **FAST)
+    assert env.law == MuscleLaw(mu=0.01, td=0.01) and env.td == 0.01
+    assert env.model.muscles["agonist"].td == 0.01  # the body is built from the law
+    law, tissue = MuscleLaw(sigma_max=1e5, lc=0.03, mu=0.02), PassiveTissue(G1=300.0)
+    env = MusclePairEnv("lambda", law=law, tissue=tissue, **FAST)
+    assert env.law is law and env.tissue is tissue
+    mat = env.model.muscles["agonist"].region.material
+    assert (mat.sigma_max, mat.lc, mat.mu) == (1e5, 0.03, 0.02)
+    assert env.fmax == pytest.approx(1e5 * 0.01**2) and env.lc == 0.03
+    with pytest.raises(InputError, match=r"key 'td': td given beside law="):
+        MusclePairEnv("lambda", law=law, td=0.01)
+    with pytest.raises(InputError, match="MuscleLaw.mu"):  # the law's own check
+        MusclePairEnv("lambda", mu=-1.0)
+    with pytest.raises(InputError, match="sigma_max"):  # the env's: the effort term divides by Fmax
+        MusclePairEnv("lambda", law=MuscleLaw(sigma_max=0.0))
+    with pytest.raises(InputError, match="key 'tissue': must be a PassiveTissue"):
+        MusclePairEnv("lambda", tissue={"c10": 1.0})
+    assert MusclePairEnv("activation", td=0.02, **FAST).law.td == 0.0  # Hill muscles: no reflex
