@@ -74,7 +74,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
         for model in ("hill", "dlm"):
             per_mode = {}
             for mode in REUSE_MODES:
-                face = FaceModel(g, model=model)
+                face = FaceModel(g, kind=model)
                 if model == "hill":
                     cmd = ramp(0.0, 1.0, 0.4)
                 else:  # λ whose static protrusion is about Hill's at level 1.0 (λ ≈ 0.72·l0)

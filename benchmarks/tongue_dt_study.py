@@ -34,7 +34,7 @@ def trajectory(g, model, dt, t_end):
     from epcontrol.models.tongue import LANDMARKS, TongueModel
     from tongue_step import shaping
 
-    m = TongueModel(g, model=model)
+    m = TongueModel(g, kind=model)
     cmd = shaping(m, model)
     opts = DynamicsOptions(dt=dt, predictor="velocity", newton=NewtonOptions(max_iter=25, tangent_reuse="krylov"))
     dyn = Dynamics(m, options=opts)

@@ -79,7 +79,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print, dt: float = 
     records = []
     for model in ("hill", "dlm"):
         for mode in REUSE_MODES:
-            m = TongueModel(g, model=model)
+            m = TongueModel(g, kind=model)
             cmd = shaping(m, model)
             floor = _floor(m.body)
             opts = DynamicsOptions(dt=dt, predictor=PREDICTOR,

@@ -349,7 +349,7 @@ def _force_derivative(model, name: str) -> np.ndarray:
     body = model.body
     m = model.muscles[name]
     c = float(m.command)
-    if m.model == "dlm":
+    if m.kind == "dlm":
         h = 1e-6 * m.l0
         lo, hi = c - h, c + h
         if lo <= 0.0:

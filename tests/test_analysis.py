@@ -29,7 +29,7 @@ def lumped_pair_k(C):
 
 def bar_at(lam, F, *, passive=False, model="dlm"):
     """A FibreBar (held axially) at equilibrium under the dead end load F."""
-    bar = FibreBar(passive=passive, model=model)
+    bar = FibreBar(passive=passive, kind=model)
     if not passive and model == "dlm":  # start from the IC's homogeneous stretch (P1's predictor)
         X = bar.body.mesh.points[:, 0]
         bar.body.u[:, 0] = X * (float(lambda_model.invariant_characteristic_length(F, lam, fmax=FMAX)) / L0 - 1.0)
@@ -164,13 +164,13 @@ def test_commands_for_hill_activation():
     """Hill muscle (with passive tissue): the command is the activation; a fresh body at the
     returned activation holds the target."""
     loads = {"xmax": [5.0, 0.0, 0.0]}
-    bar = FibreBar(model="hill", passive=True)
+    bar = FibreBar(kind="hill", passive=True)
     A.equilibrium(bar, {"muscle": 0.8}, loads)
     sol = A.commands_for(bar, -0.02, point="xmax", loads=loads)
     assert sol.iterations <= 10 and sol.error <= 1e-8
     alpha = sol.commands["muscle"]
     assert 0.0 < alpha < 0.8
-    fresh = FibreBar(model="hill", passive=True)
+    fresh = FibreBar(kind="hill", passive=True)
     A.equilibrium(fresh, {"muscle": alpha}, loads)
     assert fresh.length == pytest.approx(L0 - 0.02, abs=1e-6)
 

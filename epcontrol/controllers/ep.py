@@ -138,7 +138,7 @@ class HillActivationController:
     def from_model(cls, model, positions: EPSequence, *, cocontraction: float = 0.3, kp: float = 100.0,
                    kd: float = 1.0, point="junction"):
         """Build the inverse static model on a Hill ``model`` (a pair with muscles "agonist",
-        "antagonist", model="hill"): for every target x, the activations a_ag = a_c + d,
+        "antagonist", kind="hill"): for every target x, the activations a_ag = a_c + d,
         a_ant = a_c − d (mean ``cocontraction`` a_c) whose static equilibrium puts ``point`` at x.
         The model is left at the equilibrium of the first target."""
         from ..analysis import commands_for
@@ -147,7 +147,7 @@ class HillActivationController:
             raise InputError("cocontraction (mean activation) must lie in (0, 1)", key="cocontraction",
                              value=cocontraction)
         for m in PAIR:
-            if m not in model.muscles or model.muscles[m].model != "hill":
+            if m not in model.muscles or model.muscles[m].kind != "hill":
                 raise InputError("the Hill controller needs a pair of Hill muscles", value=sorted(model.muscles))
         base = {m: cocontraction for m in PAIR}
         along = [{"agonist": 1.0, "antagonist": -1.0}]

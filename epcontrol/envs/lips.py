@@ -191,7 +191,7 @@ class LipProtrusionEnv(FEMEnv):
     def build_model(self) -> FaceModel:
         """A fresh face model with this env's parameters (relaxed, at rest)."""
         law = OOPLaw(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu)
-        return FaceModel(self.face_geometry, model=self.muscle_model, tissue=FaceTissue(), law=law,
+        return FaceModel(self.face_geometry, kind=self.muscle_model, tissue=FaceTissue(), law=law,
                          hold_lips=self.hold_lips, contact=self.contact, contact_penalty=self.contact_penalty)
 
     def relaxed_commands(self) -> dict:

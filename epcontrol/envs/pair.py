@@ -194,7 +194,7 @@ class MusclePairEnv(FEMEnv):
     def build_model(self) -> MusclePair:
         """A fresh pair with this env's parameters (relaxed, at rest)."""
         return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
-                          refinement=self.refinement, ends=self.ends, passive=self.passive, model=self.muscle_model,
+                          refinement=self.refinement, ends=self.ends, passive=self.passive, kind=self.muscle_model,
                           law=self.law, tissue=self.tissue)
 
     def relaxed_commands(self) -> dict:

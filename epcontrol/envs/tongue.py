@@ -55,7 +55,7 @@ def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0) -> di
 
     key = (str(geometry.data_dir), geometry.symmetric, bulk_ratio)
     if key not in _TARGET_CACHE:
-        m = TongueModel(geometry, model="hill", tissue=TongueTissue(bulk_ratio=bulk_ratio),
+        m = TongueModel(geometry, kind="hill", tissue=TongueTissue(bulk_ratio=bulk_ratio),
                         options=NewtonOptions(rtol=1e-8, utol=1e-8))
         out = {}
         for v, exc in DEFAULT_HILL.items():
@@ -120,7 +120,7 @@ class TongueEnv(FEMEnv):
         self._rest = g.mesh.points[self._nodes].copy()
         self.target_range = (-POSITION_MARGIN, POSITION_MARGIN)
         self._targets_given = None if targets is None else self._check_targets(targets)
-        probe = TongueModel(g, model=muscle_model, sides=sides)
+        probe = TongueModel(g, kind=muscle_model, sides=sides)
         self.group_names = list(probe.muscles)
         self._l0 = np.array([probe.l0(n) for n in self.group_names])
         prefix = "lambda" if muscle_model == "dlm" else "excitation"
@@ -161,7 +161,7 @@ class TongueEnv(FEMEnv):
 
     # --- model ---------------------------------------------------------------------------
     def build_model(self) -> TongueModel:
-        return TongueModel(self.geometry, model=self.muscle_model, sides=self.sides, gravity=self.gravity)
+        return TongueModel(self.geometry, kind=self.muscle_model, sides=self.sides, gravity=self.gravity)
 
     def relaxed_commands(self) -> dict:
         return dict(zip(self.group_names, self.relaxed_action()))

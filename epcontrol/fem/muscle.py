@@ -1,32 +1,53 @@
-"""Muscle groups: a named cell set with a fibre field, a rest length, a model and a command.
+"""Muscle groups: a named cell set with a fibre field, a rest length, a law kind and a command.
 
-* ``model="dlm"``: the command is λ (m); the active law sees the actual threshold
+* ``kind="dlm"``: the command is λ (m); the active law sees the actual threshold
   λ* = λ − ρ + ε (SPEC §1.1, :func:`epcontrol.muscles.lambda_model.threshold`).
-* ``model="hill"``: the command is the activation α ∈ [0, 1] in statics; in dynamics it is
+* ``kind="hill"``: the command is the activation α ∈ [0, 1] in statics; in dynamics it is
   the neural excitation u ∈ [0, 1] and α follows the activation dynamics (SPEC §1.4), unless
   ``activation_dynamics=False``: then the command is α itself in dynamics too.
 
 ``td`` is the muscle's reflex delay (s; SPEC §1.1): the DLM reads SR(t − td) and
 dSR/dt(t − td) in dynamics (:mod:`epcontrol.fem.dynamics`); statics ignore it.
+
+The law kind was called ``model`` before issue 19 (``MusclePair(model="hill")``): the bodies
+take ``kind=`` now (their ``law=`` is the parameter set, e.g. ``MuscleLaw``) and still accept
+``model=`` with a :class:`DeprecationWarning` (:func:`law_kind`).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 from .. import laws
 from ..errors import InputError
 from .body import Region
 
-MODELS = ("dlm", "hill")
+KINDS = ("dlm", "hill")
+MODELS = KINDS  # the name before issue 19
+
+
+def law_kind(kind: str | None, model: str | None, *, owner: str) -> str:
+    """The law kind ("dlm" | "hill") from ``kind=`` or the old keyword ``model=`` (a
+    :class:`DeprecationWarning`); both given is an :class:`InputError`; neither: "dlm"."""
+    if model is not None:
+        if kind is not None:
+            raise InputError(f"{owner}: give kind= only (model= is its old name)", key="model", value=model,
+                             allowed=f"kind={model!r}")
+        warnings.warn(f"{owner}(model=...) is now {owner}(kind=...)", DeprecationWarning, stacklevel=3)
+        kind = model
+    kind = "dlm" if kind is None else kind
+    if not (isinstance(kind, str) and kind in KINDS):
+        raise InputError(f"{owner}: unknown law kind", key="kind", value=kind, allowed=", ".join(KINDS))
+    return kind
 
 
 @dataclass
 class Muscle:
     name: str
     region: Region
-    model: str
+    kind: str
     l0: float
     rho: float = 0.0
     epsilon: float = 0.0
@@ -35,31 +56,36 @@ class Muscle:
     activation_dynamics: bool = True
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise InputError(f"muscle '{self.name}': unknown model", value=self.model, allowed=", ".join(MODELS))
+        if self.kind not in KINDS:
+            raise InputError(f"muscle '{self.name}': unknown law kind", value=self.kind, allowed=", ".join(KINDS))
         if not (math.isfinite(self.l0) and self.l0 > 0):
             raise InputError(f"muscle '{self.name}': rest length l0 must be > 0 m", value=self.l0)
         if not (math.isfinite(self.td) and 0.0 <= self.td <= 1.0):
             raise InputError(f"muscle '{self.name}': reflex delay td must lie in [0, 1] s", value=self.td)
 
     @property
+    def model(self) -> str:
+        """The law kind under its name before issue 19 (read-only; use :attr:`kind`)."""
+        return self.kind
+
+    @property
     def key(self) -> str:
         """The region-state key the command drives."""
-        return "threshold" if self.model == "dlm" else "activation"
+        return "threshold" if self.kind == "dlm" else "activation"
 
     def state_value(self, command: float) -> float:
         """The active law's state for a command: λ* (m) or α."""
         self.validate(command)
-        if self.model == "dlm":
+        if self.kind == "dlm":
             # the scalar law itself (laws.threshold; lambda_model.threshold broadcasts arrays)
             return float(laws.threshold(float(command), float(self.rho), float(self.epsilon)))
         return float(command)
 
     def validate(self, command):
         c = float(command)
-        if self.model == "dlm" and not (math.isfinite(c) and c > 0.0):
+        if self.kind == "dlm" and not (math.isfinite(c) and c > 0.0):
             raise InputError(f"muscle '{self.name}': λ must be a finite length > 0 m", value=command)
-        if self.model == "hill" and not (math.isfinite(c) and 0.0 <= c <= 1.0):
+        if self.kind == "hill" and not (math.isfinite(c) and 0.0 <= c <= 1.0):
             raise InputError(f"muscle '{self.name}': activation must lie in [0, 1]", value=command)
 
     def set_command(self, command: float):

@@ -8,6 +8,7 @@ import numpy as np
 from ..checks import check_bool, check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
+from ..fem.muscle import law_kind
 from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
                            hold_axially)
 
@@ -22,18 +23,19 @@ class FibreBar(MuscleModel):
     """
 
     def __init__(self, *, length=0.1, width=0.01, n_length=10, n_width=2, refinement=1, ends="axial",
-                 passive=True, active=True, model="dlm", law: MuscleLaw = MuscleLaw(),
-                 tissue: PassiveTissue = PassiveTissue(), options=None):
+                 passive=True, active=True, kind: str | None = None, law: MuscleLaw = MuscleLaw(),
+                 tissue: PassiveTissue = PassiveTissue(), options=None, model: str | None = None):
+        kind = law_kind(kind, model, owner="FibreBar")
         for k, v in (("length", length), ("width", width)):
             check_number(k, v, gt=0.0, unit="m")
-        _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
+        _check_common(ends, passive, n_length, n_width, refinement, law, tissue)
         check_bool("active", active)
         r = refinement
         m = meshes.bar(length, width, width, n_length * r, n_width * r, n_width * r)
         body = Body(m)
         body.set_fibres([1.0, 0.0, 0.0])
         add_tissue(body, "all", passive, tissue, law.sigma_max)
-        muscles = {"muscle": add_muscle(body, "muscle", "all", length, model, law)} if active else {}
+        muscles = {"muscle": add_muscle(body, "muscle", "all", length, kind, law)} if active else {}
         (hold_axially if ends == "axial" else clamp)(body, "xmin")
         super().__init__(body, muscles, options)
         self.length0, self.width, self.ends = length, width, ends

@@ -20,6 +20,7 @@ The geometry, Badin-reading and measure names once defined here are re-exported 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,7 @@ from ..errors import InputError
 from ..fem.body import Body
 from ..fem.contact import SurfaceContact, closest_points, nodal_normals, open_edges, surface_gaps
 from ..fem.materials import BlemkerFibre, MooneyRivlin
+from ..fem.muscle import law_kind
 from ..fem.measures import STRAIN_MEASURES, cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 from ..fem.solvers import NewtonOptions
 from .badin import BADIN_MESH, BADIN_OOP, default_badin_dir, load_badin, read_id_list
@@ -134,10 +136,11 @@ class FaceModel(MuscleModel):
     ``contact_search`` (m) at rest) -- or "none".
     """
 
-    def __init__(self, geometry: FaceGeometry, *, model: str = "dlm", tissue: FaceTissue = FaceTissue(),
+    def __init__(self, geometry: FaceGeometry, *, kind: str | None = None, tissue: FaceTissue = FaceTissue(),
                  law: OOPLaw = OOPLaw(), hold_lips: str = "x", contact: str = "penalty",
                  contact_penalty: float = 100.0, contact_search: float = 4e-3,
-                 options: NewtonOptions | None = None):
+                 options: NewtonOptions | None = None, model: str | None = None):
+        kind = law_kind(kind, model, owner="FaceModel")
         if hold_lips not in HOLD_LIPS:
             raise InputError("unknown hold_lips", value=hold_lips, allowed=", ".join(HOLD_LIPS))
         if contact not in CONTACT:
@@ -158,14 +161,14 @@ class FaceModel(MuscleModel):
         if law.passive_fibre:
             body.add_material(BlemkerFibre(sigma_max=law.sigma_max), g.oop_cells, name="oop_passive_fibre")
         lc = g.l0 / 4.0 if law.lc is None else float(law.lc)
-        muscle = add_muscle(body, OOP, g.oop_cells, g.l0, model,
+        muscle = add_muscle(body, OOP, g.oop_cells, g.l0, kind,
                             MuscleLaw(sigma_max=law.sigma_max, lc=lc, mu=law.mu, stretch=law.stretch, td=law.td,
                                       hill_activation_dynamics=law.activation_dynamics))
         body.fix(g.fixed, (0, 1, 2))
         if hold_lips == "x" and len(g.sliding):
             body.fix(g.sliding, [0])
         super().__init__(body, {OOP: muscle}, options)
-        self.geometry, self.model, self.tissue, self.law, self.hold_lips = g, model, tissue, law, hold_lips
+        self.geometry, self.kind, self.tissue, self.law, self.hold_lips = g, kind, tissue, law, hold_lips
         self.lc = lc
         self._landmark_cells = self._cells_at(np.array([g.landmarks[n] for n in LANDMARKS]))
 
@@ -177,7 +180,13 @@ class FaceModel(MuscleModel):
     @property
     def rest_command(self) -> float:
         """The command with no active force: λ = l0 (DLM) or α = 0 (Hill)."""
-        return self.l0 if self.model == "dlm" else 0.0
+        return self.l0 if self.kind == "dlm" else 0.0
+
+    @property
+    def model(self) -> str:
+        """The law kind under its name before issue 19 (use :attr:`kind`)."""
+        warnings.warn("FaceModel.model is now FaceModel.kind", DeprecationWarning, stacklevel=2)
+        return self.kind
 
     # ---------------------------------------------------------------- outputs
     @property
@@ -260,13 +269,14 @@ class FaceModel(MuscleModel):
 
 
 
-def badin_face(data_dir, *, model: str = "dlm", tissue: FaceTissue = FaceTissue(), law: OOPLaw = OOPLaw(),
+def badin_face(data_dir, *, kind: str | None = None, tissue: FaceTissue = FaceTissue(), law: OOPLaw = OOPLaw(),
                hold_lips: str = "x", contact: str = "penalty", contact_penalty: float = 100.0,
                contact_search: float = 4e-3, options: NewtonOptions | None = None,
-               geometry: FaceGeometry | None = None, **kw) -> FaceModel:
+               geometry: FaceGeometry | None = None, model: str | None = None, **kw) -> FaceModel:
     """The Badin face as a :class:`FaceModel` (``geometry``: reuse an already loaded one)."""
+    kind = law_kind(kind, model, owner="badin_face")
     g = geometry if geometry is not None else load_badin(data_dir, **kw)
-    return FaceModel(g, model=model, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
+    return FaceModel(g, kind=kind, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
                      contact_penalty=contact_penalty, contact_search=contact_search, options=options)
 
 

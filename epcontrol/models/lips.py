@@ -44,6 +44,7 @@ import numpy as np
 
 from ..errors import MeshError, ParameterError
 from ..fem.mesh import Mesh
+from ..fem.muscle import law_kind
 from ..fem.solvers import NewtonOptions
 from .face import FaceGeometry, FaceModel, FaceTissue, OOPLaw, derive_geometry
 
@@ -171,13 +172,15 @@ def lip_geometry(geo: LipGeometry = LipGeometry()) -> FaceGeometry:
                            info={"n_rings": geo.n_rings, "n_around": geo.n_around, "n_layers": geo.n_layers})
 
 
-def parametric_lips(geo: LipGeometry = LipGeometry(), *, model: str = "dlm", tissue: FaceTissue = FaceTissue(),
+def parametric_lips(geo: LipGeometry = LipGeometry(), *, kind: str | None = None, tissue: FaceTissue = FaceTissue(),
                     law: OOPLaw = OOPLaw(), hold_lips: str = "x", contact: str = "penalty",
                     contact_penalty: float = 100.0, contact_search: float = 4e-3,
-                    options: NewtonOptions | None = None, geometry: FaceGeometry | None = None) -> FaceModel:
+                    options: NewtonOptions | None = None, geometry: FaceGeometry | None = None,
+                    model: str | None = None) -> FaceModel:
     """The parametric lips as a :class:`~epcontrol.models.face.FaceModel`."""
+    kind = law_kind(kind, model, owner="parametric_lips")
     g = geometry if geometry is not None else lip_geometry(geo)
-    return FaceModel(g, model=model, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
+    return FaceModel(g, kind=kind, tissue=tissue, law=law, hold_lips=hold_lips, contact=contact,
                      contact_penalty=contact_penalty, contact_search=contact_search, options=options)
 
 

@@ -29,7 +29,7 @@ from ..checks import check_bool, check_choice, check_fields, check_int, validate
 from ..errors import InputError, ParameterError
 from ..fem.body import Body, BodyState
 from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
-from ..fem.muscle import Muscle
+from ..fem.muscle import KINDS, Muscle
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
 from ..muscles import lambda_model
 
@@ -99,10 +99,9 @@ def clamp(body: Body, nodes):
     body.fix(nodes, [0, 1, 2])
 
 
-def _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue):
+def _check_common(ends, passive, n_length, n_width, refinement, law, tissue):
     check_choice("ends", ends, ENDS)
     check_bool("passive", passive)
-    check_choice("model", model, ("dlm", "hill"))
     for k, v in (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)):
         check_int(k, v, ge=1)
     if not isinstance(law, MuscleLaw):
@@ -126,17 +125,18 @@ def add_tissue(body: Body, cells, passive: bool, tissue: PassiveTissue, sigma_ma
         body.add_material(CriscioneShear(G1=tissue.G1, G2=tissue.G2), cells, name="shear")
 
 
-def add_muscle(body: Body, name: str, cells, l0: float, model: str, law: MuscleLaw) -> Muscle:
-    if model == "dlm":
+def add_muscle(body: Body, name: str, cells, l0: float, kind: str, law: MuscleLaw) -> Muscle:
+    """A muscle of law ``kind`` ("dlm" | "hill") with the parameters ``law`` on ``cells``."""
+    if kind == "dlm":
         mat = DLMActive(sigma_max=law.sigma_max, l0=l0, lc=law.lc, mu=law.mu, fv=law.fv, stretch=law.stretch)
         region = body.add_material(mat, cells, state={"threshold": l0}, name=name)
-    elif model == "hill":
+    elif kind == "hill":
         region = body.add_material(HillActive(sigma_max=law.sigma_max, fv=law.fv if law.hill_fv else None),
                                    cells, state={"activation": 0.0}, name=name)
     else:
-        raise InputError("unknown muscle model", value=model, allowed="dlm, hill")
-    muscle = Muscle(name, region, model, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics)
-    muscle.command = l0 if model == "dlm" else 0.0
+        raise InputError("unknown law kind", key="kind", value=kind, allowed=", ".join(KINDS))
+    muscle = Muscle(name, region, kind, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics)
+    muscle.command = l0 if kind == "dlm" else 0.0
     return muscle
 
 
@@ -182,7 +182,7 @@ class MuscleModel:
         for m in self.muscles.values():
             for k in [k for k in m.region.state if k != m.key]:
                 del m.region.state[k]
-            m.set_command(m.l0 if m.model == "dlm" else 0.0)
+            m.set_command(m.l0 if m.kind == "dlm" else 0.0)
         self.integrator = None
         self.before_step()
 

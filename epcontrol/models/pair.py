@@ -12,6 +12,7 @@ import numpy as np
 from ..checks import check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
+from ..fem.muscle import law_kind
 from ..muscles import lambda_model
 from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
                            hold_axially)
@@ -21,11 +22,12 @@ class MusclePair(MuscleModel):
     """Agonist (x < 0) and antagonist (x > 0), rest length L0 each, in series along x."""
 
     def __init__(self, *, L0=0.1, width=0.01, n_length=10, n_width=2, refinement=1, ends="clamped",
-                 passive=False, model="dlm", law: MuscleLaw = MuscleLaw(), tissue: PassiveTissue = PassiveTissue(),
-                 options=None):
+                 passive=False, kind: str | None = None, law: MuscleLaw = MuscleLaw(),
+                 tissue: PassiveTissue = PassiveTissue(), options=None, model: str | None = None):
+        kind = law_kind(kind, model, owner="MusclePair")
         check_number("L0", L0, gt=0.0, unit="m")
         check_number("width", width, gt=0.0, unit="m")
-        _check_common(ends, passive, model, n_length, n_width, refinement, law, tissue)
+        _check_common(ends, passive, n_length, n_width, refinement, law, tissue)
         r = refinement
         m = meshes.box((2 * L0, width, width), (2 * n_length * r, n_width * r, n_width * r), origin=(-L0, 0.0, 0.0))
         cx = m.cell_centroids()[:, 0]
@@ -35,7 +37,7 @@ class MusclePair(MuscleModel):
         body = Body(m)
         body.set_fibres([1.0, 0.0, 0.0])
         add_tissue(body, "all", passive, tissue, law.sigma_max)
-        muscles = {n: add_muscle(body, n, n, L0, model, law) for n in ("agonist", "antagonist")}
+        muscles = {n: add_muscle(body, n, n, L0, kind, law) for n in ("agonist", "antagonist")}
         if ends == "axial":
             hold_axially(body, "xmin")
             body.fix("xmax", [0])

@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import csv
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,7 @@ from ..errors import InputError, MeshError
 from ..fem.body import Body
 from ..fem.materials import DLMActive, HillActive, MooneyRivlin
 from ..fem.mesh_io import read_ansys
-from ..fem.muscle import Muscle
+from ..fem.muscle import Muscle, law_kind
 from ..fem.solvers import NewtonOptions
 from ..muscles import lambda_model
 from .muscle_model import MuscleModel
@@ -409,14 +410,13 @@ class PalateContact(PenaltyContact):
 # ====================================================================== the model
 class TongueModel(MuscleModel):
     """The tongue body with its muscles (names: :data:`GROUPS`, or bundle names with
-    ``sides="separate"``), ``model`` "dlm" (commands λ, m; rest λ = l0) or "hill" (activation)."""
+    ``sides="separate"``), law ``kind`` "dlm" (commands λ, m; rest λ = l0) or "hill" (activation)."""
 
-    def __init__(self, geometry: TongueGeometry, *, model: str = "dlm", sides: str = "together",
+    def __init__(self, geometry: TongueGeometry, *, kind: str | None = None, sides: str = "together",
                  tissue: TongueTissue = TongueTissue(), law: TongueLaw = TongueLaw(), gravity: bool = False,
                  contact: str = "none", contact_penalty: float = 100.0, contact_search: float = 5e-3,
-                 options: NewtonOptions | None = None):
-        if model not in MODELS:
-            raise InputError("unknown tongue muscle model", key="model", value=model, allowed=", ".join(MODELS))
+                 options: NewtonOptions | None = None, model: str | None = None):
+        kind = law_kind(kind, model, owner="TongueModel")
         if sides not in SIDES:
             raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
         if contact not in CONTACT:
@@ -441,7 +441,7 @@ class TongueModel(MuscleModel):
                 dirs = np.vstack([b.directions for b in unit])
                 if len(np.unique(cells)) != len(cells):
                     raise MeshError(f"tongue group {grp}: its bundles share cells", value=name)
-                if model == "dlm":
+                if kind == "dlm":
                     mat = DLMActive(sigma_max=gp.sigma_max, l0=gp.l0, lc=gp.lc, mu=law.mu, fv=law.fv,
                                     stretch=law.stretch)
                     st = {"threshold": gp.l0}
@@ -449,15 +449,15 @@ class TongueModel(MuscleModel):
                     mat = HillActive(sigma_max=gp.sigma_max, fv=law.fv if law.hill_fv else None)
                     st = {"activation": 0.0}
                 region = body.add_material(mat, cells, state=st, name=name, fibres=dirs)
-                m = Muscle(name, region, model, gp.l0, td=law.td, activation_dynamics=law.activation_dynamics)
-                m.command = gp.l0 if model == "dlm" else 0.0
+                m = Muscle(name, region, kind, gp.l0, td=law.td, activation_dynamics=law.activation_dynamics)
+                m.command = gp.l0 if kind == "dlm" else 0.0
                 muscles[name] = m
         body.fix(g.fixed, (0, 1, 2))
         self.gravity = bool(gravity)
         if gravity:
             body.add_nodal_force(np.arange(g.mesh.n_nodes), nodal_masses(body)[:, None] * GRAVITY)
         super().__init__(body, muscles, options)
-        self.geometry, self.model, self.sides, self.tissue, self.law = g, model, sides, tissue, law
+        self.geometry, self.kind, self.sides, self.tissue, self.law = g, kind, sides, tissue, law
         self._group_of = {n: (n if sides == "together" else g.bundles[n].group) for n in muscles}
         self._landmark_cells = {n: np.flatnonzero((g.mesh.blocks[0].cells == g.landmarks[n]).any(axis=1))
                                 for n in LANDMARKS}
@@ -471,7 +471,13 @@ class TongueModel(MuscleModel):
 
     def rest_commands(self) -> dict:
         """Commands with no active force: λ = l0 (DLM) or 0 (Hill)."""
-        return {n: (m.l0 if self.model == "dlm" else 0.0) for n, m in self.muscles.items()}
+        return {n: (m.l0 if self.kind == "dlm" else 0.0) for n, m in self.muscles.items()}
+
+    @property
+    def model(self) -> str:
+        """The law kind under its name before issue 19 (use :attr:`kind`)."""
+        warnings.warn("TongueModel.model is now TongueModel.kind", DeprecationWarning, stacklevel=2)
+        return self.kind
 
     def check_commands(self, commands: dict, *, source=None, key="commands"):
         """One-line InputError for an unknown muscle name or a command out of its box
@@ -483,11 +489,11 @@ class TongueModel(MuscleModel):
             lo, hi = self.command_box(n)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
                 raise InputError(f"command of {n} out of its box", file=source, key=f"{key}.{n}", value=v,
-                                 allowed=f"[{lo:.6g}, {hi:.6g}] {'m' if self.model == 'dlm' else ''}".rstrip())
+                                 allowed=f"[{lo:.6g}, {hi:.6g}] {'m' if self.kind == 'dlm' else ''}".rstrip())
 
     def command_box(self, muscle: str, *, lo: float = 0.5, hi: float = 1.5):
         """λ ∈ [lo·l0, hi·l0] (m) for the DLM, activation ∈ [0, 1] for Hill."""
-        if self.model == "dlm":
+        if self.kind == "dlm":
             l0 = self.muscles[muscle].l0
             return lo * l0, hi * l0
         return 0.0, 1.0

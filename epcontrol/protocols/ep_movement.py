@@ -128,10 +128,10 @@ def _sequences(p: EPMovementParams, file=None):
     return out
 
 
-def _pair(p: EPMovementParams, *, model="dlm", td=0.0) -> MusclePair:
+def _pair(p: EPMovementParams, *, kind="dlm", td=0.0) -> MusclePair:
     m = p.model
     return MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width, refinement=p.refinement,
-                      ends=p.ends, passive=p.passive, model=model,
+                      ends=p.ends, passive=p.passive, kind=kind,
                       law=dataclasses.replace(m.law, mu=p.mu, td=td), tissue=m.tissue)
 
 
@@ -343,7 +343,7 @@ def run_ep_movement(config, writer) -> RunOutcome:
         if p.hill.enabled:
             seq0, x_eq0 = first_x_eq
             positions = EPSequence([dict(x=x, shift=t.shift, hold=t.hold) for x, t in zip(x_eq0, seq0.targets)])
-            pair = _pair(p, model="hill")
+            pair = _pair(p, kind="hill")
             ctrl = HillActivationController.from_model(pair, positions, cocontraction=p.hill.cocontraction,
                                                        kp=p.hill.kp, kd=p.hill.kd)
             dyn = Dynamics(pair, options=_options(p))

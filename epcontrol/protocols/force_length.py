@@ -152,7 +152,7 @@ def _tissue(p: ForceLengthParams, case: str) -> PassiveTissue:
 
 def _bar(p: ForceLengthParams, *, passive: bool, active: bool, tissue: PassiveTissue = PassiveTissue()):
     return FibreBar(length=p.length, width=p.width, n_length=p.n_length, n_width=p.n_width,
-                    refinement=p.refinement, ends="axial", passive=passive, active=active, model="dlm",
+                    refinement=p.refinement, ends="axial", passive=passive, active=active, kind="dlm",
                     law=_law(p), tissue=tissue, options=_options(p))
 
 

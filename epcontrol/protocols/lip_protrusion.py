@@ -265,7 +265,7 @@ def build_models(p: LipProtrusionParams, source=None) -> dict:
     m = p.model
     opts = NewtonOptions(rtol=p.newton_rtol, utol=p.newton_rtol, max_iter=p.max_iter, max_cutbacks=p.max_cutbacks,
                          tangent_reuse=p.tangent_reuse)
-    return {name: FaceModel(g, model=name, tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
+    return {name: FaceModel(g, kind=name, tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
                             contact_penalty=m.contact_penalty, contact_search=m.contact_search, options=opts)
             for name in MODELS}
 

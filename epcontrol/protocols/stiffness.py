@@ -219,7 +219,7 @@ def build_lips(p: LipsStiffnessParams, source=None):
         g = lip_geometry(m.geometry)
     else:
         g = badin_geometry(m, source, prefix="lips.model")
-    return FaceModel(g, model="dlm", tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
+    return FaceModel(g, kind="dlm", tissue=m.tissue, law=p.oop, hold_lips=m.hold_lips, contact=m.contact,
                      contact_penalty=m.contact_penalty)
 
 

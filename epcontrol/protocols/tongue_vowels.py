@@ -157,7 +157,7 @@ def build_models(p: TongueVowelsParams) -> dict:
     g = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
     tissue = TongueTissue(bulk_ratio=p.model.bulk_ratio)
     opts = NewtonOptions(rtol=1e-8, utol=1e-8, max_iter=30)
-    return {m: TongueModel(g, model=m, tissue=tissue, gravity=p.model.gravity, options=opts) for m in MODELS}
+    return {m: TongueModel(g, kind=m, tissue=tissue, gravity=p.model.gravity, options=opts) for m in MODELS}
 
 
 def ramp_commands(start: dict, end: dict, ramp_time: float):

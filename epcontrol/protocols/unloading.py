@@ -87,7 +87,7 @@ def _tissue(p: UnloadingParams) -> PassiveTissue:
 
 def build_bar(p: UnloadingParams) -> FibreBar:
     return FibreBar(length=p.length, width=p.width, n_length=p.n_length, n_width=p.n_width,
-                    refinement=p.refinement, ends=p.ends, passive=p.passive, active=True, model="dlm",
+                    refinement=p.refinement, ends=p.ends, passive=p.passive, active=True, kind="dlm",
                     law=MuscleLaw(sigma_max=p.sigma_max, lc=p.lc, mu=0.0, stretch=p.stretch),
                     tissue=_tissue(p), options=NewtonOptions(max_iter=p.max_iter, max_cutbacks=p.max_cutbacks))
 

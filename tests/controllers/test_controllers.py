@@ -97,7 +97,7 @@ def test_unknown_muscle_and_missing_file():
 
 
 def test_hill_controller_inverse_static_model_reaches_targets_statically():
-    pair = MusclePair(model="hill", passive=True, n_length=4, n_width=1, law=MuscleLaw(sigma_max=2e5))
+    pair = MusclePair(kind="hill", passive=True, n_length=4, n_width=1, law=MuscleLaw(sigma_max=2e5))
     positions = EPSequence([dict(x=0.0, hold=0.1), dict(x=-0.004, shift=0.1, hold=0.2)])
     ctrl = HillActivationController.from_model(pair, positions, cocontraction=0.3)
     a0, a1 = ctrl.feedforward

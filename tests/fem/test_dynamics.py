@@ -177,7 +177,7 @@ def test_activation_step_follows_first_order_dynamics():
 
 @pytest.mark.parametrize("with_dynamics", [True, False])
 def test_hill_command_is_the_excitation_or_the_activation_itself(with_dynamics):
-    bar = FibreBar(n_length=1, n_width=1, passive=True, model="hill",
+    bar = FibreBar(n_length=1, n_width=1, passive=True, kind="hill",
                    law=MuscleLaw(hill_activation_dynamics=with_dynamics))
     dyn = Dynamics(bar, options=DynamicsOptions(dt=0.002))
     seen = []
@@ -196,7 +196,7 @@ def test_hill_command_is_the_excitation_or_the_activation_itself(with_dynamics):
 
 def _pair(td, C=0.015, passive=False, n_length=4, n_width=1, model="dlm"):
     pair = MusclePair(passive=passive, law=MuscleLaw(mu=0.01, td=td), n_length=n_length, n_width=n_width,
-                      model=model)
+                      kind=model)
     return pair
 
 
@@ -311,7 +311,7 @@ def test_tangent_reuse_keeps_the_trajectory_with_fewer_factorisations(mode):
     for model, cmd in (("hill", lambda l0: ramp(0.0, 1.0, 0.03)), ("dlm", lambda l0: ramp(l0, 0.75 * l0, 0.03))):
         runs = {}
         for m in ("off", mode):
-            face = FaceModel(g, model=model)
+            face = FaceModel(g, kind=model)
             dynamic_stepper(face, cmd(face.l0), 0.0, 0.04, tangent_reuse=m)
             runs[m] = (face.body.u.copy(), face.integrator)
         (u0, d0), (u1, d1) = runs["off"], runs[mode]

@@ -83,7 +83,7 @@ def test_two_fibre_fields_tangent_is_the_derivative_of_the_residual():
 def test_tongue_on_the_compiled_path(model):
     from epcontrol.models.tongue import TongueModel, load_tongue
 
-    t = TongueModel(load_tongue(TONGUE), model=model)
+    t = TongueModel(load_tongue(TONGUE), kind=model)
     b = t.body
     assert any(r.fibres_qp is not None for r in b.regions)
     rng = np.random.default_rng(6)

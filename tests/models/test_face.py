@@ -167,7 +167,7 @@ def test_contact_forces_and_tangent_by_finite_differences(geo):
     """f = ∂E/∂u (central differences of the penalty energy); the assembled contact tangent
     against differences of the contact forces (it leaves out only the normal's rotation, a
     term of the order of the overlap g)."""
-    face = parametric_lips(geometry=geo, model="hill")
+    face = parametric_lips(geometry=geo, kind="hill")
     c = face.contact
     rng = np.random.default_rng(3)
     u = np.zeros((geo.mesh.n_nodes, 3))
@@ -186,7 +186,7 @@ def test_contact_forces_and_tangent_by_finite_differences(geo):
     # assembled tangent (element pattern + contact pairs): the contact part of K against
     # differences of the contact part of the forces (the element part is tested elsewhere and
     # has one-sided kinks at the rest state, e.g. the passive fibre at λ = 1)
-    plain = parametric_lips(geometry=geo, model="hill", contact="none")
+    plain = parametric_lips(geometry=geo, kind="hill", contact="none")
     v = rng.standard_normal(u.size) * 1e-8
     _, K = face.body.internal_forces(u.ravel(), tangent=True)
     _, K0 = plain.body.internal_forces(u.ravel(), tangent=True)
@@ -209,8 +209,8 @@ def test_contact_search_bounds_the_pairs_a_sliding_node_can_form(geo):
     partner with the default search and one with a search that covers the slide."""
     from epcontrol.errors import InputError
 
-    near = parametric_lips(geometry=geo, model="hill")
-    far = parametric_lips(geometry=geo, model="hill", contact_search=8e-3)
+    near = parametric_lips(geometry=geo, kind="hill")
+    far = parametric_lips(geometry=geo, kind="hill", contact_search=8e-3)
     assert far.contact.n_pairs > near.contact.n_pairs
     assert set(zip(near.contact.a, near.contact.b, strict=True)) <= set(zip(far.contact.a, far.contact.b, strict=True))
     # slide the whole upper lip surface 5 mm sideways (y): rest neighbours are now 5 mm away
@@ -222,7 +222,7 @@ def test_contact_search_bounds_the_pairs_a_sliding_node_can_form(geo):
         counts[name] = len(face.contact._pairs[0][0])  # upper-lip slaves with a partner
     assert counts["far"] > counts["near"]
     with pytest.raises(InputError) as e:
-        parametric_lips(geometry=geo, model="hill", contact_search=0.0)
+        parametric_lips(geometry=geo, kind="hill", contact_search=0.0)
     assert e.value.key == "contact_search"
 
 
@@ -231,7 +231,7 @@ def test_contact_search_bounds_the_pairs_a_sliding_node_can_form(geo):
 def static_hill(geo):
     out = {}
     for contact in ("penalty", "none"):
-        f = parametric_lips(geometry=geo, model="hill", contact=contact)
+        f = parametric_lips(geometry=geo, kind="hill", contact=contact)
         f.equilibrate({"OOP": 0.3}, n_steps=2)
         out[contact] = f
     return out
@@ -255,14 +255,14 @@ def test_oop_protrudes_and_rounds_the_lips(static_hill, geo):
 
 def test_teeth_hold_matters(geo, static_hill):
     """Without the x-hold of the lips' inner surface the lips protrude much less (data README)."""
-    f = parametric_lips(geometry=geo, model="hill", hold_lips="free")
+    f = parametric_lips(geometry=geo, kind="hill", hold_lips="free")
     f.equilibrate({"OOP": 0.3}, n_steps=2)
     assert f.protrusion() < 0.8 * static_hill["penalty"].protrusion()
 
 
 def test_calibration_matches_hill_within_tolerance(static_hill, geo):
     target = static_hill["penalty"].protrusion()
-    dlm = parametric_lips(geometry=geo, model="dlm")
+    dlm = parametric_lips(geometry=geo, kind="dlm")
     lam, obj, _ = lp.calibrate_dlm(dlm, target, level=0.3, stepper=lp.quasi_static_stepper, duration=0.6,
                                    warm=True, rtol=0.005, max_iter=20, n_steps=2)
     assert abs(obj - target) <= 0.005 * target
@@ -337,7 +337,7 @@ def test_protocol_short_dynamic_run(tmp_path, seed, reuse):
             t = s[f"rise_time_{round(q * 100)}_{m}"]
             assert ((t > 0) & (t <= 0.15)).all()
     # the static equilibrium of the final Hill command protrudes more than the dynamic run
-    static = FaceModel(lip_geometry(LipGeometry(**coarse)), model="hill")
+    static = FaceModel(lip_geometry(LipGeometry(**coarse)), kind="hill")
     static.equilibrate({"OOP": 0.3}, n_steps=2)
     assert static.protrusion() > cal.objective_hill.iloc[0] > 0
 
@@ -455,7 +455,7 @@ def test_badin_static_protrusion_coarse_check(badin):
     (26 160 DOFs, one load step, Newton to 1e-6): both lips forward, the corners forward and
     towards the midline (the lips round), the contact pairs held at the penalty's compliance."""
     from epcontrol.fem.solvers import NewtonOptions
-    face = FaceModel(badin, model="hill", options=NewtonOptions(rtol=1e-6, utol=1e-6))
+    face = FaceModel(badin, kind="hill", options=NewtonOptions(rtol=1e-6, utol=1e-6))
     face.equilibrate({"OOP": 0.1}, n_steps=1)
     d = face.landmark_displacements()
     assert d["upper_lip"][0] < 0 and d["lower_lip"][0] < 0
@@ -474,7 +474,7 @@ def test_badin_static_protrusion(badin):
     from epcontrol.fem.solvers import NewtonOptions
     out = {}
     for contact in ("penalty", "none"):
-        face = FaceModel(badin, model="hill", contact=contact, options=NewtonOptions(rtol=1e-6, utol=1e-6))
+        face = FaceModel(badin, kind="hill", contact=contact, options=NewtonOptions(rtol=1e-6, utol=1e-6))
         face.equilibrate({"OOP": 0.1}, n_steps=1)
         d = face.landmark_displacements()
         assert d["upper_lip"][0] < 0 and d["lower_lip"][0] < 0
@@ -483,3 +483,16 @@ def test_badin_static_protrusion(badin):
     c = out["penalty"].contact
     assert c.gaps(out["penalty"].body.u).min() > -2e-5
     assert out["none"].lip_gap() < 2 * out["penalty"].lip_gap() < 0
+
+
+def test_the_law_kind_is_kind_and_model_its_deprecated_old_name(geo):
+    from epcontrol.errors import InputError
+
+    face = parametric_lips(geometry=geo, kind="hill", contact="none")
+    assert face.kind == "hill" and face.rest_command == 0.0
+    with pytest.warns(DeprecationWarning, match=r"parametric_lips\(model=...\) is now parametric_lips\(kind=...\)"):
+        old = parametric_lips(geometry=geo, model="hill", contact="none")
+    with pytest.warns(DeprecationWarning, match=r"FaceModel.model is now FaceModel.kind"):
+        assert old.model == "hill"
+    with pytest.raises(InputError, match="give kind= only"):
+        FaceModel(geo, kind="dlm", model="hill")

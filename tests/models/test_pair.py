@@ -128,3 +128,25 @@ def test_unknown_protocol_exit_2(tmp_path, capsys):
     assert cli.main(["run", str(cfg), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "pair_equlibrium" in err and "pair_equilibrium" in err
+
+
+def test_the_law_kind_is_kind_and_model_its_deprecated_old_name():
+    import warnings
+
+    from epcontrol.errors import InputError
+    from epcontrol.models import FibreBar
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # kind= warns about nothing
+        pair = MusclePair(kind="hill", n_length=1, n_width=1)
+    assert {m.kind for m in pair.muscles.values()} == {"hill"}
+    assert MusclePair(n_length=1, n_width=1).muscles["agonist"].kind == "dlm"  # the default
+    with pytest.warns(DeprecationWarning, match=r"MusclePair\(model=...\) is now MusclePair\(kind=...\)"):
+        old = MusclePair(model="hill", n_length=1, n_width=1)
+    assert old.muscles["agonist"].kind == "hill" and old.muscles["agonist"].model == "hill"
+    with pytest.warns(DeprecationWarning, match="FibreBar"):
+        assert FibreBar(model="hill", n_length=1, n_width=1).muscles["muscle"].kind == "hill"
+    with pytest.raises(InputError, match="give kind= only"):
+        MusclePair(kind="dlm", model="hill")
+    with pytest.raises(InputError, match="unknown law kind"):
+        MusclePair(kind="lambda")

@@ -134,7 +134,7 @@ def test_dlm_at_rest_length_stays_at_rest(geometry):
     (to round-off: |F a0| of a normalised a0 is 1 within 1e-16, the IC's force then ~1e-15 N)."""
     from epcontrol.models.tongue import TongueModel
 
-    m = TongueModel(geometry, model="dlm")
+    m = TongueModel(geometry, kind="dlm")
     m.set_commands({"GGP": m.l0("GGP")})
     f, _ = m.body.internal_forces(tangent=False)
     assert np.abs(f).max() < 1e-12  # N; the group's maximum force is 37 N
@@ -147,7 +147,7 @@ def test_dlm_at_rest_length_stays_at_rest(geometry):
 def test_contracting_group_shortens_its_own_fibres(geometry):
     from epcontrol.models.tongue import TongueModel
 
-    m = TongueModel(geometry, model="dlm", options=NewtonOptions(rtol=1e-8, utol=1e-8))
+    m = TongueModel(geometry, kind="dlm", options=NewtonOptions(rtol=1e-8, utol=1e-8))
     lam = m.l0("GGP") - 0.1 * m.parameters["GGP"].lc
     m.equilibrate({"GGP": lam}, n_steps=1)
     s = m.fibre_stretch("GGP")
@@ -162,7 +162,7 @@ def test_symmetric_command_gives_symmetric_answer(sym_geometry):
     from epcontrol.models.tongue import TongueModel
 
     g = sym_geometry
-    m = TongueModel(g, model="hill", options=NewtonOptions(rtol=1e-10, utol=1e-10))
+    m = TongueModel(g, kind="hill", options=NewtonOptions(rtol=1e-10, utol=1e-10))
     m.equilibrate({"GGP": 0.005, "HG": 0.005}, n_steps=1)
     u = m.body.u
     assert np.abs(u).max() > 5e-4
@@ -173,7 +173,7 @@ def test_symmetric_command_gives_symmetric_answer(sym_geometry):
 def test_bad_commands_are_one_line_errors(geometry):
     from epcontrol.models.tongue import TongueModel
 
-    m = TongueModel(geometry, model="dlm")
+    m = TongueModel(geometry, kind="dlm")
     with pytest.raises(InputError, match="unknown tongue muscle group"):
         m.check_commands({"GGX": 0.05})
     with pytest.raises(InputError, match="out of its box"):
@@ -189,7 +189,7 @@ def test_palate_contact_orientation_rest_and_derivatives(geometry):
 
     from epcontrol.models.tongue import TongueModel
 
-    m = TongueModel(geometry, model="hill", contact="palate")
+    m = TongueModel(geometry, kind="hill", contact="palate")
     c = m.contact
     T = c.triangles
     directed = np.vstack([T[:, [0, 1]], T[:, [1, 2]], T[:, [2, 0]]])

@@ -172,8 +172,8 @@ def test_contact_keeps_the_dorsum_out_of_the_palate():
     f = np.zeros((g.mesh.n_nodes, 3))
     f[nodes, 2] = LOAD / len(nodes)
     opts = NewtonOptions(rtol=1e-8, utol=1e-8, max_iter=30)
-    free = TongueModel(g, model="dlm", options=opts)
-    on = TongueModel(g, model="dlm", contact="palate", options=opts)
+    free = TongueModel(g, kind="dlm", options=opts)
+    on = TongueModel(g, kind="dlm", contact="palate", options=opts)
     gap = PalateGap(on.contact)
     free.equilibrate({}, forces=f, n_steps=4)
     assert gap(free.body.positions()[nodes]).min() < -1e-3
