@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from ..controllers.sequence import rc_to_lambda
-from ..checks import check_bool, check_interval, check_number, is_finite_number
+from ..checks import check_bool, check_int, check_interval, check_number, is_finite_number
 from ..errors import InputError
 from ..fem.fast_step import LoadSchedule
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
@@ -146,11 +146,9 @@ class MusclePairEnv(FEMEnv):
                              allowed=", ".join(ACTION_MODES))
         if ends not in ENDS:
             raise InputError("unknown end condition", key="ends", value=ends, allowed=", ".join(ENDS))
-        for k, v in (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise InputError(f"{k} must be an integer >= 1", key=k, value=v)
-        if isinstance(load_pulses, bool) or not isinstance(load_pulses, int) or load_pulses < 0:
-            raise InputError("load_pulses must be an integer >= 0", key="load_pulses", value=load_pulses)
+        n_length, n_width, refinement = (check_int(k, v, ge=1) for k, v in
+                                         (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)))
+        load_pulses = check_int("load_pulses", load_pulses, ge=0)
         self.action_mode = action_mode
         self.muscle_model = "hill" if action_mode == "activation" else "dlm"
         self.L0 = check_number("L0", L0, gt=0.0)

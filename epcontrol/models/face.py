@@ -19,12 +19,12 @@ The geometry, Badin-reading and measure names once defined here are re-exported 
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import check_number
 from ..errors import InputError
 from ..fem.body import Body
 from ..fem.contact import SurfaceContact, closest_points, nodal_normals, open_edges, surface_gaps
@@ -145,10 +145,8 @@ class FaceModel(MuscleModel):
             raise InputError("unknown hold_lips", value=hold_lips, allowed=", ".join(HOLD_LIPS))
         if contact not in CONTACT:
             raise InputError("unknown contact", value=contact, allowed=", ".join(CONTACT))
-        if not (math.isfinite(contact_penalty) and contact_penalty > 0):
-            raise InputError("contact_penalty must be > 0", value=contact_penalty)
-        if not (isinstance(contact_search, (int, float)) and math.isfinite(contact_search) and contact_search > 0):
-            raise InputError("contact_search must be a distance > 0 (m)", key="contact_search", value=contact_search)
+        check_number("contact_penalty", contact_penalty, gt=0.0)
+        check_number("contact_search", contact_search, gt=0.0, unit="m")
         g = geometry
         body = Body(g.mesh, density=tissue.density)
         self.contact = None
