@@ -30,7 +30,7 @@
     y = ["force", "comparison.force_ratio_end_start"]   # output columns (default: up to four
     reference = {"comparison.force_ratio_end_start" = "comparison.ic_force_ratio_end_start"}
 
-Dotted keys may also be written as TOML tables (``[grid.model] lc = [...]``).  The whole sweep
+Dotted keys may also be written as TOML tables (``[grid.model.law] lc = [...]``).  The whole sweep
 -- the base config, every point's resolved config -- is validated before anything runs; an
 invalid sweep file exits with code 2 and a one-line error naming the file, key, value and
 what is allowed.
