@@ -36,11 +36,10 @@ def law_kind(kind: str | None, model: str | None, *, owner: str) -> str:
             raise InputError(f"{owner}: give kind= only (model= is its old name)", key="model", value=model,
                              allowed=f"kind={model!r}")
         warnings.warn(f"{owner}(model=...) is now {owner}(kind=...)", DeprecationWarning, stacklevel=3)
-        kind = model
-    kind = "dlm" if kind is None else kind
-    if not (isinstance(kind, str) and kind in KINDS):
-        raise InputError(f"{owner}: unknown law kind", key="kind", value=kind, allowed=", ".join(KINDS))
-    return kind
+    name, value = ("model", model) if model is not None else ("kind", "dlm" if kind is None else kind)
+    if not (isinstance(value, str) and value in KINDS):  # named as the caller gave it
+        raise InputError(f"{owner}: unknown law kind", key=name, value=value, allowed=", ".join(KINDS))
+    return value
 
 
 @dataclass
