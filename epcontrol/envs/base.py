@@ -348,7 +348,7 @@ class FEMEnv(gym.Env):
         forces = self._forces_callable()
         self.model.before_step()  # e.g. contact pairs of the current state, fixed within the control step
         try:
-            dyn.advance(t_end, commands=commands, forces=forces)
+            dyn.advance(t_end, commands=commands, forces=forces, jump=True)  # zero-order hold
         except NumericalError as e:
             failure = e
         self._steps += 1

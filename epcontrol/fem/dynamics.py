@@ -72,6 +72,8 @@ DENSE_MAX = DENSE_MAX
 #: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
 #: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
 FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
+#: (αm, αf, γ, β_N) of the step after a command jump, with a₀ = 0: implicit Euler
+RESTART = (0.0, 0.0, 1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -181,6 +183,8 @@ class Dynamics:
         self._dense = DenseBlock()
         self.kept = KeptFactorisation(o.newton)  # of K_eff,ff, kept by tangent_reuse
         self.t = float(t0)
+        #: the commands jumped at ``t``: the next accepted step is implicit Euler (:meth:`jump_commands`)
+        self.jump_pending = False
         self.n_steps = 0
         self.cutbacks = 0
         self.iterations = 0
@@ -246,18 +250,25 @@ class Dynamics:
 
     # --- stepping ---------------------------------------------------------------------
     def advance(self, t_end: float, *, commands=None, forces=None,
-                callback: Callable[["Dynamics"], None] | None = None):
+                callback: Callable[["Dynamics"], None] | None = None, jump: bool = False):
         """Integrate to ``t_end`` (s) in nominal steps of ``options.dt``.
 
         ``commands``: dict {muscle: command} or a callable t -> dict (λ in m for DLM muscles,
         excitation for Hill muscles), evaluated at each step's end time; ``forces``: nodal
         external forces (n_nodes, 3) in N, or a callable t -> forces; ``callback(self)`` after
-        every accepted nominal step.
+        every accepted nominal step.  ``jump=True`` (``commands`` a dict held over the
+        interval, a zero-order hold): the commands take effect discontinuously at the current
+        time (:meth:`jump_commands`).
         """
         if not (isinstance(t_end, (int, float)) and math.isfinite(t_end)):
             raise InputError("t_end must be a finite time in s", value=t_end)
-        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces):
+        if jump and not isinstance(commands, dict):
+            raise InputError("advance(jump=True) needs the commands as a dict {muscle: command}",
+                             value=type(commands).__name__)
+        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces, jump):
             return  # the whole interval in one compiled call (small bodies; see fast_step)
+        if jump:
+            self.jump_commands(commands)
         cmd, frc = _as_callable(commands, "commands"), _as_callable(forces, "forces")
         dt = self.options.dt
         eps = 1e-9 * dt
@@ -268,6 +279,23 @@ class Dynamics:
             self.step_to(t_new, commands=cmd, forces=frc)
             if callback is not None:
                 callback(self)
+
+    def jump_commands(self, commands: dict) -> bool:
+        """The muscles' commands change discontinuously at the current time t₀ (a zero-order
+        hold; the next steps must be given the same ``commands``): restart the integrator there.
+
+        If a muscle's force jumps (:meth:`MuscleState.jumps`), the next accepted step is an
+        implicit Euler step (see the module docstring), which needs neither the pre-jump
+        acceleration nor f_int,₀.  True if a force jumps.
+        """
+        for name in commands:
+            if name not in self.states:
+                raise InputError("unknown muscle in commands", value=name, allowed=", ".join(self.states))
+        if any([self.states[name].jumps(c) for name, c in commands.items()]):
+            self.jump_pending = True
+            for s in self.states.values():
+                s.restart_rate()
+        return self.jump_pending
 
     def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
         """One step to ``t_new``, cut back into halves (recursively) if it fails."""
@@ -294,7 +322,7 @@ class Dynamics:
     def _try_step(self, t_new, cmd, frc) -> int:
         body, o = self.body, self.options
         dt = t_new - self.t
-        am, af, gam, bet = o.coefficients
+        am, af, gam, bet = RESTART if self.jump_pending else o.coefficients
         commands = cmd(t_new) if cmd is not None else {}
         for name in commands:
             if name not in self.states:
@@ -320,6 +348,7 @@ class Dynamics:
         for s in self.states.values():
             s.accept(t_new, dt, u)
         self.t = t_new
+        self.jump_pending = False
         self.n_steps += 1
         self.iterations += iters
         return iters
@@ -409,7 +438,9 @@ class _TimeStep:
         self.ff, _ = dyn.dofs.maps()
         self.free, self.pres = dyn.dofs.free, dyn.dofs.pres
         self.dt, self.am, self.af, self.gam, self.bet = dt, am, af, gam, bet
-        self.u0, self.v0, self.a0 = body.u.ravel().copy(), dyn._v, dyn._a
+        self.u0, self.v0 = body.u.ravel().copy(), dyn._v
+        # the implicit Euler step after a jump (RESTART coefficients) does not use a₀
+        self.a0 = np.zeros_like(dyn._a) if dyn.jump_pending else dyn._a
         self.fext = body.forces.ravel()
         self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
         self.c_a, self.c_v, self.kd = dyn._effective_parts(dt, am, af, gam, bet)

@@ -277,7 +277,7 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
             indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
-            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters):
+            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, jump=0):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
     step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
@@ -291,7 +291,14 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     nf = free.shape[0]
     nq = dNdX.shape[1]
     n_m = m_int.shape[0]
-    am, af, gam, bet = fopt[FO_AM], fopt[FO_AF], fopt[FO_GAM], fopt[FO_BET]
+    am0, af0, gam0, bet0 = fopt[FO_AM], fopt[FO_AF], fopt[FO_GAM], fopt[FO_BET]
+    # a command jump at t (Dynamics.jump_commands): the first accepted step is implicit Euler
+    # (αm, αf, γ, β_N) = (0, 0, 1, 1) with a₀ = 0 and the backward-difference stretch rate
+    pending = jump != 0
+    if pending:
+        a_n[:] = 0.0
+        for m in range(n_m):
+            m_int[m, MI_HAS_PREV] = 0
     rtol, utol, stag = fopt[FO_RTOL], fopt[FO_UTOL], fopt[FO_STAG]
     max_iter, max_ls, max_cut = iopt[IO_MAX_ITER], iopt[IO_MAX_LS], iopt[IO_MAX_CUT]
     all_idx = np.arange(n_dof)
@@ -329,6 +336,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     stack_t = np.empty(2 * max_cut + 4)
     stack_d = np.empty(2 * max_cut + 4, dtype=np.int64)
     kd_dt = -1.0
+    kd_be = False
     kd = np.empty(nnz)
     c_a = c_v = 0.0
     while t < t_end - eps:
@@ -343,6 +351,10 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
             t_new = stack_t[ns]
             depth = stack_d[ns]
             dt = t_new - t
+            if pending:
+                am, af, gam, bet = 0.0, 0.0, 1.0, 1.0
+            else:
+                am, af, gam, bet = am0, af0, gam0, bet0
             # --- external force at t_new (the env's load pulses) and the muscles' trial state
             load = 0.0
             for i in range(loads.shape[0]):
@@ -396,12 +408,13 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                             states[r0 + k, q, ST_SR_D] = yd[k * nq + q]
                             states[r0 + k, q, ST_RATE_D] = yd[nn_ + k * nq + q]
             # --- Newton on the effective system
-            if dt != kd_dt:
+            if dt != kd_dt or pending != kd_be:
                 c_a = 1.0 / (bet * dt * dt)
                 c_v = gam / (bet * dt)
                 for i in range(nnz):
                     kd[i] = ((1.0 - af) * c_v) * Cd[i] + ((1.0 - am) * c_a) * Md[i]
                 kd_dt = dt
+                kd_be = pending
             csr_matvec(indptr, indices, Md, a_n, Ma)
             csr_matvec(indptr, indices, Cd, v_n, Cv)
             for i in range(n_dof):
@@ -555,6 +568,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 if m_int[m, MI_HILL] != 0:
                     m_flt[m, MF_ALPHA] = alphas[m]
             t = t_new
+            pending = False
             counters[0] += 1
             counters[1] += iters
     return t, OK
@@ -693,11 +707,18 @@ class FastStepper:
         self.kern.fill_states()
         return self.kern.tables[0].states.copy()
 
-    def run(self, t_end, commands, schedule):
+    def run(self, t_end, commands, schedule, jump=False):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
         when a step failed after every cut-back or the state does not fit the compiled step
-        (the Dynamics is then unchanged)."""
+        (the Dynamics is then unchanged).  ``jump``: the commands jump at the current time
+        (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
+        if jump and commands:
+            for name in commands:
+                if name not in dyn.states:
+                    return False  # the Python path names the unknown muscle
+            jump = any([dyn.states[name].jumps(c) for name, c in commands.items()])
+        jump = bool(jump or dyn.jump_pending)
         dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
         states = self._kernel_states()
@@ -764,12 +785,17 @@ class FastStepper:
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
                             self.dsel, self.dflat, self.bsel, self.bflat,
-                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
+                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, int(jump))
         if status != OK:
             return False
         if counters[0] == 0:
+            if jump:  # no step taken: the restart stays pending, as Dynamics.jump_commands leaves it
+                dyn.jump_pending = True
+                for s in dyn.states.values():
+                    s.restart_rate()
             self._states_out, self._states_of = states, self._state_objects()
             return True
+        dyn.jump_pending = False
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below
@@ -819,7 +845,7 @@ class FastStepper:
         return True
 
 
-def fast_advance(dyn, t_end, commands, forces) -> bool:
+def fast_advance(dyn, t_end, commands, forces, jump=False) -> bool:
     """Run ``dyn.advance(t_end, commands=commands, forces=forces)`` compiled when the body and
     the arguments allow it (``commands`` a dict or None, ``forces`` None or a
     :class:`LoadSchedule`); True if done, False if the caller must use the Python path."""
@@ -841,7 +867,7 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
             dyn._fast = False
             return False
         st = dyn._fast = FastStepper(dyn, *el)
-    return st.run(t_end, commands, forces)
+    return st.run(t_end, commands, forces, jump)
 
 
 def section_integrals(dyn):

@@ -92,6 +92,20 @@ class MuscleState:
             st["delayed_stretch"] = sr_d
             st["delayed_stretch_rate"] = rate_d
 
+    def jumps(self, command: float) -> bool:
+        """Whether ``command`` taking effect now makes this muscle's force jump: a new λ* (DLM)
+        or α (Hill without activation dynamics; with them α, and so the force, is continuous)."""
+        self.muscle.validate(command)
+        if self.hill and self.muscle.activation_dynamics:
+            return False
+        old = self.region.state.get(self.muscle.key)
+        return old is None or np.ndim(old) != 0 or float(old) != self.muscle.state_value(command)
+
+    def restart_rate(self):
+        """Forget SR(t_{n−1}): the next step's rate is the backward difference (SR₁ − SR₀)/Δt
+        (a command jump at t_n: the stretch rate may jump there, see :meth:`Dynamics.jump_commands`)."""
+        self.sr_prev = self.h_prev = None
+
     def accept(self, t_new: float, dt: float, u):
         sr = self.stretch(u)
         self.rate = [self._gain * a + b for a, b in zip(sr, self._offset)]
