@@ -72,8 +72,10 @@ DENSE_MAX = DENSE_MAX
 #: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
 #: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
 FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
-#: (αm, αf, γ, β_N) of the step after a command jump, with a₀ = 0: implicit Euler
+#: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
 RESTART = (0.0, 0.0, 1.0, 1.0)
+#: accepted implicit Euler steps after a command jump (see the module docstring)
+EULER_STEPS = 1
 
 
 @dataclass(frozen=True)
@@ -183,8 +185,8 @@ class Dynamics:
         self._dense = DenseBlock()
         self.kept = KeptFactorisation(o.newton)  # of K_eff,ff, kept by tangent_reuse
         self.t = float(t0)
-        #: the commands jumped at ``t``: the next accepted step is implicit Euler (:meth:`jump_commands`)
-        self.jump_pending = False
+        #: implicit Euler steps still to take after a command jump (:meth:`jump_commands`)
+        self.euler_steps = 0
         self.n_steps = 0
         self.cutbacks = 0
         self.iterations = 0
@@ -284,18 +286,20 @@ class Dynamics:
         """The muscles' commands change discontinuously at the current time t₀ (a zero-order
         hold; the next steps must be given the same ``commands``): restart the integrator there.
 
-        If a muscle's force jumps (:meth:`MuscleState.jumps`), the next accepted step is an
-        implicit Euler step (see the module docstring), which needs neither the pre-jump
-        acceleration nor f_int,₀.  True if a force jumps.
+        If a muscle's force jumps (:meth:`MuscleState.jumps`), the next :data:`EULER_STEPS`
+        accepted steps are implicit Euler (see the module docstring: they use neither the
+        pre-jump a₀ nor f_int,₀) and the first one's stretch rate is the backward difference.
+        True if a force jumps; otherwise nothing changes.
         """
         for name in commands:
             if name not in self.states:
                 raise InputError("unknown muscle in commands", value=name, allowed=", ".join(self.states))
-        if any([self.states[name].jumps(c) for name, c in commands.items()]):
-            self.jump_pending = True
-            for s in self.states.values():
-                s.restart_rate()
-        return self.jump_pending
+        if not any([self.states[name].jumps(c) for name, c in commands.items()]):
+            return False
+        self.euler_steps = EULER_STEPS
+        for s in self.states.values():
+            s.restart_rate()
+        return True
 
     def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
         """One step to ``t_new``, cut back into halves (recursively) if it fails."""
@@ -322,7 +326,7 @@ class Dynamics:
     def _try_step(self, t_new, cmd, frc) -> int:
         body, o = self.body, self.options
         dt = t_new - self.t
-        am, af, gam, bet = RESTART if self.jump_pending else o.coefficients
+        am, af, gam, bet = RESTART if self.euler_steps else o.coefficients
         commands = cmd(t_new) if cmd is not None else {}
         for name in commands:
             if name not in self.states:
@@ -348,7 +352,7 @@ class Dynamics:
         for s in self.states.values():
             s.accept(t_new, dt, u)
         self.t = t_new
-        self.jump_pending = False
+        self.euler_steps = max(self.euler_steps - 1, 0)
         self.n_steps += 1
         self.iterations += iters
         return iters
@@ -440,7 +444,7 @@ class _TimeStep:
         self.dt, self.am, self.af, self.gam, self.bet = dt, am, af, gam, bet
         self.u0, self.v0 = body.u.ravel().copy(), dyn._v
         # the implicit Euler step after a jump (RESTART coefficients) does not use a₀
-        self.a0 = np.zeros_like(dyn._a) if dyn.jump_pending else dyn._a
+        self.a0 = np.zeros_like(dyn._a) if dyn.euler_steps else dyn._a
         self.fext = body.forces.ravel()
         self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
         self.c_a, self.c_v, self.kd = dyn._effective_parts(dt, am, af, gam, bet)

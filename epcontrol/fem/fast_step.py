@@ -277,7 +277,7 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
             indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
-            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, jump=0):
+            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, euler=0):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
     is updated in place on success.  Returns (t, status): status OK or the failure code of the
     step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
@@ -292,13 +292,9 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     nq = dNdX.shape[1]
     n_m = m_int.shape[0]
     am0, af0, gam0, bet0 = fopt[FO_AM], fopt[FO_AF], fopt[FO_GAM], fopt[FO_BET]
-    # a command jump at t (Dynamics.jump_commands): the first accepted step is implicit Euler
-    # (αm, αf, γ, β_N) = (0, 0, 1, 1) with a₀ = 0 and the backward-difference stretch rate
-    pending = jump != 0
-    if pending:
-        a_n[:] = 0.0
-        for m in range(n_m):
-            m_int[m, MI_HAS_PREV] = 0
+    # after a command jump (Dynamics.jump_commands) the next ``euler`` accepted steps are
+    # implicit Euler: (αm, αf, γ, β_N) = (0, 0, 1, 1) with a₀ = 0
+    pending = euler
     rtol, utol, stag = fopt[FO_RTOL], fopt[FO_UTOL], fopt[FO_STAG]
     max_iter, max_ls, max_cut = iopt[IO_MAX_ITER], iopt[IO_MAX_LS], iopt[IO_MAX_CUT]
     all_idx = np.arange(n_dof)
@@ -351,8 +347,9 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
             t_new = stack_t[ns]
             depth = stack_d[ns]
             dt = t_new - t
-            if pending:
+            if pending > 0:
                 am, af, gam, bet = 0.0, 0.0, 1.0, 1.0
+                a_n[:] = 0.0
             else:
                 am, af, gam, bet = am0, af0, gam0, bet0
             # --- external force at t_new (the env's load pulses) and the muscles' trial state
@@ -400,7 +397,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     ok = line_at(lbuf[m], m_int[m, MI_LSIZE], m_int[m, MI_LK], m_flt[m, MF_LH], m_flt[m, MF_LT0],
                                  m_flt[m, MF_LTLAST], ly_last[m], ly0[m], t_new - m_flt[m, MF_TD], yd)
                     if not ok:
-                        return t, NONFINITE
+                        return t, NONFINITE, pending
                     nn_ = nr * nq
                     for k in range(nr):
                         for q in range(nq):
@@ -408,13 +405,13 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                             states[r0 + k, q, ST_SR_D] = yd[k * nq + q]
                             states[r0 + k, q, ST_RATE_D] = yd[nn_ + k * nq + q]
             # --- Newton on the effective system
-            if dt != kd_dt or pending != kd_be:
+            if dt != kd_dt or (pending > 0) != kd_be:
                 c_a = 1.0 / (bet * dt * dt)
                 c_v = gam / (bet * dt)
                 for i in range(nnz):
                     kd[i] = ((1.0 - af) * c_v) * Cd[i] + ((1.0 - am) * c_a) * Md[i]
                 kd_dt = dt
-                kd_be = pending
+                kd_be = pending > 0
             csr_matvec(indptr, indices, Md, a_n, Ma)
             csr_matvec(indptr, indices, Cd, v_n, Cv)
             for i in range(n_dof):
@@ -529,7 +526,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 status = NO_CONVERGENCE
             if status != OK:
                 if depth >= max_cut:
-                    return t, status
+                    return t, status, pending
                 counters[2] += 1
                 t_mid = 0.5 * (t + t_new)
                 stack_t[ns] = t_new
@@ -568,10 +565,11 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 if m_int[m, MI_HILL] != 0:
                     m_flt[m, MF_ALPHA] = alphas[m]
             t = t_new
-            pending = False
+            if pending > 0:
+                pending -= 1
             counters[0] += 1
             counters[1] += iters
-    return t, OK
+    return t, OK, pending
 
 
 # ----------------------------------------------------------------------------------------
@@ -714,11 +712,9 @@ class FastStepper:
         (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         if jump and commands:
-            for name in commands:
-                if name not in dyn.states:
-                    return False  # the Python path names the unknown muscle
-            jump = any([dyn.states[name].jumps(c) for name, c in commands.items()])
-        jump = bool(jump or dyn.jump_pending)
+            if any(name not in dyn.states for name in commands):
+                return False  # the Python path names the unknown muscle
+            dyn.jump_commands(commands)  # (repeated by the Python path if this call fails: idempotent)
         dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
         states = self._kernel_states()
@@ -780,22 +776,19 @@ class FastStepper:
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
         counters = self.counters
         counters.fill(0)
-        t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
+        t, status, euler = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
                             self.dsel, self.dflat, self.bsel, self.bflat,
-                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, int(jump))
+                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters,
+                                    dyn.euler_steps)
         if status != OK:
             return False
         if counters[0] == 0:
-            if jump:  # no step taken: the restart stays pending, as Dynamics.jump_commands leaves it
-                dyn.jump_pending = True
-                for s in dyn.states.values():
-                    s.restart_rate()
             self._states_out, self._states_of = states, self._state_objects()
             return True
-        dyn.jump_pending = False
+        dyn.euler_steps = int(euler)
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below

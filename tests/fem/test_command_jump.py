@@ -1,0 +1,133 @@
+"""A command jump in the env's zero-order hold (Dynamics.jump_commands, advance(jump=True)):
+the step after it is implicit Euler with the backward-difference stretch rate, so λ mode
+converges at second order in dt; it ends on the equation of motion with the new command;
+unchanged commands and Hill excitations (continuous activation) restart nothing."""
+
+from __future__ import annotations
+
+import contextlib
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import epcontrol.envs  # noqa: F401
+from epcontrol.fem import assembly, dynamics
+
+
+@contextlib.contextmanager
+def numpy_path():
+    old = assembly.COMPILED, dynamics.FAST
+    assembly.COMPILED, dynamics.FAST = False, False
+    try:
+        yield
+    finally:
+        assembly.COMPILED, dynamics.FAST = old
+
+
+def _make(frame_skip=5, mode="lambda", **kw):
+    env = gym.make("epcontrol/MusclePair-v0", action_mode=mode, dt=0.01 / frame_skip, frame_skip=frame_skip, **kw)
+    env.reset(seed=11, options={"target": 0.0})
+    return env
+
+
+def _actions(env, n, every, frac=(0.2, 0.8), seed=11):
+    rng = np.random.default_rng(seed)
+    lo, hi = env.action_space.low, env.action_space.high
+    out = []
+    for k in range(n):
+        if k % every == 0:
+            a = lo + (hi - lo) * rng.uniform(*frac, size=lo.shape)
+        out.append(a)
+    return out
+
+
+def _displacement(frame_skip, n=4, every=2):
+    env = _make(frame_skip)
+    e = env.unwrapped
+    xs = [env.step(a)[0][e.observation_index("displacement")] for a in _actions(env, n, every)]
+    env.close()
+    return np.array(xs)
+
+
+def test_lambda_mode_converges_at_second_order_across_command_jumps():
+    """Junction displacement over 4 control steps, commands jumping at 0 and 20 ms (the body
+    moving at the second jump), dt = 1.25, 0.625, 0.3125 ms: observed order ≥ 1.8 (without
+    the restart ~1.15: the pre-jump a₀, f_int,₀ and the BDF2 rate across the jump)."""
+    x1, x2, x3 = (_displacement(fs) for fs in (8, 16, 32))
+    d1, d2 = np.abs(x1 - x2).max(), np.abs(x2 - x3).max()
+    assert np.log2(d1 / d2) >= 1.8, (d1, d2)
+
+
+def _eom_residual(dyn):
+    free = dyn.dofs.free
+    fint, _ = dyn.body.internal_forces(dyn.body.u.ravel(), tangent=False)
+    r = dyn.M @ dyn._a + dyn.C @ dyn._v + fint - dyn._fext
+    scale = max(np.linalg.norm(fint[free]), np.linalg.norm((dyn.M @ dyn._a)[free]))
+    return np.linalg.norm(r[free]) / scale, np.linalg.norm((fint - dyn._fint)[free]) / scale
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_the_restart_step_ends_on_the_equation_of_motion_with_the_new_command(path):
+    """After a jump, the accepted step's (u₁, v₁, a₁, f_int,₁) satisfy M a₁ + C v₁ + f_int(u₁; new λ)
+    = f_ext (implicit Euler: αm = αf = 0), the consistent start of the next generalised-α step;
+    a generalised-α step does not (its a₁ is the α-weighted algorithmic acceleration)."""
+    ctx = numpy_path() if path == "numpy" else contextlib.nullcontext()
+    with ctx:
+        env = _make(frame_skip=1)  # one sub-step per control step
+        e = env.unwrapped
+        a0, a1 = _actions(env, 2, 1)
+        env.step(a0)
+        env.step(a0)  # same command: a generalised-α step
+        res_ga, _ = _eom_residual(e.dynamics)
+        env.step(a1)  # a jump: the restart step
+        dyn = e.dynamics
+        res, fint_err = _eom_residual(dyn)
+        lam = e.muscle_commands(e.check_action(a1)[0])
+        for name, s in dyn.states.items():
+            assert s.region.state["threshold"] == s.muscle.state_value(lam[name])
+        env.close()
+    assert res <= 1e-8 and fint_err <= 1e-12, (res, fint_err)
+    assert res_ga > 1e-3  # the test can tell the two steps apart
+
+
+def _rollout(actions, frame_skip=5, mode="lambda", jump=True, **kw):
+    env = _make(frame_skip, mode, **kw)
+    dyn_cls = dynamics.Dynamics
+    orig = dyn_cls.advance
+
+    def advance(self, t_end, **k):
+        k["jump"] = k.get("jump", False) and jump
+        return orig(self, t_end, **k)
+
+    dyn_cls.advance = advance
+    try:
+        out = [env.step(a)[0] for a in actions]
+    finally:
+        dyn_cls.advance = orig
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+def test_held_commands_and_hill_excitations_restart_nothing(path):
+    """A command held over several control steps restarts once (the later steps are bit-identical
+    to plain advance calls from the same state); Hill excitations never restart (α continuous)."""
+    ctx = numpy_path() if path == "numpy" else contextlib.nullcontext()
+    with ctx:
+        env = _make(mode="activation")
+        acts = _actions(env, 3, 1, frac=(0.02, 0.08))
+        env.close()
+        a = _rollout(acts, mode="activation", jump=True)
+        b = _rollout(acts, mode="activation", jump=False)
+        assert all(np.array_equal(p, q) for p, q in zip(a, b))
+        env = _make()
+        e = env.unwrapped
+        act = _actions(env, 1, 1)[0]
+        env.step(act)
+        assert e.dynamics.euler_steps == 0
+        cmd = e.muscle_commands(e.check_action(act)[0])
+        assert not e.dynamics.jump_commands(cmd)  # the same commands: no jump
+        assert e.dynamics.jump_commands({k: 0.9 * v for k, v in cmd.items()})
+        assert e.dynamics.euler_steps == dynamics.EULER_STEPS
+        env.close()
