@@ -23,6 +23,20 @@ period the first-mode amplitude loses ~0.2 % per period.  Newton per step (the c
 :mod:`epcontrol.fem.newton`, shared with the static solver) on the effective tangent
 (1−αf)·K + (1−αf)γ/(β_N Δt)·C + (1−αm)/(β_N Δt²)·M.
 
+**Command jumps** (:meth:`Dynamics.jump_commands`; the env's zero-order hold: ``advance(...,
+jump=True)``): when a muscle's force jumps with its command at t₀ (DLM λ*; Hill α without
+activation dynamics), the acceleration jumps there, and so does the velocity of the tissue's
+stiff, over-damped modes (their boundary layer 1/(β ω²) is far shorter than Δt).  The first
+step after t₀ is then implicit Euler, the scheme above with (αm, αf, γ, β_N) = (0, 0, 1, 1)
+and a₀ = 0,
+
+    M a₁ + C v₁ + f_int(u₁; new command) = f_ext(t₁),   v₁ = v₀ + Δt a₁,   u₁ = u₀ + Δt v₁,
+
+with the stretch rate (SR₁ − SR₀)/Δt: it uses neither the pre-jump a₀, f_int,₀ nor SR(t₋₁),
+which would be O(1) wrong over one step (an O(Δt) global error per jump); its own local error
+is O(Δt²), and it ends on the equation of motion, the consistent start of the next
+generalised-α step.
+
 **Muscle state** (per quadrature point, owned here, written only at accepted steps):
 
 (:class:`~epcontrol.fem.muscle_state.MuscleState`)
