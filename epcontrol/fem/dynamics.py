@@ -201,6 +201,8 @@ class Dynamics:
         self.t = float(t0)
         #: implicit Euler steps still to take after a command jump (:meth:`jump_commands`)
         self.euler_steps = 0
+        #: times t₀ + td (s) at which a command jump reaches the muscles' delayed state
+        self.restarts: list[float] = []
         self.n_steps = 0
         self.cutbacks = 0
         self.iterations = 0
@@ -290,6 +292,10 @@ class Dynamics:
         eps = 1e-9 * dt
         while self.t < t_end - eps:
             t_new = min(self.t + dt, t_end)
+            for tr in self.restarts:  # a delayed jump: a step ends there
+                if self.t + eps < tr < t_new - eps:
+                    t_new = tr
+                    break
             if t_end - t_new < eps:
                 t_new = t_end
             self.step_to(t_new, commands=cmd, forces=frc)
@@ -303,6 +309,8 @@ class Dynamics:
         If a muscle's force jumps (:meth:`MuscleState.jumps`), the next :data:`EULER_STEPS`
         accepted steps are implicit Euler (see the module docstring: they use neither the
         pre-jump a₀ nor f_int,₀) and the first one's stretch rate is the backward difference.
+        With reflex delays td > 0 the jump of the stretch rate reaches the delayed state at
+        t₀ + td: a step ends there and the integrator restarts again (:attr:`restarts`).
         True if a force jumps; otherwise nothing changes.
         """
         for name in commands:
@@ -310,10 +318,26 @@ class Dynamics:
                 raise InputError("unknown muscle in commands", value=name, allowed=", ".join(self.states))
         if not any([self.states[name].jumps(c) for name, c in commands.items()]):
             return False
+        self._restart()
+        tds = {s.td for s in self.states.values() if s.td > 0}
+        eps = 1e-9 * self.options.dt
+        self.restarts = sorted(set(self.restarts) | {self.t + td for td in tds
+                                                     if all(abs(self.t + td - r) > eps for r in self.restarts)})
+        return True
+
+    def _restart(self):
+        """The next :data:`EULER_STEPS` accepted steps implicit Euler, the next rate a backward difference."""
         self.euler_steps = EULER_STEPS
         for s in self.states.values():
             s.restart_rate()
-        return True
+
+    def _delayed_restart(self):
+        """At a time of :attr:`restarts` (a delayed jump arrives): restart there; drop past times."""
+        eps = 1e-9 * self.options.dt
+        if self.restarts and self.restarts[0] <= self.t + eps:
+            if self.restarts[0] >= self.t - eps:
+                self._restart()
+            self.restarts = [r for r in self.restarts if r > self.t + eps]
 
     def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
         """One step to ``t_new``, cut back into halves (recursively) if it fails."""
@@ -338,6 +362,8 @@ class Dynamics:
             return i1 + i2, 1 + c1 + c2
 
     def _try_step(self, t_new, cmd, frc) -> int:
+        if self.restarts:
+            self._delayed_restart()
         body, o = self.body, self.options
         dt = t_new - self.t
         am, af, gam, bet = RESTART if self.euler_steps else o.coefficients

@@ -277,10 +277,12 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
             indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
-            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, euler=0):
+            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, euler, restarts, euler_restart):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
-    is updated in place on success.  Returns (t, status): status OK or the failure code of the
-    step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
+    is updated in place on success.  Returns (t, status, euler): status OK or the failure code of
+    the step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced);
+    ``euler``: implicit Euler steps still due (:attr:`Dynamics.euler_steps`; given on entry, and
+    set to ``euler_restart`` at each time of ``restarts``, :attr:`Dynamics.restarts`).
 
     ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies] (added to).
     """
@@ -335,8 +337,18 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     kd_be = False
     kd = np.empty(nnz)
     c_a = c_v = 0.0
+    ir = 0
     while t < t_end - eps:
+        # a delayed command jump arrives at restarts[ir] (Dynamics.restarts): restart there
+        while ir < restarts.shape[0] and restarts[ir] <= t + eps:
+            if restarts[ir] >= t - eps:
+                pending = euler_restart
+                for m in range(n_m):
+                    m_int[m, MI_HAS_PREV] = 0
+            ir += 1
         t_step = min(t + dt_nom, t_end)
+        if ir < restarts.shape[0] and t + eps < restarts[ir] < t_step - eps:
+            t_step = restarts[ir]
         if t_end - t_step < eps:
             t_step = t_end
         ns = 1
@@ -710,6 +722,8 @@ class FastStepper:
         when a step failed after every cut-back or the state does not fit the compiled step
         (the Dynamics is then unchanged).  ``jump``: the commands jump at the current time
         (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)."""
+        from .dynamics import EULER_STEPS
+
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         if jump and commands:
             if any(name not in dyn.states for name in commands):
@@ -782,13 +796,15 @@ class FastStepper:
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
                             self.dsel, self.dflat, self.bsel, self.bflat,
                             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters,
-                                    dyn.euler_steps)
+                                    dyn.euler_steps, np.array(dyn.restarts, dtype=float), EULER_STEPS)
         if status != OK:
             return False
         if counters[0] == 0:
             self._states_out, self._states_of = states, self._state_objects()
             return True
         dyn.euler_steps = int(euler)
+        if dyn.restarts:
+            dyn.restarts = [r for r in dyn.restarts if r > t + 1e-9 * self.fopt[FO_DT]]
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below

@@ -131,3 +131,28 @@ def test_held_commands_and_hill_excitations_restart_nothing(path):
         assert e.dynamics.jump_commands({k: 0.9 * v for k, v in cmd.items()})
         assert e.dynamics.euler_steps == dynamics.EULER_STEPS
         env.close()
+
+
+@pytest.mark.parametrize("td", [0.004, 0.003])
+def test_delayed_restart_compiled_equals_numpy_path(td):
+    """With td > 0 a jump at t₀ restarts again at t₀ + td (a sub-step boundary for td = 4 ms,
+    dt = 2 ms; inside a sub-step for td = 3 ms, which is then split there): the compiled interval
+    and the Python path take the same steps and agree to 1e-9."""
+    def run():
+        env = _make(td=td)
+        acts = _actions(env, 3, 2)
+        out = [env.step(a) for a in acts]
+        dyn = env.unwrapped.dynamics
+        res = ([o[0] for o in out], [o[4]["substeps"] for o in out], dyn.body.u.ravel().copy(), dyn.restarts)
+        env.close()
+        return res
+
+    obs, subs, u, restarts = run()
+    with numpy_path():
+        obs_ref, subs_ref, u_ref, restarts_ref = run()
+    assert subs == subs_ref and restarts == restarts_ref
+    if td == 0.003:
+        assert subs[0] == 6  # the 10 ms interval split at 3 ms
+    assert np.abs(u - u_ref).max() <= 1e-9 * np.abs(u_ref).max()
+    for a, b in zip(obs, obs_ref):
+        assert np.all(np.abs(a - b) <= 1e-8 * np.maximum(np.abs(b), 1e-3 * np.abs(np.array(obs_ref)).max(axis=0)))
