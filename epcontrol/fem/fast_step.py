@@ -804,7 +804,7 @@ class FastStepper:
             return True
         dyn.euler_steps = int(euler)
         if dyn.restarts:
-            dyn.restarts = [r for r in dyn.restarts if r > t + 1e-9 * self.fopt[FO_DT]]
+            dyn.restarts = [r for r in dyn.restarts if r >= t - 1e-9 * self.fopt[FO_DT]]  # (due at t: kept)
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below
