@@ -31,7 +31,7 @@ import epcontrol.envs  # noqa: E402,F401
 CONTROL = 0.01
 CASES = [("lambda", {}, (0.2, 0.8)), ("rc", {}, (0.2, 0.8)), ("activation", {}, (0.02, 0.08)),
          ("lambda td=0.01", {"td": 0.01}, (0.2, 0.8))]
-FRAME_SKIPS = (5, 2, 1)
+FRAME_SKIPS = (5, 3, 2, 1)
 
 
 def rollout(mode, extra, frac, frame_skip, n_steps, seed=11):
