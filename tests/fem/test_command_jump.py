@@ -12,17 +12,8 @@ import numpy as np
 import pytest
 
 import epcontrol.envs  # noqa: F401
-from epcontrol.fem import assembly, dynamics
-
-
-@contextlib.contextmanager
-def numpy_path():
-    old = assembly.COMPILED, dynamics.FAST
-    assembly.COMPILED, dynamics.FAST = False, False
-    try:
-        yield
-    finally:
-        assembly.COMPILED, dynamics.FAST = old
+from epcontrol.fem import dynamics
+from test_fast_step import numpy_path  # the switch to the numpy/Python path
 
 
 def _make(frame_skip=5, mode="lambda", **kw):
