@@ -75,6 +75,7 @@ import scipy.sparse as sp
 from ..checks import validate
 from ..errors import InputError, InvertedElementError
 from . import fast_step
+from .fast_step import EULER_STEPS, RESTART  # noqa: F401  (the restart after a command jump)
 from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
 from .linear import _norm as _solver_norm
 from .muscle_state import DYNAMIC_KEYS, MuscleState  # noqa: F401  (public names of this module)
@@ -86,10 +87,6 @@ DENSE_MAX = DENSE_MAX
 #: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
 #: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
 FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
-#: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
-RESTART = (0.0, 0.0, 1.0, 1.0)
-#: accepted implicit Euler steps after a command jump (see the module docstring)
-EULER_STEPS = 1
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,12 @@ from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, 
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
+#: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
+#: (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)
+RESTART = (0.0, 0.0, 1.0, 1.0)
+#: accepted implicit Euler steps after a command jump
+EULER_STEPS = 1
+
 #: failure codes of a trial step
 OK, INVERTED, NONFINITE, DIVERGING, SINGULAR, NONFINITE_INC, NO_CONVERGENCE = range(7)
 
@@ -722,8 +728,6 @@ class FastStepper:
         when a step failed after every cut-back or the state does not fit the compiled step
         (the Dynamics is then unchanged).  ``jump``: the commands jump at the current time
         (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)."""
-        from .dynamics import EULER_STEPS
-
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
         if jump and commands:
             if any(name not in dyn.states for name in commands):
