@@ -316,10 +316,11 @@ class Dynamics:
         if not any([self.states[name].jumps(c) for name, c in commands.items()]):
             return False
         self._restart()
-        tds = {s.td for s in self.states.values() if s.td > 0}
         eps = 1e-9 * self.options.dt
-        self.restarts = sorted(set(self.restarts) | {self.t + td for td in tds
-                                                     if all(abs(self.t + td - r) > eps for r in self.restarts)})
+        for td in {s.td for s in self.states.values() if s.td > 0}:
+            if all(abs(self.t + td - r) > eps for r in self.restarts):
+                self.restarts.append(self.t + td)
+        self.restarts.sort()
         return True
 
     def _restart(self):

@@ -800,7 +800,7 @@ class FastStepper:
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
                             self.dsel, self.dflat, self.bsel, self.bflat,
                             m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters,
-                                    dyn.euler_steps, np.array(dyn.restarts, dtype=float), EULER_STEPS)
+                            dyn.euler_steps, np.array(dyn.restarts, dtype=float), EULER_STEPS)
         if status != OK:
             return False
         if counters[0] == 0:
