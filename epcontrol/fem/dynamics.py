@@ -23,6 +23,20 @@ period the first-mode amplitude loses ~0.2 % per period.  Newton per step (the c
 :mod:`epcontrol.fem.newton`, shared with the static solver) on the effective tangent
 (1−αf)·K + (1−αf)γ/(β_N Δt)·C + (1−αm)/(β_N Δt²)·M.
 
+**Command jumps** (:meth:`Dynamics.jump_commands`; the env's zero-order hold: ``advance(...,
+jump=True)``): when a muscle's force jumps with its command at t₀ (DLM λ*; Hill α without
+activation dynamics), the acceleration jumps there, and so does the velocity of the tissue's
+stiff, over-damped modes (their boundary layer 1/(β ω²) is far shorter than Δt).  The first
+step after t₀ is then implicit Euler, the scheme above with (αm, αf, γ, β_N) = (0, 0, 1, 1)
+and a₀ = 0,
+
+    M a₁ + C v₁ + f_int(u₁; new command) = f_ext(t₁),   v₁ = v₀ + Δt a₁,   u₁ = u₀ + Δt v₁,
+
+with the stretch rate (SR₁ − SR₀)/Δt: it uses neither the pre-jump a₀, f_int,₀ nor SR(t₋₁),
+which would be O(1) wrong over one step (an O(Δt) global error per jump); its own local error
+is O(Δt²), and it ends on the equation of motion, the consistent start of the next
+generalised-α step.
+
 **Muscle state** (per quadrature point, owned here, written only at accepted steps):
 
 (:class:`~epcontrol.fem.muscle_state.MuscleState`)
@@ -61,6 +75,7 @@ import scipy.sparse as sp
 from ..checks import validate
 from ..errors import InputError, InvertedElementError
 from . import fast_step
+from .fast_step import EULER_STEPS, RESTART  # noqa: F401  (the restart after a command jump)
 from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
 from .linear import _norm as _solver_norm
 from .muscle_state import DYNAMIC_KEYS, MuscleState  # noqa: F401  (public names of this module)
@@ -181,6 +196,10 @@ class Dynamics:
         self._dense = DenseBlock()
         self.kept = KeptFactorisation(o.newton)  # of K_eff,ff, kept by tangent_reuse
         self.t = float(t0)
+        #: implicit Euler steps still to take after a command jump (:meth:`jump_commands`)
+        self.euler_steps = 0
+        #: times t₀ + td (s) at which a command jump reaches the muscles' delayed state
+        self.restarts: list[float] = []
         self.n_steps = 0
         self.cutbacks = 0
         self.iterations = 0
@@ -246,28 +265,77 @@ class Dynamics:
 
     # --- stepping ---------------------------------------------------------------------
     def advance(self, t_end: float, *, commands=None, forces=None,
-                callback: Callable[["Dynamics"], None] | None = None):
+                callback: Callable[["Dynamics"], None] | None = None, jump: bool = False):
         """Integrate to ``t_end`` (s) in nominal steps of ``options.dt``.
 
         ``commands``: dict {muscle: command} or a callable t -> dict (λ in m for DLM muscles,
         excitation for Hill muscles), evaluated at each step's end time; ``forces``: nodal
         external forces (n_nodes, 3) in N, or a callable t -> forces; ``callback(self)`` after
-        every accepted nominal step.
+        every accepted nominal step.  ``jump=True`` (``commands`` a dict held over the
+        interval, a zero-order hold): the commands take effect discontinuously at the current
+        time (:meth:`jump_commands`).
         """
         if not (isinstance(t_end, (int, float)) and math.isfinite(t_end)):
             raise InputError("t_end must be a finite time in s", value=t_end)
-        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces):
+        if jump and not isinstance(commands, dict):
+            raise InputError("advance(jump=True) needs the commands as a dict {muscle: command}",
+                             value=type(commands).__name__)
+        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces, jump):
             return  # the whole interval in one compiled call (small bodies; see fast_step)
+        if jump:
+            self.jump_commands(commands)
         cmd, frc = _as_callable(commands, "commands"), _as_callable(forces, "forces")
         dt = self.options.dt
         eps = 1e-9 * dt
         while self.t < t_end - eps:
             t_new = min(self.t + dt, t_end)
+            for tr in self.restarts:  # a delayed jump: a step ends there
+                if self.t + eps < tr < t_new - eps:
+                    t_new = tr
+                    break
             if t_end - t_new < eps:
                 t_new = t_end
             self.step_to(t_new, commands=cmd, forces=frc)
             if callback is not None:
                 callback(self)
+
+    def jump_commands(self, commands: dict) -> bool:
+        """The muscles' commands change discontinuously at the current time t₀ (a zero-order
+        hold; the next steps must be given the same ``commands``): restart the integrator there.
+
+        If a muscle's force jumps (:meth:`MuscleState.jumps`), the next :data:`EULER_STEPS`
+        accepted steps are implicit Euler (see the module docstring: they use neither the
+        pre-jump a₀ nor f_int,₀) and the first one's stretch rate is the backward difference.
+        With reflex delays td > 0 the jump of the stretch rate reaches the delayed state at
+        t₀ + td: a step ends there and the integrator restarts again (:attr:`restarts`).
+        True if a force jumps; otherwise nothing changes.
+        """
+        for name in commands:
+            if name not in self.states:
+                raise InputError("unknown muscle in commands", value=name, allowed=", ".join(self.states))
+        if not any([self.states[name].jumps(c) for name, c in commands.items()]):
+            return False
+        self._restart()
+        eps = 1e-9 * self.options.dt
+        for td in {s.td for s in self.states.values() if s.td > 0}:
+            if all(abs(self.t + td - r) > eps for r in self.restarts):
+                self.restarts.append(self.t + td)
+        self.restarts.sort()
+        return True
+
+    def _restart(self):
+        """The next :data:`EULER_STEPS` accepted steps implicit Euler, the next rate a backward difference."""
+        self.euler_steps = EULER_STEPS
+        for s in self.states.values():
+            s.restart_rate()
+
+    def _delayed_restart(self):
+        """At a time of :attr:`restarts` (a delayed jump arrives): restart there; drop past times."""
+        eps = 1e-9 * self.options.dt
+        if self.restarts and self.restarts[0] <= self.t + eps:
+            if self.restarts[0] >= self.t - eps:
+                self._restart()
+            self.restarts = [r for r in self.restarts if r > self.t + eps]
 
     def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
         """One step to ``t_new``, cut back into halves (recursively) if it fails."""
@@ -292,9 +360,11 @@ class Dynamics:
             return i1 + i2, 1 + c1 + c2
 
     def _try_step(self, t_new, cmd, frc) -> int:
+        if self.restarts:
+            self._delayed_restart()
         body, o = self.body, self.options
         dt = t_new - self.t
-        am, af, gam, bet = o.coefficients
+        am, af, gam, bet = RESTART if self.euler_steps else o.coefficients
         commands = cmd(t_new) if cmd is not None else {}
         for name in commands:
             if name not in self.states:
@@ -320,6 +390,7 @@ class Dynamics:
         for s in self.states.values():
             s.accept(t_new, dt, u)
         self.t = t_new
+        self.euler_steps = max(self.euler_steps - 1, 0)
         self.n_steps += 1
         self.iterations += iters
         return iters
@@ -409,7 +480,9 @@ class _TimeStep:
         self.ff, _ = dyn.dofs.maps()
         self.free, self.pres = dyn.dofs.free, dyn.dofs.pres
         self.dt, self.am, self.af, self.gam, self.bet = dt, am, af, gam, bet
-        self.u0, self.v0, self.a0 = body.u.ravel().copy(), dyn._v, dyn._a
+        self.u0, self.v0 = body.u.ravel().copy(), dyn._v
+        # the implicit Euler step after a jump (RESTART coefficients) does not use a₀
+        self.a0 = np.zeros_like(dyn._a) if dyn.euler_steps else dyn._a
         self.fext = body.forces.ravel()
         self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
         self.c_a, self.c_v, self.kd = dyn._effective_parts(dt, am, af, gam, bet)

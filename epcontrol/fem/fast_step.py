@@ -33,6 +33,12 @@ from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, 
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 
+#: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
+#: (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)
+RESTART = (0.0, 0.0, 1.0, 1.0)
+#: accepted implicit Euler steps after a command jump
+EULER_STEPS = 1
+
 #: failure codes of a trial step
 OK, INVERTED, NONFINITE, DIVERGING, SINGULAR, NONFINITE_INC, NO_CONVERGENCE = range(7)
 
@@ -277,10 +283,12 @@ def line_push(buf, size, k_new, h, t0, t_last, y_last, t, y):
 def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_unit, loads,
             cells, dNdX, dV, V, fibres, cell_ptr, entries, codes, pars, vols, active, states,
             indptr, indices, slots, Md, Cd, free, free_perm, pres, bc_value, dsel, dflat, bsel, bflat,
-            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters):
+            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters, euler, restarts, euler_restart):
     """Integrate from t to t_end in nominal steps (see the module docstring); every state array
-    is updated in place on success.  Returns (t, status): status OK or the failure code of the
-    step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced).
+    is updated in place on success.  Returns (t, status, euler): status OK or the failure code of
+    the step that failed after ``max_cutbacks`` halvings (the arrays are then partly advanced);
+    ``euler``: implicit Euler steps still due (:attr:`Dynamics.euler_steps`; given on entry, and
+    set to ``euler_restart`` at each time of ``restarts``, :attr:`Dynamics.restarts`).
 
     ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies] (added to).
     """
@@ -291,7 +299,10 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     nf = free.shape[0]
     nq = dNdX.shape[1]
     n_m = m_int.shape[0]
-    am, af, gam, bet = fopt[FO_AM], fopt[FO_AF], fopt[FO_GAM], fopt[FO_BET]
+    am0, af0, gam0, bet0 = fopt[FO_AM], fopt[FO_AF], fopt[FO_GAM], fopt[FO_BET]
+    # after a command jump (Dynamics.jump_commands) the next ``euler`` accepted steps are
+    # implicit Euler: (αm, αf, γ, β_N) = (0, 0, 1, 1) with a₀ = 0
+    pending = euler
     rtol, utol, stag = fopt[FO_RTOL], fopt[FO_UTOL], fopt[FO_STAG]
     max_iter, max_ls, max_cut = iopt[IO_MAX_ITER], iopt[IO_MAX_LS], iopt[IO_MAX_CUT]
     all_idx = np.arange(n_dof)
@@ -329,10 +340,21 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     stack_t = np.empty(2 * max_cut + 4)
     stack_d = np.empty(2 * max_cut + 4, dtype=np.int64)
     kd_dt = -1.0
+    kd_be = False
     kd = np.empty(nnz)
     c_a = c_v = 0.0
+    ir = 0
     while t < t_end - eps:
+        # a delayed command jump arrives at restarts[ir] (Dynamics.restarts): restart there
+        while ir < restarts.shape[0] and restarts[ir] <= t + eps:
+            if restarts[ir] >= t - eps:
+                pending = euler_restart
+                for m in range(n_m):
+                    m_int[m, MI_HAS_PREV] = 0
+            ir += 1
         t_step = min(t + dt_nom, t_end)
+        if ir < restarts.shape[0] and t + eps < restarts[ir] < t_step - eps:
+            t_step = restarts[ir]
         if t_end - t_step < eps:
             t_step = t_end
         ns = 1
@@ -343,6 +365,11 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
             t_new = stack_t[ns]
             depth = stack_d[ns]
             dt = t_new - t
+            if pending > 0:
+                am, af, gam, bet = 0.0, 0.0, 1.0, 1.0
+                a_n[:] = 0.0
+            else:
+                am, af, gam, bet = am0, af0, gam0, bet0
             # --- external force at t_new (the env's load pulses) and the muscles' trial state
             load = 0.0
             for i in range(loads.shape[0]):
@@ -388,7 +415,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                     ok = line_at(lbuf[m], m_int[m, MI_LSIZE], m_int[m, MI_LK], m_flt[m, MF_LH], m_flt[m, MF_LT0],
                                  m_flt[m, MF_LTLAST], ly_last[m], ly0[m], t_new - m_flt[m, MF_TD], yd)
                     if not ok:
-                        return t, NONFINITE
+                        return t, NONFINITE, pending
                     nn_ = nr * nq
                     for k in range(nr):
                         for q in range(nq):
@@ -396,12 +423,13 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                             states[r0 + k, q, ST_SR_D] = yd[k * nq + q]
                             states[r0 + k, q, ST_RATE_D] = yd[nn_ + k * nq + q]
             # --- Newton on the effective system
-            if dt != kd_dt:
+            if dt != kd_dt or (pending > 0) != kd_be:
                 c_a = 1.0 / (bet * dt * dt)
                 c_v = gam / (bet * dt)
                 for i in range(nnz):
                     kd[i] = ((1.0 - af) * c_v) * Cd[i] + ((1.0 - am) * c_a) * Md[i]
                 kd_dt = dt
+                kd_be = pending > 0
             csr_matvec(indptr, indices, Md, a_n, Ma)
             csr_matvec(indptr, indices, Cd, v_n, Cv)
             for i in range(n_dof):
@@ -516,7 +544,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 status = NO_CONVERGENCE
             if status != OK:
                 if depth >= max_cut:
-                    return t, status
+                    return t, status, pending
                 counters[2] += 1
                 t_mid = 0.5 * (t + t_new)
                 stack_t[ns] = t_new
@@ -555,9 +583,11 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 if m_int[m, MI_HILL] != 0:
                     m_flt[m, MF_ALPHA] = alphas[m]
             t = t_new
+            if pending > 0:
+                pending -= 1
             counters[0] += 1
             counters[1] += iters
-    return t, OK
+    return t, OK, pending
 
 
 # ----------------------------------------------------------------------------------------
@@ -693,11 +723,16 @@ class FastStepper:
         self.kern.fill_states()
         return self.kern.tables[0].states.copy()
 
-    def run(self, t_end, commands, schedule):
+    def run(self, t_end, commands, schedule, jump=False):
         """Advance to t_end; True on success (the Dynamics then holds the new state), False
         when a step failed after every cut-back or the state does not fit the compiled step
-        (the Dynamics is then unchanged)."""
+        (the Dynamics is then unchanged).  ``jump``: the commands jump at the current time
+        (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)."""
         dyn, b, kern = self.dyn, self.dyn.body, self.kern
+        if jump and commands:
+            if any(name not in dyn.states for name in commands):
+                return False  # the Python path names the unknown muscle
+            dyn.jump_commands(commands)  # (repeated by the Python path if this call fails: idempotent)
         dyn._section = None  # the section forces of the state this interval starts from: stale from here on
         geo, tab = self.geo, kern.tables[0]
         states = self._kernel_states()
@@ -759,17 +794,21 @@ class FastStepper:
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
         counters = self.counters
         counters.fill(0)
-        t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
+        t, status, euler = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
                             loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
                             kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
                             self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
                             self.dsel, self.dflat, self.bsel, self.bflat,
-                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
+                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters,
+                            dyn.euler_steps, np.array(dyn.restarts, dtype=float), EULER_STEPS)
         if status != OK:
             return False
         if counters[0] == 0:
             self._states_out, self._states_of = states, self._state_objects()
             return True
+        dyn.euler_steps = int(euler)
+        if dyn.restarts:
+            dyn.restarts = [r for r in dyn.restarts if r >= t - 1e-9 * self.fopt[FO_DT]]  # (due at t: kept)
         # the muscles' section forces of the new state (the env's observation), same laws
         sec = self.sec
         u_new = u_n.reshape(-1, 3)  # becomes body.u below
@@ -819,7 +858,7 @@ class FastStepper:
         return True
 
 
-def fast_advance(dyn, t_end, commands, forces) -> bool:
+def fast_advance(dyn, t_end, commands, forces, jump=False) -> bool:
     """Run ``dyn.advance(t_end, commands=commands, forces=forces)`` compiled when the body and
     the arguments allow it (``commands`` a dict or None, ``forces`` None or a
     :class:`LoadSchedule`); True if done, False if the caller must use the Python path."""
@@ -841,7 +880,7 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
             dyn._fast = False
             return False
         st = dyn._fast = FastStepper(dyn, *el)
-    return st.run(t_end, commands, forces)
+    return st.run(t_end, commands, forces, jump)
 
 
 def section_integrals(dyn):
