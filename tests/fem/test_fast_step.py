@@ -81,7 +81,8 @@ def test_rerun_bit_identical():
                          ids=lambda k: "-".join(f"{a}={b}" for a, b in k.items()))
 def test_compiled_section_forces_equal_numpy_stresses(kw):
     """The observation's muscle forces computed right after the compiled interval (fast_step.
-    section_forces) equal the numpy stress evaluation of the same state to 1e-12."""
+    section_forces) equal the numpy stress evaluation of the same state to 1e-12 (round-off
+    of the stress parts, ~eps·Fmax, near slack)."""
     frac = kw.pop("frac", (0.2, 0.8))
     env = gym.make("epcontrol/MusclePair-v0", **kw)
     env.reset(seed=5)
@@ -94,7 +95,9 @@ def test_compiled_section_forces_equal_numpy_stresses(kw):
         assert fast_step.section_integrals(e.dynamics) is not None  # the compiled values were used
         ref = e.model.muscle_forces()
         for n in ref:
-            assert abs(fast[n] - ref[n]) <= 1e-12 * max(abs(ref[n]), 1e-6 * e.fmax), (n, fast[n], ref[n])
+            # 1e-12 of the force; near slack the force is a difference of stress parts of order
+            # σmax·A, so round-off is ~eps·Fmax there: the floor 1e-14·Fmax (≈ 45 eps·Fmax)
+            assert abs(fast[n] - ref[n]) <= max(1e-12 * abs(ref[n]), 1e-14 * e.fmax), (n, fast[n], ref[n])
     # a changed state invalidates them
     e.dynamics.body.u = e.dynamics.body.u.copy()
     assert fast_step.section_integrals(e.dynamics) is None
