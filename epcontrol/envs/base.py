@@ -318,19 +318,21 @@ class FEMEnv(gym.Env):
         """Validate an action: (SI action clipped into the box, number of clipped components).
 
         Raises :class:`InputError` (a ValueError) for a wrong shape or a non-finite component."""
-        a = _real_array(action, "action")
-        if a.shape != self.action_space.shape:
+        space = self.action_space
+        if type(action) is np.ndarray and action.dtype == np.float64:
+            a = action  # what _real_array returns for it
+        else:
+            a = _real_array(action, "action")
+        if a.shape != space.shape:
             raise InputError("action has the wrong shape", key="action", value=a.shape,
-                             allowed=f"{self.action_space.shape} ({', '.join(self.action_names)})")
-        bad = np.nonzero(~np.isfinite(a))[0]
-        if bad.size:
-            i = int(bad[0])
+                             allowed=f"{space.shape} ({', '.join(self.action_names)})")
+        if not np.isfinite(a).all():
+            i = int(np.nonzero(~np.isfinite(a))[0][0])
             raise InputError(f"action component {i} ({self.action_names[i]}) is not finite", key=f"action[{i}]",
                              value=float(a[i]), allowed="finite numbers")
-        lo, hi = self.action_space.low, self.action_space.high
-        clipped = np.clip(a, lo, hi)
+        clipped = np.clip(a, space.low, space.high)
         n = int(np.count_nonzero(clipped != a))
-        return self.to_physical(clipped), n
+        return (self.to_physical(clipped) if self.normalize_actions else clipped), n
 
     def step(self, action):
         if not self._episode_started:

@@ -23,7 +23,7 @@ import numpy as np
 from ..controllers.sequence import rc_to_lambda
 from ..checks import check_bool, check_interval, check_number, is_finite_number
 from ..errors import InputError
-from ..fem.fast_step import LoadSchedule
+from ..fem.fast_step import LoadSchedule, observed
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
 from ..models.pair import MusclePair
 from ..muscles import lambda_model
@@ -237,6 +237,8 @@ class MusclePairEnv(FEMEnv):
 
     def load(self, t: float) -> float:
         """External axial force on the junction at time t (N, +x)."""
+        if not self.loads:
+            return 0.0
         return float(sum(f for t0, d, f in self.loads if t0 <= t < t0 + d))
 
     def has_loads(self) -> bool:
@@ -256,9 +258,13 @@ class MusclePairEnv(FEMEnv):
     def observe(self) -> np.ndarray:
         pair, dyn = self.model, self.dynamics
         f = pair.muscle_forces(dynamics=dyn)
-        obs = [pair.displacement(), self.junction_velocity(),
-               dyn.states["agonist"].mean_stretch(), dyn.states["antagonist"].mean_stretch(),
-               f["agonist"], f["antagonist"], self.target] + [float(c) for c in self._command]
+        done = observed(dyn)  # the compiled interval's own stretch means, while current
+        if done is not None and done.stretches_current(dyn):
+            stretch = [done.stretches[m] for m in MUSCLES]
+        else:
+            stretch = [dyn.states[m].mean_stretch() for m in MUSCLES]
+        obs = [pair.displacement(), self.junction_velocity(), *stretch,
+               f["agonist"], f["antagonist"], self.target, *self._command.tolist()]
         if self.muscle_model == "hill":
             obs += [dyn.states[m].activation for m in MUSCLES]
         return np.array(obs, dtype=np.float64)
@@ -268,8 +274,8 @@ class MusclePairEnv(FEMEnv):
 
     def reward_terms(self, obs: np.ndarray, action: np.ndarray):
         err = self._position_error(obs)
-        forces = obs[4:6] / self.fmax
-        effort = float(np.mean(forces**2))
+        f_ag, f_ant = obs[4] / self.fmax, obs[5] / self.fmax
+        effort = float(f_ag * f_ag + f_ant * f_ant) / 2.0  # mean_m (F_m / Fmax)², numpy's order
         terms = {"reward_position": -self.position_weight * err, "reward_effort": -self.effort_weight * effort}
         return terms, {"position_error": err, "effort": effort, "target": self.target, "load": self.load(self.time)}
 

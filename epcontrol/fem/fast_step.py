@@ -21,6 +21,7 @@ their arguments.
 from __future__ import annotations
 
 import math
+import operator
 
 import numba
 import numpy as np
@@ -560,6 +561,40 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     return t, OK
 
 
+@_jit
+def volume_means(sr, dV, m_pos, m_n, out):
+    """out[m] = Σ sr dV / Σ dV over muscle m's points (:meth:`MuscleState.mean_stretch
+    <epcontrol.fem.muscle_state.MuscleState.mean_stretch>`, numpy's summation order; NaN for no volume)."""
+    nq = dV.shape[1]
+    num = np.empty(m_pos.shape[1] * nq)
+    den = np.empty(m_pos.shape[1] * nq)
+    for m in range(m_pos.shape[0]):
+        n = m_n[m] * nq
+        for k in range(m_n[m]):
+            c = m_pos[m, k]
+            for q in range(nq):
+                num[k * nq + q] = sr[m, k, q] * dV[c, q]
+                den[k * nq + q] = dV[c, q]
+        d = pairwise_sum(den, 0, n)
+        out[m] = pairwise_sum(num, 0, n) / d if d != 0.0 else np.nan
+
+
+@_jit
+def interval(obs, args):
+    """:func:`advance` (``args``: its arguments), then, after at least one accepted step, the
+    muscles' section forces and mean fibre stretches of the new state, without the GIL.
+    ``obs`` = (u_n, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols,
+    active, states, md, m_pos, m_n, sr, counters, sec, means).  Returns (t, status, sec_ok)."""
+    t, status = advance(*args)
+    (u_n, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states, md, m_pos, m_n,
+     sr, counters, sec, means) = obs
+    if status != OK or counters[0] == 0:
+        return t, status, False
+    ok = section_forces(u_n.reshape(-1, 3), cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars,
+                        vols, active, states, md, m_pos, m_n, sec)
+    volume_means(sr, dV, m_pos, m_n, means)
+    return t, status, ok
+
 # ----------------------------------------------------------------------------------------
 # Python side: pack a Dynamics into the arrays above and write the result back
 # ----------------------------------------------------------------------------------------
@@ -667,7 +702,7 @@ class FastStepper:
         self.lbuf = np.zeros((n_m, 1, 2 * maxr * nq))
         self.ly_last, self.ly0 = np.zeros((n_m, 2 * maxr * nq)), np.zeros((n_m, 2 * maxr * nq))
         self.counters = np.zeros(4, dtype=np.int64)
-        self.sec = np.empty(n_m)
+        self.sec, self.means = np.empty(n_m), np.empty(n_m)
         self.no_unit, self.no_loads = np.zeros(b.n_dof), np.zeros((0, 3))
         # the kernel state rows left by the last interval and the region-state objects written
         # with them: while the regions hold exactly those objects, the rows are what
@@ -675,10 +710,15 @@ class FastStepper:
         self._states_out, self._states_of = None, None
 
     def _state_objects(self) -> list:
-        objs: list = [self.dyn.body.regions]
-        for r in self.dyn.body.regions:
-            objs.append(r.state)
-            objs.extend(r.state.items())
+        """The objects the kernel state rows are made of, flat: the regions list, then each
+        region's state dict, its keys and its values (compared by identity)."""
+        regions = self.dyn.body.regions
+        objs: list = [regions]
+        for r in regions:
+            st = r.state
+            objs.append(st)
+            objs.extend(st)
+            objs.extend(st.values())
         return objs
 
     def _kernel_states(self):
@@ -687,57 +727,56 @@ class FastStepper:
         self._states_out = self._states_of = None
         if out is not None:
             now = self._state_objects()
-            if len(now) == len(of) and all(a is b or (type(a) is tuple and a[0] == b[0] and a[1] is b[1])
-                                           for a, b in zip(now, of)):
+            if len(now) == len(of) and all(map(operator.is_, now, of)):
                 return out
         self.kern.fill_states()
         return self.kern.tables[0].states.copy()
 
-    def run(self, t_end, commands, schedule):
-        """Advance to t_end; True on success (the Dynamics then holds the new state), False
-        when a step failed after every cut-back or the state does not fit the compiled step
-        (the Dynamics is then unchanged)."""
-        dyn, b, kern = self.dyn, self.dyn.body, self.kern
-        dyn._section = None  # the section forces of the state this interval starts from: stale from here on
-        geo, tab = self.geo, kern.tables[0]
-        states = self._kernel_states()
-        n_m = len(self.names)
-        m_int, m_flt, m_pos = self.m_int, self.m_flt, self.m_pos
-        sr, sr_prev, rate = self.sr, self.sr_prev, self.rate
+    def _pack(self, commands):
+        """Fill the per-muscle arrays from the muscle states and ``commands`` (validated);
+        [(command or None, λ* or None)] per muscle, or None when the state does not fit
+        (a per-point threshold without a command)."""
+        m_int, m_flt, sr, sr_prev, rate = self.m_int, self.m_flt, self.sr, self.sr_prev, self.rate
         m_int[...] = self.m_int0
         m_flt.fill(0.0)
         sr.fill(0.0)
         sr_prev.fill(0.0)
         rate.fill(0.0)
-        lsize = max([s.line.size for s in dyn.states.values() if s.line is not None] or [1])
-        if self.lbuf.shape[1] != lsize:
-            self.lbuf = np.zeros((n_m, lsize, self.lbuf.shape[2]))
-        lbuf, ly_last, ly0 = self.lbuf, self.ly_last, self.ly0
-        lbuf.fill(0.0)
-        ly_last.fill(0.0)
-        ly0.fill(0.0)
-        cmds, thresholds = {}, {}
-        for m, (name, s) in enumerate(dyn.states.items()):
+        states = self.dyn.states
+        lines = [s.line for s in states.values() if s.line is not None]
+        if lines:
+            lsize = max(ln.size for ln in lines)
+            if self.lbuf.shape[1] != lsize:
+                self.lbuf = np.zeros((len(self.names), lsize, self.lbuf.shape[2]))
+            self.lbuf.fill(0.0)
+            self.ly_last.fill(0.0)
+            self.ly0.fill(0.0)
+        taken = []
+        for m, (name, s) in enumerate(states.items()):
             mu = s.muscle
             c = commands.get(name) if commands else None
-            if c is not None:
-                mu.validate(c)
-            cmds[name] = c
             nr = self.nrows[m]
-            m_int[m, MI_ACTDYN] = int(bool(mu.activation_dynamics))
-            m_int[m, MI_HAS_PREV] = int(s.sr_prev is not None)
+            row = m_flt[m]
+            m_int[m, MI_ACTDYN] = 1 if mu.activation_dynamics else 0
             if s.hill:
-                m_flt[m, MF_COMMAND] = mu.command if c is None else float(c)
-                m_flt[m, MF_ALPHA] = s.activation
-            else:
-                thr = s.region.state.get("threshold")
-                if c is None and np.ndim(thr) != 0:
-                    return False  # a per-point threshold without a command: the Python path
                 if c is not None:
-                    thresholds[name] = mu.state_value(c)  # λ*, written back on success
-                m_flt[m, MF_COMMAND] = float(thr) if c is None else thresholds[name]
-            m_flt[m, MF_TD] = s.td
-            m_flt[m, MF_HPREV] = s.h_prev if s.h_prev is not None else 0.0
+                    mu.validate(c)
+                row[MF_COMMAND] = mu.command if c is None else float(c)
+                row[MF_ALPHA] = s.activation
+                taken.append((c, None))
+            elif c is None:
+                thr = s.region.state.get("threshold")
+                if np.ndim(thr) != 0:
+                    return None  # a per-point threshold without a command: the Python path
+                row[MF_COMMAND] = float(thr)
+                taken.append((c, None))
+            else:
+                lam = mu.state_value(c)  # λ* (validates c), written back on success
+                row[MF_COMMAND] = lam
+                taken.append((c, lam))
+            m_int[m, MI_HAS_PREV] = int(s.sr_prev is not None)
+            row[MF_TD] = s.td
+            row[MF_HPREV] = s.h_prev if s.h_prev is not None else 0.0
             sr[m, :nr] = s.sr[0]
             if s.sr_prev is not None:
                 sr_prev[m, :nr] = s.sr_prev[0]
@@ -746,10 +785,58 @@ class FastStepper:
                 ln = s.line
                 n2 = ln._buf.shape[1]
                 m_int[m, MI_LINE], m_int[m, MI_LSIZE], m_int[m, MI_LK] = 1, ln.size, ln._k
-                m_flt[m, MF_LH], m_flt[m, MF_LT0], m_flt[m, MF_LTLAST] = ln.h, ln.t0, ln._t_last
-                lbuf[m, :ln.size, :n2] = ln._buf
-                ly_last[m, :n2] = ln._y_last
-                ly0[m, :n2] = ln._y0
+                row[MF_LH], row[MF_LT0], row[MF_LTLAST] = ln.h, ln.t0, ln._t_last
+                self.lbuf[m, :ln.size, :n2] = ln._buf
+                self.ly_last[m, :n2] = ln._y_last
+                self.ly0[m, :n2] = ln._y0
+        return taken
+
+    def _write_back(self, taken, states):
+        """Put the new muscle state into the MuscleState objects and their region states, as
+        the Python integrator leaves them."""
+        m_int, m_flt, sr, sr_prev, rate = self.m_int, self.m_flt, self.sr, self.sr_prev, self.rate
+        for m, s in enumerate(self.dyn.states.values()):
+            nr, r0 = self.nrows[m], self.rows[m]
+            row = m_flt[m]
+            st = s.region.state
+            s.sr = [sr[m, :nr].copy()]
+            s.sr_prev = [sr_prev[m, :nr].copy()]
+            s.rate = [rate[m, :nr].copy()]
+            s.h_prev = float(row[MF_HPREV])
+            g = float(row[MF_GAIN])
+            off = [states[r0:r0 + nr, :, ST_OFFSET].copy()]
+            s._gain, s._offset = g, off
+            st["stretch_rate_gain"] = g
+            st["stretch_rate_offset"] = off
+            c, lam = taken[m]
+            if s.hill:
+                s.activation = float(row[MF_ALPHA])
+                st["activation"] = s.activation
+            elif c is not None:
+                st["threshold"] = lam
+            if c is not None:
+                s.muscle.command = float(c)
+            if s.line is not None:
+                ln = s.line
+                n2 = ln._buf.shape[1]
+                ln._buf[...] = self.lbuf[m, :ln.size, :n2]
+                ln._k = int(m_int[m, MI_LK])
+                ln._t_last = float(row[MF_LTLAST])
+                ln._y_last = self.ly_last[m, :n2].copy()
+                st["delayed_stretch"] = [states[r0:r0 + nr, :, ST_SR_D].copy()]
+                st["delayed_stretch_rate"] = [states[r0:r0 + nr, :, ST_RATE_D].copy()]
+
+    def run(self, t_end, commands, schedule):
+        """Advance to t_end; True on success (the Dynamics then holds the new state), False
+        when a step failed after every cut-back or the state does not fit the compiled step
+        (the Dynamics is then unchanged)."""
+        dyn, b, kern = self.dyn, self.dyn.body, self.kern
+        dyn._section = None  # the quantities of the state this interval starts from: stale from here on
+        geo, tab = self.geo, kern.tables[0]
+        states = self._kernel_states()
+        taken = self._pack(commands)
+        if taken is None:
+            return False
         if schedule is None:
             base_f, unit, loads = b.forces.ravel().copy(), self.no_unit, self.no_loads
         else:
@@ -759,25 +846,24 @@ class FastStepper:
         fint_n, fext_n = dyn._fint.copy(), dyn._fext.copy()
         counters = self.counters
         counters.fill(0)
-        t, status = advance(dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit,
-                            loads, geo.cells, geo.dNdX, geo.dV, geo.V, b.fibres_qp[0], tab.cell_ptr, tab.entries,
-                            kern.codes, kern.pars, kern.vols, kern.active, states, self.indptr, self.indices,
-                            self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm, self.pres, b.bc_value,
-                            self.dsel, self.dflat, self.bsel, self.bflat,
-                            m_int, m_flt, m_pos, sr, sr_prev, rate, lbuf, ly_last, ly0, counters)
+        md = self.iopt[IO_MD] != 0
+        fibres = b.fibres_qp[0]
+        obs = (u_n, geo.cells, geo.dNdX, geo.dV, fibres, tab.has_fibre, tab.cell_ptr, tab.entries, kern.codes,
+               kern.pars, kern.vols, kern.active, states, md, self.m_pos, self.nrows_arr, self.sr, counters,
+               self.sec, self.means)
+        t, status, sec_ok = interval(obs, (
+            dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit, loads, geo.cells,
+            geo.dNdX, geo.dV, geo.V, fibres, tab.cell_ptr, tab.entries, kern.codes, kern.pars, kern.vols,
+            kern.active, states, self.indptr, self.indices, self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm,
+            self.pres, b.bc_value, self.dsel, self.dflat, self.bsel, self.bflat, self.m_int, self.m_flt, self.m_pos,
+            self.sr, self.sr_prev, self.rate, self.lbuf, self.ly_last, self.ly0, counters))
         if status != OK:
             return False
         if counters[0] == 0:
             self._states_out, self._states_of = states, self._state_objects()
             return True
-        # the muscles' section forces of the new state (the env's observation), same laws
-        sec = self.sec
-        u_new = u_n.reshape(-1, 3)  # becomes body.u below
-        if section_forces(u_new, geo.cells, geo.dNdX, geo.dV, b.fibres_qp[0], tab.has_fibre, tab.cell_ptr, tab.entries,
-                          kern.codes, kern.pars, kern.vols, kern.active, states, self.iopt[IO_MD] != 0, m_pos,
-                          self.nrows_arr, sec):
-            dyn._section = (u_new, u_new.copy(), dyn.n_steps + int(counters[0]), dict(zip(self.names, sec.tolist())))
         # --- write back what the Python integrator would hold now
+        u_new = u_n.reshape(-1, 3)
         b.u = u_new
         dyn._v, dyn._a, dyn._fint, dyn._fext = v_n, a_n, fint_n, fext_n
         if schedule is not None:
@@ -786,37 +872,43 @@ class FastStepper:
         dyn.n_steps += int(counters[0])
         dyn.iterations += int(counters[1])
         dyn.cutbacks += int(counters[2])
-        for m, (name, s) in enumerate(dyn.states.items()):
-            nr, r0 = self.nrows[m], self.rows[m]
-            st = s.region.state
-            s.sr = [sr[m, :nr].copy()]
-            s.sr_prev = [sr_prev[m, :nr].copy()]
-            s.rate = [rate[m, :nr].copy()]
-            s.h_prev = float(m_flt[m, MF_HPREV])
-            g = float(m_flt[m, MF_GAIN])
-            off = [states[r0:r0 + nr, :, ST_OFFSET].copy()]
-            s._gain, s._offset = g, off
-            st["stretch_rate_gain"] = g
-            st["stretch_rate_offset"] = off
-            c = cmds[name]
-            if s.hill:
-                s.activation = float(m_flt[m, MF_ALPHA])
-                st["activation"] = s.activation
-            elif c is not None:
-                st["threshold"] = thresholds[name]
-            if c is not None:
-                s.muscle.command = float(c)
-            if s.line is not None:
-                ln = s.line
-                n2 = ln._buf.shape[1]
-                ln._buf[...] = lbuf[m, :ln.size, :n2]
-                ln._k = int(m_int[m, MI_LK])
-                ln._t_last = float(m_flt[m, MF_LTLAST])
-                ln._y_last = ly_last[m, :n2].copy()
-                st["delayed_stretch"] = [states[r0:r0 + nr, :, ST_SR_D].copy()]
-                st["delayed_stretch_rate"] = [states[r0:r0 + nr, :, ST_RATE_D].copy()]
+        self._write_back(taken, states)
+        if sec_ok:
+            dyn._section = Observed(dyn, dict(zip(self.names, self.sec.tolist())),
+                                    dict(zip(self.names, self.means.tolist())))
         self._states_out, self._states_of = states, self._state_objects()
         return True
+
+
+class Observed:
+    """What :func:`interval` computed of the state it ended in, for the observation (same laws
+    and summation order as the numpy path): ``sections`` {muscle: Σ_q P_xX dV (N·m)} and
+    ``stretches`` {muscle: volume-mean fibre stretch}; :meth:`current` while that state is the
+    Dynamics' own (``dyn._section`` holds it)."""
+
+    __slots__ = ("u", "u_copy", "n_steps", "sections", "stretches", "sr")
+
+    def __init__(self, dyn, sections: dict, stretches: dict):
+        self.u = dyn.body.u
+        self.u_copy = self.u.copy()
+        self.n_steps = dyn.n_steps
+        self.sections, self.stretches = sections, stretches
+        self.sr = [s.sr for s in dyn.states.values()]
+
+    def current(self, dyn) -> bool:
+        """True while the body's displacement and the step count are those it was made for."""
+        u = dyn.body.u
+        return u is self.u and self.n_steps == dyn.n_steps and bool((u == self.u_copy).all())
+
+    def stretches_current(self, dyn) -> bool:
+        """True while, besides :meth:`current`, every muscle state holds the stretch it was made for."""
+        return all(map(operator.is_, (s.sr for s in dyn.states.values()), self.sr))
+
+
+def observed(dyn) -> Observed | None:
+    """The :class:`Observed` of the last compiled interval while it is current, else None."""
+    o = getattr(dyn, "_section", None)
+    return o if o is not None and o.current(dyn) else None
 
 
 def fast_advance(dyn, t_end, commands, forces) -> bool:
@@ -847,14 +939,8 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
 def section_integrals(dyn):
     """{muscle: Σ_q P_xX dV (N·m)} of the muscles' cells at the current state, as computed
     right after the last compiled interval; None when the state changed since (or none ran)."""
-    sec = getattr(dyn, "_section", None)
-    if sec is None:
-        return None
-    u_obj, u_copy, n_steps, vals = sec
-    u = dyn.body.u
-    if u is not u_obj or n_steps != dyn.n_steps or not np.array_equal(u, u_copy):
-        return None
-    return vals
+    o = observed(dyn)
+    return None if o is None else o.sections
 
 
 def _key(dyn):
