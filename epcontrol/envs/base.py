@@ -49,6 +49,7 @@ hook                       returns
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 import gymnasium as gym
@@ -91,6 +92,15 @@ def _real_array(value, key: str) -> np.ndarray:
         raise InputError(f"{key} must hold real numbers, not {what}", key=key, value=str(raw.dtype),
                          allowed="a float or int array")
     return np.asarray(raw, dtype=np.float64)
+
+
+def _strictly_inside(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> bool:
+    """low < x < high in every component of a 1-D x of low's shape (False for NaN): then
+    ``x.clip(low, high)`` is x, bit for bit.  In Python floats: cheaper than numpy on ~10 entries."""
+    if x.ndim != 1 or x.shape != low.shape:
+        return False
+    v = x.tolist()
+    return all(map(operator.lt, low.tolist(), v)) and all(map(operator.lt, v, high.tolist()))
 
 
 def tell_horizon(env) -> None:
@@ -326,12 +336,15 @@ class FEMEnv(gym.Env):
         if a.shape != space.shape:
             raise InputError("action has the wrong shape", key="action", value=a.shape,
                              allowed=f"{space.shape} ({', '.join(self.action_names)})")
-        if not np.isfinite(a).all():
-            i = int(np.nonzero(~np.isfinite(a))[0][0])
-            raise InputError(f"action component {i} ({self.action_names[i]}) is not finite", key=f"action[{i}]",
-                             value=float(a[i]), allowed="finite numbers")
-        clipped = np.clip(a, space.low, space.high)
-        n = int(np.count_nonzero(clipped != a))
+        if _strictly_inside(a, space.low, space.high):
+            clipped, n = a.copy(), 0  # what the clip returns for it
+        else:
+            if not np.isfinite(a).all():
+                i = int(np.nonzero(~np.isfinite(a))[0][0])
+                raise InputError(f"action component {i} ({self.action_names[i]}) is not finite",
+                                 key=f"action[{i}]", value=float(a[i]), allowed="finite numbers")
+            clipped = a.clip(space.low, space.high)
+            n = int(np.count_nonzero(clipped != a))
         return (self.to_physical(clipped) if self.normalize_actions else clipped), n
 
     def step(self, action):
@@ -400,10 +413,12 @@ class FEMEnv(gym.Env):
 
     def _observation(self):
         raw = np.asarray(self.observe(), dtype=np.float64)
+        lo, hi = self.observation_space.low, self.observation_space.high
+        if _strictly_inside(raw, lo, hi):
+            return raw.copy(), 0, True  # what the clip returns for it
         fin = np.isfinite(raw)
         finite = bool(fin.all())
-        lo, hi = self.observation_space.low, self.observation_space.high
-        obs = np.clip(raw if finite else np.where(fin, raw, 0.0), lo, hi)
+        obs = (raw if finite else np.where(fin, raw, 0.0)).clip(lo, hi)
         n = int(np.count_nonzero(obs != raw))
         return obs, n, finite
 

@@ -23,7 +23,7 @@ import numpy as np
 from ..controllers.sequence import rc_to_lambda
 from ..checks import check_bool, check_interval, check_number, is_finite_number
 from ..errors import InputError
-from ..fem.fast_step import LoadSchedule, observed
+from ..fem.fast_step import LoadSchedule, mean_at, observed
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
 from ..models.pair import MusclePair
 from ..muscles import lambda_model
@@ -253,15 +253,16 @@ class MusclePairEnv(FEMEnv):
 
     # --- observation and reward -------------------------------------------------------------
     def junction_velocity(self) -> float:
-        return float(self.dynamics.v[self.model.junction, 0].mean())
+        return mean_at(self.dynamics.v, self.model.junction, 0)
 
     def observe(self) -> np.ndarray:
         pair, dyn = self.model, self.dynamics
-        f = pair.muscle_forces(dynamics=dyn)
-        done = observed(dyn)  # the compiled interval's own stretch means, while current
+        done = observed(dyn)  # what the last compiled interval computed of this state, while current
         if done is not None and done.stretches_current(dyn):
+            f = pair.forces_from_integrals(done.sections)
             stretch = [done.stretches[m] for m in MUSCLES]
         else:
+            f = pair.muscle_forces(dynamics=dyn)
             stretch = [dyn.states[m].mean_stretch() for m in MUSCLES]
         obs = [pair.displacement(), self.junction_velocity(), *stretch,
                f["agonist"], f["antagonist"], self.target, *self._command.tolist()]

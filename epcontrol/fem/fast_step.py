@@ -111,6 +111,16 @@ def pairwise_sum(a, lo, n):
 
 
 @_jit
+def mean_at(a, rows, col):
+    """``a[rows, col].mean()`` of a 2-D float64 array, in numpy's summation order."""
+    n = rows.shape[0]
+    x = np.empty(n)
+    for k in range(n):
+        x[k] = a[rows[k], col]
+    return pairwise_sum(x, 0, n) / n
+
+
+@_jit
 def norm_sel(v, idx):
     """‖v[idx]‖ (idx None-like: pass an arange) as :func:`epcontrol.fem.solvers._norm` computes it."""
     n = idx.shape[0]
@@ -580,14 +590,14 @@ def volume_means(sr, dV, m_pos, m_n, out):
 
 
 @_jit
-def interval(obs, args):
-    """:func:`advance` (``args``: its arguments), then, after at least one accepted step, the
-    muscles' section forces and mean fibre stretches of the new state, without the GIL.
-    ``obs`` = (u_n, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols,
-    active, states, md, m_pos, m_n, sr, counters, sec, means).  Returns (t, status, sec_ok)."""
+def interval(u_n, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states, md, m_pos,
+             m_n, sr, counters, sec, means, *args):
+    """:func:`advance` (``args``: its arguments, which hold the arrays named here), then, after
+    at least one accepted step, the muscles' section forces (``sec``, :func:`section_forces`)
+    and mean fibre stretches (``means``, :func:`volume_means`) of the new state, all without
+    the GIL.  Returns (t, status, sec_ok).  (Flat arguments: numba unboxes a long tuple of
+    mixed arrays several times slower.)"""
     t, status = advance(*args)
-    (u_n, cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars, vols, active, states, md, m_pos, m_n,
-     sr, counters, sec, means) = obs
     if status != OK or counters[0] == 0:
         return t, status, False
     ok = section_forces(u_n.reshape(-1, 3), cells, dNdX, dV, fibres, has_fibre, cell_ptr, entries, codes, pars,
@@ -848,15 +858,16 @@ class FastStepper:
         counters.fill(0)
         md = self.iopt[IO_MD] != 0
         fibres = b.fibres_qp[0]
-        obs = (u_n, geo.cells, geo.dNdX, geo.dV, fibres, tab.has_fibre, tab.cell_ptr, tab.entries, kern.codes,
-               kern.pars, kern.vols, kern.active, states, md, self.m_pos, self.nrows_arr, self.sr, counters,
-               self.sec, self.means)
-        t, status, sec_ok = interval(obs, (
+        t, status, sec_ok = interval(
+            u_n, geo.cells, geo.dNdX, geo.dV, fibres, tab.has_fibre, tab.cell_ptr, tab.entries, kern.codes,
+            kern.pars, kern.vols, kern.active, states, md, self.m_pos, self.nrows_arr, self.sr, counters, self.sec,
+            self.means,
+            # advance's arguments
             dyn.t, float(t_end), self.iopt, self.fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, unit, loads, geo.cells,
             geo.dNdX, geo.dV, geo.V, fibres, tab.cell_ptr, tab.entries, kern.codes, kern.pars, kern.vols,
             kern.active, states, self.indptr, self.indices, self.slots, dyn._Md, dyn._Cd, self.free, self.free_perm,
             self.pres, b.bc_value, self.dsel, self.dflat, self.bsel, self.bflat, self.m_int, self.m_flt, self.m_pos,
-            self.sr, self.sr_prev, self.rate, self.lbuf, self.ly_last, self.ly0, counters))
+            self.sr, self.sr_prev, self.rate, self.lbuf, self.ly_last, self.ly0, counters)
         if status != OK:
             return False
         if counters[0] == 0:

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..fem import mesh as meshes
 from ..fem.body import Body
+from ..fem.fast_step import mean_at
 from ..muscles import lambda_model
 from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check, _check_common, add_muscle, add_tissue,
                            clamp, hold_axially)
@@ -48,7 +49,7 @@ class MusclePair(MuscleModel):
 
     def displacement(self) -> float:
         """Junction axial displacement (m), negative towards the agonist."""
-        return float(self.body.u[self.junction, 0].mean())
+        return mean_at(self.body.u, self.junction, 0)
 
     def force(self) -> float:
         """Axial force carried through the junction (N): the reaction at the antagonist's end."""
@@ -67,7 +68,7 @@ class MusclePair(MuscleModel):
 
             sec = section_integrals(dynamics)
             if sec is not None and all(n in sec for n in ("agonist", "antagonist")):
-                return {n: sec[n] / self.L0 for n in ("agonist", "antagonist")}
+                return self.forces_from_integrals(sec)
         Fs = body.deformation_gradient(u)
         Ss = body.stresses(u)
         out = {}
@@ -80,6 +81,10 @@ class MusclePair(MuscleModel):
                     total += float((P_xX * body.geometry[bi].dV[pos]).sum())
             out[name] = total / self.L0
         return out
+
+    def forces_from_integrals(self, sec: dict) -> dict:
+        """{muscle: force (N)} from {muscle: Σ_q P_xX dV (N·m)} (the compiled section integrals)."""
+        return {n: sec[n] / self.L0 for n in ("agonist", "antagonist")}
 
     def junction_load_forces(self, load: float) -> np.ndarray:
         """Nodal forces of an external axial load (N) on the junction, spread by tributary area."""
