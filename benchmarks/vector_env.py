@@ -110,22 +110,33 @@ def time_processes(env_id, kw, steps, n_proc):
     return float(sum(rates))
 
 
+def compiled_calls():
+    """Names of the nogil compiled calls ``fast_step`` makes from Python per interval: ``interval``
+    (advance + observation quantities), or in older trees ``advance`` and ``section_forces``."""
+    from epcontrol.fem import fast_step
+
+    return ["interval"] if hasattr(fast_step, "interval") else ["advance", "section_forces"]
+
+
 def phases(env_id, kw, steps, n):
     """CPU time per env step (s): {"compiled": ..., "rest": ...} alone and in the vector env of n."""
     from epcontrol.fem import fast_step
 
     acc = {}
-    orig = fast_step.advance
+    origs = {name: getattr(fast_step, name) for name in compiled_calls()}
 
-    def timed(*a):
-        t0 = time.thread_time()
-        r = orig(*a)
-        key = threading.get_ident()
-        acc[key] = acc.get(key, 0.0) + time.thread_time() - t0
-        return r
+    def timer(orig):
+        def timed(*a):
+            t0 = time.thread_time()
+            r = orig(*a)
+            key = threading.get_ident()
+            acc[key] = acc.get(key, 0.0) + time.thread_time() - t0
+            return r
+        return timed
 
     out = {}
-    fast_step.advance = timed
+    for name, orig in origs.items():
+        setattr(fast_step, name, timer(orig))
     try:
         total = step_alone(env_id, kw, steps, clock=time.thread_time, ready=acc.clear)
         comp = sum(acc.values())
@@ -143,7 +154,8 @@ def phases(env_id, kw, steps, n):
         comp = sum(acc.values())
         out[f"vector N = {n}"] = {"compiled": comp / (n * steps), "rest": (total - comp) / (n * steps)}
     finally:
-        fast_step.advance = orig
+        for name, orig in origs.items():
+            setattr(fast_step, name, orig)
     return out
 
 
