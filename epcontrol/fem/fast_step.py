@@ -937,7 +937,7 @@ def fast_advance(dyn, t_end, commands, forces) -> bool:
     if st is None:
         from .kernels import announce_compile
 
-        announce_compile((advance,))
+        announce_compile((interval,))
     if st is None or st.key != _key(dyn):
         el = _eligible(dyn)
         if el is None:
