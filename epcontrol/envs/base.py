@@ -49,6 +49,7 @@ hook                       returns
 from __future__ import annotations
 
 import math
+import operator
 from typing import Any
 
 import gymnasium as gym
@@ -91,6 +92,15 @@ def _real_array(value, key: str) -> np.ndarray:
         raise InputError(f"{key} must hold real numbers, not {what}", key=key, value=str(raw.dtype),
                          allowed="a float or int array")
     return np.asarray(raw, dtype=np.float64)
+
+
+def _strictly_inside(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> bool:
+    """low < x < high in every component of a 1-D x of low's shape (False for NaN): then
+    ``x.clip(low, high)`` is x, bit for bit.  In Python floats: cheaper than numpy on ~10 entries."""
+    if x.ndim != 1 or x.shape != low.shape:
+        return False
+    v = x.tolist()
+    return all(map(operator.lt, low.tolist(), v)) and all(map(operator.lt, v, high.tolist()))
 
 
 def tell_horizon(env) -> None:
@@ -318,19 +328,24 @@ class FEMEnv(gym.Env):
         """Validate an action: (SI action clipped into the box, number of clipped components).
 
         Raises :class:`InputError` (a ValueError) for a wrong shape or a non-finite component."""
-        a = _real_array(action, "action")
-        if a.shape != self.action_space.shape:
+        space = self.action_space
+        if type(action) is np.ndarray and action.dtype == np.float64:
+            a = action  # what _real_array returns for it
+        else:
+            a = _real_array(action, "action")
+        if a.shape != space.shape:
             raise InputError("action has the wrong shape", key="action", value=a.shape,
-                             allowed=f"{self.action_space.shape} ({', '.join(self.action_names)})")
-        bad = np.nonzero(~np.isfinite(a))[0]
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(f"action component {i} ({self.action_names[i]}) is not finite", key=f"action[{i}]",
-                             value=float(a[i]), allowed="finite numbers")
-        lo, hi = self.action_space.low, self.action_space.high
-        clipped = np.clip(a, lo, hi)
-        n = int(np.count_nonzero(clipped != a))
-        return self.to_physical(clipped), n
+                             allowed=f"{space.shape} ({', '.join(self.action_names)})")
+        if _strictly_inside(a, space.low, space.high):
+            clipped, n = a.copy(), 0  # what the clip returns for it
+        else:
+            if not np.isfinite(a).all():
+                i = int(np.nonzero(~np.isfinite(a))[0][0])
+                raise InputError(f"action component {i} ({self.action_names[i]}) is not finite",
+                                 key=f"action[{i}]", value=float(a[i]), allowed="finite numbers")
+            clipped = a.clip(space.low, space.high)
+            n = int(np.count_nonzero(clipped != a))
+        return (self.to_physical(clipped) if self.normalize_actions else clipped), n
 
     def step(self, action):
         if not self._episode_started:
@@ -398,10 +413,12 @@ class FEMEnv(gym.Env):
 
     def _observation(self):
         raw = np.asarray(self.observe(), dtype=np.float64)
+        lo, hi = self.observation_space.low, self.observation_space.high
+        if _strictly_inside(raw, lo, hi):
+            return raw.copy(), 0, True  # what the clip returns for it
         fin = np.isfinite(raw)
         finite = bool(fin.all())
-        lo, hi = self.observation_space.low, self.observation_space.high
-        obs = np.clip(raw if finite else np.where(fin, raw, 0.0), lo, hi)
+        obs = (raw if finite else np.where(fin, raw, 0.0)).clip(lo, hi)
         n = int(np.count_nonzero(obs != raw))
         return obs, n, finite
 
