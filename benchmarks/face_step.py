@@ -16,6 +16,11 @@ dynamic stepper (generalised-α, dt = 5 ms, face Rayleigh damping) over ``t_end`
 Each is run with a fresh factorisation of the effective matrix per Newton iteration
 (``tangent_reuse = "off"``) and with the kept one (``"krylov"``: GMRES preconditioned by it;
 an extra ``time_per_step_s`` record has "off" as its peer, ratio = off / krylov).
+
+Run alone, ``--faces``, ``--models``, ``--modes`` and ``--t-end`` pick a subset (e.g. a whole
+0.6 s Badin run: ``--faces badin --modes krylov --t-end 0.6``); the run is advanced in intervals
+of ``--interval`` s with the time per step of each interval printed; ``--numpy-peer`` repeats
+the same runs by the numpy path (numpy assembler, Python integrator) and prints the ratio.
 """
 
 from __future__ import annotations
@@ -46,15 +51,19 @@ def _floor(body):
     return best
 
 
-def _faces(quick):
+FACES = ("lips_coarse", "lips", "badin")
+
+
+def _faces(quick, names=None):
     from epcontrol.models.face import default_badin_dir, load_badin
     from epcontrol.models.lips import LipGeometry, lip_geometry
 
-    if quick:
+    names = names or (("lips_coarse",) if quick else ("lips", "badin"))
+    if "lips_coarse" in names:
         yield "lips_coarse", lip_geometry(LipGeometry(n_rings=6, n_around=16, n_layers=2, oop_ring=2, lip_rings=4))
-        return
-    yield "lips", lip_geometry(LipGeometry())
-    d = default_badin_dir()
+    if "lips" in names:
+        yield "lips", lip_geometry(LipGeometry())
+    d = default_badin_dir() if "badin" in names else None
     if d is not None:
         yield "badin", load_badin(d)
 
@@ -63,17 +72,19 @@ def _faces(quick):
 REUSE_MODES = ("off", "krylov")
 
 
-def run(quick: bool = False, t_end: float | None = None, log=print):
-    """Records (dicts) of the face_step case."""
+def run(quick: bool = False, t_end: float | None = None, log=print, *, faces=None, models=("hill", "dlm"),
+        modes=REUSE_MODES, interval: float | None = None):
+    """Records (dicts) of the face_step case (``faces``: names from :data:`FACES`, default by
+    ``quick``; ``interval``: advance in intervals of this length (s), logging each one's time per step)."""
     from epcontrol.models.face import FaceModel
     from epcontrol.protocols.lip_protrusion import dynamic_stepper, ramp
 
     records = []
-    for name, g in _faces(quick):
+    for name, g in _faces(quick, faces):
         te = t_end if t_end is not None else (0.1 if quick else (0.2 if name == "lips" else 0.02))
-        for model in ("hill", "dlm"):
+        for model in models:
             per_mode = {}
-            for mode in REUSE_MODES:
+            for mode in modes:
                 face = FaceModel(g, model=model)
                 if model == "hill":
                     cmd = ramp(0.0, 1.0, 0.4)
@@ -81,8 +92,15 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
                     cmd = ramp(face.l0, 0.72 * face.l0, 0.4)
                 n_dofs = 3 * g.mesh.n_nodes
                 floor = _floor(face.body)
+                bounds = [0.0, te] if not interval else [*np.arange(0.0, te - 1e-9, interval), te]
                 t0 = time.perf_counter()
-                dynamic_stepper(face, cmd, 0.0, te, tangent_reuse=mode)
+                for a, b in zip(bounds[:-1], bounds[1:]):
+                    n0, w0 = face.integrator.n_steps if face.integrator else 0, time.perf_counter()
+                    dynamic_stepper(face, cmd, a, b, tangent_reuse=mode)
+                    if interval:
+                        n = face.integrator.n_steps - n0
+                        log(f"    {name} {model} {mode} t = {a:.3f}..{b:.3f} s: "
+                            f"{(time.perf_counter() - w0) / max(n, 1):.4f} s per step ({n} steps)")
                 wall = time.perf_counter() - t0
                 dyn = face.integrator
                 per_step = per_mode[mode] = wall / max(dyn.n_steps, 1)
@@ -97,7 +115,7 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
                 base = dict(case="face_step", size=n_dofs, solver=solver, peer_solver=None)
                 records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
                                     peer_value=floor, ratio=floor / per_step, note=note))
-                if mode != "off":
+                if mode != "off" and "off" in per_mode:
                     records.append(dict(base, metric="time_per_step_s", value=per_step,
                                         peer="epcontrol, tangent_reuse off", peer_value=per_mode["off"],
                                         ratio=per_mode["off"] / per_step,
@@ -110,12 +128,53 @@ def run(quick: bool = False, t_end: float | None = None, log=print):
     return records
 
 
+def _numpy_path(on: bool):
+    """The numpy path (numpy assembler + Python integrator) on or off (as run.py's)."""
+    from epcontrol.fem import assembly, dynamics
+    assembly.COMPILED = dynamics.FAST = not on
+
+
+def _names(text, allowed, what):
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    bad = [v for v in names if v not in allowed]
+    if bad or not names:
+        sys.exit(f"error: --{what}: {text!r}; allowed: {', '.join(allowed)}")
+    return names
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="coarse lips, 0.1 s")
     ap.add_argument("--json", type=Path, default=None, help="write the records here")
+    ap.add_argument("--faces", default=None, help="comma-separated subset of " + ", ".join(FACES))
+    ap.add_argument("--models", default="hill,dlm", help="comma-separated subset of hill, dlm")
+    ap.add_argument("--modes", default=",".join(REUSE_MODES), help="tangent_reuse modes, e.g. krylov")
+    ap.add_argument("--t-end", type=float, default=None, help="simulated time per run (s)")
+    ap.add_argument("--interval", type=float, default=None, help="log the time per step of each interval (s)")
+    ap.add_argument("--numpy-peer", action="store_true", help="also run the same by the numpy path")
     a = ap.parse_args(argv)
-    recs = run(a.quick)
+    kw = dict(faces=_names(a.faces, FACES, "faces") if a.faces else None,
+              models=_names(a.models, ("hill", "dlm"), "models"),
+              modes=_names(a.modes, ("off", "krylov", "modified"), "modes"), interval=a.interval)
+    if a.t_end is not None and not a.t_end > 0:
+        sys.exit("error: --t-end must be > 0 s")
+    log = lambda m: print(m, flush=True)  # noqa: E731
+    recs = run(a.quick, a.t_end, log, **kw)
+    if a.numpy_peer:
+        print("numpy path:", flush=True)
+        _numpy_path(True)
+        try:
+            before = run(a.quick, a.t_end, log, **kw)
+        finally:
+            _numpy_path(False)
+        pick = lambda rs: [r for r in rs if r["metric"] == "time_per_step_s"  # noqa: E731
+                           and r["peer"] == "one factorisation + solve"]
+        for r, b in zip(pick(recs), pick(before)):
+            print(f"  {r['note'].split(':')[0]}: compiled {r['value']:.4f} s per step, numpy path "
+                  f"{b['value']:.4f} s: {b['value'] / r['value']:.2f}x")
+            recs.append(dict(r, peer="epcontrol numpy path", peer_value=b["value"], ratio=b["value"] / r["value"],
+                             note="compiled kernels vs the numpy path, same steps, same run; "
+                                  + r["note"].split(":")[0]))
     if a.json:
         a.json.write_text(json.dumps(recs, indent=1))
     return 0

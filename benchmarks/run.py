@@ -8,7 +8,8 @@ null), ``peer_value``, ``ratio`` (peer_value / value for times, value / peer_val
 throughputs: > 1 means epcontrol is faster) and the extra keys ``solver``, ``peer_solver`` and
 ``note``.  ``--results-md`` also writes a markdown report with the machine it ran on
 (``benchmarks/RESULTS.md`` is made this way).  Cases (see benchmarks/README.md):
-``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``, ``jit``, ``tongue_step``.  Timings are wall
+``bar_static``, ``assembly``, ``scaling``, ``env_step``, ``face_step``, ``lips_step``, ``jit``,
+``tongue_step``.  Timings are wall
 clock, best of the repeats where a case repeats.
 """
 
@@ -313,20 +314,23 @@ def _numpy_path(on: bool):
     assembly.COMPILED = dynamics.FAST = not on
 
 
-def _env_rate(mode, n_steps, budget):
+def _env_rate(mode, n_steps, budget, env_id=ENV_ID, cpu=False, **kw):
+    """(steps/s wall, env) of one env under ``action_space.sample()`` actions (seed 0); with
+    ``cpu`` also the steps per CPU second of this process (less disturbed by other jobs)."""
     import gymnasium
-    env = gymnasium.make(ENV_ID, action_mode=mode)
+    env = gymnasium.make(env_id, **({"action_mode": mode} if mode is not None else {}), **kw)
     env.reset(seed=0)
     env.action_space.seed(0)
     env.step(env.action_space.sample())  # first call: kernels loaded from the cache / compiled
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     done = 0
     while done < n_steps and (done < 3 or time.perf_counter() - t < budget):
         _, _, term, trunc, _ = env.step(env.action_space.sample())
         done += 1
         if term or trunc:
             env.reset()
-    return done / (time.perf_counter() - t), env
+    rate = done / (time.perf_counter() - t)
+    return (rate, env, done / (time.process_time() - c)) if cpu else (rate, env)
 
 
 def case_env_step(quick):
@@ -374,6 +378,49 @@ def case_env_step(quick):
             log(f"  env_step {mode}: {rate4:.0f} steps/s (4 async envs)")
         except Exception as e:  # noqa: BLE001
             log(f"  env_step {mode} (4 async): skipped: {type(e).__name__}: {e}")
+    return out
+
+
+LIPS_ID = "epcontrol/LipProtrusion-v0"
+
+
+def case_lips_step(quick):
+    """LipProtrusion-v0 (coarse lips) steps per second, DLM and Hill, one env: compiled path
+    against the numpy path in the same run, alternating rounds (medians of the ratios)."""
+    import gymnasium
+
+    import epcontrol  # noqa: F401  (registers the envs)
+    if LIPS_ID not in gymnasium.registry:
+        log(f"  lips_step: skipped: {LIPS_ID} is not registered")
+        return []
+    n_steps, budget, rounds = (10, 5.0, 1) if quick else (60, 20.0, 3)
+    out = []
+    for model in ("dlm", "hill"):
+        rates, peers, cpus, cpu_peers = [], [], [], []
+        for _ in range(rounds):
+            try:
+                _numpy_path(True)
+                peer, penv, cpu_peer = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, muscle_model=model)
+                penv.close()
+            finally:
+                _numpy_path(False)
+            rate, env, cpu = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, muscle_model=model)
+            env.close()
+            rates.append(rate)
+            peers.append(peer)
+            cpus.append(cpu)
+            cpu_peers.append(cpu_peer)
+            log(f"  lips_step {model}: {rate:.1f} steps/s compiled, numpy path {peer:.1f} steps/s: "
+                f"{rate / peer:.2f}x; per CPU second {cpu:.1f} and {cpu_peer:.1f} "
+                f"(load {os.getloadavg()[0]:.2f})")
+        med = lambda v: float(np.median(v))  # noqa: E731
+        r = record("lips_step", 1, "steps_per_s", med(rates), "epcontrol numpy path",
+                   med(peers), note=f"muscle_model={model}; coarse lips, control step 10 ms = 2 "
+                   f"implicit steps, tangent_reuse krylov; compiled kernels vs the numpy path, medians of "
+                   f"{rounds} alternating rounds (ratio: median of the per-round ratios); steps per CPU "
+                   f"second {med(cpus):.1f} compiled, {med(cpu_peers):.1f} numpy path")
+        r["ratio"] = med([a / b for a, b in zip(rates, peers)])
+        out.append(r)
     return out
 
 
@@ -473,6 +520,7 @@ CASES = {
     "scaling": case_scaling,
     "env_step": case_env_step,
     "face_step": case_face_step,
+    "lips_step": case_lips_step,
     "jit": case_jit,
     "tongue_step": case_tongue_step,
 }
