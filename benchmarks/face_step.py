@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -93,15 +94,18 @@ def run(quick: bool = False, t_end: float | None = None, log=print, *, faces=Non
                 n_dofs = 3 * g.mesh.n_nodes
                 floor = _floor(face.body)
                 bounds = [0.0, te] if not interval else [*np.arange(0.0, te - 1e-9, interval), te]
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for a, b in zip(bounds[:-1], bounds[1:]):
                     n0, w0 = face.integrator.n_steps if face.integrator else 0, time.perf_counter()
+                    cw = time.process_time()
                     dynamic_stepper(face, cmd, a, b, tangent_reuse=mode)
                     if interval:
-                        n = face.integrator.n_steps - n0
+                        n = max(face.integrator.n_steps - n0, 1)
                         log(f"    {name} {model} {mode} t = {a:.3f}..{b:.3f} s: "
-                            f"{(time.perf_counter() - w0) / max(n, 1):.4f} s per step ({n} steps)")
-                wall = time.perf_counter() - t0
+                            f"{(time.perf_counter() - w0) / n:.4f} s per step, CPU {(time.process_time() - cw) / n:.4f} s "
+                            f"({n} steps, {face.integrator.iterations} Newton iterations so far, load "
+                            f"{os.getloadavg()[0]:.1f})")
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 dyn = face.integrator
                 per_step = per_mode[mode] = wall / max(dyn.n_steps, 1)
                 iters = dyn.iterations / max(dyn.n_steps, 1)
@@ -111,7 +115,8 @@ def run(quick: bool = False, t_end: float | None = None, log=print, *, faces=Non
                         f"{dyn.factorisations} factorisations, {dyn.krylov_iterations} GMRES iterations")
                 log(f"  face_step {name} {model} reuse {mode} ({n_dofs} DOFs): {per_step:.4f} s per step, "
                     f"{iters:.1f} Newton iterations per step, {dyn.factorisations / max(dyn.n_steps, 1):.2f} "
-                    f"factorisations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s")
+                    f"factorisations per step, {wall / te:.1f} s per simulated second; floor {floor:.4f} s; "
+                    f"CPU {cpu / max(dyn.n_steps, 1):.4f} s per step")
                 base = dict(case="face_step", size=n_dofs, solver=solver, peer_solver=None)
                 records.append(dict(base, metric="time_per_step_s", value=per_step, peer="one factorisation + solve",
                                     peer_value=floor, ratio=floor / per_step, note=note))

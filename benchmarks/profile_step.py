@@ -50,6 +50,7 @@ class Split:
 
     def __init__(self):
         self.acc = dict.fromkeys(CATEGORIES, 0.0)
+        self.calls = dict.fromkeys(CATEGORIES, 0)  # outermost entries into each category
         self.stack, self.last = [], None
         self.undo = []
 
@@ -57,6 +58,8 @@ class Split:
         now = time.perf_counter()
         if self.stack:
             self.acc[self.stack[-1]] += now - self.last
+        if cat not in self.stack:
+            self.calls[cat] += 1
         self.stack.append(cat)
         self.last = now
 
@@ -116,7 +119,8 @@ class Split:
         print(f"{what}: {total / per:.4f} s per {'step' if per > 1 or what != 'bar' else 'solve'} "
               f"({per} timed, wall {total:.2f} s; load average {os.getloadavg()[0]:.2f})")
         for k in CATEGORIES:
-            print(f"  {k:<32s} {self.acc[k] / per:9.4f} s  {100 * self.acc[k] / total:5.1f} %")
+            n = f"  {self.calls[k] / per:6.1f} calls" if k != CATEGORIES[-1] else ""
+            print(f"  {k:<32s} {self.acc[k] / per:9.4f} s  {100 * self.acc[k] / total:5.1f} %{n}")
         return {k: v / per for k, v in self.acc.items()}
 
 

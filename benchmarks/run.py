@@ -94,6 +94,11 @@ def case_bar_static(quick):
     out = []
     sf = P.sfepy_available()
     peer = f"sfepy {P.sfepy_version()}" if sf else None
+    # warm-up, untimed: the first solve of a process loads the compiled kernels from numba's cache
+    # (~1 s, once) and sfepy's term modules; without it the first size's times include that
+    P.epcontrol_bar((4, 1, 1))
+    if sf:
+        P.sfepy_bar((4, 1, 1))
     for target in targets:
         shape = P.bar_shape(target)
         n_dofs = 3 * (shape[0] + 1) * (shape[1] + 1) * (shape[2] + 1)
