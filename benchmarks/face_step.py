@@ -102,7 +102,8 @@ def run(quick: bool = False, t_end: float | None = None, log=print, *, faces=Non
                     if interval:
                         n = max(face.integrator.n_steps - n0, 1)
                         log(f"    {name} {model} {mode} t = {a:.3f}..{b:.3f} s: "
-                            f"{(time.perf_counter() - w0) / n:.4f} s per step, CPU {(time.process_time() - cw) / n:.4f} s "
+                            f"{(time.perf_counter() - w0) / n:.4f} s per step, "
+                            f"CPU {(time.process_time() - cw) / n:.4f} s "
                             f"({n} steps, {face.integrator.iterations} Newton iterations so far, load "
                             f"{os.getloadavg()[0]:.1f})")
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0

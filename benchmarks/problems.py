@@ -71,6 +71,7 @@ class Result:
     factorisations: int = 0
     krylov_iterations: int = 0
     reuse: str = "off"
+    cpu_per_step: float = float("nan")  # CPU time of this process per load step (s; all its threads)
 
 
 # ----------------------------------------------------------------------------------------- epcontrol
@@ -110,12 +111,12 @@ def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement"
         return r
 
     body.internal_forces = inf
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rep = solver_obj.solve(ramp, n_steps=n_steps)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     tip = float(body.u[m.node_sets["xmax"], 0].mean())
     return Result(tip, dt / n_steps, rep.iterations, n_steps, body.n_dof, solver, ta[0], dt - ta[0],
-                  rep.factorisations, rep.krylov_iterations, reuse)
+                  rep.factorisations, rep.krylov_iterations, reuse, cpu / n_steps)
 
 
 # ----------------------------------------------------------------------------------------- sfepy
@@ -260,9 +261,10 @@ def sfepy_bar(shape, n_steps=4, solver="superlu_mmd") -> Result:
     tss = SimpleTimeSteppingSolver({"t0": 0.0, "t1": 1.0, "n_step": n_steps + 1, "quasistatic": True},
                                    nls=nls, context=pb, verbose=False)
     pb.set_solver(tss)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     state = pb.solve(save_results=False, step_hook=step_hook, verbose=False)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     uu = np.asarray(state.get_state_parts()["u"]).reshape(-1, 3)
     tip = float(uu[m.node_sets["xmax"], 0].mean())
-    return Result(tip, dt / n_steps, iters[0], n_steps, 3 * m.n_nodes, f"sfepy:{solver}")
+    return Result(tip, dt / n_steps, iters[0], n_steps, 3 * m.n_nodes, f"sfepy:{solver}",
+                  cpu_per_step=cpu / n_steps)

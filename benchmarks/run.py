@@ -124,10 +124,14 @@ def case_bar_static(quick):
                 note += f"; tip {e.tip:.6e} m vs sfepy {s.tip:.6e} m (rel. diff {rel:.1e})"
                 if not agree:
                     note += " -- NOT THE SAME ANSWER: no ratio"
+                note += (f"; CPU s per load step {e.cpu_per_step:.3g} vs sfepy {s.cpu_per_step:.3g} "
+                         f"({s.cpu_per_step / e.cpu_per_step:.2f}x)")
             log(f"  bar_static {e.n_dofs:>7d} DOFs {label:>4s} {reuse:>8s}: epcontrol {e.time_per_step:.3f} s/step "
                 f"({e.iterations} it, {e.factorisations} factorisations, {e.krylov_iterations} GMRES it, {es}; "
                 f"assembly {e.assembly_s:.2f} s, rest {e.linear_s:.2f} s)"
-                + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})" if s else ""))
+                + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})" if s else "")
+                + f"; CPU s/step {e.cpu_per_step:.3f}" + (f" vs {s.cpu_per_step:.3f}" if s else "")
+                + f" (load {os.getloadavg()[0]:.1f})")
             kw = dict(peer=peer if s else None, solver=es, peer_solver=ss if s else None, comparable=agree)
             out.append(record("bar_static", e.n_dofs, "time_per_load_step_s", e.time_per_step,
                               peer_value=s.time_per_step if s else None, note=note, **kw))
