@@ -116,7 +116,7 @@ class Split:
 
     def report(self, total, per, what):
         self.acc["Python (the rest)"] = total - sum(v for k, v in self.acc.items() if k != "Python (the rest)")
-        print(f"{what}: {total / per:.4f} s per {'step' if per > 1 or what != 'bar' else 'solve'} "
+        print(f"{what}: {total / per:.4f} s per {'solve' if what.startswith('bar') else 'step'} "
               f"({per} timed, wall {total:.2f} s; load average {os.getloadavg()[0]:.2f})")
         for k in CATEGORIES:
             n = f"  {self.calls[k] / per:6.1f} calls" if k != CATEGORIES[-1] else ""
