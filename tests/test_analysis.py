@@ -313,7 +313,7 @@ def test_stiffness_protocol_bad_config(tmp_path, capsys):
     ("stiffness", 'lips.points=["nose"]', "lips.points[0]"),
     ("unloading", "load=1e300", "load"),
     ("unloading", "lambdas=[1e300]", "lambdas[0]"),
-    ("unloading", "sigma_max=1e300", "sigma_max"),
+    ("unloading", "law.sigma_max=1e300", "law.sigma_max"),
     ("unloading", "tolerance=1e300", "tolerance"),
 ])
 def test_stiffness_and_unloading_numeric_keys_are_bounded(tmp_path, capsys, config, override, key):

@@ -592,6 +592,9 @@ def test_a_moved_key_is_one_line_naming_file_old_and_new_key():
     ("stiffness", "lips.model.bulk_ratio", "lips.model.tissue.bulk_ratio"),
     ("lip_protrusion", "model.density", "model.tissue.density"),
     ("lip_protrusion", "oop.hill_command", "oop.activation_dynamics"),
+    ("force_length", "lc", "law.lc"),
+    ("force_length", "stretch", "law.stretch"),
+    ("unloading", "sigma_max", "law.sigma_max"),
 ])
 def test_the_protocols_old_flat_keys_name_their_new_place(config, old, new):
     e = load_err(config, [f"{old}=1.0"])

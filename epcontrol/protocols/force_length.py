@@ -77,6 +77,7 @@ from ..fem.solvers import NewtonOptions
 from ..models.bar import FibreBar
 from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
+from ..errors import ConfigError
 from . import Protocol, RunOutcome, register
 
 COLUMNS = ["lambda", "case", "length", "force"]
@@ -92,16 +93,6 @@ VANISHING_C10 = 1.0
 # --- configuration --------------------------------------------------------------------
 
 @dataclass(frozen=True)
-class TissueParams:
-    """Passive tissue of the passive and dlm_total cases (SPEC §1.3; face values)."""
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
-    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
-    bulk_ratio: float = field(default=1000.0, metadata={"ge": 10.0, "doc": "K / c10"})
-    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
-    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
-
-
-@dataclass(frozen=True)
 class ForceLengthParams:
     lambdas: list[float] = field(default_factory=lambda: [0.08, 0.09, 0.10, 0.11, 0.12],
                                  metadata={"gt": 0.0, "min_len": 1, "unit": "m", "doc": "thresholds λ"})
@@ -113,24 +104,33 @@ class ForceLengthParams:
                                            "doc": "bar lengths of the length-controlled passive cases"})
     length: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m", "doc": "rest length l0"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
-    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa", "doc": "Fmax = sigma_max width²"})
-    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
-    stretch: Literal["full", "isochoric"] = "full"
+    law: MuscleLaw = field(default_factory=MuscleLaw, metadata={"doc": "the DLM law (statics: µ, td unused); "
+                                                                      "Fmax = law.sigma_max width²"})
     n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})
     n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
-    tissue: TissueParams = field(default_factory=TissueParams)
+    tissue: PassiveTissue = field(default_factory=PassiveTissue, metadata={"doc": "passive tissue of the passive "
+                                                                                  "and dlm_total cases"})
     fibre_carrier: Literal["incompressible", "vanishing"] = "incompressible"
     tolerance: float = field(default=0.005, metadata={"gt": 0.0, "doc": "dlm_active vs ic, relative length"})
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
+    #: the flat keys of before issue 19: an error naming the new key
+    MOVED_KEYS = {"sigma_max": "law.sigma_max", "lc": "law.lc", "stretch": "law.stretch"}
+
+    def __post_init__(self):
+        check_fmax(self.law)
+
+
+def check_fmax(law: MuscleLaw, *, le: float | None = None) -> None:
+    """σmax > 0 (the IC divides by Fmax), and at most ``le`` Pa when given."""
+    if not (law.sigma_max > 0.0 and (le is None or law.sigma_max <= le)):
+        raise ConfigError("out of range (the IC divides by Fmax = sigma_max width²)", key="law.sigma_max", value=law.sigma_max,
+                          allowed="> 0" + (f" and <= {le:g}" if le is not None else "") + " Pa")
+
 
 # --- helpers ----------------------------------------------------------------------------
-
-def _law(p: ForceLengthParams) -> MuscleLaw:
-    return MuscleLaw(sigma_max=p.sigma_max, lc=p.lc, mu=0.0, stretch=p.stretch)
-
 
 def _options(p: ForceLengthParams) -> NewtonOptions:
     return NewtonOptions(max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
@@ -138,7 +138,6 @@ def _options(p: ForceLengthParams) -> NewtonOptions:
 
 def _tissue(p: ForceLengthParams, case: str) -> PassiveTissue:
     t = p.tissue
-    full = PassiveTissue(c10=t.c10, c20=t.c20, bulk_ratio=t.bulk_ratio, G1=t.G1, G2=t.G2)
     if case == "passive_matrix":
         return PassiveTissue(c10=t.c10, c20=t.c20, bulk_ratio=t.bulk_ratio, fibre=False, shear=False)
     if case == "passive_fibre":
@@ -147,21 +146,21 @@ def _tissue(p: ForceLengthParams, case: str) -> PassiveTissue:
         # vanishing deviatoric matrix, the tissue's bulk modulus K = bulk_ratio·c10
         return PassiveTissue(c10=VANISHING_C10, c20=0.0, bulk_ratio=t.bulk_ratio * t.c10 / VANISHING_C10,
                              shear=False)
-    return full
+    return t
 
 
 def _bar(p: ForceLengthParams, *, passive: bool, active: bool, tissue: PassiveTissue = PassiveTissue()):
     return FibreBar(length=p.length, width=p.width, n_length=p.n_length, n_width=p.n_width,
                     refinement=p.refinement, ends="axial", passive=passive, active=active, kind="dlm",
-                    law=_law(p), tissue=tissue, options=_options(p))
+                    law=p.law, tissue=tissue, options=_options(p))
 
 
 def fmax(p: ForceLengthParams) -> float:
-    return p.sigma_max * p.width**2
+    return p.law.sigma_max * p.width**2
 
 
 def ic_length(p: ForceLengthParams, forces, lam):
-    return lambda_model.invariant_characteristic_length(forces, lam, lc=p.lc, fmax=fmax(p))
+    return lambda_model.invariant_characteristic_length(forces, lam, lc=p.law.lc, fmax=fmax(p))
 
 
 def force_sweep(p: ForceLengthParams, lam: float, *, passive: bool, rows: list, case: str):

@@ -62,34 +62,32 @@ class UnloadingParams:
     ends: Literal["axial", "clamped"] = "axial"
     length: float = field(default=0.1, metadata={"gt": 0.0, "le": 10.0, "unit": "m", "doc": "rest length l0"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "le": 1.0, "unit": "m"})
-    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "le": 1e8, "unit": "Pa",
-                                                      "doc": "Fmax = sigma_max width²"})
-    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "le": 10.0, "unit": "m"})
-    stretch: Literal["full", "isochoric"] = "full"
+    law: MuscleLaw = field(default_factory=MuscleLaw, metadata={"doc": "the DLM law (statics: µ, td unused); "
+                                                                      "Fmax = law.sigma_max width² (<= 1e8 Pa)"})
     n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})
     n_width: int = field(default=2, metadata={"ge": 1, "le": 100})
     refinement: int = field(default=1, metadata={"ge": 1, "le": 8})
-    tissue: P1.TissueParams = field(default_factory=P1.TissueParams)
+    tissue: PassiveTissue = field(default_factory=PassiveTissue, metadata={"doc": "used when passive = true"})
     load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000, "doc": "load steps to the held state"})
     tolerance: float = field(default=0.01, metadata={"gt": 0.0, "le": 1.0, "doc": "|rel_dev_static| allowed"})
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
+    #: the flat keys of before issue 19: an error naming the new key
+    MOVED_KEYS = P1.ForceLengthParams.MOVED_KEYS
+
+    def __post_init__(self):
+        P1.check_fmax(self.law, le=1e8)
+
 
 def fmax(p: UnloadingParams) -> float:
-    return p.sigma_max * p.width**2
-
-
-def _tissue(p: UnloadingParams) -> PassiveTissue:
-    t = p.tissue
-    return PassiveTissue(c10=t.c10, c20=t.c20, bulk_ratio=t.bulk_ratio, G1=t.G1, G2=t.G2)
+    return p.law.sigma_max * p.width**2
 
 
 def build_bar(p: UnloadingParams) -> FibreBar:
     return FibreBar(length=p.length, width=p.width, n_length=p.n_length, n_width=p.n_width,
                     refinement=p.refinement, ends=p.ends, passive=p.passive, active=True, kind="dlm",
-                    law=MuscleLaw(sigma_max=p.sigma_max, lc=p.lc, mu=0.0, stretch=p.stretch),
-                    tissue=_tissue(p), options=NewtonOptions(max_iter=p.max_iter, max_cutbacks=p.max_cutbacks))
+                    law=p.law, tissue=p.tissue, options=NewtonOptions(max_iter=p.max_iter, max_cutbacks=p.max_cutbacks))
 
 
 def held_force(bar: FibreBar) -> float:
@@ -105,7 +103,7 @@ def unload(p: UnloadingParams, lam: float, rows: list, flush=None) -> FibreBar:
         # start Newton from the homogeneous stretch of the lumped IC (as P1 does): at λ ≥ l0 the
         # rest state sits at the active law's kink and the vanishing matrix has no stiffness
         X = bar.body.mesh.points[:, 0]
-        l_ic = float(lambda_model.invariant_characteristic_length(F0, lam, lc=p.lc, fmax=fmax(p)))
+        l_ic = float(lambda_model.invariant_characteristic_length(F0, lam, lc=p.law.lc, fmax=fmax(p)))
         bar.body.u[:, 0] = X * (l_ic / p.length - 1.0)
         bar.equilibrate({"muscle": lam}, forces=bar.load_forces(F0), n_steps=1)
     else:
@@ -127,7 +125,7 @@ def unload(p: UnloadingParams, lam: float, rows: list, flush=None) -> FibreBar:
 def static_curve(p: UnloadingParams, lam: float, forces) -> pd.Series:
     """P1's static force–length curve of the same bar at λ (its force sweep): length by force."""
     fl = P1.ForceLengthParams(lambdas=[float(lam)], forces=[float(f) for f in forces], length=p.length,
-                              width=p.width, sigma_max=p.sigma_max, lc=p.lc, stretch=p.stretch,
+                              width=p.width, law=p.law,
                               n_length=p.n_length, n_width=p.n_width, refinement=p.refinement, tissue=p.tissue,
                               max_iter=p.max_iter, max_cutbacks=p.max_cutbacks)
     rows: list = []
@@ -140,7 +138,7 @@ def static_curve(p: UnloadingParams, lam: float, forces) -> pd.Series:
     for i, F in enumerate(sorted(forces)):
         if i == 0 and not p.passive:
             X = bar.body.mesh.points[:, 0]
-            l_ic = float(lambda_model.invariant_characteristic_length(F, lam, lc=p.lc, fmax=fmax(p)))
+            l_ic = float(lambda_model.invariant_characteristic_length(F, lam, lc=p.law.lc, fmax=fmax(p)))
             bar.body.u[:, 0] = X * (l_ic / p.length - 1.0)
         bar.equilibrate({"muscle": lam}, forces=bar.load_forces(F), n_steps=1 if (i or not p.passive) else p.load_steps)
         out[float(F)] = bar.length
@@ -152,7 +150,7 @@ def compare(df: pd.DataFrame, p: UnloadingParams) -> pd.DataFrame:
     for lam, d in df.groupby("lambda", sort=False):
         static = static_curve(p, lam, sorted(set(d.load_after)))
         for _, r in d.iterrows():
-            ic = float(lambda_model.invariant_characteristic_length(r.load_after, lam, lc=p.lc, fmax=fmax(p)))
+            ic = float(lambda_model.invariant_characteristic_length(r.load_after, lam, lc=p.law.lc, fmax=fmax(p)))
             st = float(static.loc[r.load_after])
             out.append(dict(zip(COMPARISON_COLUMNS, (lam, r.load_after, r.length, ic, st, (r.length - ic) / ic,
                                                      (r.length - st) / st))))
@@ -170,7 +168,7 @@ def _figure(df: pd.DataFrame, comp: pd.DataFrame, p: UnloadingParams, writer):
     Fs = np.linspace(0.0, p.load * 1.1, 200)
     for lam, c in zip(lams, colours):
         d = df[df["lambda"] == lam].sort_values("load_after")
-        ax.plot(lambda_model.invariant_characteristic_length(Fs, lam, lc=p.lc, fmax=fmax(p)) * 1e3, Fs, "--",
+        ax.plot(lambda_model.invariant_characteristic_length(Fs, lam, lc=p.law.lc, fmax=fmax(p)) * 1e3, Fs, "--",
                 color=c, lw=1.0)
         if p.passive:
             s = comp[comp["lambda"] == lam].sort_values("load_after")
