@@ -48,7 +48,6 @@ hook                       returns
 
 from __future__ import annotations
 
-import math
 import operator
 from typing import Any
 
@@ -56,21 +55,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..checks import check_bool
+from ..checks import check_bool, check_int, check_number
 from ..errors import InputError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
 from ..fem.solvers import TANGENT_REUSE, NewtonOptions
 
 #: control steps per episode when the env was not made by ``gymnasium.make`` with a limit
 DEFAULT_HORIZON = 100
-
-
-def _check_positive(name, value, *, integer=False):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
-    if integer:
-        ok = ok and int(value) == value
-    if not ok:
-        raise InputError(f"{name} must be a finite {'integer' if integer else 'number'} > 0", key=name, value=value)
 
 
 def _real_array(value, key: str) -> np.ndarray:
@@ -147,11 +138,9 @@ class FEMEnv(gym.Env):
     def __init__(self, *, dt: float = 0.002, frame_skip: int = 5, rho_inf: float = 0.8, alpha: float = 40.0,
                  beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
                  normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off"):
-        _check_positive("dt", dt)
-        _check_positive("frame_skip", frame_skip, integer=True)
-        if not (isinstance(failure_penalty, (int, float)) and math.isfinite(failure_penalty) and failure_penalty >= 0):
-            raise InputError("failure_penalty must be a finite number >= 0", key="failure_penalty",
-                             value=failure_penalty)
+        dt = check_number("dt", dt, gt=0.0, unit="s")
+        frame_skip = check_int("frame_skip", frame_skip, ge=1)
+        failure_penalty = check_number("failure_penalty", failure_penalty, ge=0.0)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InputError("unknown render mode", key="render_mode", value=render_mode,
                              allowed=", ".join(["None"] + list(self.metadata["render_modes"])))
@@ -260,9 +249,7 @@ class FEMEnv(gym.Env):
 
     @horizon.setter
     def horizon(self, steps: int) -> None:
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise InputError("the horizon is a number of control steps >= 1", key="horizon", value=steps)
-        self._horizon = int(steps)
+        self._horizon = check_int("horizon", steps, ge=1)
 
     def to_physical(self, action) -> np.ndarray:
         """An action of ``action_space`` in SI units (the identity unless ``normalize_actions``)."""

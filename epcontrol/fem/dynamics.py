@@ -72,7 +72,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse as sp
 
-from ..checks import validate
+from ..checks import check_int, check_number, validate
 from ..errors import InputError, InvertedElementError
 from . import fast_step
 from .fast_step import EULER_STEPS, RESTART  # noqa: F401  (the restart after a command jump)
@@ -114,11 +114,7 @@ class DynamicsOptions:
             raise InputError("unknown dynamics option predictor", key="predictor", value=self.predictor,
                              allowed="constant, velocity")
         validate(self)  # dt, rho_inf, alpha, beta, history_dt: the bounds of their fields
-        mc = self.max_cutbacks
-        if (isinstance(mc, bool) or not isinstance(mc, (int, float)) or not math.isfinite(mc)
-                or int(mc) != mc or mc < 0):
-            raise InputError("dynamics option max_cutbacks must be an integer >= 0", key="max_cutbacks",
-                             value=self.max_cutbacks)
+        check_int("max_cutbacks", self.max_cutbacks, ge=0)
 
     @property
     def coefficients(self):
@@ -275,8 +271,7 @@ class Dynamics:
         interval, a zero-order hold): the commands take effect discontinuously at the current
         time (:meth:`jump_commands`).
         """
-        if not (isinstance(t_end, (int, float)) and math.isfinite(t_end)):
-            raise InputError("t_end must be a finite time in s", value=t_end)
+        check_number("t_end", t_end, unit="s")
         if jump and not isinstance(commands, dict):
             raise InputError("advance(jump=True) needs the commands as a dict {muscle: command}",
                              value=type(commands).__name__)
