@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from ..checks import check_number
 from ..errors import InputError
 from .sequence import EPSequence, ScriptError, lambda_to_rc, rc_to_lambda
 
@@ -97,17 +98,14 @@ class HillActivationController:
         if len(feedforward) != len(positions):
             raise InputError("one feedforward activation set per target", value=len(feedforward),
                              allowed=str(len(positions)))
-        for k, name in (("kp", kp), ("kd", kd)):
-            if not (isinstance(name, (int, float)) and math.isfinite(name) and name >= 0.0):
-                raise InputError(f"gain {k} must be a finite number >= 0", key=k, value=name)
+        kp, kd = check_number("kp", kp, ge=0.0), check_number("kd", kd, ge=0.0)
         self.muscles = list(muscles)
         for f in feedforward:
             if set(f) != set(self.muscles):
                 raise InputError("feedforward must give an activation per muscle", value=sorted(f),
                                  allowed=", ".join(self.muscles))
             for m, a in f.items():
-                if not (math.isfinite(a) and 0.0 <= a <= 1.0):
-                    raise InputError(f"feedforward activation of {m} must lie in [0, 1]", value=a)
+                check_number(m, a, ge=0.0, le=1.0, owner="feedforward")
         self.positions = positions
         self.feedforward = feedforward
         self.kp, self.kd = float(kp), float(kd)
@@ -143,9 +141,7 @@ class HillActivationController:
         The model is left at the equilibrium of the first target."""
         from ..analysis import commands_for
 
-        if not (math.isfinite(cocontraction) and 0.0 < cocontraction < 1.0):
-            raise InputError("cocontraction (mean activation) must lie in (0, 1)", key="cocontraction",
-                             value=cocontraction)
+        cocontraction = check_number("cocontraction", cocontraction, gt=0.0, lt=1.0)
         for m in PAIR:
             if m not in model.muscles or model.muscles[m].kind != "hill":
                 raise InputError("the Hill controller needs a pair of Hill muscles", value=sorted(model.muscles))

@@ -29,6 +29,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from ..checks import check_int
 from ..errors import InputError
 
 FIXED = ("episode", "step", "time")
@@ -224,9 +225,8 @@ def rollout(env, controller, *, seed: int | None = None, max_steps: int | None =
     """
     if isinstance(env, str):
         env = gym.make(env)
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, numbers.Integral)
-                                  or max_steps < 0):
-        raise InputError("max_steps must be an integer >= 0", key="max_steps", value=max_steps)
+    if max_steps is not None:
+        check_int("max_steps", max_steps, ge=0)
     if max_steps is None and not _has_time_limit(env):
         max_steps = getattr(env.unwrapped, "horizon", None)
         if max_steps is None:

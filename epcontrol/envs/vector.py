@@ -38,6 +38,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
+from ..checks import check_int
 from ..errors import InputError
 from .base import EpisodeHorizon
 
@@ -45,9 +46,7 @@ from .base import EpisodeHorizon
 def _count(name: str, value, *, allow_none: bool = False) -> int | None:
     if value is None and allow_none:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise InputError(f"{name} must be an integer > 0", key=name, value=value)
-    return int(value)
+    return check_int(name, value, ge=1)
 
 
 def _autoreset_mode(mode) -> AutoresetMode:
