@@ -493,12 +493,12 @@ def from_dict(cls, data, *, file=None, prefix: str = "", base_dir=None, defaults
     except ConfigError as e:
         if e.file is not None:
             raise
-        raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, e.key),
+        raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, _field_key(cls, e.key)),
                           value=e.value, allowed=e.allowed) from e
     except InputError as e:
         if e.file is not None:  # an error in a file the config names (e.g. a script): keep it
             raise
-        raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, e.key),
+        raise ConfigError(_bare_message(e), file=file, key=_join_key(prefix, _field_key(cls, e.key)),
                           value=e.value, allowed=e.allowed) from e
     except ValueError as e:
         raise ConfigError(_one_line(e), file=file, key=prefix or None) from e
@@ -532,6 +532,13 @@ def _absolutize(value, base_dir):
                     changes[f.name] = new
         return dataclasses.replace(value, **changes) if changes else value
     return value
+
+
+def _field_key(cls, key):
+    """``key`` without the ``Owner.`` that :mod:`epcontrol.checks` puts before a field's name
+    (``MuscleLaw.stretch`` in ``[law]`` is the config key ``law.stretch``)."""
+    owner = f"{cls.__name__}."
+    return key[len(owner):] if isinstance(key, str) and key.startswith(owner) else key
 
 
 def _join_key(prefix, key):

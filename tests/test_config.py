@@ -595,6 +595,8 @@ def test_a_moved_key_is_one_line_naming_file_old_and_new_key():
     ("force_length", "lc", "law.lc"),
     ("force_length", "stretch", "law.stretch"),
     ("unloading", "sigma_max", "law.sigma_max"),
+    ("tongue_vowels", "model.bulk_ratio", "model.tissue.bulk_ratio"),
+    ("tongue_vcv", "model.bulk_ratio", "model.tissue.bulk_ratio"),
 ])
 def test_the_protocols_old_flat_keys_name_their_new_place(config, old, new):
     e = load_err(config, [f"{old}=1.0"])
@@ -625,3 +627,16 @@ def test_the_protocols_nested_parameter_sets_are_the_model_classes():
     assert e.key == "model.tissue.c10" and "matrix" in str(e)
     e = load_err("ep_movement", ["model.law.td=0.01"])  # the protocol's own td sets it: one key per value
     assert e.key == "model.law.td" and "allowed: td" in str(e)
+
+
+@pytest.mark.parametrize("config, override, key", [
+    ("force_length", 'law.stretch="cubic"', "law.stretch"),
+    ("isometric", 'model.law.stretch="cubic"', "model.law.stretch"),
+    ("lip_protrusion", 'model.tissue.volumetric="cubic"', "model.tissue.volumetric"),
+    ("tongue_vowels", 'model.tissue.volumetric="cubic"', "model.tissue.volumetric"),
+    ("unloading", "law.sigma_max=1e300", "law.sigma_max"),
+])
+def test_an_error_inside_a_nested_parameter_set_names_the_config_key(config, override, key):
+    """A nested class's own check (``MuscleLaw.stretch``) is reported under its config key."""
+    e = load_err(config, [override])
+    assert e.key == key and f"'{key}'" in str(e)

@@ -237,11 +237,18 @@ def _symmetrise_fibres(bundles: dict, cell_mirror: np.ndarray):
 @dataclass(frozen=True)
 class TongueTissue:
     """Passive tissue (the source's values): Pa, kg/m³; K = bulk_ratio·c10, U = K/2 (J − 1)²."""
-    c10: float = 1037.0
-    c20: float = 486.0
-    bulk_ratio: float = 1000.0
-    density: float = 1040.0
+    c10: float = field(default=1037.0, metadata={"gt": 0.0, "unit": "Pa"})
+    c20: float = field(default=486.0, metadata={"ge": 0.0, "unit": "Pa"})
+    bulk_ratio: float = field(default=1000.0, metadata={"gt": 0.0, "doc": "K / c10"})
+    density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
     volumetric: str = "quadratic"
+
+    def __post_init__(self):
+        from ..checks import check_choice, check_fields, validate
+
+        check_fields(self)
+        validate(self)
+        check_choice("volumetric", self.volumetric, ("log", "quadratic"), owner="TongueTissue")
 
 
 @dataclass(frozen=True)

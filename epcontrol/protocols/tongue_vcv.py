@@ -448,7 +448,7 @@ def palate_section(contact, x_range, y_tol=1.5e-3) -> np.ndarray:
 
 
 def run_tongue_vcv(config, writer) -> RunOutcome:
-    from ..models.tongue import TongueModel, TongueTissue, load_tongue
+    from ..models.tongue import TongueModel, load_tongue
 
     p: TongueVCVParams = config.params
     log = progress.run_log(config.name, p.progress)
@@ -458,7 +458,7 @@ def run_tongue_vcv(config, writer) -> RunOutcome:
     if p.calibrate:
         vowels = compute_vowels(p, sorted({"a", p.closure_from}), log)  # the script's vowel and the closure's
     pl = plan(p, vowels, geometry)
-    model = TongueModel(geometry, kind="dlm", tissue=TongueTissue(bulk_ratio=p.model.bulk_ratio),
+    model = TongueModel(geometry, kind="dlm", tissue=p.model.tissue,
                         gravity=p.model.gravity, contact="palate", contact_penalty=p.contact_penalty,
                         options=NewtonOptions(rtol=1e-8, utol=1e-8, max_iter=30))
     gap = PalateGap(model.contact)

@@ -62,6 +62,7 @@ import pandas as pd
 
 from ..errors import ConfigError, NumericalError
 from ..fem.solvers import NewtonOptions
+from ..models.tongue import TongueTissue
 from .. import progress
 from . import Protocol, RunOutcome, register
 
@@ -81,8 +82,12 @@ class TongueModelParams:
     data_dir: Path | None = field(default=None, metadata={"doc": "tongue data folder (default: "
                                                                  "$EPCONTROL_TONGUE_DIR or ../shared/data/tongue)"})
     gravity: bool = field(default=False, metadata={"doc": "dead load rho*g, g = (0, 0, -9.8) m/s^2"})
-    bulk_ratio: float = field(default=1000.0, metadata={"ge": 10.0, "le": 1e5, "doc": "K / C10"})
     symmetric: bool = field(default=False, metadata={"doc": "mirror-average the mesh and fibres"})
+    tissue: TongueTissue = field(default_factory=TongueTissue,
+                                 metadata={"doc": "passive tissue (c10, c20 Pa, K = bulk_ratio c10, density)"})
+
+    #: the flat key of before issue 19: an error naming the new key
+    MOVED_KEYS = {"bulk_ratio": "tissue.bulk_ratio"}
 
 
 def _check_groups(name: str, table: dict, lo: float, hi: float):
@@ -152,10 +157,10 @@ class TongueVowelsParams:
 
 # ====================================================================== building blocks
 def build_models(p: TongueVowelsParams) -> dict:
-    from ..models.tongue import TongueModel, TongueTissue, load_tongue
+    from ..models.tongue import TongueModel, load_tongue
 
     g = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
-    tissue = TongueTissue(bulk_ratio=p.model.bulk_ratio)
+    tissue = p.model.tissue
     opts = NewtonOptions(rtol=1e-8, utol=1e-8, max_iter=30)
     return {m: TongueModel(g, kind=m, tissue=tissue, gravity=p.model.gravity, options=opts) for m in MODELS}
 
