@@ -109,10 +109,7 @@ class TongueEnv(FEMEnv):
         if not (0.0 < self.lambda_box[0] < 1.0 < self.lambda_box[1]):
             raise InputError("lambda_box must hold the rest ratio 1", key="lambda_box", value=self.lambda_box,
                              allowed="0 < low < 1 < high (λ/l0)")
-        self.excitation_max = check_number("excitation_max", excitation_max, gt=0.0)
-        if self.excitation_max > 1.0:
-            raise InputError("excitation_max must be <= 1", key="excitation_max", value=excitation_max,
-                             allowed="(0, 1]")
+        self.excitation_max = check_number("excitation_max", excitation_max, gt=0.0, le=1.0)
         self.position_weight = check_number("position_weight", position_weight, ge=0.0)
         self.effort_weight = check_number("effort_weight", effort_weight, ge=0.0)
         g = self.geometry
