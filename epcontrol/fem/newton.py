@@ -18,8 +18,9 @@ every iteration), "krylov" (GMRES on the current tangent preconditioned by a kep
 factorisation, :class:`KeptFactorisation`) or "modified" (the kept factorisation as is).
 
 What stays with the drivers: the evaluations and scales, the line search (statics: inversion
-or energy backtracking on residual-only evaluations; dynamics: halving an inverting trial,
-whose evaluation also assembles the next tangent), whether the first iterate is tested
+or energy backtracking on residual-only evaluations, except that a full step which cannot be the
+converged iterate is evaluated with the tangent of the next direction; dynamics: halving an
+inverting trial, whose evaluation also assembles the next tangent), whether the first iterate is tested
 (dynamics), when a kept factorisation is renewed under "modified" (statics: a kept-factor step
 that does not reduce ‖R‖ is refused, one that contracts by less than ``reuse_contraction`` marks
 it stale; dynamics: any iteration that contracts by less marks it stale), and the cut-backs

@@ -9,7 +9,10 @@ Newton converges when both
 (NUMERICS.md; f_body = Σ stiffness scales · size² is a floor for stress-free solutions such
 as rigid rotations), or when Newton stagnates at a round-off floor below ``stagnation_rtol``
 (near-incompressible laws at tiny loads).  Dirichlet DOFs are eliminated by index; the first iteration of a step
-includes the prescribed increment through K_fp (a consistent predictor).  A step that
+includes the prescribed increment through K_fp (a consistent predictor).  A full Newton step
+whose increment is above the displacement tolerances (so it cannot be the converged iterate) is
+evaluated with the tangent, which the next direction uses: one assembly per iteration, not a
+residual-only one and then residual + tangent at the same state (the same numbers).  A step that
 fails (no convergence, inverted element, non-finite numbers) is restored and halved, up
 to ``max_cutbacks`` times; then :class:`~epcontrol.errors.ConvergenceError` is raised and
 the body keeps the last converged state.
@@ -92,6 +95,7 @@ class _LoadStep:
         self.ffloor = body.force_scale()
         self.fnorm_ext = _norm(self.fext)
         self.reused = False  # the last direction came from the kept factorisation ("modified")
+        self.full_step = True  # the last line search kept α = 1
 
     def start(self):
         u = self.body.u.ravel().copy()
@@ -159,22 +163,40 @@ class _LoadStep:
             rhs = rhs - submatrix(K, self.fp) @ du_p
         return rhs
 
+    def _needs_tangent(self, u, du):
+        """True when the full step u + Δu cannot pass the convergence or stagnation test (its
+        increment exceeds both displacement tolerances), so that the next direction will need the
+        tangent there: it is then assembled with the residual (one assembly instead of two).
+        Only where a direction always assembles a tangent ("off", "krylov"), and not after a
+        line search that backtracked (an inverting trial would waste a tangent's work); the
+        answer only decides what is assembled, not any number of the iterate."""
+        opt = self.opt
+        if opt.tangent_reuse == "modified" or not self.full_step:
+            return False
+        with np.errstate(over="ignore", invalid="ignore"):
+            inc = _norm(du[self.free])
+            uscale = max(_norm(u + du), self.scale_u)
+        return bool(inc > max(opt.utol, opt.stagnation_rtol) * uscale)
+
     def line_search(self, trial, du):
         opt, u, free, fext = self.opt, trial.u, self.free, self.fext
+        K = None
         try:
             if opt.line_search in ("inversion", "energy"):
-                alpha, rn, fint = self.solver._line_search(u, du, fext, free, trial.rn, self.predictor, self.R)
+                alpha, rn, fint, K = self.solver._search(u, du, fext, free, trial.rn, self.predictor, self.R,
+                                                         tangent=self._needs_tangent(u, du))
             else:
                 alpha = 1.0
-                fint, _ = self.solver._eval(u + du)
+                fint, K = self.solver._eval(u + du, self._needs_tangent(u, du))
                 rn = _norm((fint - fext)[free])
         except StepFailed:
             if not self.reused:
                 raise
             return None, 1.0  # the kept factorisation's direction inverts elements: refused below
+        self.full_step = alpha == 1.0
         u = u + alpha * du
         fscale = max(self.fnorm_ext, _norm(fint), opt.atol / opt.rtol * self.ffloor)
-        return _Trial(u, fint, None, rn, fscale, max(_norm(u), self.scale_u)), alpha
+        return _Trial(u, fint, K, rn, fscale, max(_norm(u), self.scale_u)), alpha
 
     def accept(self, base, new):
         if not self.reused:
@@ -223,13 +245,27 @@ class StaticSolver:
         except np.linalg.LinAlgError as e:  # a singular F or C at a nearly collapsed point
             raise StepFailed(f"singular deformation ({e})") from None
 
-    def _eval(self, u):
+    def _eval(self, u, tangent=False):
         try:
-            return self.body.internal_forces(u, tangent=False)
+            return self._eval_full(u, tangent)
         except InvertedElementError as e:
             raise StepFailed("inverted element", e.cells) from None
         except np.linalg.LinAlgError as e:
             raise StepFailed(f"singular deformation ({e})") from None
+
+    def _eval_full(self, u, tangent):
+        """(f_int, K or None) at u: with ``tangent`` the residual + tangent evaluation (the same
+        f_int, bit for bit), falling back to the residual alone where the tangent's own part
+        fails (an assembled item beyond its pattern), so that such a failure is met where the
+        tangent is needed, as before."""
+        if tangent:
+            try:
+                return self.body.internal_forces(u, tangent=True)
+            except InvertedElementError:
+                raise  # det F ≤ 0: decided before any tangent work, the same for both evaluations
+            except (NumericalError, np.linalg.LinAlgError, FloatingPointError):
+                pass
+        return self.body.internal_forces(u, tangent=False)
 
     def _newton(self, step, t):
         body, kept = self.body, self.kept
@@ -243,12 +279,18 @@ class StaticSolver:
                           kept.factorisations - nfac, kept.krylov_iterations - nkry)
 
     def _line_search(self, u, du, fext, free, r0, predictor, R0=None):
-        """Line search along Δu.
+        """Line search along Δu: (α, ‖R_free(u + αΔu)‖, f_int there) (see :meth:`_search`)."""
+        return self._search(u, du, fext, free, r0, predictor, R0)[:3]
+
+    def _search(self, u, du, fext, free, r0, predictor, R0=None, *, tangent=False):
+        """Line search along Δu: (α, ‖R_free‖, f_int, K or None) at u + αΔu.
 
         Trials that invert an element (or are not finite) are halved.  With
         ``line_search="energy"``: find α with |s(α)| ≤ ½|s(0)|, s(α) = Δu·R(u + αΔu) the
         directional derivative of the energy (Bonet & Wood §7.6.1), by regula falsi inside
         the bracket where s changes sign; if s(1) has the sign of s(0) the full step is kept.
+        With ``tangent`` and no energy search (α = 1 is kept unless it inverts), the full step is
+        evaluated with its tangent, returned as K; backtracked trials are residual-only (K None).
         """
         energy = self.options.line_search == "energy" and not predictor and R0 is not None
         s0 = _dot(du[free], R0[free]) if energy else 0.0
@@ -256,26 +298,29 @@ class StaticSolver:
         alpha = 1.0
         lo, s_lo, hi, s_hi = 0.0, s0, None, None
         best = (None, np.inf, None, np.inf)
+        first = tangent and not energy
         for _ in range(self.options.max_line_search):
             try:
-                f, _ = self.body.internal_forces(u + alpha * du, tangent=False)
+                f, K = self._eval_full(u + alpha * du, first)
             except (InvertedElementError, np.linalg.LinAlgError):
+                first = False
                 alpha *= 0.5 if hi is None else 1.0
                 if hi is not None:  # inside a bracket: move towards its lower end
                     hi, alpha = alpha, 0.5 * (lo + alpha)
                 continue
+            first = False
             R = f - fext
             r = _norm(R[free])
             if not np.isfinite(r):
                 alpha *= 0.5
                 continue
             if not energy:
-                return alpha, r, f
+                return alpha, r, f, K
             s1 = _dot(du[free], R[free])
             if abs(s1) < best[3]:
                 best = (alpha, r, f, abs(s1))
             if abs(s1) <= 0.5 * abs(s0) or (hi is None and s1 * s0 > 0.0):
-                return alpha, r, f
+                return alpha, r, f, None
             if s1 * s0 > 0.0:
                 lo, s_lo = alpha, s1
             else:
@@ -283,7 +328,7 @@ class StaticSolver:
             alpha = lo + (hi - lo) * s_lo / (s_lo - s_hi)
         if best[0] is None:
             raise StepFailed("inverted element in every line-search trial")
-        return best[:3]
+        return best[:3] + (None,)
 
     def solve(self, ramp=None, n_steps: int = 1, *, t0: float = 0.0) -> SolveReport:
         """Advance from t0 to t = 1 in ``n_steps`` equal load steps (cut back on failure).
