@@ -72,6 +72,8 @@ class Result:
     krylov_iterations: int = 0
     reuse: str = "off"
     cpu_per_step: float = float("nan")  # CPU time of this process per load step (s; all its threads)
+    tangents: int = 0  # residual + tangent assemblies (all steps)
+    residuals: int = 0  # residual-only assemblies (all steps)
 
 
 # ----------------------------------------------------------------------------------------- epcontrol
@@ -102,12 +104,14 @@ def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement"
     solver_obj = StaticSolver(body, NewtonOptions(rtol=RTOL, utol=RTOL, linear_solver=solver, tangent_reuse=reuse))
     ramp = ramp_between(body, states=[(act, "activation", 1.0)])
     ta = [0.0]
+    calls = {True: 0, False: 0}
     orig_if = body.internal_forces
 
     def inf(*a, **k):
         t = time.perf_counter()
         r = orig_if(*a, **k)
         ta[0] += time.perf_counter() - t
+        calls[bool(k.get("tangent", False))] += 1
         return r
 
     body.internal_forces = inf
@@ -116,7 +120,7 @@ def epcontrol_bar(shape, n_steps=4, solver="superlu", formulation="displacement"
     dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     tip = float(body.u[m.node_sets["xmax"], 0].mean())
     return Result(tip, dt / n_steps, rep.iterations, n_steps, body.n_dof, solver, ta[0], dt - ta[0],
-                  rep.factorisations, rep.krylov_iterations, reuse, cpu / n_steps)
+                  rep.factorisations, rep.krylov_iterations, reuse, cpu / n_steps, calls[True], calls[False])
 
 
 # ----------------------------------------------------------------------------------------- sfepy

@@ -127,7 +127,8 @@ def case_bar_static(quick):
                 note += (f"; CPU s per load step {e.cpu_per_step:.3g} vs sfepy {s.cpu_per_step:.3g} "
                          f"({s.cpu_per_step / e.cpu_per_step:.2f}x)")
             log(f"  bar_static {e.n_dofs:>7d} DOFs {label:>4s} {reuse:>8s}: epcontrol {e.time_per_step:.3f} s/step "
-                f"({e.iterations} it, {e.factorisations} factorisations, {e.krylov_iterations} GMRES it, {es}; "
+                f"({e.iterations} it, {e.tangents} residual+tangent and {e.residuals} residual-only assemblies, "
+                f"{e.factorisations} factorisations, {e.krylov_iterations} GMRES it, {es}; "
                 f"assembly {e.assembly_s:.2f} s, rest {e.linear_s:.2f} s)"
                 + (f", sfepy {s.time_per_step:.3f} s/step ({s.iterations} it, {ss})" if s else "")
                 + f"; CPU s/step {e.cpu_per_step:.3f}" + (f" vs {s.cpu_per_step:.3f}" if s else "")
@@ -138,7 +139,8 @@ def case_bar_static(quick):
             out.append(record("bar_static", e.n_dofs, "newton_iterations", e.iterations,
                               peer_value=s.iterations if s else None,
                               note=f"{label} solver, {newton}; 4 load steps; epcontrol {e.factorisations} "
-                                   f"factorisations, {e.krylov_iterations} GMRES iterations", **kw))
+                                   f"factorisations, {e.krylov_iterations} GMRES iterations, {e.tangents} "
+                                   f"residual+tangent and {e.residuals} residual-only assemblies", **kw))
     return out
 
 
