@@ -64,7 +64,6 @@ Size: the generalised-α integrator: its options, predictors, recursive halving 
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
