@@ -348,6 +348,11 @@ def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: 
                     ex.close()
                 except KeyboardInterrupt:  # a second Ctrl-C while closing: the tables come first
                     report.interrupted = True
+        if report.interrupted:  # a point committed by _store just before the signal, not yet noted
+            for h in to_run:
+                rec = read_record(out, h)
+                if rec is not None:
+                    records[h] = rec
         df = write_tables(out, sweep, records, log=log)
         if plot and not report.interrupted:
             try:

@@ -459,6 +459,31 @@ def test_ctrl_c_writes_partial_tables_then_resumes(tmp_path):
     assert (pd.read_csv(out / "status.csv").state == "done").all()
 
 
+def test_a_point_committed_just_before_the_interrupt_is_done_in_the_tables(tmp_path, monkeypatch):
+    """The signal lands after a point's files are committed but before the sweep noted it: the
+    tables written on the way out still count it (as the next run would), not 'pending'."""
+    from epcontrol.sweeps import engine, worker
+
+    out = tmp_path / "o"
+
+    class CommitThenInterrupt:
+        description = "test executor"
+
+        def run(self, tasks, on_result):
+            engine._store(out, worker.run_point(tasks[0]))  # committed, on_result never reached
+            raise KeyboardInterrupt
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(engine, "make_executor", lambda *a, **k: CommitThenInterrupt())
+    f = demo_sweep(tmp_path, "[grid]\nx = [1.0, 2.0, 3.0]\n")
+    assert run_cli(f, "--out", out, "-q") == 130
+    st = pd.read_csv(out / "status.csv")
+    assert list(st.state) == ["done", "pending", "pending"]
+    assert len(records(out)) == 1
+
+
 # --------------------------------------------------------------------------------------
 # dask.distributed: a real LocalCluster on loopback
 # --------------------------------------------------------------------------------------
