@@ -37,8 +37,10 @@ import numpy as np
 from .. import laws
 from .materials import BlemkerFibre, CriscioneShear, DLMActive, GaussianFibre, HillActive, MooneyRivlin
 from .region_state import region_state_for_block
+from .tensor import sym_cofactors
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+_sym_cofactors = _jit(sym_cofactors)  # the numpy path's C⁻¹ (kinematics.sym_inverse_voigt), compiled
 
 #: material codes of the compiled kernels
 CODES = {"MooneyRivlin": 0, "BlemkerFibre": 1, "CriscioneShear": 2, "DLMActive": 3, "HillActive": 4,
@@ -173,13 +175,8 @@ def cell_response(Fq, Jq, p_cell, fib, has_fibre, ent, codes, pars, states, vols
                     _, dU, d2U = laws.volumetric(J, vols[r, 0], int(vols[r, 1]))
                     pJ += dU * J
                     cc_vol += J * J * d2U + dU * J
-        i0 = c11 * c22 - c12 * c12
-        i1 = c00 * c22 - c02 * c02
-        i2 = c00 * c11 - c01 * c01
-        i3 = c12 * c02 - c01 * c22
-        i4 = c01 * c02 - c00 * c12
-        i5 = c01 * c12 - c11 * c02
-        rdet = 1.0 / (c00 * i0 + c01 * i3 + c02 * i5)
+        i0, i1, i2, i3, i4, i5, det = _sym_cofactors(c00, c11, c22, c01, c12, c02)
+        rdet = 1.0 / det
         C6[0], C6[1], C6[2], C6[3], C6[4], C6[5] = c00, c11, c22, c01, c12, c02
         k0, k1, k2, k3, k4, k5 = i0 * rdet, i1 * rdet, i2 * rdet, i3 * rdet, i4 * rdet, i5 * rdet
         Ci6[0], Ci6[1], Ci6[2], Ci6[3], Ci6[4], Ci6[5] = k0, k1, k2, k3, k4, k5

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tensor import EYE, SYM_I4, outer, sym_odot, trace, vouter
+from .tensor import EYE, SYM_I4, outer, sym_cofactors, sym_odot, trace, vouter
 
 
 @dataclass
@@ -179,15 +179,8 @@ def cofactor3_cf(A):
 
 def sym_inverse_voigt(C6):
     """(C⁻¹ in Voigt form, det C) of a symmetric tensor given in Voigt form (6, *batch)."""
-    c00, c11, c22, c01, c12, c02 = C6
-    i0 = c11 * c22 - c12 * c12
-    i1 = c00 * c22 - c02 * c02
-    i2 = c00 * c11 - c01 * c01
-    i3 = c12 * c02 - c01 * c22
-    i4 = c01 * c02 - c00 * c12
-    i5 = c01 * c12 - c11 * c02
-    det = c00 * i0 + c01 * i3 + c02 * i5
-    out = np.stack([i0, i1, i2, i3, i4, i5])
+    *cof, det = sym_cofactors(*C6)
+    out = np.stack(cof)
     out /= det
     return out, det
 

@@ -16,6 +16,19 @@ EYE = np.eye(3)
 SYM_I4 = 0.5 * (np.einsum("ik,jl->ijkl", EYE, EYE) + np.einsum("il,jk->ijkl", EYE, EYE))
 
 
+def sym_cofactors(c00, c11, c22, c01, c12, c02):
+    """Cofactors and determinant of a symmetric 3×3 tensor C in Voigt order (00, 11, 22, 01,
+    12, 02): C⁻¹ = (i0, i1, i2, i3, i4, i5)/det in the same order.  Plain arithmetic, so it
+    takes scalars (the compiled kernels call it through numba) or arrays (the numpy path)."""
+    i0 = c11 * c22 - c12 * c12
+    i1 = c00 * c22 - c02 * c02
+    i2 = c00 * c11 - c01 * c01
+    i3 = c12 * c02 - c01 * c22
+    i4 = c01 * c02 - c00 * c12
+    i5 = c01 * c12 - c11 * c02
+    return i0, i1, i2, i3, i4, i5, c00 * i0 + c01 * i3 + c02 * i5
+
+
 def transpose(A):
     """A^T over the last two axes."""
     return np.swapaxes(A, -1, -2)
