@@ -202,14 +202,7 @@ class Mesh:
             raise MeshError("points must have shape (n_nodes, 3)", file=src, value=pts.shape)
         n = len(pts)
 
-        if node_ids is None:
-            nids = np.arange(1, n + 1, dtype=np.int64)
-        else:
-            nids = np.asarray(node_ids).reshape(-1).astype(np.int64)
-            if nids.shape != (n,):
-                raise MeshError("node_ids must have one id per node", file=src,
-                                value=len(nids), allowed=n)
-            _check_unique(nids, "node id", src)
+        nids = _ids(node_ids, n, "node", src)
         finite = np.isfinite(pts).all(axis=1)
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])
@@ -251,15 +244,7 @@ class Mesh:
             offset += len(c)
         n_cells = offset
 
-        if cell_ids is None:
-            cids = np.arange(1, n_cells + 1, dtype=np.int64)
-        else:
-            cids = np.asarray(cell_ids).reshape(-1).astype(np.int64)
-            if cids.shape != (n_cells,):
-                raise MeshError("cell_ids must have one id per cell", file=src,
-                                value=len(cids), allowed=n_cells)
-            _check_unique(cids, "cell id", src)
-        self.cell_ids = cids
+        self.cell_ids = cids = _ids(cell_ids, n_cells, "cell", src)
 
         for bi, blk in enumerate(self.blocks):
             c = blk.cells
@@ -629,6 +614,17 @@ class Mesh:
         return Mesh(self.points[keep_nodes], blocks, node_sets=node_sets, cell_sets=cell_sets,
                     node_ids=self.node_ids[keep_nodes], cell_ids=self.cell_ids[g],
                     source=self.source)
+
+
+def _ids(ids, n: int, what: str, source) -> np.ndarray:
+    """The ``what`` ids (int64, one per item, unique), or 1 … n when ``ids`` is None."""
+    if ids is None:
+        return np.arange(1, n + 1, dtype=np.int64)
+    out = np.asarray(ids).reshape(-1).astype(np.int64)
+    if out.shape != (n,):
+        raise MeshError(f"{what}_ids must have one id per {what}", file=source, value=len(out), allowed=n)
+    _check_unique(out, f"{what} id", source)
+    return out
 
 
 def _check_unique(ids: np.ndarray, what: str, source) -> None:
