@@ -219,13 +219,18 @@ def _grid_values(key, spec, sweep_file) -> list:
     return list(values)
 
 
-def _range_values(key, spec, sweep_file) -> list:
-    for k in ("start", "stop"):
+def _require_finite(spec, keys, *, key, sweep_file, where, allowed, prefix):
+    """Each of ``keys`` is in the table ``spec`` and a finite number, else a one-line error."""
+    for k in keys:
         if k not in spec:
-            raise _err(sweep_file, f"range in [grid] is missing '{k}'", key=key, value=spec,
-                       allowed="{start, stop, num} or {start, stop, step}")
+            raise _err(sweep_file, f"{where} is missing '{k}'", key=key, value=spec, allowed=allowed)
         if not _is_number(spec[k]) or not math.isfinite(spec[k]):
-            raise _err(sweep_file, f"range '{k}' must be a finite number", key=key, value=spec[k])
+            raise _err(sweep_file, f"{prefix}'{k}' must be a finite number", key=key, value=spec[k])
+
+
+def _range_values(key, spec, sweep_file) -> list:
+    _require_finite(spec, ("start", "stop"), key=key, sweep_file=sweep_file, where="range in [grid]",
+                    allowed="{start, stop, num} or {start, stop, step}", prefix="range ")
     start, stop = spec["start"], spec["stop"]
     has_num, has_step = "num" in spec, "step" in spec
     if has_num == has_step:
@@ -309,12 +314,8 @@ def _random_values(random: dict, sweep_file) -> tuple[list, dict, int | None]:
             idx = rng.integers(0, len(choices), size=samples)
             out[key] = [_deepcopy(choices[int(i)]) for i in idx]
             continue
-        for k in ("low", "high"):
-            if k not in spec:
-                raise _err(sweep_file, f"distribution in [random] is missing '{k}'", key=key, value=spec,
-                           allowed="{low, high} or {choices = [...]}")
-            if not _is_number(spec[k]) or not math.isfinite(spec[k]):
-                raise _err(sweep_file, f"'{k}' must be a finite number", key=key, value=spec[k])
+        _require_finite(spec, ("low", "high"), key=key, sweep_file=sweep_file, where="distribution in [random]",
+                        allowed="{low, high} or {choices = [...]}", prefix="")
         low, high = spec["low"], spec["high"]
         log, integer = spec.get("log", False), spec.get("integer", False)
         for name, flag in (("log", log), ("integer", integer)):
