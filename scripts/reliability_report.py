@@ -12,7 +12,7 @@ Sections, each computed now (nothing is copied from an earlier run except the so
    never a traceback or a hang).
 2. Failure cases: tests/test_reliability.py run under pytest (numerical failures, atomic
    writes, interrupts, overwrites, bad meshes/scripts), with the outcome of each, and the
-   property tests of tests/test_properties.py (how many, which laws).
+   property tests of tests/fem/test_properties.py (how many, which laws).
 3. Soak: the figures of ``benchmarks/soak.py`` (read from its JSON, or run with
    ``--run-soak``).
 """
@@ -154,9 +154,9 @@ def pytest_section(log) -> str:
         sys.path.remove(str(TESTS))
     results, durations, summary = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("test_reliability.py", "test_properties.py", "test_fuzz.py", "test_output_safety.py",
+        for name in ("test_reliability.py", "fem/test_properties.py", "test_fuzz.py", "test_output_safety.py",
                      "test_adversarial_inputs.py", "test_signals.py"):
-            xml = Path(tmp) / f"{name}.xml"
+            xml = Path(tmp) / f"{name.replace('/', '_')}.xml"
             log(f"pytest tests/{name}")
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-W",
@@ -182,13 +182,13 @@ def pytest_section(log) -> str:
     for (f, _), states in results.items():
         c = per_file.setdefault(f, collections.Counter())
         c.update(states)
-    prop = [k[1] for k in results if k[0] == "test_properties.py"]
+    prop = [k[1] for k in results if k[0] == "fem/test_properties.py"]
     lines = ["## 2. Failure cases and property tests", "",
              "`tests/test_reliability.py` (run now):", "",
              _table(["case", "expected", "result (parametrisations)"], rows), "",
              "Test files run now: " + "; ".join(f"`{f}` {dict(c)} in {summary.get(f, 0):.0f} s"
                                                 for f, c in sorted(per_file.items())) + ".", "",
-             "`tests/test_properties.py` (hypothesis, derandomised, no example database): for every law -- "
+             "`tests/fem/test_properties.py` (hypothesis, derandomised, no example database): for every law -- "
              "Mooney–Rivlin (5 parameters), Blemker passive fibre (exponential and linear pieces), Criscione "
              "shear, DLM active (full and isochoric stretch, with the integrator's stretch-rate gain, with "
              "reflex delay), Hill active (with and without FV) -- and random parameters: S and ℂ symmetric "

@@ -16,6 +16,7 @@ from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, Hi
                                      MooneyRivlin, Volumetric, stress_and_tangent)
 from epcontrol.fem.tensor import random_rotation
 from epcontrol.muscles import hill, lambda_model
+from fd_checks import energy, fd_stress, fd_tangent, stress, with_fibre_stretch  # tests/fem/fd_checks.py
 
 SETTINGS = settings(max_examples=30, deadline=None)
 SEEDS = st.integers(0, 2**32 - 1)
@@ -37,68 +38,9 @@ def random_F(rng, amplitude=0.25):
             return F
 
 
-def with_fibre_stretch(F, a0, target, isochoric):
-    """F·(I + (s − 1) a0⊗a0): the fibre stretch (full or isochoric) becomes ``target``."""
-    lam = np.linalg.norm(F @ a0)
-    if isochoric:
-        s = (target / (np.linalg.det(F) ** (-1.0 / 3.0) * lam)) ** 1.5
-    else:
-        s = target / lam
-    return F @ (np.eye(3) + (s - 1.0) * np.outer(a0, a0))
-
-
-def sqrtm_spd(C):
-    w, V = np.linalg.eigh(C)
-    return (V * np.sqrt(w)) @ V.T
-
-
-def stress(mat, F, a0, state):
-    return stress_and_tangent(mat, Kinematics(F[None], None if a0 is None else a0[None]), state,
-                              tangent=False)[0][0]
-
-
 def stress_tangent(mat, F, a0, state):
     S, CC = stress_and_tangent(mat, Kinematics(F[None], None if a0 is None else a0[None]), state)
     return S[0], CC[0]
-
-
-def energy(mat, F, a0):
-    kin = Kinematics(F[None], None if a0 is None else a0[None], tangent=False)
-    return float(mat.energy({n: kin.invariant(n).value for n in mat.invariants}, {})[0])
-
-
-def sym_unit(k, l):
-    E = np.zeros((3, 3))
-    E[k, l] += 0.5
-    E[l, k] += 0.5
-    return E
-
-
-def fd_tangent(mat, F, a0, state, rel_h=1e-6):
-    """ℂ_IJKL = 2 ∂S_IJ/∂C_KL by central differences in C (symmetric perturbations, F = √C)."""
-    C = F.T @ F
-    h = rel_h * np.abs(C).max()
-    out = np.zeros((3, 3, 3, 3))
-    for k in range(3):
-        for l in range(3):
-            E = sym_unit(k, l)
-            Sp = stress(mat, sqrtm_spd(C + h * E), a0, state)
-            Sm = stress(mat, sqrtm_spd(C - h * E), a0, state)
-            out[:, :, k, l] = (Sp - Sm) / h  # 2 (S+ − S−)/(2h)
-    return out
-
-
-def fd_stress_from_energy(mat, F, a0, rel_h=1e-6):
-    """S_IJ = 2 ∂W/∂C_IJ by central differences of the energy."""
-    C = F.T @ F
-    h = rel_h * np.abs(C).max()
-    out = np.zeros((3, 3))
-    for k in range(3):
-        for l in range(3):
-            E = sym_unit(k, l)
-            out[k, l] = (energy(mat, sqrtm_spd(C + h * E), a0)
-                         - energy(mat, sqrtm_spd(C - h * E), a0)) / h
-    return out
 
 
 # ---------------------------------------------------------------------- the laws under test
@@ -178,7 +120,7 @@ def test_tangent_major_symmetry(name, seed):
 def test_stress_is_energy_derivative(name, seed):
     mat, F, a0, _ = case(name, np.random.default_rng(seed))
     S = stress(mat, F, a0, {})
-    fd = fd_stress_from_energy(mat, F, a0)
+    fd = fd_stress(mat, F, a0)
     err = np.abs(fd - S).max() / np.abs(S).max()
     assert err < 1e-6, f"{name}: |S − 2∂W/∂C| / |S| = {err:.2e}"
 

@@ -39,6 +39,7 @@ from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, Hi
                                      MooneyRivlin, Volumetric, stress_and_tangent)
 from epcontrol.fem.materials.base import stress_and_voigt_tangent
 from epcontrol.fem.tensor import random_rotation
+from fd_checks import energy, fd_stress, fd_tangent, with_fibre_stretch  # tests/fem/fd_checks.py
 
 PROPS = settings(max_examples=15, deadline=None, derandomize=True, database=None,
                  suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
@@ -65,16 +66,6 @@ def unit_vector(draw):
     n = np.linalg.norm(v)
     assume(n > 0.2)
     return v / n
-
-
-def with_fibre_stretch(F, a0, target, isochoric):
-    """F·(I + (s − 1) a0⊗a0): the fibre stretch (full or isochoric) becomes ``target``."""
-    lam = np.linalg.norm(F @ a0)
-    if isochoric:
-        s = (target / (np.linalg.det(F) ** (-1.0 / 3.0) * lam)) ** 1.5
-    else:
-        s = target / lam
-    return F @ (np.eye(3) + (s - 1.0) * np.outer(a0, a0))
 
 
 def avoid(x, kinks, gap):
@@ -162,49 +153,6 @@ def voigt_path(mat, F, a0, state):
     S6, D = S6[:, 0, 0], D[:, :, 0, 0]
     idx = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2]])
     return S6[idx], voigt_to_tensor(D), D
-
-
-def energy(mat, F, a0):
-    kin = Kinematics(F[None], None if a0 is None else a0[None], tangent=False)
-    return float(mat.energy({n: kin.invariant(n).value for n in mat.invariants}, {})[0])
-
-
-def sqrtm_spd(C):
-    w, V = np.linalg.eigh(C)
-    return (V * np.sqrt(w)) @ V.T
-
-
-SYM_DIRS = [(k, l) for k in range(3) for l in range(k, 3)]
-
-
-def sym_unit(k, l):
-    E = np.zeros((3, 3))
-    E[k, l] += 0.5
-    E[l, k] += 0.5
-    return E
-
-
-def fd_tangent(mat, F, a0, state, rel_h=1e-6):
-    """ℂ_IJKL = 2 ∂S_IJ/∂C_KL by central differences in C (F = √C: S depends on C only)."""
-    C = F.T @ F
-    h = rel_h * np.abs(C).max()
-    out = np.zeros((3, 3, 3, 3))
-    for k, l in SYM_DIRS:
-        E = sym_unit(k, l)
-        Sp, _ = tensor_path(mat, sqrtm_spd(C + h * E), a0, state, tangent=False)
-        Sm, _ = tensor_path(mat, sqrtm_spd(C - h * E), a0, state, tangent=False)
-        out[:, :, k, l] = out[:, :, l, k] = (Sp - Sm) / h
-    return out
-
-
-def fd_stress(mat, F, a0, rel_h=1e-6):
-    C = F.T @ F
-    h = rel_h * np.abs(C).max()
-    out = np.zeros((3, 3))
-    for k, l in SYM_DIRS:
-        E = sym_unit(k, l)
-        out[k, l] = out[l, k] = (energy(mat, sqrtm_spd(C + h * E), a0) - energy(mat, sqrtm_spd(C - h * E), a0)) / h
-    return out
 
 
 def rel(a, b):
