@@ -124,7 +124,8 @@ class FEMEnv(gym.Env):
     """Base env over an FE muscle model (see the module docstring for the contract).
 
     ``dt`` (s): solver step; ``frame_skip``: solver steps per control step; ``rho_inf``,
-    ``alpha`` (1/s), ``beta`` (s), ``max_cutbacks``: :class:`DynamicsOptions`;
+    ``alpha`` (1/s), ``beta`` (s), ``max_cutbacks``, ``predictor`` (the first Newton guess,
+    "velocity": u_n + Δt·v_n, or "constant": u_n): :class:`DynamicsOptions`;
     ``failure_penalty``: subtracted from the reward of a step that ends in a numerical
     failure; ``normalize_actions``: expose the action box as [−1, 1]ⁿ; ``render_mode``:
     None or "rgb_array"; ``tangent_reuse``: the Newton option of the dynamics ("off",
@@ -137,7 +138,8 @@ class FEMEnv(gym.Env):
 
     def __init__(self, *, dt: float = 0.002, frame_skip: int = 5, rho_inf: float = 0.8, alpha: float = 40.0,
                  beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off"):
+                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off",
+                 predictor: str = "velocity"):
         dt = check_number("dt", dt, gt=0.0, unit="s")
         frame_skip = check_int("frame_skip", frame_skip, ge=1)
         failure_penalty = check_number("failure_penalty", failure_penalty, ge=0.0)
@@ -150,7 +152,7 @@ class FEMEnv(gym.Env):
             raise InputError("unknown tangent_reuse", key="tangent_reuse", value=tangent_reuse,
                              allowed=", ".join(TANGENT_REUSE))
         self.dynamics_options = DynamicsOptions(dt=float(dt), rho_inf=rho_inf, alpha=alpha, beta=beta,
-                                                max_cutbacks=max_cutbacks,
+                                                max_cutbacks=max_cutbacks, predictor=predictor,
                                                 newton=NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse))
         self.failure_penalty = float(failure_penalty)
         self.normalize_actions = check_bool("normalize_actions", normalize_actions)

@@ -105,6 +105,7 @@ class LipProtrusionEnv(FEMEnv):
     ``tangent_reuse``       "krylov"               keep the factorised effective matrix across Newton
                                                    iterations and steps (GMRES on the current one;
                                                    :mod:`epcontrol.fem.dynamics`); "off": refactorise
+    ``predictor``           "velocity"             first Newton guess u_n + Δt·v_n ("constant": u_n)
     ======================  =====================  ==========================================================
 
     Reachable protrusion (static equilibrium of the strongest command, measured): coarse lips
@@ -122,7 +123,8 @@ class LipProtrusionEnv(FEMEnv):
                  mu: float = 0.01, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
                  effort_weight: float = 0.01, dt: float = 0.005, frame_skip: int = 2, rho_inf: float = 0.8,
                  alpha: float = 19.0, beta: float = 0.055, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov"):
+                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov",
+                 predictor: str = "velocity"):
         if muscle_model not in MUSCLE_MODELS:
             raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
                              allowed=", ".join(MUSCLE_MODELS))
@@ -165,7 +167,7 @@ class LipProtrusionEnv(FEMEnv):
         super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
                          max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
                          normalize_actions=normalize_actions, render_mode=render_mode,
-                         tangent_reuse=tangent_reuse)
+                         tangent_reuse=tangent_reuse, predictor=predictor)
 
     @staticmethod
     def _face_geometry(geometry, data_dir) -> FaceGeometry:

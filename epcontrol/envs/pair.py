@@ -109,7 +109,8 @@ class MusclePairEnv(FEMEnv):
                                                    ``rho_inf`` 0.8, ``max_cutbacks`` 8,
                                                    ``failure_penalty`` 100, ``normalize_actions``
                                                    False, ``render_mode`` None | "rgb_array" |
-                                                   "human" (:mod:`.render`), ``tangent_reuse`` "off"
+                                                   "human" (:mod:`.render`), ``tangent_reuse`` "off",
+                                                   ``predictor`` "velocity" (first Newton guess)
     ======================  =====================  ==========================================================
 
     ``sigma_max``, ``lc``, ``mu``, ``td`` are shorthands: each replaces that field of the

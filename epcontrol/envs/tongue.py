@@ -90,6 +90,7 @@ class TongueEnv(FEMEnv):
     ``normalize_actions``   False                expose the action box as [−1, 1]
     ``render_mode``         None                 None | "rgb_array"
     ``tangent_reuse``       "krylov"             Newton factorisation reuse in the dynamics
+    ``predictor``           "velocity"           first Newton guess u_n + Δt·v_n ("constant": u_n)
     ======================  ===================  ==============================================================
     """
 
@@ -98,7 +99,8 @@ class TongueEnv(FEMEnv):
                  excitation_max: float = 0.2, position_weight: float = 1000.0, effort_weight: float = 0.01,
                  gravity: bool = False, dt: float = 0.01, frame_skip: int = 1, rho_inf: float = 0.8,
                  alpha: float = 40.0, beta: float = 0.03, max_cutbacks: int = 6, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov"):
+                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov",
+                 predictor: str = "velocity"):
         if muscle_model not in MUSCLE_MODELS:
             raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
                              allowed=", ".join(MUSCLE_MODELS))
@@ -131,7 +133,8 @@ class TongueEnv(FEMEnv):
         self.target = self._rest.copy()
         super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
                          max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                         normalize_actions=normalize_actions, render_mode=render_mode, tangent_reuse=tangent_reuse)
+                         normalize_actions=normalize_actions, render_mode=render_mode, tangent_reuse=tangent_reuse,
+                         predictor=predictor)
 
     def _check_targets(self, targets) -> dict:
         if not isinstance(targets, dict) or not targets:
