@@ -1,7 +1,7 @@
 """Native vector env throughput: summed env steps/s for N copies stepped in the thread pool.
 
     python benchmarks/vector_env.py [--sizes 1,2,4,8,16,64] [--steps 5] [--rounds 3] [--threads T]
-                                    [--env pair|lips] [--sync] [--processes] [--phases] [--json OUT]
+                                    [--env pair|lips] [--sync] [--processes] [--phases] [--bound] [--json OUT]
 
 For each round (``--rounds``; the machine is shared, so the peers are timed in alternation and
 the medians over rounds reported): one env stepped alone (``gym.make``), then for each N
@@ -18,6 +18,9 @@ ratios taken within a round):
   ratio native / sync;
 * with ``--processes``: T processes each stepping one env alone at the same time (no shared
   interpreter: what the cores give this round), the ratio native N = T / that.
+
+``--bound``: the ceiling of any lockstep vector env of N = T envs: their steps timed one after the
+other (CPU time, no contention), n · mean(t) / mean over vector steps of the slowest env's t.
 
 ``--phases``: the CPU time (``time.thread_time``) of one env step split into the compiled
 whole-step call (nogil) and the rest (Python holding the GIL: packing, write-back, observation,
@@ -159,6 +162,33 @@ def phases(env_id, kw, steps, n):
     return out
 
 
+def lockstep_bound(env_id, kw, steps, n):
+    """The most any lockstep vector env of ``n`` envs on ``n`` free cores can give over one env:
+    n envs stepped one after the other in this thread (no contention), each env step's CPU time
+    ``t_ik`` taken (``time.thread_time``); a vector step can end no sooner than its slowest env,
+    so summed steps/s ≤ n / max_i t_ik per step, and the bound is
+    n · mean(t) / mean_k(max_i t_ik) (one env alone runs at 1 / mean(t)).  Returns
+    (bound, mean t, mean max t)."""
+    envs = [gym.make(env_id, **kw) for _ in range(n)]
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+    acts = actions_for(envs[0].action_space, steps + 1, n)
+    for i, e in enumerate(envs):
+        e.step(acts[0, i])
+    t = np.empty((steps, n))
+    for k in range(steps):
+        for i, e in enumerate(envs):
+            t0 = time.thread_time()
+            _, _, term, trunc, _ = e.step(acts[k + 1, i])
+            t[k, i] = time.thread_time() - t0
+            if term or trunc:
+                e.reset()
+    for e in envs:
+        e.close()
+    mean, mean_max = float(t.mean()), float(t.max(axis=1).mean())
+    return n * mean / mean_max, mean, mean_max
+
+
 def run(env, sizes, steps, threads, sync, rounds=1, processes=False):
     env_id, kw = IDS[env], KWARGS[env]
     n_threads = threads or default_threads()
@@ -237,6 +267,8 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (medians reported)")
     ap.add_argument("--processes", action="store_true", help="also time one env per process, T processes at once")
     ap.add_argument("--phases", action="store_true", help="CPU time of an env step: compiled call vs the rest")
+    ap.add_argument("--bound", action="store_true",
+                    help="the lockstep bound n·mean(t)/mean(max t) of N = threads envs (their step-time spread)")
     ap.add_argument("--json", type=Path, default=Path(__file__).parent / "results" / "vector_env.json")
     a = ap.parse_args(argv)
     try:
@@ -257,6 +289,14 @@ def main(argv=None):
                 records.append(dict(case="vector_env_phases", size=n if k != "alone" else 1, metric=f"cpu_{part}_s",
                                     value=v[part], peer=None, peer_value=None, ratio=None,
                                     note=f"{IDS[a.env]}: {k}, CPU time per env step"))
+    if a.bound:
+        n = a.threads or default_threads()
+        b, mean, mean_max = lockstep_bound(IDS[a.env], KWARGS[a.env], max(a.steps, 20), n)
+        print(f"lockstep bound, N = {n}: {b:.3f}x one env (CPU per env step {1e3 * mean:.3f} ms, "
+              f"slowest of the {n} per vector step {1e3 * mean_max:.3f} ms)")
+        records.append(dict(case="vector_env_bound", size=n, metric="lockstep_bound", value=b, peer=None,
+                            peer_value=None, ratio=None,
+                            note=f"{IDS[a.env]}: n·mean/mean(max) of the env step CPU times, the same actions"))
     records += run(a.env, sizes, a.steps, a.threads, a.sync, a.rounds, a.processes)
     meta = {"python": platform.python_version(), "machine": platform.machine(), "cores": os.cpu_count(),
             "threads": a.threads or default_threads(), "steps": a.steps, "rounds": a.rounds, "env": a.env,

@@ -54,7 +54,9 @@ generalised-α step.
   dα/dt = (u − α)/τ(u, α) (:func:`epcontrol.muscles.hill.activation_step`).
 
 **Step control**: a step that fails (Newton does not converge, an element inverts, a number
-is not finite) is undone and replaced by two half steps, recursively, up to
+is not finite) is undone; with the velocity predictor it is first tried once more from
+u₁ = u₀ (the constant predictor: a velocity extrapolated into a sudden stop can overshoot
+into inverted cells), then replaced by two half steps, recursively, up to
 ``max_cutbacks`` halvings; then :class:`~epcontrol.errors.ConvergenceError` (or
 :class:`~epcontrol.errors.InvertedElementError`) names the step, the time and the cells,
 and the body keeps the last accepted state.
@@ -105,8 +107,8 @@ class DynamicsOptions:
     history_dt: float | None = field(default=None, metadata={"gt": 0.0, "unit": "s"})
     max_cutbacks: int = 8
     newton: NewtonOptions = field(default_factory=lambda: NewtonOptions(max_iter=25))
-    #: first Newton guess: "constant" (u_n) or "velocity" (u_n + Δt·v_n)
-    predictor: str = "constant"
+    #: first Newton guess: "velocity" (u_n + Δt·v_n) or "constant" (u_n)
+    predictor: str = "velocity"
 
     def __post_init__(self):
         if self.predictor not in ("constant", "velocity"):
@@ -198,6 +200,9 @@ class Dynamics:
         self.n_steps = 0
         self.cutbacks = 0
         self.iterations = 0
+        #: failed steps tried once more from u₀ (velocity predictor; see Step control)
+        self.retries = 0
+        self._from_rest = False
         n = b.n_dof
         self._v = np.zeros(n)
         self._a = np.zeros(n)
@@ -343,15 +348,25 @@ class Dynamics:
             it = self._try_step(t_new, cmd, frc)
             return it, 0
         except StepFailed as e:
-            if depth >= self.options.max_cutbacks:
-                raise e.error(f"dynamic step failed: {e.reason}; {depth} cut-backs did not help "
-                          f"(last good state kept at t = {self.t:.6g} s)",
-                          step=self.n_steps + 1, time=t_new, cells=e.cells) from None
-            self.cutbacks += 1
-            t_mid = 0.5 * (self.t + t_new)
-            i1, c1 = self._advance_interval(t_mid, cmd, frc, depth + 1)
-            i2, c2 = self._advance_interval(t_new, cmd, frc, depth + 1)
-            return i1 + i2, 1 + c1 + c2
+            failed = e
+        if self.options.predictor == "velocity":  # the same step once more from u₀ before halving it
+            self.retries += 1
+            self._from_rest = True
+            try:
+                return self._try_step(t_new, cmd, frc), 0
+            except StepFailed as e:
+                failed = e
+            finally:
+                self._from_rest = False
+        if depth >= self.options.max_cutbacks:
+            raise failed.error(f"dynamic step failed: {failed.reason}; {depth} cut-backs did not help "
+                               f"(last good state kept at t = {self.t:.6g} s)",
+                               step=self.n_steps + 1, time=t_new, cells=failed.cells) from None
+        self.cutbacks += 1
+        t_mid = 0.5 * (self.t + t_new)
+        i1, c1 = self._advance_interval(t_mid, cmd, frc, depth + 1)
+        i2, c2 = self._advance_interval(t_new, cmd, frc, depth + 1)
+        return i1 + i2, 1 + c1 + c2
 
     def _try_step(self, t_new, cmd, frc) -> int:
         if self.restarts:
@@ -502,7 +517,8 @@ class _TimeStep:
         return _Trial(u, v, a, fint, K, R, rn, scale, uscale)
 
     def start(self):
-        u = self.u0 + self.dt * self.v0 if self.dyn.options.predictor == "velocity" else self.u0.copy()
+        velocity = self.dyn.options.predictor == "velocity" and not self.dyn._from_rest
+        u = self.u0 + self.dt * self.v0 if velocity else self.u0.copy()
         u[self.pres] = self.body.bc_value[self.pres]
         return self._checked(u)
 

@@ -301,7 +301,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     ``euler``: implicit Euler steps still due (:attr:`Dynamics.euler_steps`; given on entry, and
     set to ``euler_restart`` at each time of ``restarts``, :attr:`Dynamics.restarts`).
 
-    ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies] (added to).
+    ``counters``: [n_steps, iterations, cutbacks, tangent re-assemblies, retries from u_n] (added to).
     """
     dt_nom = fopt[FO_DT]
     eps = 1e-9 * dt_nom
@@ -355,6 +355,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
     kd = np.empty(nnz)
     c_a = c_v = 0.0
     ir = 0
+    from_rest = False  # the retry of a failed step from u_n (Dynamics' step control)
     while t < t_end - eps:
         # a delayed command jump arrives at restarts[ir] (Dynamics.restarts): restart there
         while ir < restarts.shape[0] and restarts[ir] <= t + eps:
@@ -445,8 +446,9 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
             csr_matvec(indptr, indices, Cd, v_n, Cv)
             for i in range(n_dof):
                 hist[i] = am * Ma[i] + af * (Cv[i] + fint_n[i] - fext_n[i])
+            velocity = iopt[IO_PREDICTOR] != 0 and not from_rest
             for i in range(n_dof):
-                u[i] = u_n[i] + dt * v_n[i] if iopt[IO_PREDICTOR] != 0 else u_n[i]
+                u[i] = u_n[i] + dt * v_n[i] if velocity else u_n[i]
             for k in range(pres.shape[0]):
                 u[pres[k]] = bc_value[pres[k]]
             fext_nrm = norm_sel(fext, free)
@@ -554,6 +556,14 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
             if status == OK and iters < 0:
                 status = NO_CONVERGENCE
             if status != OK:
+                if velocity:  # the same step once more from u_n before halving it
+                    from_rest = True
+                    counters[4] += 1
+                    stack_t[ns] = t_new
+                    stack_d[ns] = depth
+                    ns += 1
+                    continue
+                from_rest = False
                 if depth >= max_cut:
                     return t, status, pending
                 counters[2] += 1
@@ -565,6 +575,7 @@ def advance(t, t_end, iopt, fopt, u_n, v_n, a_n, fint_n, fext_n, base_f, load_un
                 ns += 2
                 continue
             # --- accept
+            from_rest = False
             u_n[:] = u
             v_n[:] = v
             a_n[:] = a
@@ -741,7 +752,7 @@ class FastStepper:
         self.sr, self.sr_prev, self.rate = (np.zeros((n_m, maxr, nq)) for _ in range(3))
         self.lbuf = np.zeros((n_m, 1, 2 * maxr * nq))
         self.ly_last, self.ly0 = np.zeros((n_m, 2 * maxr * nq)), np.zeros((n_m, 2 * maxr * nq))
-        self.counters = np.zeros(4, dtype=np.int64)
+        self.counters = np.zeros(5, dtype=np.int64)
         self.sec, self.means = np.empty(n_m), np.empty(n_m)
         self.no_unit, self.no_loads = np.zeros(b.n_dof), np.zeros((0, 3))
         # the kernel state rows left by the last interval and the region-state objects written
@@ -922,6 +933,7 @@ class FastStepper:
         dyn.n_steps += int(counters[0])
         dyn.iterations += int(counters[1])
         dyn.cutbacks += int(counters[2])
+        dyn.retries += int(counters[4])
         self._write_back(taken, states)
         if sec_ok:
             dyn._section = Observed(dyn, dict(zip(self.names, self.sec.tolist())),

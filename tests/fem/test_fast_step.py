@@ -76,6 +76,33 @@ def test_rerun_bit_identical():
             assert np.array_equal(p, q)
 
 
+def _pushed_pair(predictor):
+    """100 N on the junction from rest, Δt = 12.5 ms: (displacement, retries, cut-backs, steps)."""
+    from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
+    from epcontrol.models import MuscleLaw, MusclePair
+
+    pair = MusclePair(n_length=4, n_width=2, passive=False, law=MuscleLaw(mu=0.01, td=0.0))
+    pair.equilibrate({"agonist": 0.09, "antagonist": 0.09}, n_steps=1)
+    dyn = Dynamics(pair, options=DynamicsOptions(dt=0.0125, predictor=predictor))
+    dyn.advance(0.2, forces=pair.body.forces + pair.junction_load_forces(100.0))
+    return pair.displacement(), dyn.retries, dyn.cutbacks, dyn.n_steps
+
+
+def test_failed_velocity_guess_is_retried_from_rest_before_halving():
+    """The pushed junction stops against the antagonist: a velocity guess u₀ + Δt·v₀ then
+    overshoots and its Newton fails; the step is tried again from u₀ and converges, so no step is
+    halved, in both paths alike, and the motion is the constant predictor's (the same equations)."""
+    x, retries, cuts, n = _pushed_pair("velocity")
+    with numpy_path():
+        x_ref, retries_ref, cuts_ref, n_ref = _pushed_pair("velocity")
+    x_const, retries_const, cuts_const, _ = _pushed_pair("constant")
+    assert retries >= 1 and cuts == 0 and n == 16
+    assert (retries_ref, cuts_ref, n_ref) == (retries, cuts, n)
+    assert x == pytest.approx(x_ref, rel=1e-9)
+    assert retries_const == 0 and cuts_const == 0
+    assert x == pytest.approx(x_const, rel=1e-7) and x > 0.0
+
+
 @pytest.mark.parametrize("kw", [dict(action_mode="lambda"), dict(action_mode="activation", frac=(0.02, 0.08)),
                                 dict(action_mode="lambda", td=0.004), dict(action_mode="rc", passive=False)],
                          ids=lambda k: "-".join(f"{a}={b}" for a, b in k.items()))
