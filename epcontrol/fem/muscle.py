@@ -65,6 +65,7 @@ class Muscle:
     @property
     def model(self) -> str:
         """The law kind under its name before issue 19 (read-only; use :attr:`kind`)."""
+        warnings.warn("Muscle.model is now Muscle.kind", DeprecationWarning, stacklevel=2)
         return self.kind
 
     @property

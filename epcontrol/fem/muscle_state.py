@@ -30,7 +30,7 @@ class MuscleState:
         self.rate = [np.zeros_like(a) for a in sr]
         self.td = float(muscle.td)
         self.line = DelayLine(self.td, history_dt, self._pack(sr, self.rate), t0) if self.td > 0 else None
-        self.hill = muscle.model == "hill"
+        self.hill = muscle.kind == "hill"
         self.activation = float(self.region.state.get("activation", 0.0)) if self.hill else None
         self._trial = None
         self._saved_state = dict(self.region.state)

@@ -143,7 +143,9 @@ def test_the_law_kind_is_kind_and_model_its_deprecated_old_name():
     assert MusclePair(n_length=1, n_width=1).muscles["agonist"].kind == "dlm"  # the default
     with pytest.warns(DeprecationWarning, match=r"MusclePair\(model=...\) is now MusclePair\(kind=...\)"):
         old = MusclePair(model="hill", n_length=1, n_width=1)
-    assert old.muscles["agonist"].kind == "hill" and old.muscles["agonist"].model == "hill"
+    assert old.muscles["agonist"].kind == "hill"
+    with pytest.warns(DeprecationWarning, match=r"Muscle\.model is now Muscle\.kind"):
+        assert old.muscles["agonist"].model == "hill"
     with pytest.warns(DeprecationWarning, match="FibreBar"):
         assert FibreBar(model="hill", n_length=1, n_width=1).muscles["muscle"].kind == "hill"
     with pytest.raises(InputError, match="give kind= only"):
