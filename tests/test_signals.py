@@ -76,10 +76,11 @@ def _env():
 def test_a_signalled_sweep_writes_its_tables_ends_its_workers_and_releases_the_lock(tmp_path, executor, sig):
     if executor == "dask":
         pytest.importorskip("distributed")
-    # 24 points of 1 s on 2 workers: about 12 s of work once the first is done, far more than the
-    # signal needs (the test sends it as soon as one point is on disk)
+    # 24 points of 2 s on 2 workers: about 24 s of work once the first is done, far more than the
+    # signal needs (the test sends it as soon as one point is on disk; with 1 s points a dask run
+    # under a load of 4 on 2 cores once finished before the signal arrived)
     xs = ", ".join(f"{k}.0" for k in range(1, 25))
-    f = demo_sweep(tmp_path, f"[set]\nsleep = 1.0\n[grid]\nx = [{xs}]\n")
+    f = demo_sweep(tmp_path, f"[set]\nsleep = 2.0\n[grid]\nx = [{xs}]\n")
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
                              "--executor", executor, "--workers", "2"], env=_env(), cwd=tmp_path,
