@@ -1,6 +1,6 @@
 """Temporal convergence of ``MusclePair-v0``: the env's solver step dt against a 4× finer one.
 
-    python benchmarks/dt_study.py [--steps N] [--json OUT]
+    python benchmarks/dt_study.py [--steps N] [--json OUT] [--cases lambda,"lambda td=0.01"]
 
 For each action mode (lambda, rc, activation) and a reflex delay (lambda, td = 10 ms), one
 rollout of N control steps (control period 10 ms; the same random actions, uniform in the
@@ -61,12 +61,23 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--json", default=str(HERE / "dt_study.json"))
+    ap.add_argument("--cases", default=None,
+                    help="comma-separated case names to run (default: all: " + ", ".join(c[0] for c in CASES) + ")")
+    ap.add_argument("--frame-skips", default=None, help="comma-separated frame_skip values (default: 5,3,2,1)")
     args = ap.parse_args(argv)
+    names = [c[0] for c in CASES]
+    chosen = names if args.cases is None else [c.strip() for c in args.cases.split(",")]
+    for c in chosen:
+        if c not in names:
+            ap.error(f"--cases: unknown case {c!r}; allowed: {', '.join(names)}")
+    skips = FRAME_SKIPS if args.frame_skips is None else tuple(int(x) for x in args.frame_skips.split(","))
     rows = []
     print(f"{'case':<16} {'dt (ms)':>8} {'x err/motion':>13} {'F err/range':>12} {'motion (mm)':>12} "
           f"{'iters/step':>10} {'substeps':>9} {'steps/s':>8}")
     for mode, extra, frac in CASES:
-        for fs in FRAME_SKIPS:
+        if mode not in chosen:
+            continue
+        for fs in skips:
             x, f, it, sub, rate = rollout(mode, extra, frac, fs, args.steps)
             xr, fr, *_ = rollout(mode, extra, frac, 4 * fs, args.steps)
             motion = float(xr.max() - xr.min())
