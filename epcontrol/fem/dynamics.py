@@ -35,7 +35,10 @@ and a₀ = 0,
 with the stretch rate (SR₁ − SR₀)/Δt: it uses neither the pre-jump a₀, f_int,₀ nor SR(t₋₁),
 which would be O(1) wrong over one step (an O(Δt) global error per jump); its own local error
 is O(Δt²), and it ends on the equation of motion, the consistent start of the next
-generalised-α step.
+generalised-α step.  With a reflex delay td the rate jump re-enters the law through
+µ·dSR/dt(t − td) at t₀ + td and makes the rate jump again there, and so on at every t₀ + k·td
+(the breaking points of the delay equation; the over-damped modes follow the force at once):
+a step ends at each of the first :data:`DELAY_ECHOES` and restarts the same way.
 
 **Muscle state** (per quadrature point, owned here, written only at accepted steps):
 
@@ -83,6 +86,11 @@ from .newton import KeptFactorisation, NewtonOptions, StepFailed, newton
 #: free DOFs up to which the effective matrix is solved dense (:data:`epcontrol.fem.linear.DENSE_MAX`;
 #: read from this module at every step, so it can be changed here)
 DENSE_MAX = DENSE_MAX
+#: breaking points t₀ + k·td (k = 1 … DELAY_ECHOES) of a command jump at t₀ at which the integrator
+#: restarts (:meth:`Dynamics.jump_commands`): through µ·dSR/dt(t − td) each jump of the stretch
+#: rate makes it jump again td later, a fraction of the size (≈ 0.4–0.6 in MusclePair-v0), so
+#: after 8 echoes it is below ~1 % of the first
+DELAY_ECHOES = 8
 #: :meth:`Dynamics.advance` of small one-block bodies in one compiled call
 #: (:mod:`epcontrol.fem.fast_step`); off with EPCONTROL_NUMPY_FE=1 or by setting this False
 FAST = os.environ.get("EPCONTROL_NUMPY_FE", "0") in ("", "0")
@@ -193,7 +201,7 @@ class Dynamics:
         self.t = float(t0)
         #: implicit Euler steps still to take after a command jump (:meth:`jump_commands`)
         self.euler_steps = 0
-        #: times t₀ + td (s) at which a command jump reaches the muscles' delayed state
+        #: times t₀ + k·td (s) at which a command jump (or its echo) reaches the muscles' delayed state
         self.restarts: list[float] = []
         self.n_steps = 0
         self.cutbacks = 0
@@ -301,7 +309,9 @@ class Dynamics:
         accepted steps are implicit Euler (see the module docstring: they use neither the
         pre-jump a₀ nor f_int,₀) and the first one's stretch rate is the backward difference.
         With reflex delays td > 0 the jump of the stretch rate reaches the delayed state at
-        t₀ + td: a step ends there and the integrator restarts again (:attr:`restarts`).
+        t₀ + td, where it makes the rate jump again, and so on (the breaking points t₀ + k·td of
+        the delay equation): a step ends at each of the first :data:`DELAY_ECHOES` and the
+        integrator restarts there (:attr:`restarts`).
         True if a force jumps; otherwise nothing changes.
         """
         for name in commands:
@@ -312,8 +322,9 @@ class Dynamics:
         self._restart()
         eps = 1e-9 * self.options.dt
         for td in {s.td for s in self.states.values() if s.td > 0}:
-            if all(abs(self.t + td - r) > eps for r in self.restarts):
-                self.restarts.append(self.t + td)
+            for k in range(1, DELAY_ECHOES + 1):
+                if all(abs(self.t + k * td - r) > eps for r in self.restarts):
+                    self.restarts.append(self.t + k * td)
         self.restarts.sort()
         return True
 

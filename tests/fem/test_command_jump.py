@@ -126,8 +126,8 @@ def test_held_commands_and_hill_excitations_restart_nothing(path):
 
 @pytest.mark.parametrize("td", [0.004, 0.003])
 def test_delayed_restart_compiled_equals_numpy_path(td):
-    """With td > 0 a jump at t₀ restarts again at t₀ + td (a sub-step boundary for td = 4 ms,
-    dt = 2 ms; inside a sub-step for td = 3 ms, which is then split there): the compiled interval
+    """With td > 0 a jump at t₀ restarts again at t₀ + k·td (sub-step boundaries for td = 4 ms,
+    dt = 2 ms; inside sub-steps for td = 3 ms, which are then split there): the compiled interval
     and the Python path take the same steps and agree to 1e-9."""
     def run():
         env = _make(td=td)
@@ -143,7 +143,39 @@ def test_delayed_restart_compiled_equals_numpy_path(td):
         obs_ref, subs_ref, u_ref, restarts_ref = run()
     assert subs == subs_ref and restarts == restarts_ref
     if td == 0.003:
-        assert subs[0] == 6  # the 10 ms interval split at 3 ms
+        assert subs[0] == 7  # the 10 ms interval split at 3, 6 and 9 ms (t₀ + k·td, DELAY_ECHOES)
     assert np.abs(u - u_ref).max() <= 1e-9 * np.abs(u_ref).max()
     for a, b in zip(obs, obs_ref):
         assert np.all(np.abs(a - b) <= 1e-8 * np.maximum(np.abs(b), 1e-3 * np.abs(np.array(obs_ref)).max(axis=0)))
+
+
+def test_reflex_delay_converges_at_second_order_across_the_echoes_of_a_jump():
+    """td = 10 ms, one command jump at t = 0, 5 control steps: through µ·dSR/dt(t − td) the jump
+    of the stretch rate comes back at every t₀ + k·td (the breaking points of the delay
+    equation), a fraction of the size each time.  Junction displacement for dt = 1.25, 0.625,
+    0.3125 ms: observed order ≥ 1.8 (restarting only at t₀ + td: ~1.3, the generalised-α steps
+    then span the later rate jumps with the pre-jump a₀ and the BDF2 rate)."""
+    def disp(fs):
+        env = _make(fs, td=0.01)
+        e = env.unwrapped
+        xs = [env.step(a)[0][e.observation_index("displacement")] for a in _actions(env, 5, 5)]
+        env.close()
+        return np.array(xs)
+
+    x1, x2, x3 = (disp(fs) for fs in (8, 16, 32))
+    d1, d2 = np.abs(x1 - x2).max(), np.abs(x2 - x3).max()
+    assert np.log2(d1 / d2) >= 1.8, (d1, d2)
+
+
+def test_a_jump_schedules_restarts_at_its_echoes():
+    """A jump at t₀ schedules t₀ + k·td, k = 1 … DELAY_ECHOES (once each, sorted)."""
+    env = _make(td=0.004)
+    e = env.unwrapped
+    dyn = e.dynamics
+    cmd = e.muscle_commands(e.check_action(_actions(env, 1, 1)[0])[0])
+    assert dyn.jump_commands(cmd)
+    want = [dyn.t + k * 0.004 for k in range(1, dynamics.DELAY_ECHOES + 1)]
+    assert dyn.restarts == pytest.approx(want, abs=1e-15)
+    assert dyn.jump_commands({k: 0.9 * v for k, v in cmd.items()})  # again at the same time: no duplicates
+    assert dyn.restarts == pytest.approx(want, abs=1e-15)
+    env.close()
