@@ -42,7 +42,7 @@ def rollout(mode, extra, frac, frame_skip, n_steps, seed=11):
     lo, hi = env.action_space.low, env.action_space.high
     e = env.unwrapped
     xs, fs, iters, subs = [], [], 0, 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(n_steps):
         a = lo + (hi - lo) * rng.uniform(*frac, size=lo.shape) if k % 5 == 0 else a
         obs, _, _, trunc, info = env.step(a)
@@ -52,9 +52,9 @@ def rollout(mode, extra, frac, frame_skip, n_steps, seed=11):
         fs.append(obs[[e.observation_index("force_agonist"), e.observation_index("force_antagonist")]])
         iters += info["newton_iterations"]
         subs += info["substeps"]
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return np.array(xs), np.array(fs), iters / n_steps, subs / n_steps, n_steps / wall
+    return np.array(xs), np.array(fs), iters / n_steps, subs / n_steps, n_steps / wall, cpu / n_steps
 
 
 def main(argv=None):
@@ -73,12 +73,13 @@ def main(argv=None):
     skips = FRAME_SKIPS if args.frame_skips is None else tuple(int(x) for x in args.frame_skips.split(","))
     rows = []
     print(f"{'case':<16} {'dt (ms)':>8} {'x err/motion':>13} {'F err/range':>12} {'motion (mm)':>12} "
-          f"{'iters/step':>10} {'substeps':>9} {'steps/s':>8}")
+          f"{'iters/step':>10} {'substeps':>9} {'steps/s':>8} {'CPU ms/step':>11}")
     for mode, extra, frac in CASES:
         if mode not in chosen:
             continue
+        rollout(mode, extra, frac, 1, 2)  # warm-up (kernel loading) outside the CPU times
         for fs in skips:
-            x, f, it, sub, rate = rollout(mode, extra, frac, fs, args.steps)
+            x, f, it, sub, rate, cpu = rollout(mode, extra, frac, fs, args.steps)
             xr, fr, *_ = rollout(mode, extra, frac, 4 * fs, args.steps)
             motion = float(xr.max() - xr.min())
             ex = float(np.abs(x - xr).max() / motion)
@@ -87,9 +88,10 @@ def main(argv=None):
             rows.append({"case": mode, "dt_s": CONTROL / fs, "frame_skip": fs, "ref_dt_s": CONTROL / (4 * fs),
                          "x_error_rel_motion": ex, "force_error_rel_range": ef, "motion_m": motion,
                          "newton_iterations_per_step": it, "substeps_per_step": sub, "steps_per_s": rate,
+                         "cpu_ms_per_step": 1e3 * cpu,
                          "passes_1pct": ex <= 0.01})
             print(f"{mode:<16} {1e3 * CONTROL / fs:8.2f} {ex:13.2e} {ef:12.2e} {1e3 * motion:12.3f} {it:10.1f} "
-                  f"{sub:9.1f} {rate:8.0f}", flush=True)
+                  f"{sub:9.1f} {rate:8.0f} {1e3 * cpu:11.2f}", flush=True)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps({"steps": args.steps, "control_period_s": CONTROL, "rows": rows}, indent=1))
     print(f"wrote {args.json}")
