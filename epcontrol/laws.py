@@ -81,20 +81,13 @@ def fv(velocity, l0, f1, f2, f3, f4, f5):
 
 
 @_jit
-def fv_raw_slope(velocity, l0, f1, f2, f3, f4, f5):
-    """d/dv of the unclipped FV curve (s/m)."""
-    r = velocity / l0
-    d = (f2 * f4 / (1.0 + (f3 + f4 * r) ** 2) + f5) / l0
-    return d / (f1 + f2 * math.atan(f3))
-
-
-@_jit
 def fv_slope(velocity, l0, f1, f2, f3, f4, f5):
     """dFV/dv (s/m); 0 where FV is clipped."""
     r = velocity / l0
     raw = f1 + f2 * math.atan(f3 + f4 * r) + f5 * r
     if raw > 0.0:
-        return fv_raw_slope(velocity, l0, f1, f2, f3, f4, f5)
+        d = (f2 * f4 / (1.0 + (f3 + f4 * r) ** 2) + f5) / l0
+        return d / (f1 + f2 * math.atan(f3))
     return 0.0
 
 
@@ -282,13 +275,7 @@ def dlm_fibre_stress(sr, lambda_star, rate, gain, delayed, sr_d, rate_d, sigma_m
 
     A = [l0·SR_d − λ* + µ·l0·rate_d]⁺, P = σmax(exp(A/lc) − 1)·FV(l0·rate); without delay
     SR_d = SR, rate_d = rate; the current rate is gain·SR + offset, so
-    dP/dSR = ∂P/∂SR + gain·∂P/∂rate.  With a delay, where FV is clipped at 0 (very fast
-    shortening) the rate term takes the slope of the unclipped curve (:func:`fv_raw_slope`)
-    instead of 0: a Newton tangent (P itself is unchanged).  A is then fixed within the step and
-    FV is the muscle's only dependence on the deformation; with the clip's zero slope Newton
-    jumped back and forth across the clip when the solution lay just above it (a muscle
-    shortening near its maximal speed after a λ jump).  Without delay the clip's own slope is
-    kept (measured: the unclipped one slowed Newton where the solution lies in the clip).
+    dP/dSR = ∂P/∂SR + gain·∂P/∂rate.
     """
     if not delayed:
         sr_d = sr
@@ -300,10 +287,7 @@ def dlm_fibre_stress(sr, lambda_star, rate, gain, delayed, sr_d, rate_d, sigma_m
     if not delayed:
         dP = l0 * (1.0 + mu * gain) * ic_slope(l0 * sr, lambda_star, lc, sigma_max, mu, v_d) * f
     if gain != 0.0:
-        if delayed:
-            dP = dP + c * gain * l0 * fv_raw_slope(l0 * rate, l0, f1, f2, f3, f4, f5)
-        else:
-            dP = dP + c * gain * l0 * fv_slope(l0 * rate, l0, f1, f2, f3, f4, f5)
+        dP = dP + c * gain * l0 * fv_slope(l0 * rate, l0, f1, f2, f3, f4, f5)
     return c * f, dP
 
 

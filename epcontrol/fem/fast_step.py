@@ -16,8 +16,6 @@ usual :class:`~epcontrol.errors.NumericalError` with its message.
 Size: one compiled call (numba caches callers per file, see kernels.py): the interval, its Newton
 loop, the banded Cholesky and the muscle state stay in one file, with the Python class that packs
 their arguments.
-numba keys this file's cache on its own source text, so an edit of :mod:`epcontrol.laws` alone
-is not seen here: change this file too (e.g. this note) and the kernels recompile with the new laws.
 """
 
 from __future__ import annotations

@@ -24,8 +24,6 @@ Material table: one row per region of the body, ``code`` (see :data:`CODES`), pa
 Size: numba caches a compiled function with its file and refreshes a caller only when the caller's
 own file changes; kernels that call each other stay in one file so that an edit recompiles all of
 them.
-numba keys this file's cache on its own source text, so an edit of :mod:`epcontrol.laws` alone
-is not seen here: change this file too (e.g. this note) and the kernels recompile with the new laws.
 """
 
 from __future__ import annotations

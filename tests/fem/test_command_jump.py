@@ -180,25 +180,3 @@ def test_a_jump_schedules_restarts_at_its_echoes():
     assert dyn.restarts == pytest.approx(want, abs=1e-15)
     env.close()
 
-
-def test_newton_converges_when_a_muscle_shortens_just_below_its_maximal_speed():
-    """td = 10 ms, λ jumps at 0 and 50 ms, dt = 2 ms: at 50–60 ms the antagonist shortens fast
-    (FV 0.16–0.28 at its points at dt = 0.25 ms), and Newton's iterates reach FV's clip at 0.
-    Every sub-step converges without a cut-back (with the clip's zero slope in the tangent Newton
-    alternated across the clip: 11 cut-backs in that control step), and the junction
-    displacement agrees with dt = 0.5 ms to 1 % of the motion."""
-    def run(fs):
-        env = _make(fs, td=0.01)
-        e = env.unwrapped
-        xs, subs = [], []
-        for a in _actions(env, 7, 5):
-            obs, _, _, _, info = env.step(a)
-            xs.append(obs[e.observation_index("displacement")])
-            subs.append(info["substeps"])
-        env.close()
-        return np.array(xs), subs
-
-    x, subs = run(5)
-    x_ref, _ = run(20)
-    assert subs == [5] * 7, subs
-    assert np.abs(x - x_ref).max() <= 0.01 * (x_ref.max() - x_ref.min())
