@@ -120,9 +120,10 @@ class MusclePairEnv(FEMEnv):
 
     Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
     state, so the observation is no longer Markov), and during td a sudden large command jump
-    acts on the soft tissue like a dead load: the integrator then cuts its steps back many
-    times (seconds per control step for random actions from rest).  Hence the default td = 0;
-    the Hill muscles ("activation") have no reflex.
+    acts on the soft tissue like a dead load: the shortening muscle runs near its maximal speed
+    and the jump comes back every td, so the motion is fast (``dt`` = 1 ms keeps it within 1 %
+    of a 4× finer step for td = 10 ms, 2 ms does not: ``benchmarks/RESULTS.md``).  Hence the
+    default td = 0; the Hill muscles ("activation") have no reflex.
 
     The horizon is the registered 100 control steps (1 s), or the N of
     ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it
