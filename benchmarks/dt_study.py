@@ -5,7 +5,8 @@
 For each action mode (lambda, rc, activation) and a reflex delay (lambda, td = 10 ms), one
 rollout of N control steps (control period 10 ms; the same random actions, uniform in the
 middle 60 % of the box; activation mode: excitations 0.02–0.08, see tests/fem/test_fast_step.py)
-is run with dt = 10 ms / frame_skip and with dt/4.  Error = max over the control instants of
+is run with dt = 10 ms / frame_skip and with dt/4 (frame_skip 5, 3, 2, 1, and 10 with the delay,
+whose env default is dt = 1 ms).  Error = max over the control instants of
 |x − x_ref| (junction displacement) over the motion max x_ref − min x_ref; the muscle forces'
 error relative to their range is printed too.  Criterion (issue 18): displacement error ≤ 1 %.
 Prints a table and writes JSON (default ``benchmarks/dt_study.json``; the last run is committed).
@@ -32,6 +33,8 @@ CONTROL = 0.01
 CASES = [("lambda", {}, (0.2, 0.8)), ("rc", {}, (0.2, 0.8)), ("activation", {}, (0.02, 0.08)),
          ("lambda td=0.01", {"td": 0.01}, (0.2, 0.8))]
 FRAME_SKIPS = (5, 3, 2, 1)
+#: the cases that also run frame_skip 10 (dt = 1 ms: the env's default sub-step with a delay)
+DELAYED_SKIPS = {"lambda td=0.01": (10,) + FRAME_SKIPS}
 
 
 def rollout(mode, extra, frac, frame_skip, n_steps, seed=11):
@@ -63,7 +66,8 @@ def main(argv=None):
     ap.add_argument("--json", default=str(HERE / "dt_study.json"))
     ap.add_argument("--cases", default=None,
                     help="comma-separated case names to run (default: all: " + ", ".join(c[0] for c in CASES) + ")")
-    ap.add_argument("--frame-skips", default=None, help="comma-separated frame_skip values (default: 5,3,2,1)")
+    ap.add_argument("--frame-skips", default=None,
+                    help="comma-separated frame_skip values (default: 5,3,2,1; 10,5,3,2,1 with the delay)")
     args = ap.parse_args(argv)
     names = [c[0] for c in CASES]
     chosen = names if args.cases is None else [c.strip() for c in args.cases.split(",")]
@@ -78,7 +82,7 @@ def main(argv=None):
         if mode not in chosen:
             continue
         rollout(mode, extra, frac, 1, 2)  # warm-up (kernel loading) outside the CPU times
-        for fs in skips:
+        for fs in (DELAYED_SKIPS.get(mode, skips) if args.frame_skips is None else skips):
             x, f, it, sub, rate, cpu = rollout(mode, extra, frac, fs, args.steps)
             xr, fr, *_ = rollout(mode, extra, frac, 4 * fs, args.steps)
             motion = float(xr.max() - xr.min())

@@ -37,6 +37,9 @@ ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "
 
 #: the pair env's muscle law: MuscleLaw's defaults but µ = 0.01 s
 DEFAULT_LAW = MuscleLaw(mu=0.01)
+#: solver step (s) and steps per 10 ms control step with a reflex delay td > 0: with td = 10 ms,
+#: 1 ms stays within 1 % of a 4× finer step, 2 ms does not (benchmarks/dt_study.py)
+DELAYED_DT, DELAYED_FRAME_SKIP = 0.001, 10
 
 
 def _parameter_set(name, value, cls):
@@ -103,8 +106,9 @@ class MusclePairEnv(FEMEnv):
     ``position_weight``     100.0                  w_pos (1/m)
     ``effort_weight``       0.01                   w_eff (1)
     ``**options``                                  the rest goes to :class:`~epcontrol.envs.base.FEMEnv`
-                                                   with its defaults: ``dt`` 0.002 s (solver step),
-                                                   ``frame_skip`` 5 (control period 10 ms), ``alpha``,
+                                                   with its defaults: ``dt`` 0.002 s (solver step;
+                                                   0.001 s with td > 0), ``frame_skip`` 5 (10 with
+                                                   td > 0; control period 10 ms), ``alpha``,
                                                    ``beta`` 40 /s, 0.03 s (Rayleigh damping),
                                                    ``rho_inf`` 0.8, ``max_cutbacks`` 8,
                                                    ``failure_penalty`` 100, ``normalize_actions``
@@ -124,7 +128,9 @@ class MusclePairEnv(FEMEnv):
     acts on the soft tissue like a dead load: the shortening muscle runs near its maximal speed
     and the jump comes back every td, so the motion is fast (``dt`` = 1 ms keeps it within 1 %
     of a 4× finer step for td = 10 ms, 2 ms does not: ``benchmarks/RESULTS.md``).  Hence the
-    default td = 0; the Hill muscles ("activation") have no reflex.
+    default td = 0, and with td > 0 and neither ``dt`` nor ``frame_skip`` given the env steps
+    ``dt`` = 1 ms, ``frame_skip`` = 10 (the same 10 ms control period); the Hill muscles
+    ("activation") have no reflex.
 
     The horizon is the registered 100 control steps (1 s), or the N of
     ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it
@@ -187,6 +193,8 @@ class MusclePairEnv(FEMEnv):
         self.observation_names = names
         self.target = 0.0
         self.loads: list = []
+        if self.td > 0.0 and "dt" not in options and "frame_skip" not in options:
+            options.update(dt=DELAYED_DT, frame_skip=DELAYED_FRAME_SKIP)  # the dt study's step with a delay
         super().__init__(**options)
         self._load_unit = self.model.junction_load_forces(1.0)
 

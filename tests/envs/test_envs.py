@@ -346,6 +346,20 @@ def test_bad_arguments_are_input_errors():
         MusclePairEnv("lambda", **FAST).step(np.array([0.1, 0.1]))
 
 
+def test_a_reflex_delay_halves_the_default_solver_step_and_keeps_the_control_period():
+    """With td > 0 the default sub-step is the dt study's 1 ms (10 per 10 ms control step); a
+    given dt or frame_skip is kept; without a delay (and for the Hill muscles) 2 ms × 5."""
+    def steps(**kw):
+        env = MusclePairEnv("lambda" if kw.pop("hill", False) is False else "activation", **kw)
+        return env.solver_dt, env.frame_skip, env.control_dt
+
+    assert steps() == (0.002, 5, pytest.approx(0.01))
+    assert steps(td=0.01) == (0.001, 10, pytest.approx(0.01))
+    assert steps(td=0.01, dt=0.002) == (0.002, 5, pytest.approx(0.01))
+    assert steps(td=0.004, frame_skip=5) == (0.002, 5, pytest.approx(0.01))
+    assert steps(td=0.01, hill=True) == (0.002, 5, pytest.approx(0.01))
+
+
 def test_law_and_tissue_are_parameter_sets_and_the_flat_keywords_their_shorthands():
     from epcontrol.envs.pair import DEFAULT_LAW
     from epcontrol.models import MuscleLaw, PassiveTissue
