@@ -31,7 +31,6 @@ import itertools
 import os
 import queue
 import threading
-import time
 from copy import deepcopy
 
 import gymnasium as gym
@@ -76,9 +75,6 @@ class _Workers:
     ``fn(0) … fn(n − 1)`` on all of them, each thread taking the next index from a shared
     counter (no per-item dispatch, the caller works too, uneven items balance out)."""
 
-    #: how long the caller polls for the last env's end before it blocks (s)
-    poll_s = 0.002
-
     def __init__(self, num_threads: int):
         self._tasks = [queue.SimpleQueue() for _ in range(num_threads - 1)]
         self._done: queue.SimpleQueue = queue.SimpleQueue()
@@ -117,25 +113,11 @@ class _Workers:
         try:
             work()
         finally:
-            self._wait(len(helpers))
+            for _ in helpers:
+                self._done.get()
         if errors:
             raise min(errors, key=lambda x: x[0])[1]
         return results
-
-    def _wait(self, k: int):
-        """Take k done signals: polled (GIL released between polls) for up to :attr:`poll_s`,
-        since the last env usually ends within a fraction of a step, then blocking."""
-        deadline = time.perf_counter() + self.poll_s
-        while k:
-            try:
-                self._done.get_nowait()
-                k -= 1
-            except queue.Empty:
-                if time.perf_counter() < deadline:
-                    time.sleep(0)
-                else:
-                    self._done.get()
-                    k -= 1
 
     def shutdown(self):
         for q in self._tasks:

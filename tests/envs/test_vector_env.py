@@ -263,10 +263,6 @@ def test_the_worker_pool_runs_every_item_in_order_and_raises_the_first_error():
             pool.map(f, 8)
         assert sorted(seen) == list(range(8))  # the other items still ran
         assert pool.map(lambda i: i, 4) == [0, 1, 2, 3]  # the pool survives an error
-        import time
-
-        for delay in (0.0, 4 * pool.poll_s):  # the caller's wait: ends while polling, and after it blocks
-            assert pool.map(lambda i: (time.sleep(delay * (i % 3)), i)[1], 7) == list(range(7))
     finally:
         pool.shutdown()
     assert len(threads) == 2 and not any(t.is_alive() for t in threads)  # the caller is the third
