@@ -26,7 +26,7 @@ from ..checks import check_bool, check_int, check_interval, check_number, is_fin
 from ..errors import InputError
 from ..fem.fast_step import LoadSchedule, mean_at, observed
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
-from ..models.pair import MusclePair
+from ..models.pair import LATERAL, MusclePair
 from .base import FEMEnv
 
 ACTION_MODES = ("lambda", "rc", "activation")
@@ -87,6 +87,8 @@ class MusclePairEnv(FEMEnv):
     ``n_width``             1                      cells across the section
     ``refinement``          1                      multiplies both cell counts
     ``ends``                "clamped"              "clamped" | "axial" end faces
+    ``lateral``             "rollers"              "rollers" (u_y = 0 on the face y = 0, u_z = 0 on z = 0) |
+                                                   "free" long faces (see below)
     ``passive``             True                   passive tissue (Mooney–Rivlin, Blemker fibre, shear) on/off
     ``tissue``              ``PassiveTissue()``    the passive tissue's parameters (:class:`~epcontrol.models.PassiveTissue`)
     ``law``                 ``DEFAULT_LAW``        the muscles' law (:class:`~epcontrol.models.MuscleLaw`);
@@ -123,6 +125,14 @@ class MusclePairEnv(FEMEnv):
     the law).  Every value is checked by :class:`~epcontrol.models.MuscleLaw` itself; the
     env asks σmax > 0 (the effort term divides by Fmax = σmax·width²).
 
+    Lateral rollers: the seed's pair moves along x only.  With free long faces the active fibre
+    stress can make the tangent indefinite in the twist of the sections about x (a negative
+    eigenvalue whose eigenvector is ≥ 90 % that twist), so that round-off grows by ~10⁷ within a
+    10 ms control step into a twisted state of either hand: two runs that differ by round-off
+    (the compiled and the numpy time step, or two BLAS libraries) then part.  The default rollers
+    remove the twist and the lateral bending and leave the uniaxial motion
+    (:class:`~epcontrol.models.pair.MusclePair`); ``lateral="free"`` keeps the free variant.
+
     Reflex delay: with ``td`` > 0 the muscles answer the stretch of t − td (a hidden delay-line
     state, so the observation is no longer Markov), and during td a sudden large command jump
     acts on the soft tissue like a dead load: the shortening muscle runs near its maximal speed
@@ -141,7 +151,8 @@ class MusclePairEnv(FEMEnv):
     """
 
     def __init__(self, action_mode: str = "lambda", *, L0: float = 0.1, width: float = 0.01, n_length: int = 4,
-                 n_width: int = 1, refinement: int = 1, ends: str = "clamped", passive: bool = True,
+                 n_width: int = 1, refinement: int = 1, ends: str = "clamped", lateral: str = "rollers",
+                 passive: bool = True,
                  tissue: PassiveTissue | None = None, law: MuscleLaw | None = None,
                  sigma_max: float | None = None, lc: float | None = None, mu: float | None = None,
                  td: float | None = None,
@@ -154,6 +165,9 @@ class MusclePairEnv(FEMEnv):
                              allowed=", ".join(ACTION_MODES))
         if ends not in ENDS:
             raise InputError("unknown end condition", key="ends", value=ends, allowed=", ".join(ENDS))
+        if lateral not in LATERAL:
+            raise InputError("unknown lateral condition", key="lateral", value=lateral, allowed=", ".join(LATERAL))
+        self.lateral = lateral
         n_length, n_width, refinement = (check_int(k, v, ge=1) for k, v in
                                          (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)))
         load_pulses = check_int("load_pulses", load_pulses, ge=0)
@@ -202,7 +216,8 @@ class MusclePairEnv(FEMEnv):
     def build_model(self) -> MusclePair:
         """A fresh pair with this env's parameters (relaxed, at rest)."""
         return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
-                          refinement=self.refinement, ends=self.ends, passive=self.passive, kind=self.muscle_model,
+                          refinement=self.refinement, ends=self.ends, lateral=self.lateral, passive=self.passive,
+                          kind=self.muscle_model,
                           law=self.law, tissue=self.tissue)
 
     def relaxed_commands(self) -> dict:

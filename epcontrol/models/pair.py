@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import check_number
+from ..checks import check_choice, check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
 from ..fem.fast_step import mean_at
@@ -18,14 +18,30 @@ from ..muscles import lambda_model
 from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
                            hold_axially)
 
+#: lateral conditions of the pair's long faces: "free", or "rollers" (frictionless rollers on the
+#: faces y = 0 and z = 0: u_y = 0 on the first, u_z = 0 on the second)
+LATERAL = ("free", "rollers")
+
 
 class MusclePair(MuscleModel):
-    """Agonist (x < 0) and antagonist (x > 0), rest length L0 each, in series along x."""
+    """Agonist (x < 0) and antagonist (x > 0), rest length L0 each, in series along x.
+
+    ``lateral``: "free" long faces, or "rollers": u_y = 0 on the face y = 0 and u_z = 0 on the
+    face z = 0.  A homogeneous uniaxial state (the lumped pair's) is the same under both (each
+    section contracts towards the corner instead of its centre); the rollers remove the twist
+    of the sections about the fibre axis and the lateral bending.  With active fibre stress the
+    free pair's tangent can lose positive definiteness in the twist (its lowest eigenvector is
+    ≥ 90 % a rigid rotation of the sections about x, ``benchmarks/divergence.py``), and round-off
+    then grows into a twisted state of either hand; the rollers keep the tangent positive
+    definite there.
+    """
 
     def __init__(self, *, L0=0.1, width=0.01, n_length=10, n_width=2, refinement=1, ends="clamped",
                  passive=False, kind: str | None = None, law: MuscleLaw = MuscleLaw(),
-                 tissue: PassiveTissue = PassiveTissue(), options=None, model: str | None = None):
+                 tissue: PassiveTissue = PassiveTissue(), options=None, model: str | None = None,
+                 lateral: str = "free"):
         kind = law_kind(kind, model, owner="MusclePair")
+        check_choice("lateral", lateral, LATERAL)
         check_number("L0", L0, gt=0.0, unit="m")
         check_number("width", width, gt=0.0, unit="m")
         _check_common(ends, passive, n_length, n_width, refinement, law, tissue)
@@ -45,8 +61,11 @@ class MusclePair(MuscleModel):
         else:
             clamp(body, "xmin")
             clamp(body, "xmax")
+        if lateral == "rollers":
+            body.fix("ymin", [1])
+            body.fix("zmin", [2])
         super().__init__(body, muscles, options)
-        self.L0, self.width, self.ends, self.passive = L0, width, ends, passive
+        self.L0, self.width, self.ends, self.passive, self.lateral = L0, width, ends, passive, lateral
         self.junction = m.node_sets["junction"]
         self.n_elements = m.n_cells
 
