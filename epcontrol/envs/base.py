@@ -391,7 +391,7 @@ class FEMEnv(gym.Env):
         return forces
 
     def load_schedule(self):
-        """The external loads as a :class:`~epcontrol.fem.fast_step.LoadSchedule` (base forces +
+        """The external loads as a :class:`~epcontrol.fem.loads.LoadSchedule` (base forces +
         pulses along one nodal pattern), which the compiled integrator can read; None: only
         :meth:`external_forces` describes them."""
         return None

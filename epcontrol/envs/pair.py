@@ -24,7 +24,8 @@ import numpy as np
 from ..controllers.sequence import rc_to_lambda
 from ..checks import check_bool, check_int, check_interval, check_number, is_finite_number
 from ..errors import InputError
-from ..fem.fast_step import LoadSchedule, mean_at, observed
+from ..fem.dense import mean_at
+from ..fem.loads import LoadSchedule
 from ..models.muscle_model import ENDS, MuscleLaw, PassiveTissue
 from ..models.pair import LATERAL, MusclePair
 from .base import FEMEnv
@@ -317,7 +318,7 @@ class MusclePairEnv(FEMEnv):
 
     def observe(self) -> np.ndarray:
         pair, dyn = self.model, self.dynamics
-        done = observed(dyn)  # what the last compiled interval computed of this state, while current
+        done = dyn.observed()  # what the last compiled interval computed of this state, while current
         if done is not None and done.stretches_current(dyn):
             f = pair.forces_from_integrals(done.sections)
             stretch = [done.stretches[m] for m in MUSCLES]

@@ -77,13 +77,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..checks import check_int, check_number, validate
-from ..errors import InputError, InvertedElementError
-from . import fast_step
-from .fast_step import EULER_STEPS, RESTART  # noqa: F401  (the restart after a command jump)
+from ..errors import InputError
+from . import stepper
+from . import step_rules as rules
+from .step_rules import EULER_STEPS, RESTART  # noqa: F401  (the restart after a command jump)
 from .linear import DENSE_MAX, DenseBlock, FreeDofs, dense_solve, linear_solve, submatrix
-from .linear import _norm as _solver_norm
 from .muscle_state import DYNAMIC_KEYS, MuscleState  # noqa: F401  (public names of this module)
 from .newton import KeptFactorisation, NewtonOptions, StepFailed, newton
+from .time_step import TimeStep
 
 #: free DOFs up to which the effective matrix is solved dense (:data:`epcontrol.fem.linear.DENSE_MAX`;
 #: read from this module at every step, so it can be changed here)
@@ -127,10 +128,8 @@ class DynamicsOptions:
 
     @property
     def coefficients(self):
-        """(αm, αf, γ, β_N) of generalised-α for ``rho_inf``."""
-        r = self.rho_inf
-        am, af = (2.0 * r - 1.0) / (r + 1.0), r / (r + 1.0)
-        return am, af, 0.5 - am + af, 0.25 * (1.0 - am + af) ** 2
+        """(αm, αf, γ, β_N) of generalised-α for ``rho_inf`` (:func:`~epcontrol.fem.step_rules.ga_coefficients`)."""
+        return tuple(float(c) for c in rules.ga_coefficients(float(self.rho_inf)))
 
 
 def mass_matrix(body) -> sp.csr_matrix:
@@ -144,6 +143,20 @@ def mass_matrix(body) -> sp.csr_matrix:
         Me = (me[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]).reshape(g.n_cells, 3 * nn, 3 * nn)
         data += np.bincount(pat.slots[bi], weights=Me.ravel(), minlength=pat.nnz)
     return pat.matrix(data)
+
+
+@dataclass
+class DynamicsState:
+    """The state :meth:`Dynamics.export_state` gives and :meth:`Dynamics.import_state` takes (SI, flat)."""
+
+    t: float
+    u: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    fint: np.ndarray
+    fext: np.ndarray
+    euler_steps: int
+    restarts: np.ndarray
 
 
 @dataclass
@@ -190,7 +203,6 @@ class Dynamics:
         self.options = o
         b = self.body
         self.dofs = FreeDofs(b)
-        self._static = self.dofs  # the name fem/fast_step.py reads
         self.M = mass_matrix(b)
         K0 = b.internal_forces(np.zeros(b.n_dof), tangent=True, passive_only=True)[1]
         self.K0 = K0
@@ -211,6 +223,9 @@ class Dynamics:
         #: failed steps tried once more from u₀ (velocity predictor; see Step control)
         self.retries = 0
         self._from_rest = False
+        #: the compiled small-body stepper (:class:`~epcontrol.fem.stepper.FastStepper`), None before
+        #: the first interval, False when the body does not fit it
+        self.stepper = None
         n = b.n_dof
         self._v = np.zeros(n)
         self._a = np.zeros(n)
@@ -271,6 +286,33 @@ class Dynamics:
         for s in self.states.values():
             s.detach()
 
+    def export_state(self) -> "DynamicsState":
+        """The integrator's state as arrays (copies): t, u, v, a, f_int, f_ext (flat, SI), the
+        implicit Euler steps still due and the restart times (s)."""
+        return DynamicsState(self.t, self.body.u.ravel().copy(), self._v.copy(), self._a.copy(), self._fint.copy(),
+                             self._fext.copy(), int(self.euler_steps), np.array(self.restarts, dtype=float))
+
+    def import_state(self, state: "DynamicsState", *, steps: int = 0, iterations: int = 0, cutbacks: int = 0,
+                     retries: int = 0) -> None:
+        """Take ``state`` as the last accepted one (its arrays are kept, not copied) and add the
+        work counts of the steps that led to it."""
+        b = self.body
+        b.u = state.u.reshape(-1, 3)
+        self._v, self._a, self._fint, self._fext = state.v, state.a, state.fint, state.fext
+        self.t = float(state.t)
+        self.euler_steps = int(state.euler_steps)
+        self.restarts = [float(r) for r in state.restarts]
+        self.n_steps += int(steps)
+        self.iterations += int(iterations)
+        self.cutbacks += int(cutbacks)
+        self.retries += int(retries)
+
+    def observed(self):
+        """What the last compiled interval computed of the current state (the muscles' section
+        integrals and mean stretches: :class:`~epcontrol.fem.stepper.Observed`), None when the
+        state changed since or the interval ran in numpy."""
+        return stepper.observed(self)
+
     # --- stepping ---------------------------------------------------------------------
     def advance(self, t_end: float, *, commands=None, forces=None,
                 callback: Callable[["Dynamics"], None] | None = None, jump: bool = False):
@@ -287,7 +329,7 @@ class Dynamics:
         if jump and not isinstance(commands, dict):
             raise InputError("advance(jump=True) needs the commands as a dict {muscle: command}",
                              value=type(commands).__name__)
-        if callback is None and FAST and fast_step.fast_advance(self, t_end, commands, forces, jump):
+        if callback is None and FAST and stepper.fast_advance(self, t_end, commands, forces, jump):
             return  # the whole interval in one compiled call (small bodies; see fast_step)
         if jump:
             self.jump_commands(commands)
@@ -295,13 +337,8 @@ class Dynamics:
         dt = self.options.dt
         eps = 1e-9 * dt
         while self.t < t_end - eps:
-            t_new = min(self.t + dt, t_end)
-            for tr in self.restarts:  # a delayed jump: a step ends there
-                if self.t + eps < tr < t_new - eps:
-                    t_new = tr
-                    break
-            if t_end - t_new < eps:
-                t_new = t_end
+            # a delayed jump: a step ends there
+            t_new = float(rules.step_end(self.t, dt, float(t_end), np.asarray(self.restarts, dtype=float), eps))
             self.step_to(t_new, commands=cmd, forces=frc)
             if callback is not None:
                 callback(self)
@@ -342,10 +379,10 @@ class Dynamics:
     def _delayed_restart(self):
         """At a time of :attr:`restarts` (a delayed jump arrives): restart there; drop past times."""
         eps = 1e-9 * self.options.dt
-        if self.restarts and self.restarts[0] <= self.t + eps:
-            if self.restarts[0] >= self.t - eps:
-                self._restart()
-            self.restarts = [r for r in self.restarts if r > self.t + eps]
+        n_past, due = rules.restarts_due(np.asarray(self.restarts, dtype=float), self.t, eps)
+        if due:
+            self._restart()
+        self.restarts = self.restarts[n_past:]
 
     def step_to(self, t_new: float, *, commands=None, forces=None) -> StepInfo:
         """One step to ``t_new``, cut back into halves (recursively) if it fails."""
@@ -360,8 +397,10 @@ class Dynamics:
             return it, 0
         except StepFailed as e:
             failed = e
-        if self.options.predictor == "velocity":  # the same step once more from u₀ before halving it
-            self.retries += 1
+        max_cut = self.options.max_cutbacks
+        action = rules.on_failure(self.options.predictor == "velocity", depth, max_cut)
+        if action == rules.RETRY_FROM_REST:
+            self.retries += 1  # the same step once more from u₀ before halving it
             self._from_rest = True
             try:
                 return self._try_step(t_new, cmd, frc), 0
@@ -369,7 +408,8 @@ class Dynamics:
                 failed = e
             finally:
                 self._from_rest = False
-        if depth >= self.options.max_cutbacks:
+            action = rules.on_failure(False, depth, max_cut)  # (the guess was u₀ this time)
+        if action == rules.GIVE_UP:
             raise failed.error(f"dynamic step failed: {failed.reason}; {depth} cut-backs did not help "
                                f"(last good state kept at t = {self.t:.6g} s)",
                                step=self.n_steps + 1, time=t_new, cells=failed.cells) from None
@@ -420,9 +460,9 @@ class Dynamics:
         """(c_a, c_v, kd) for step dt: kd = (1−αf)c_v·C + (1−αm)c_a·M on the CSR pattern (cached per dt)."""
         key = (dt, am, af, gam, bet)
         if self._kd_key != key:
-            c_a = 1.0 / (bet * dt * dt)
-            c_v = gam / (bet * dt)
-            self._kd = ((1.0 - af) * c_v) * self._Cd + ((1.0 - am) * c_a) * self._Md
+            c_a, c_v = rules.effective_coefficients(dt, gam, bet)
+            self._kd = np.empty_like(self._Md)
+            rules.effective_damping_mass(self._Cd, self._Md, am, af, c_a, c_v, self._kd)
             self._kd_key = key
             self._c = (c_a, c_v)
         return self._c[0], self._c[1], self._kd
@@ -452,7 +492,7 @@ class Dynamics:
         earlier factorisation is a close preconditioner.  "krylov": GMRES on the current
         K_eff,ff to ``krylov_rtol``; refactorised when GMRES fails, needed more than half of
         ``krylov_maxiter``, or the step size changed.  "modified": the kept factor as is,
-        refactorised when ‖R‖ contracted by less than ``reuse_contraction`` (see :class:`_TimeStep`).
+        refactorised when ‖R‖ contracted by less than ``reuse_contraction`` (see :class:`~epcontrol.fem.time_step.TimeStep`).
         """
         kept = self.kept
         if kept.usable(key):
@@ -468,122 +508,9 @@ class Dynamics:
 
     def _newton(self, dt, am, af, gam, bet):
         """Newton iterations of one step (:func:`~epcontrol.fem.newton.newton` on a
-        :class:`_TimeStep`); returns (u, v, a, f_int, Newton directions)."""
-        trial, iterations, _ = newton(_TimeStep(self, dt, am, af, gam, bet), self.options.newton, test_start=True)
+        :class:`~epcontrol.fem.time_step.TimeStep`); returns (u, v, a, f_int, Newton directions)."""
+        trial, iterations, _ = newton(TimeStep(self, dt, am, af, gam, bet), self.options.newton, test_start=True)
         return trial.u, trial.v, trial.a, trial.fint, iterations
-
-
-class _Trial:
-    """An iterate of a time step: u, v, a, f_int, the tangent, R, ‖R_free‖ and the scales."""
-
-    __slots__ = ("u", "v", "a", "fint", "K", "R", "rn", "scale", "uscale")
-
-    def __init__(self, *values):
-        for k, x in zip(self.__slots__, values):
-            setattr(self, k, x)
-
-
-class _TimeStep:
-    """One generalised-α step for :func:`~epcontrol.fem.newton.newton`.
-
-    The first iterate is tested too: converged when ‖R_free‖ ≤ rtol·scale, later ones also
-    need the last increment ≤ utol·max(‖u − u_n‖, ‖u‖, 10⁻³·size).  Trial increments that
-    invert an element are halved (up to ``max_line_search`` times); the inversion is detected
-    by the evaluation itself (det F ≤ 0 at a quadrature point), which also assembles the
-    tangent for the next direction.  "modified" reuse: the kept factorisation is renewed when
-    ‖R‖ contracted by less than ``reuse_contraction`` in an iteration.
-    """
-
-    def __init__(self, dyn, dt, am, af, gam, bet):
-        body, opt = dyn.body, dyn.options.newton
-        self.dyn, self.body, self.opt = dyn, body, opt
-        self.ff, _ = dyn.dofs.maps()
-        self.free, self.pres = dyn.dofs.free, dyn.dofs.pres
-        self.dt, self.am, self.af, self.gam, self.bet = dt, am, af, gam, bet
-        self.u0, self.v0 = body.u.ravel().copy(), dyn._v
-        # the implicit Euler step after a jump (RESTART coefficients) does not use a₀
-        self.a0 = np.zeros_like(dyn._a) if dyn.euler_steps else dyn._a
-        self.fext = body.forces.ravel()
-        self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
-        self.c_a, self.c_v, self.kd = dyn._effective_parts(dt, am, af, gam, bet)
-        self.fext_n = _norm(self.fext[self.free])
-        self.ffloor = opt.atol * body.force_scale()
-        self.uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
-
-    def _evaluate(self, u):
-        dyn, free, dt = self.dyn, self.free, self.dt
-        am, af, gam, bet = self.am, self.af, self.gam, self.bet
-        a = self.c_a * (u - self.u0 - dt * self.v0) - (0.5 / bet - 1.0) * self.a0
-        v = self.v0 + dt * ((1.0 - gam) * self.a0 + gam * a)
-        fint, K = self.body.internal_forces(u, tangent=True)
-        inert = (1.0 - am) * (dyn.M @ a)
-        damp = (1.0 - af) * (dyn.C @ v)
-        R = inert + damp + (1.0 - af) * (fint - self.fext) + self.hist
-        rn = _norm(R[free])
-        if not np.isfinite(rn):
-            raise StepFailed("non-finite residual")
-        scale = max(_norm(inert[free]), _norm(damp[free]), _norm(fint[free]),
-                    self.fext_n, _norm(self.hist[free]), self.ffloor / self.opt.rtol)
-        uscale = max(_norm(u - self.u0), _norm(u), self.uscale_min)
-        return _Trial(u, v, a, fint, K, R, rn, scale, uscale)
-
-    def start(self):
-        velocity = self.dyn.options.predictor == "velocity" and not self.dyn._from_rest
-        u = self.u0 + self.dt * self.v0 if velocity else self.u0.copy()
-        u[self.pres] = self.body.bc_value[self.pres]
-        return self._checked(u)
-
-    def _checked(self, u):
-        try:
-            return self._evaluate(u)
-        except InvertedElementError as e:
-            raise StepFailed("inverted element", e.cells) from None
-        except np.linalg.LinAlgError as e:
-            raise StepFailed(f"singular deformation ({e})") from None
-
-    def direction(self, trial):
-        free = self.free
-        du = np.zeros_like(trial.u)
-        try:
-            du[free] = self.dyn._effective_solver(trial.K, self.af, self.am, self.c_a, self.c_v, self.kd, free,
-                                                  self.ff)(-trial.R[free])
-        except (RuntimeError, ValueError, np.linalg.LinAlgError) as e:
-            raise StepFailed(f"singular tangent ({e})") from None
-        return du
-
-    def line_search(self, trial, du):
-        base, s, left = trial.u, 1.0, self.opt.max_line_search
-        u = base + du
-        while True:
-            try:
-                return self._evaluate(u), s
-            except InvertedElementError as e:
-                if left == 0:  # back off only from inverting trial steps
-                    raise StepFailed("inverted element", e.cells) from None
-                left -= 1
-                s *= 0.5
-                u = base + s * du
-            except np.linalg.LinAlgError as e:
-                raise StepFailed(f"singular deformation ({e})") from None
-
-    def accept(self, base, new):
-        return True
-
-    def not_converged(self, trial, prev):
-        opt = self.opt
-        if prev is not None and opt.tangent_reuse == "modified" and trial.rn > opt.reuse_contraction * prev:
-            self.dyn.kept.stale = True  # the kept factor no longer contracts: refresh it
-
-    def no_convergence(self, trial):
-        return StepFailed(f"no convergence in {self.opt.max_iter} iterations "
-                          f"(relative residual {trial.rn / trial.scale:.3g})")
-
-
-def _norm(v) -> float:
-    """Euclidean norm (BLAS-free, like the static solver's); inf instead of an overflow warning
-    for a diverging iterate (the caller turns a non-finite norm into a failed step)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        return _solver_norm(v)
 
 
 def with_options(options: DynamicsOptions, **changes) -> DynamicsOptions:
@@ -591,4 +518,4 @@ def with_options(options: DynamicsOptions, **changes) -> DynamicsOptions:
     return replace(options, **changes)
 
 
-__all__ = ["DYNAMIC_KEYS", "Dynamics", "DynamicsOptions", "MuscleState", "StepInfo", "mass_matrix", "with_options"]
+__all__ = ["DYNAMIC_KEYS", "Dynamics", "DynamicsOptions", "DynamicsState", "MuscleState", "StepInfo", "mass_matrix", "with_options"]

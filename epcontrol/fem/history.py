@@ -1,14 +1,14 @@
-"""Bounded time history of per-point values, for reflex delays (SPEC §1.2).
+"""Bounded time history of per-point values, for reflex delays.
 
 The DLM reads the fibre stretch and stretch rate a reflex delay td in the past,
 SR(t − td) and dSR/dt(t − td).  :class:`DelayLine` keeps them on a *uniform* time grid of
 spacing h in a ring buffer of ⌈td/h⌉ + 2 samples, filled by linear interpolation between
-accepted time steps, and reads them back by linear interpolation in time.  Its memory is
-fixed when it is made: independent of the run length and of how often the step is cut
-back (cut-back steps only write the grid points they pass).  Values before the start are
-the initial ones (the body was at rest before t0).
-
-Only accepted steps may be pushed (NUMERICS.md: rejected steps must not write history).
+accepted time steps, and reads them back by linear interpolation in time
+(:func:`~epcontrol.fem.step_rules.line_push`, :func:`~epcontrol.fem.step_rules.line_at`: the
+compiled time step calls the same functions on the same arrays).  Its memory is fixed when it is
+made: independent of the run length and of how often the step is cut back (cut-back steps only
+write the grid points they pass).  Values before the start are the initial ones (the body was at
+rest before t0).  Only accepted steps are pushed: a rejected trial step writes no history.
 """
 
 from __future__ import annotations
@@ -17,11 +17,15 @@ import math
 
 import numpy as np
 
+from .step_rules import line_at, line_push
+
 
 class DelayLine:
     """Ring buffer of values y(t) (any array shape) on the grid t_k = t0 + k·h.
 
     ``td``: the longest delay to read (s); ``h``: grid spacing (s); ``initial``: y(t ≤ t0).
+    State (flat, as the compiled step reads it): ``buffer`` (size, n) the grid samples, ``k``
+    the newest grid count, ``t_last``/``y_last`` the newest accepted sample, ``y0`` the initial value.
     """
 
     def __init__(self, td: float, h: float, initial, t0: float = 0.0):
@@ -30,51 +34,35 @@ class DelayLine:
         if not (math.isfinite(h) and h > 0.0):
             raise ValueError(f"grid spacing h must be a finite number > 0 s, got {h!r}")
         y0 = np.array(initial, dtype=float)
+        self.shape = y0.shape
         self.td, self.h, self.t0 = float(td), float(h), float(t0)
         self.size = int(math.ceil(self.td / self.h - 1e-9)) + 2
-        self._buf = np.empty((self.size,) + y0.shape)
-        self._buf[...] = y0
-        self._k = 0  # index (grid count) of the newest grid sample
-        self._t_last, self._y_last = self.t0, y0.copy()  # newest accepted sample (off grid)
-        self._y0 = y0
+        self.y0 = y0.ravel().copy()
+        self.buffer = np.empty((self.size, self.y0.size))
+        self.buffer[...] = self.y0
+        self.k = 0
+        self.t_last, self.y_last = self.t0, self.y0.copy()
 
     @property
     def nbytes(self) -> int:
-        return self._buf.nbytes + self._y_last.nbytes
-
-    @property
-    def t_last(self) -> float:
-        return self._t_last
+        return self.buffer.nbytes + self.y_last.nbytes
 
     def push(self, t: float, y) -> None:
         """Append the accepted value y(t), t > the previous push (interpolating grid points)."""
-        y = np.asarray(y, dtype=float)
-        if not t > self._t_last:
-            raise ValueError(f"DelayLine.push: time {t!r} is not after the last accepted time {self._t_last!r}")
-        t_prev, y_prev = self._t_last, self._y_last
-        k_end = int(math.floor((t - self.t0) / self.h + 1e-9))
-        for k in range(self._k + 1, k_end + 1):  # grid points passed by this step (usually 0 or 1)
-            tk = self.t0 + k * self.h
-            w = (tk - t_prev) / (t - t_prev)
-            self._buf[k % self.size] = (1.0 - w) * y_prev + w * y
-        self._k = max(self._k, k_end)
-        self._t_last, self._y_last = float(t), y.copy()
+        y = np.asarray(y, dtype=float).ravel()
+        if not t > self.t_last:
+            raise ValueError(f"DelayLine.push: time {t!r} is not after the last accepted time {self.t_last!r}")
+        self.k = int(line_push(self.buffer, self.size, self.k, self.h, self.t0, self.t_last, self.y_last,
+                               float(t), np.ascontiguousarray(y)))
+        self.t_last = float(t)
 
     def at(self, t: float) -> np.ndarray:
         """y(t) by linear interpolation, for t0 − ∞ < t ≤ the last accepted time."""
-        if t <= self.t0:
-            return self._y0.copy()
-        t_grid = self.t0 + self._k * self.h
-        if t > self._t_last + 1e-12 * max(1.0, abs(t)):
-            raise ValueError(f"DelayLine.at: time {t!r} is after the last accepted time {self._t_last!r}")
-        if t >= t_grid:  # between the newest grid point and the newest accepted sample
-            span = self._t_last - t_grid
-            w = 0.0 if span <= 0.0 else min((t - t_grid) / span, 1.0)
-            return (1.0 - w) * self._buf[self._k % self.size] + w * self._y_last
-        s = (t - self.t0) / self.h
-        k = int(math.floor(s))
-        if k < self._k - self.size + 1:
+        out = np.empty(self.y0.size)
+        if not line_at(self.buffer, self.size, self.k, self.h, self.t0, self.t_last, self.y_last, self.y0,
+                       float(t), out):
+            if t > self.t_last:
+                raise ValueError(f"DelayLine.at: time {t!r} is after the last accepted time {self.t_last!r}")
             raise ValueError(f"DelayLine.at: time {t!r} is older than the buffer covers "
                              f"({self.size} samples of {self.h:g} s)")
-        w = s - k
-        return (1.0 - w) * self._buf[k % self.size] + w * self._buf[(k + 1) % self.size]
+        return out.reshape(self.shape)

@@ -398,11 +398,6 @@ class FreeDofs:
             self.key = key
         return self.ff, self.fp
 
-    # the names fem/fast_step.py reads (``dyn._static``), kept while it uses them
-    _maps = maps
-    _free = property(lambda self: self.free)
-    _pres = property(lambda self: self.pres)
-    _maps_key = property(lambda self: self.key)
 
 
 class DenseBlock:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..muscles import hill
+from . import step_rules as rules
 from .history import DelayLine
 from .kinematics import Kinematics
 
@@ -16,7 +17,14 @@ DYNAMIC_KEYS = ("stretch_rate_gain", "stretch_rate_offset", "delayed_stretch", "
 
 
 class MuscleState:
-    """Dynamic state of one muscle: stretch history per quadrature point, delay line, α."""
+    """Dynamic state of one muscle: stretch history per quadrature point, delay line, α.
+
+    Per block of the body (arrays (region cells in block, nq)): ``sr`` the fibre stretch at t_n,
+    ``sr_prev`` at t_{n−1} (None after a restart), ``rate`` its rate; ``h_prev`` the last step (s);
+    ``gain``/``offset`` the trial step's rate coefficients (dSR/dt = gain·SR + offset); ``line`` the
+    :class:`~epcontrol.fem.history.DelayLine` of (SR, rate) with td > 0; ``activation`` α (Hill),
+    with the time constants ``tau_act``, ``tau_deact`` (s) of the muscle.
+    """
 
     def __init__(self, body, muscle, t0: float, history_dt: float):
         self.body, self.muscle = body, muscle
@@ -32,6 +40,9 @@ class MuscleState:
         self.line = DelayLine(self.td, history_dt, self._pack(sr, self.rate), t0) if self.td > 0 else None
         self.hill = muscle.kind == "hill"
         self.activation = float(self.region.state.get("activation", 0.0)) if self.hill else None
+        self.tau_act = float(getattr(muscle, "tau_act", hill.TAU_ACT))
+        self.tau_deact = float(getattr(muscle, "tau_deact", hill.TAU_DEACT))
+        self.gain, self.offset = None, None
         self._trial = None
         self._saved_state = dict(self.region.state)
 
@@ -67,8 +78,8 @@ class MuscleState:
             self.muscle.validate(command)
         if self.hill:
             u_exc = self.muscle.command if command is None else float(command)
-            alpha = (float(hill.activation_step(u_exc, self.activation, dt)) if self.muscle.activation_dynamics
-                     else u_exc)
+            alpha = float(rules.hill_activation(u_exc, self.activation, dt, bool(self.muscle.activation_dynamics),
+                                                self.tau_act, self.tau_deact))
             st["activation"] = alpha
             self._trial = (alpha, u_exc)
         else:
@@ -76,17 +87,16 @@ class MuscleState:
                 st["threshold"] = self.muscle.state_value(command)
             self._trial = (None, command)
         # BDF2 (variable step) for the current stretch rate, backward Euler on the first step
-        if self.sr_prev is None:
-            g = 1.0 / dt
-            offset = [-g * a for a in self.sr]
-        else:
-            h1, h2 = self.h_prev, dt
-            g = (2.0 * h2 + h1) / (h2 * (h1 + h2))
-            c0, c1 = (h1 + h2) / (h1 * h2), h2 / (h1 * (h1 + h2))
-            offset = [-c0 * a + c1 * b for a, b in zip(self.sr, self.sr_prev)]
+        has_prev = self.sr_prev is not None
+        g, offset = 1.0 / dt, []
+        for bi, a in enumerate(self.sr):
+            o = np.empty_like(a)
+            g = rules.rate_offset(a.ravel(), (self.sr_prev[bi] if has_prev else a).ravel(), has_prev,
+                                  self.h_prev if has_prev else 0.0, dt, o.reshape(-1))
+            offset.append(o)
         st["stretch_rate_gain"] = g
         st["stretch_rate_offset"] = offset
-        self._gain, self._offset = g, offset
+        self.gain, self.offset = g, offset
         if self.line is not None:
             sr_d, rate_d = self._unpack(self.line.at(t_new - self.td))
             st["delayed_stretch"] = sr_d
@@ -108,7 +118,11 @@ class MuscleState:
 
     def accept(self, t_new: float, dt: float, u):
         sr = self.stretch(u)
-        self.rate = [self._gain * a + b for a, b in zip(sr, self._offset)]
+        self.rate = []
+        for a, b in zip(sr, self.offset):
+            r = np.empty_like(a)
+            rules.rate_update(self.gain, a.ravel(), b.ravel(), r.reshape(-1))
+            self.rate.append(r)
         self.sr_prev, self.sr, self.h_prev = self.sr, sr, dt
         if self.line is not None:
             self.line.push(t_new, self._pack(sr, self.rate))

@@ -8,9 +8,10 @@ direction and the line search.  An iterate is accepted when
 
     ‖R_free‖ ≤ rtol · scale    and    ‖Δu‖ ≤ utol · uscale
 
-(scale and uscale: the step's force and displacement scales, NUMERICS.md), or when Newton
+(scale and uscale: the step's force and displacement scales), or when Newton
 stagnates at a round-off floor: ‖R‖ > ½ ‖R_prev‖ with both tests met at ``stagnation_rtol``.
-From the ninth iteration on, ‖R‖ > 10³ ‖R_prev‖ is divergence.  Every failure raises
+From the ninth iteration on, ‖R‖ > 10³ ‖R_prev‖ is divergence
+(:func:`~epcontrol.fem.step_rules.newton_status`: the compiled time step takes the same test).  Every failure raises
 :class:`StepFailed`, which the drivers turn into a cut-back.
 
 ``tangent_reuse`` chooses how the direction K Δu = −R is solved: "off" (a fresh factorisation
@@ -35,6 +36,7 @@ import numpy as np
 
 from ..checks import validate
 from ..errors import ConfigError, ConvergenceError, InvertedElementError
+from . import step_rules as rules
 from .linear import LINEAR_SOLVERS, PERMC_SPECS, Factorisation, _good, _norm, gmres, linear_solve
 
 TANGENT_REUSE = ("off", "krylov", "modified")
@@ -215,7 +217,8 @@ def newton(step, options: NewtonOptions, *, test_start: bool = False):
     it, prev = 0, None
     if test_start:
         it = 1
-        if trial.rn <= opt.rtol * trial.scale:
+        if rules.newton_status(True, trial.rn, trial.scale, 0.0, 1.0, -1.0, it, opt.rtol, opt.utol,
+                               opt.stagnation_rtol) == rules.CONVERGED:
             return trial, 0, 0.0
         prev = trial.rn
     while it < opt.max_iter:
@@ -233,13 +236,11 @@ def newton(step, options: NewtonOptions, *, test_start: bool = False):
         rn, scale, uscale = trial.rn, trial.scale, trial.uscale
         if not np.isfinite(rn):
             raise StepFailed("non-finite residual")
-        converged = rn <= opt.rtol * scale and inc <= opt.utol * uscale
-        # round-off floor: Newton has stopped contracting at a residual near machine precision
-        stagnated = (prev is not None and rn > 0.5 * prev and rn <= opt.stagnation_rtol * scale
-                     and inc <= opt.stagnation_rtol * uscale)
-        if converged or stagnated:
+        status = rules.newton_status(False, rn, scale, inc, uscale, -1.0 if prev is None else prev, it, opt.rtol,
+                                     opt.utol, opt.stagnation_rtol)
+        if status in (rules.CONVERGED, rules.STAGNATED):  # (stagnated: at the round-off floor)
             return trial, it - int(test_start), inc
-        if prev is not None and it > 8 and rn > 1e3 * prev:
+        if status == rules.DIVERGING:
             raise StepFailed("diverging")
         step.not_converged(trial, prev)
         prev = rn

@@ -12,7 +12,7 @@ import numpy as np
 from ..checks import check_choice, check_number
 from ..fem import mesh as meshes
 from ..fem.body import Body
-from ..fem.fast_step import mean_at
+from ..fem.dense import mean_at
 from ..fem.muscle import law_kind
 from ..muscles import lambda_model
 from .muscle_model import (MuscleLaw, MuscleModel, PassiveTissue, _check_common, add_muscle, add_tissue, clamp,
@@ -86,9 +86,8 @@ class MusclePair(MuscleModel):
         right after it (same laws, compiled) are used instead of the numpy stresses."""
         body = self.body
         if u is None and dynamics is not None:
-            from ..fem.fast_step import section_integrals
-
-            sec = section_integrals(dynamics)
+            done = dynamics.observed()
+            sec = None if done is None else done.sections
             if sec is not None and all(n in sec for n in ("agonist", "antagonist")):
                 return self.forces_from_integrals(sec)
         Fs = body.deformation_gradient(u)

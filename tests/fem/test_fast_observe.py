@@ -7,17 +7,17 @@ import pytest
 
 import epcontrol  # noqa: F401  (registers the envs)
 from epcontrol.envs.base import _strictly_inside
-from epcontrol.fem import fast_step
+from epcontrol.fem import dense, fast_step
 
 
 def test_mean_at_is_numpys_mean():
-    """fast_step.mean_at(a, rows, col) == a[rows, col].mean(), bit for bit (numpy's pairwise order)."""
+    """dense.mean_at(a, rows, col) == a[rows, col].mean(), bit for bit (numpy's pairwise order)."""
     rng = np.random.default_rng(0)
     for n in (1, 2, 3, 4, 7, 8, 9, 16, 25, 130, 300):
         a = rng.standard_normal((max(n, 10) * 2, 3)) * 10.0 ** rng.integers(-6, 2)
         rows = rng.choice(a.shape[0], size=n, replace=False).astype(np.int64)
         for col in range(3):
-            assert fast_step.mean_at(a, rows, col) == float(a[rows, col].mean()), (n, col)
+            assert dense.mean_at(a, rows, col) == float(a[rows, col].mean()), (n, col)
 
 
 def test_volume_means_are_numpys_sums():
@@ -48,7 +48,7 @@ def test_compiled_observation_equals_numpy_expressions(mode):
     for _ in range(4):
         obs, *_ = env.step(lo + (hi - lo) * rng.uniform(0.2, 0.8, size=lo.shape))
         dyn = e.dynamics
-        done = fast_step.observed(dyn)
+        done = dyn.observed()
         assert done is not None and done.stretches_current(dyn)  # the compiled values are in use
         j = e.model.junction
         assert obs[names.index("displacement")] == float(e.model.body.u[j, 0].mean())

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import epcontrol.envs  # noqa: F401
-from epcontrol.fem import assembly, dynamics, fast_step
+from epcontrol.fem import assembly, dense, dynamics, fast_step
 
 
 @contextlib.contextmanager
@@ -119,7 +119,7 @@ def test_compiled_section_forces_equal_numpy_stresses(kw):
     for _ in range(4):
         env.step(lo + (hi - lo) * rng.uniform(*frac, size=lo.shape))
         fast = e.model.muscle_forces(dynamics=e.dynamics)
-        assert fast_step.section_integrals(e.dynamics) is not None  # the compiled values were used
+        assert e.dynamics.observed() is not None  # the compiled values were used
         ref = e.model.muscle_forces()
         for n in ref:
             # 1e-12 of the force; near slack the force is a difference of stress parts of order
@@ -127,12 +127,12 @@ def test_compiled_section_forces_equal_numpy_stresses(kw):
             assert abs(fast[n] - ref[n]) <= max(1e-12 * abs(ref[n]), 1e-14 * e.fmax), (n, fast[n], ref[n])
     # a changed state invalidates them
     e.dynamics.body.u = e.dynamics.body.u.copy()
-    assert fast_step.section_integrals(e.dynamics) is None
+    assert e.dynamics.observed() is None
     env.close()
 
 
 def test_band_cholesky_solves_spd_band_and_refuses_indefinite():
-    """fast_step.band_factor_solve (lower band storage W[j, r] = A[j+r, j]) equals a dense solve
+    """dense.band_factor_solve (lower band storage W[j, r] = A[j+r, j]) equals a dense solve
     to round-off on an SPD band matrix and reports an indefinite one."""
     rng = np.random.default_rng(1)
     n, bw = 40, 7
@@ -151,9 +151,9 @@ def test_band_cholesky_solves_spd_band_and_refuses_indefinite():
         return W
 
     x = np.empty(n)
-    assert fast_step.band_factor_solve(band(A), b, x)
+    assert dense.band_factor_solve(band(A), b, x)
     ref = np.linalg.solve(A, b)
     assert np.abs(x - ref).max() <= 1e-13 * np.abs(ref).max()
     B = A.copy()
     B[n // 2, n // 2] = -1.0
-    assert not fast_step.band_factor_solve(band(B), b, x)
+    assert not dense.band_factor_solve(band(B), b, x)

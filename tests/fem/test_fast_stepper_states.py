@@ -20,7 +20,7 @@ def test_reused_state_rows_equal_fill_states(kw):
     u = env.unwrapped
     for _ in range(6):
         env.step(env.action_space.sample())
-        stepper = u.dynamics._fast
+        stepper = u.dynamics.stepper
         kern = u.dynamics.body.assembler.compiled_path
         assert stepper._states_out is not None
         kern.fill_states()

@@ -21,7 +21,7 @@ u = env.unwrapped
 from epcontrol.models.pair import MusclePair
 pair = MusclePair(n_length=2, n_width=1)
 pair.equilibrate({"agonist": 0.09, "antagonist": 0.1})
-print(json.dumps({"jit_off": bool(numba.config.DISABLE_JIT), "fast": bool(u.dynamics._fast),
+print(json.dumps({"jit_off": bool(numba.config.DISABLE_JIT), "fast": bool(u.dynamics.stepper),
                   "kernels": u.model.body.assembler.compiled_path is not None, "obs": obs.tolist(),
                   "u": u.dynamics.body.u.ravel().tolist(), "static": pair.body.u.ravel().tolist()}))
 """
