@@ -119,8 +119,8 @@ class LipProtrusionEnv(FEMEnv):
     """
 
     def __init__(self, muscle_model: str = "dlm", *, geometry="coarse", data_dir=None, hold_lips: str = "x",
-                 contact: str = "penalty", contact_penalty: float = 100.0, sigma_max: float = 1.0e5, lc=None,
-                 mu: float = 0.01, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
+                 contact: str = "penalty", contact_penalty: float = 100.0, sigma_max: float = OOPLaw.sigma_max,
+                 lc=OOPLaw.lc, mu: float = OOPLaw.mu, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
                  effort_weight: float = 0.01, dt: float = 0.005, frame_skip: int = 2, rho_inf: float = 0.8,
                  alpha: float = 19.0, beta: float = 0.055, max_cutbacks: int = 8, failure_penalty: float = 100.0,
                  normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov",

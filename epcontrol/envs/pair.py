@@ -35,8 +35,8 @@ ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "
                 "activation": ["excitation_agonist", "excitation_antagonist"]}
 
 
-#: the pair env's muscle law: MuscleLaw's defaults but µ = 0.01 s
-DEFAULT_LAW = MuscleLaw(mu=0.01)
+#: the pair env's muscle law: MuscleLaw's defaults
+DEFAULT_LAW = MuscleLaw()
 #: solver step (s) and steps per 10 ms control step with a reflex delay td > 0: with td = 10 ms,
 #: 1 ms stays within 1 % of a 4× finer step, 2 ms does not (benchmarks/dt_study.py)
 DELAYED_DT, DELAYED_FRAME_SKIP = 0.001, 10
@@ -90,7 +90,7 @@ class MusclePairEnv(FEMEnv):
     ``passive``             True                   passive tissue (Mooney–Rivlin, Blemker fibre, shear) on/off
     ``tissue``              ``PassiveTissue()``    the passive tissue's parameters (:class:`~epcontrol.models.PassiveTissue`)
     ``law``                 ``DEFAULT_LAW``        the muscles' law (:class:`~epcontrol.models.MuscleLaw`);
-                                                   the env's default is ``MuscleLaw(mu=0.01)``: σmax 2e5 Pa,
+                                                   the env's default is ``MuscleLaw()``: σmax 2e5 Pa,
                                                    lc 0.025 m, µ 0.01 s, td 0 s
     ``sigma_max``           (the law's)            peak active stress σmax (Pa, > 0)
     ``lc``                  (the law's)            DLM characteristic length (m)
@@ -118,7 +118,7 @@ class MusclePairEnv(FEMEnv):
     ======================  =====================  ==========================================================
 
     ``sigma_max``, ``lc``, ``mu``, ``td`` are shorthands: each replaces that field of the
-    default law (``MusclePairEnv(td=0.02)`` is ``law=MuscleLaw(mu=0.01, td=0.02)``); with
+    default law (``MusclePairEnv(td=0.02)`` is ``law=MuscleLaw(td=0.02)``); with
     ``law=`` given, a shorthand as well is an :class:`~epcontrol.errors.InputError` (say it in
     the law).  Every value is checked by :class:`~epcontrol.models.MuscleLaw` itself; the
     env asks σmax > 0 (the effort term divides by Fmax = σmax·width²).

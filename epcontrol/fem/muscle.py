@@ -8,6 +8,9 @@
 
 ``td`` is the muscle's reflex delay (s; SPEC §1.1): the DLM reads SR(t − td) and
 dSR/dt(t − td) in dynamics (:mod:`epcontrol.fem.dynamics`); statics ignore it.
+``tau_act``, ``tau_deact``: a Hill muscle's activation time constants (s) of
+dα/dt = (u − α)/τ(u, α) (:func:`epcontrol.laws.activation_step`), from
+:class:`~epcontrol.muscles.HillParameters`.
 
 The law kind was called ``model`` before issue 19 (``MusclePair(model="hill")``): the bodies
 take ``kind=`` now (their ``law=`` is the parameter set, e.g. ``MuscleLaw``) and still accept
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 
 from .. import laws
 from ..errors import InputError
+from ..muscles import DLMParameters, HillParameters, parameter_field
 from .body import Region
 
 KINDS = ("dlm", "hill")
@@ -51,8 +55,10 @@ class Muscle:
     rho: float = 0.0
     epsilon: float = 0.0
     command: float = float("nan")
-    td: float = 0.0
+    td: float = parameter_field(DLMParameters, "td")
     activation_dynamics: bool = True
+    tau_act: float = parameter_field(HillParameters, "tau_act")
+    tau_deact: float = parameter_field(HillParameters, "tau_deact")
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -61,6 +67,11 @@ class Muscle:
             raise InputError(f"muscle '{self.name}': rest length l0 must be > 0 m", value=self.l0)
         if not (math.isfinite(self.td) and 0.0 <= self.td <= 1.0):
             raise InputError(f"muscle '{self.name}': reflex delay td must lie in [0, 1] s", value=self.td)
+        for k in ("tau_act", "tau_deact"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0.0):
+                raise InputError(f"muscle '{self.name}': activation time constant {k} must be > 0 s", key=k,
+                                 value=v)
 
     @property
     def model(self) -> str:

@@ -32,6 +32,7 @@ from ..fem.materials import BlemkerFibre, MooneyRivlin
 from ..fem.muscle import law_kind
 from ..fem.measures import STRAIN_MEASURES, cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
 from ..fem.solvers import NewtonOptions
+from ..muscles import DLMParameters, HillParameters, parameter_field
 from .badin import BADIN_MESH, BADIN_OOP, default_badin_dir, load_badin, read_id_list
 from .muscle_model import MuscleLaw, MuscleModel, add_muscle
 from .face_geometry import (FaceGeometry, adjacency, cell_centroids, derive_geometry, face_normals,
@@ -76,13 +77,18 @@ class OOPLaw:
     stretch ("full"
     |F a0| or "isochoric"); ``passive_fibre``: Blemker's passive fibre term on the OOP cells
     (the same for both models)."""
-    sigma_max: float = field(default=1.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    sigma_max: float = parameter_field(DLMParameters, "sigma_max", default=1.0e5,
+                                       why="the lips' OOP muscle (both muscle models, as the lip protocols set "
+                                           "it); the DLM's 2e5 Pa is that of the λ model's 0.1 m bar")
+    #: None: l0/4 (the λ model's lc/l0 of its 0.1 m bar, for the OOP's own l0)
     lc: float | None = field(default=None, metadata={"gt": 0.0, "unit": "m"})
-    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
-    stretch: str = "full"
+    mu: float = parameter_field(DLMParameters, "mu")
+    stretch: str = parameter_field(DLMParameters, "stretch")
     passive_fibre: bool = True
-    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
+    td: float = parameter_field(DLMParameters, "td")
     activation_dynamics: bool = True
+    tau_act: float = parameter_field(HillParameters, "tau_act")
+    tau_deact: float = parameter_field(HillParameters, "tau_deact")
 
     #: the lip protocol's key of before issue 19 (``[oop] hill_command``): an error naming the new key
     MOVED_KEYS = {"hill_command": ("activation_dynamics", 'true for "excitation", false for "activation"')}
@@ -161,7 +167,8 @@ class FaceModel(MuscleModel):
         lc = g.l0 / 4.0 if law.lc is None else float(law.lc)
         muscle = add_muscle(body, OOP, g.oop_cells, g.l0, kind,
                             MuscleLaw(sigma_max=law.sigma_max, lc=lc, mu=law.mu, stretch=law.stretch, td=law.td,
-                                      hill_activation_dynamics=law.activation_dynamics))
+                                      hill_activation_dynamics=law.activation_dynamics, tau_act=law.tau_act,
+                                      tau_deact=law.tau_deact))
         body.fix(g.fixed, (0, 1, 2))
         if hold_lips == "x" and len(g.sliding):
             body.fix(g.sliding, [0])

@@ -31,7 +31,8 @@ from ..fem.body import Body, BodyState
 from ..fem.materials import BlemkerFibre, CriscioneShear, DLMActive, HillActive, MooneyRivlin
 from ..fem.muscle import KINDS, Muscle
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
-from ..muscles import lambda_model
+from ..muscles import DLMParameters, HillParameters, parameter_field
+from ..muscles.lambda_model import STRETCHES, check_fv
 
 ENDS = ("clamped", "axial")
 
@@ -64,22 +65,37 @@ VANISHING_MATRIX = MooneyRivlin(c10=1.0, K=1000.0)
 @dataclass(frozen=True)
 class MuscleLaw:
     """Active-law parameters shared by the muscles of a model (SI): σmax (Pa), lc (m), µ (s),
-    reflex delay td (s, dynamics only), FV f1..f5; ``hill_fv``: apply FV to Hill muscles too;
-    ``hill_activation_dynamics``: in dynamics a Hill command is the excitation that the
-    activation follows (True, SPEC §1.4) or the activation itself (False)."""
-    sigma_max: float = field(default=2.0e5, metadata={"ge": 0.0, "unit": "Pa"})
-    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
-    mu: float = field(default=0.0, metadata={"ge": 0.0, "unit": "s"})
-    stretch: str = "full"
-    fv: tuple[float, ...] = lambda_model.FV_PARAMETERS
-    td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
+    reflex delay td (s, dynamics only), FV f1..f5 (:class:`~epcontrol.muscles.DLMParameters`);
+    ``hill_fv``: apply FV to Hill muscles too; ``hill_activation_dynamics``: in dynamics a Hill
+    command is the excitation that the activation follows (True) or the activation itself
+    (False), with the time constants τact, τdeact (s, :class:`~epcontrol.muscles.HillParameters`).
+    σmax is the DLM's for both kinds, so the two muscle models of one body have the same Fmax."""
+    sigma_max: float = parameter_field(DLMParameters, "sigma_max")
+    lc: float = parameter_field(DLMParameters, "lc")
+    mu: float = parameter_field(DLMParameters, "mu")
+    stretch: str = parameter_field(DLMParameters, "stretch")
+    fv: tuple[float, ...] = parameter_field(DLMParameters, "fv")
+    td: float = parameter_field(DLMParameters, "td")
     hill_fv: bool = True
     hill_activation_dynamics: bool = True
+    tau_act: float = parameter_field(HillParameters, "tau_act")
+    tau_deact: float = parameter_field(HillParameters, "tau_deact")
 
     def __post_init__(self):
         check_fields(self)
         validate(self)
-        check_choice("stretch", self.stretch, ("full", "isochoric"), owner="MuscleLaw")
+        check_choice("stretch", self.stretch, STRETCHES, owner="MuscleLaw")
+        check_fv("MuscleLaw", self.fv)
+
+    def dlm(self) -> DLMParameters:
+        """The DLM's parameters of this law."""
+        return DLMParameters(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu, fv=self.fv, td=self.td,
+                             stretch=self.stretch)
+
+    def hill(self) -> HillParameters:
+        """The Hill law's parameters of this law (σmax the shared one; FV when ``hill_fv``)."""
+        return HillParameters(sigma_max=self.sigma_max, fv=self.fv if self.hill_fv else None,
+                              tau_act=self.tau_act, tau_deact=self.tau_deact)
 
 
 def hold_axially(body: Body, nodes, axis: int = 0):
@@ -128,14 +144,13 @@ def add_tissue(body: Body, cells, passive: bool, tissue: PassiveTissue, sigma_ma
 def add_muscle(body: Body, name: str, cells, l0: float, kind: str, law: MuscleLaw) -> Muscle:
     """A muscle of law ``kind`` ("dlm" | "hill") with the parameters ``law`` on ``cells``."""
     if kind == "dlm":
-        mat = DLMActive(sigma_max=law.sigma_max, l0=l0, lc=law.lc, mu=law.mu, fv=law.fv, stretch=law.stretch)
-        region = body.add_material(mat, cells, state={"threshold": l0}, name=name)
+        region = body.add_material(DLMActive.of(law.dlm(), l0), cells, state={"threshold": l0}, name=name)
     elif kind == "hill":
-        region = body.add_material(HillActive(sigma_max=law.sigma_max, fv=law.fv if law.hill_fv else None),
-                                   cells, state={"activation": 0.0}, name=name)
+        region = body.add_material(HillActive.of(law.hill()), cells, state={"activation": 0.0}, name=name)
     else:
         raise InputError("unknown law kind", key="kind", value=kind, allowed=", ".join(KINDS))
-    muscle = Muscle(name, region, kind, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics)
+    muscle = Muscle(name, region, kind, l0, td=law.td, activation_dynamics=law.hill_activation_dynamics,
+                    tau_act=law.tau_act, tau_deact=law.tau_deact)
     muscle.command = l0 if kind == "dlm" else 0.0
     return muscle
 

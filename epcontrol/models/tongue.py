@@ -78,7 +78,7 @@ from ..fem.materials import DLMActive, HillActive, MooneyRivlin
 from ..fem.mesh_io import read_ansys
 from ..fem.muscle import Muscle, law_kind
 from ..fem.solvers import NewtonOptions
-from ..muscles import lambda_model
+from ..muscles import DLMParameters, HillParameters, parameter_field
 from .muscle_model import MuscleModel
 from ..fem.contact import PairSet, PenaltyContact, closest_points, face_normals
 from ..fem.measures import cauchy_stress, strain_tensor, von_mises_strain, von_mises_stress
@@ -257,13 +257,20 @@ class TongueLaw:
     delay td (s), ``activation_dynamics`` (Hill command = excitation in dynamics), ``sigma_scale``
     (× the σmax rule)."""
     lc_ratio: float = 0.25
-    mu: float = lambda_model.MU
-    fv: tuple = lambda_model.FV_PARAMETERS
-    stretch: str = "full"
-    td: float = 0.0
+    mu: float = parameter_field(DLMParameters, "mu")
+    fv: tuple = parameter_field(DLMParameters, "fv")
+    stretch: str = parameter_field(DLMParameters, "stretch")
+    td: float = parameter_field(DLMParameters, "td")
     activation_dynamics: bool = True
     hill_fv: bool = False
     sigma_scale: float = 1.0
+    tau_act: float = parameter_field(HillParameters, "tau_act")
+    tau_deact: float = parameter_field(HillParameters, "tau_deact")
+
+    def __post_init__(self):
+        from ..checks import validate
+
+        validate(self)
 
 
 @dataclass(frozen=True)
@@ -456,7 +463,8 @@ class TongueModel(MuscleModel):
                     mat = HillActive(sigma_max=gp.sigma_max, fv=law.fv if law.hill_fv else None)
                     st = {"activation": 0.0}
                 region = body.add_material(mat, cells, state=st, name=name, fibres=dirs)
-                m = Muscle(name, region, kind, gp.l0, td=law.td, activation_dynamics=law.activation_dynamics)
+                m = Muscle(name, region, kind, gp.l0, td=law.td, activation_dynamics=law.activation_dynamics,
+                           tau_act=law.tau_act, tau_deact=law.tau_deact)
                 m.command = gp.l0 if kind == "dlm" else 0.0
                 muscles[name] = m
         body.fix(g.fixed, (0, 1, 2))

@@ -12,18 +12,48 @@ The FE materials :class:`BlemkerFibre` and
                P3·λ/λofl + P4                      λ ≥ λ_lin    (C¹-continuous)
     dα/dt    = (u − α)/τ,  τ = τact·(0.5 + 1.5α) if u > α else τdeact/(0.5 + 1.5α)
 
-Both curves are dimensionless (multiply by σmax or Fmax).  The laws themselves are the compiled
+Both curves are dimensionless (multiply by σmax or Fmax).  :class:`HillParameters`: σmax (Pa),
+λofl, λlin, P1, P2 (1), the optional FV factor (f1..f5 of the λ model, or None) and the
+activation time constants τact, τdeact (s), each declared once with its unit, range and default.  The laws themselves are the compiled
 scalar functions of :mod:`epcontrol.laws`; these are their numpy forms.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from .. import laws
+from ..checks import check_fields, check_range, validate
+from .lambda_model import check_fv
 
-LOFL, LLIN, P1, P2 = 1.0, 1.4, 0.05, 6.6
-TAU_ACT, TAU_DEACT = 0.010, 0.040  # s
+
+@dataclass(frozen=True)
+class HillParameters:
+    """Blemker's Hill-type law (SI): σmax (Pa), λofl, λlin, P1, P2 (1), FV f1..f5 or None
+    (off), activation time constants τact, τdeact (s)."""
+    sigma_max: float = field(default=3.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    lofl: float = field(default=1.0, metadata={"gt": 0.0, "unit": "1"})
+    llin: float = field(default=1.4, metadata={"gt": 0.0, "unit": "1"})  # > lofl: checked below
+    p1: float = field(default=0.05, metadata={"ge": 0.0, "unit": "1"})
+    p2: float = field(default=6.6, metadata={"gt": 0.0, "unit": "1"})
+    fv: tuple | None = None
+    tau_act: float = field(default=0.010, metadata={"gt": 0.0, "unit": "s"})
+    tau_deact: float = field(default=0.040, metadata={"gt": 0.0, "unit": "s"})
+
+    def __post_init__(self):
+        check_fields(self)
+        validate(self)
+        check_range("HillParameters", "llin", self.llin, gt=self.lofl)
+        check_fv("HillParameters", self.fv, optional=True)
+
+
+#: the defaults, for code that needs a value rather than a field
+HILL = HillParameters()
+#: the defaults of :class:`HillParameters` (declared there)
+LOFL, LLIN, P1, P2 = HILL.lofl, HILL.llin, HILL.p1, HILL.p2
+TAU_ACT, TAU_DEACT = HILL.tau_act, HILL.tau_deact  # s
 
 
 def active_force_length(r):

@@ -31,6 +31,7 @@ from ..errors import ConfigError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
 from .. import progress
 from ..models import MusclePair
+from ..muscles import DLMParameters, parameter_field
 from . import Protocol, RunOutcome, register
 from .pair import PairModelParams
 
@@ -65,8 +66,9 @@ class EPMovementParams:
     shift: float = field(default=0.1, metadata={"ge": 0.0, "le": 100.0, "unit": "s"})
     hold: float = field(default=0.3, metadata={"gt": 0.0, "le": 100.0, "unit": "s"})
     first_hold: float = field(default=0.05, metadata={"ge": 0.0, "le": 100.0, "unit": "s"})
-    td: float = field(default=0.025, metadata={"ge": 0.0, "le": 0.2, "unit": "s"})
-    mu: float = field(default=0.01, metadata={"ge": 0.0, "unit": "s"})
+    td: float = parameter_field(DLMParameters, "td", default=0.025, le=0.2,
+                                why="a study of the movement with a reflex delay (the repeat without: compare_no_delay)")
+    mu: float = parameter_field(DLMParameters, "mu")
     compare_no_delay: bool = True
     load: float = field(default=1.0, metadata={"unit": "N", "doc": "pulse on the junction, +x"})
     load_hold: float = field(default=0.3, metadata={"gt": 0.0, "le": 100.0, "unit": "s",

@@ -61,6 +61,7 @@ from ..models.face import (
     OOPLaw,
 )
 from ..models.lips import lip_geometry
+from ..muscles import DLMParameters, parameter_field
 from .. import progress
 from ..plotting import CYCLE
 from . import Protocol, RunOutcome, register
@@ -93,7 +94,7 @@ class PairStiffnessParams:
                                                                                  "max_len": 20, "unit": "m"})
     step_td: list[float] = field(default_factory=lambda: [0.0, 0.025], metadata={"ge": 0.0, "le": 0.1,
                                                                                 "max_len": 20, "unit": "s"})
-    step_mu: float = field(default=0.01, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
+    step_mu: float = parameter_field(DLMParameters, "mu", le=1.0)
     step_duration: float = field(default=0.3, metadata={"gt": 0.0, "le": 10.0, "unit": "s"})
     step_dt: float = field(default=0.0025, metadata={"ge": 1e-5, "le": 0.05, "unit": "s"})
 

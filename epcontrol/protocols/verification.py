@@ -26,7 +26,7 @@ from ..fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive
 from ..fem.tensor import random_rotation
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
 from ..models.muscle_model import hold_axially
-from ..muscles import lambda_model
+from ..muscles import DLMParameters, lambda_model, parameter_field
 from .. import progress
 from . import Protocol, RunOutcome, register
 
@@ -51,9 +51,9 @@ class UniaxialMR:
 class DLMBarIC:
     """DLM-only bar held axially; length under end force F vs λ + lc·ln(1 + F/Fmax)."""
     forces: list[float] = field(default_factory=lambda: [2.0, 5.0, 10.0, 20.0], metadata={"gt": 0.0, "unit": "N"})
-    sigma_max: float = field(default=2.0e5, metadata={"gt": 0.0, "unit": "Pa"})
+    sigma_max: float = parameter_field(DLMParameters, "sigma_max", gt=0.0)
     threshold: float = field(default=0.09, metadata={"gt": 0.0, "unit": "m", "doc": "λ"})
-    lc: float = field(default=0.025, metadata={"gt": 0.0, "unit": "m"})
+    lc: float = parameter_field(DLMParameters, "lc")
     length: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
     width: float = field(default=0.01, metadata={"gt": 0.0, "unit": "m"})
     n_length: int = field(default=10, metadata={"ge": 1, "le": 1000})

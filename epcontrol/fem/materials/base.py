@@ -27,8 +27,62 @@ from ..tensor import outer
 
 
 
+class Packing:
+    """Where a law's parameters sit in its row of the compiled material table, declared once
+    per material (``packing`` class attribute): the entries in order, each ``"name"`` (a
+    number field, one slot), ``("name", width)`` (a tuple field over ``width`` slots) or
+    ``("name", width, encode)`` (``encode(material)`` gives the value(s): flags, defaults).
+
+    :meth:`row` is the one packer of the kernels' rows; :meth:`values` the same numbers for
+    the numpy path; :meth:`slot` a field's first position (the kernels read it)."""
+
+    def __init__(self, *entries):
+        self.entries = []
+        self._slots = {}
+        pos = 0
+        for e in entries:
+            name, width, encode = (e, 1, None) if isinstance(e, str) else (tuple(e) + (None,))[:3]
+            if name in self._slots or width < 1:
+                raise ValueError(f"packing entry {name!r} repeated or of width < 1")
+            self.entries.append((name, int(width), encode))
+            self._slots[name] = pos
+            pos += int(width)
+        self.size = pos
+
+    def slot(self, name: str) -> int:
+        """The first position of entry ``name`` in the row."""
+        return self._slots[name]
+
+    def values(self, material, *names) -> tuple:
+        """The numbers of ``material``'s entries ``names`` (default: all), in row order (floats)."""
+        unknown = set(names) - set(self._slots)
+        if unknown:
+            raise KeyError(f"{type(material).__name__} packs no {sorted(unknown)}")
+        out = []
+        for name, width, encode in self.entries:
+            if names and name not in names:
+                continue
+            v = encode(material) if encode is not None else getattr(material, name)
+            v = tuple(v) if isinstance(v, (tuple, list, np.ndarray)) else (v,)
+            if len(v) != width:
+                raise ValueError(f"{type(material).__name__}.{name}: {len(v)} values for {width} slots")
+            out.extend(float(x) for x in v)
+        return tuple(out)
+
+    def row(self, material, n: int) -> np.ndarray:
+        """The kernels' parameter row (length ``n``, zero beyond the entries)."""
+        if self.size > n:
+            raise ValueError(f"{type(material).__name__} packs {self.size} numbers, the rows hold {n}")
+        row = np.zeros(n)
+        row[:self.size] = self.values(material)
+        return row
+
+
 class Material:
     """Base class of the hyperelastic (and active) laws."""
+
+    #: the law's parameter row of the compiled kernels (:class:`Packing`); None: numpy path only
+    packing: ClassVar["Packing | None"] = None
 
     #: invariants the law depends on, names from :data:`epcontrol.fem.kinematics.NAMES`
     invariants: ClassVar[tuple[str, ...]] = ()

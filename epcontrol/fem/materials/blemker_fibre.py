@@ -6,27 +6,29 @@ stretch λ̃f = √Ĩ4; f_pas is :func:`epcontrol.muscles.hill.passive_force_len
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ... import laws
-from ...muscles import hill
-from .base import Material, check_range, validate
+from ...muscles import HillParameters, parameter_field
+from .base import Material, Packing, check_range, validate
 
 
 @dataclass(frozen=True)
 class BlemkerFibre(Material):
     """Passive fibre stress; ``sigma_max`` in Pa."""
 
-    sigma_max: float = field(default=3.0e5, metadata={"ge": 0.0, "unit": "Pa"})
-    lofl: float = field(default=hill.LOFL, metadata={"gt": 0.0})
-    llin: float = hill.LLIN  # > lofl: checked in __post_init__
-    p1: float = field(default=hill.P1, metadata={"ge": 0.0, "unit": "Pa"})
-    p2: float = field(default=hill.P2, metadata={"gt": 0.0})
+    sigma_max: float = parameter_field(HillParameters, "sigma_max")
+    lofl: float = parameter_field(HillParameters, "lofl")
+    llin: float = parameter_field(HillParameters, "llin")  # > lofl: checked in __post_init__
+    p1: float = parameter_field(HillParameters, "p1")
+    p2: float = parameter_field(HillParameters, "p2")
 
     invariants = ("I4b",)
     uses_fibres = True
+    #: the kernels' row: the law's parameters in its argument order
+    packing = Packing("sigma_max", "lofl", "llin", "p1", "p2")
 
     def __post_init__(self):
         validate(self)
@@ -37,7 +39,7 @@ class BlemkerFibre(Material):
         return self.sigma_max
 
     def _params(self):
-        return (self.sigma_max, self.lofl, self.llin, self.p1, self.p2)
+        return self.packing.values(self)
 
     def coefficients(self, inv, state, tangent):
         w1, w2 = laws.apply("blemker_fibre", inv["I4b"], *self._params())

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ... import laws
-from .base import Material, validate
+from .base import Material, Packing, validate
 
 
 @dataclass(frozen=True)
@@ -23,6 +23,8 @@ class CriscioneShear(Material):
 
     invariants = ("I1b", "I4b", "I5b")
     uses_fibres = True
+    #: the kernels' row: the law's parameters in its argument order
+    packing = Packing("G1", "G2")
 
     def __post_init__(self):
         validate(self)
@@ -32,7 +34,7 @@ class CriscioneShear(Material):
         return max(self.G1, self.G2)
 
     def coefficients(self, inv, state, tangent):
-        d = laws.apply("criscione", inv["I1b"], inv["I4b"], inv["I5b"], self.G1, self.G2)
+        d = laws.apply("criscione", inv["I1b"], inv["I4b"], inv["I5b"], *self.packing.values(self))
         d1 = {"I1b": d[0], "I4b": d[1], "I5b": d[2]}
         if not tangent:
             return d1, {}
@@ -44,4 +46,4 @@ class CriscioneShear(Material):
         return d1, d2
 
     def energy(self, inv, state=None):
-        return laws.apply("criscione_energy", inv["I1b"], inv["I4b"], inv["I5b"], self.G1, self.G2)
+        return laws.apply("criscione_energy", inv["I1b"], inv["I4b"], inv["I5b"], *self.packing.values(self))

@@ -27,35 +27,44 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ... import laws
-from ...muscles import lambda_model
-from .base import Material, ParameterError, check_range, stretch_rate, validate
+from ...muscles import DLMParameters, parameter_field
+from ...muscles.lambda_model import check_fv
+from .base import Material, Packing, ParameterError, stretch_rate, validate
 
 _STRETCH = {"full": "I4", "isochoric": "I4b"}
+_STRETCH_CODE = {"full": 0.0, "isochoric": 1.0}
+#: the packed entries that are parameters of :func:`epcontrol.laws.dlm_active` (its tail)
+LAW_PARAMETERS = ("sigma_max", "l0", "lc", "mu", "fv")
 
 
 @dataclass(frozen=True)
 class DLMActive(Material):
     """λ-model active fibre stress; σmax in Pa, l0 and lc in m, µ in s."""
 
-    sigma_max: float = field(default=2.0e5, metadata={"ge": 0.0, "unit": "Pa"})
+    sigma_max: float = parameter_field(DLMParameters, "sigma_max")
     l0: float = field(default=0.1, metadata={"gt": 0.0, "unit": "m"})
-    lc: float = field(default=lambda_model.LC_3D, metadata={"gt": 0.0, "unit": "m"})
-    mu: float = field(default=lambda_model.MU, metadata={"ge": 0.0, "unit": "s"})
-    fv: tuple = lambda_model.FV_PARAMETERS
-    stretch: str = "full"
+    lc: float = parameter_field(DLMParameters, "lc")
+    mu: float = parameter_field(DLMParameters, "mu")
+    fv: tuple = parameter_field(DLMParameters, "fv")
+    stretch: str = parameter_field(DLMParameters, "stretch")
 
     uses_fibres = True
     active = True
+    #: the kernels' row: the law's parameters in its argument order, then the stretch it reads
+    #: (0: full I4, 1: isochoric Ĩ4)
+    packing = Packing("sigma_max", "l0", "lc", "mu", ("fv", 5), ("stretch", 1, lambda m: _STRETCH_CODE[m.stretch]))
 
     def __post_init__(self):
         validate(self)
-        if len(self.fv) != 5:
-            raise ParameterError("DLMActive.fv needs 5 values f1..f5", value=self.fv)
-        for i, f in enumerate(self.fv):
-            check_range("DLMActive", f"fv[{i}]", f)
+        check_fv("DLMActive", self.fv)
         if self.stretch not in _STRETCH:
             raise ParameterError("DLMActive.stretch is unknown", value=self.stretch,
                                  allowed="'full', 'isochoric'")
+
+    @classmethod
+    def of(cls, p: DLMParameters, l0: float) -> "DLMActive":
+        """The material of the DLM parameters ``p`` for a muscle of rest length ``l0`` (m)."""
+        return cls(sigma_max=p.sigma_max, l0=l0, lc=p.lc, mu=p.mu, fv=p.fv, stretch=p.stretch)
 
     @property
     def invariants(self):
@@ -73,7 +82,7 @@ class DLMActive(Material):
         sr_d = state["delayed_stretch"] if delayed else 0.0
         rate_d = state.get("delayed_stretch_rate", rate) if delayed else 0.0
         return (state["threshold"], rate, gain, float(delayed), sr_d, rate_d,
-                self.sigma_max, self.l0, self.lc, self.mu, *self.fv)
+                *self.packing.values(self, *LAW_PARAMETERS))
 
     def fibre_stress(self, sr, state):
         """(P_f, dP_f/dSR) for stretch ratios ``sr``, history frozen

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ... import laws
-from .base import Material, check_range
+from .base import Material, Packing, check_range
 
 
 @dataclass(frozen=True)
@@ -23,6 +23,8 @@ class GaussianFibre(Material):
     invariants = ("I4",)
     uses_fibres = True
     active = True
+    #: the kernels' row: the law's parameters in its argument order
+    packing = Packing("fmax", "eps_opt", "s")
 
     def __post_init__(self):
         check_range("GaussianFibre", "fmax", self.fmax, ge=0.0)
@@ -36,5 +38,5 @@ class GaussianFibre(Material):
     def coefficients(self, inv, state, tangent):
         if "activation" not in state:
             raise ValueError("GaussianFibre needs state['activation'] (A, dimensionless)")
-        w1, w2 = laws.apply("gaussian_fibre", inv["I4"], state["activation"], self.fmax, self.eps_opt, self.s)
+        w1, w2 = laws.apply("gaussian_fibre", inv["I4"], state["activation"], *self.packing.values(self))
         return {"I4": w1}, ({("I4", "I4"): w2} if tangent else {})

@@ -7,35 +7,44 @@ stretch-rate keys.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ... import laws
-from ...muscles import hill
-from .base import Material, ParameterError, check_range, stretch_rate, validate
+from ...muscles import HillParameters, parameter_field
+from ...muscles.lambda_model import check_fv
+from .base import Material, Packing, stretch_rate, validate
+
+
+#: f1..f5 of an FV factor that is 1 at every rate (the row of a law without FV)
+NO_FV = (1.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
 class HillActive(Material):
     """Blemker active fibre stress scaled by the activation α; σmax in Pa."""
 
-    sigma_max: float = field(default=3.0e5, metadata={"ge": 0.0, "unit": "Pa"})
-    lofl: float = field(default=hill.LOFL, metadata={"gt": 0.0})
-    #: optional force–velocity factor (f1..f5 of SPEC §1.1, on the stretch rate), None: off
-    fv: tuple | None = None
+    sigma_max: float = parameter_field(HillParameters, "sigma_max")
+    lofl: float = parameter_field(HillParameters, "lofl")
+    #: optional force–velocity factor (f1..f5 of the DLM's FV, on the stretch rate), None: off
+    fv: tuple | None = parameter_field(HillParameters, "fv")
 
     invariants = ("I4b",)
     uses_fibres = True
     active = True
+    #: the kernels' row: σmax, λofl, FV on (1) or off (0), f1..f5 (FV = 1 when off)
+    packing = Packing("sigma_max", "lofl", ("use_fv", 1, lambda m: float(m.fv is not None)),
+                      ("fv", 5, lambda m: NO_FV if m.fv is None else m.fv))
 
     def __post_init__(self):
         validate(self)
-        if self.fv is not None:
-            if len(self.fv) != 5:
-                raise ParameterError("HillActive.fv needs 5 values f1..f5 (or None)", value=self.fv)
-            for i, f in enumerate(self.fv):
-                check_range("HillActive", f"fv[{i}]", f)
+        check_fv("HillActive", self.fv, optional=True)
+
+    @classmethod
+    def of(cls, p: HillParameters) -> "HillActive":
+        """The material of the Hill parameters ``p`` (σmax, λofl, FV)."""
+        return cls(sigma_max=p.sigma_max, lofl=p.lofl, fv=p.fv)
 
     @property
     def scale(self):
@@ -47,9 +56,9 @@ class HillActive(Material):
         I = inv["I4b"]
         if self.fv is not None:  # × FV(dλ/dt), v/l0 = the stretch rate
             rate, gain = stretch_rate(np.sqrt(I), state)
-            fv = self.fv
         else:
-            rate, gain, fv = 0.0, 0.0, (1.0, 0.0, 0.0, 0.0, 0.0)
-        w1, w2 = laws.apply("hill_active", I, state["activation"], self.sigma_max, self.lofl,
-                            float(self.fv is not None), rate, gain, *fv)
+            rate, gain = 0.0, 0.0
+        P = self.packing
+        w1, w2 = laws.apply("hill_active", I, state["activation"], *P.values(self, "sigma_max", "lofl", "use_fv"),
+                            rate, gain, *P.values(self, "fv"))
         return {"I4b": w1}, ({("I4b", "I4b"): w2} if tangent else {})

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ... import laws
-from .base import Material, Volumetric, check_range, validate
+from .base import Material, Packing, Volumetric, check_range, validate
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,8 @@ class MooneyRivlin(Material):
     volumetric_kind: str = "log"
 
     invariants = ("I1b", "I2b")
+    #: the kernels' row: the law's parameters in its argument order (K goes to U(J))
+    packing = Packing("c10", "c01", "c20", "c11", "c02")
 
     def __post_init__(self):
         validate(self)
@@ -50,7 +52,7 @@ class MooneyRivlin(Material):
         return self.c10 + self.c01
 
     def _params(self):
-        return (self.c10, self.c01, self.c20, self.c11, self.c02)
+        return self.packing.values(self)
 
     def coefficients(self, inv, state, tangent):
         w1, w2, w11, w12, w22 = laws.apply("mooney_rivlin", inv["I1b"], inv["I2b"], *self._params())
