@@ -17,7 +17,8 @@ element (hex8, wedge6) and both formulations ("mean_dilatation" with the cell's 
 "displacement").
 
 Material table: one row per region of the body, ``code`` (see :data:`CODES`), parameters
-``par`` (row of :data:`N_PAR`), and per (region cell, quadrature point) a state row of
+``par`` (row of :data:`N_PAR`, laid out by the material's ``packing``,
+:class:`~epcontrol.fem.materials.base.Packing`), and per (region cell, quadrature point) a state row of
 :data:`N_STATE` numbers: λ*, α, rate gain g, rate offset r (dSR/dt = g·SR + r), delayed flag
 (0: none, 1: SR_d and rate_d given, 2: SR_d given, rate_d = the current rate), SR_d, rate_d.
 
@@ -47,6 +48,20 @@ CODES = {"MooneyRivlin": 0, "BlemkerFibre": 1, "CriscioneShear": 2, "DLMActive":
          "GaussianFibre": 5}
 N_PAR = 16
 N_STATE = 7
+#: positions in the parameter rows, from each material's :class:`~.materials.base.Packing`
+#: (numba freezes them into the compiled kernels; :func:`check_layout` sees a stale cache)
+MR_C10, MR_C01, MR_C20, MR_C11, MR_C02 = (MooneyRivlin.packing.slot(n) for n in ("c10", "c01", "c20", "c11", "c02"))
+BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2 = (BlemkerFibre.packing.slot(n)
+                                                for n in ("sigma_max", "lofl", "llin", "p1", "p2"))
+CS_G1, CS_G2 = (CriscioneShear.packing.slot(n) for n in ("G1", "G2"))
+DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH = (DLMActive.packing.slot(n) for n in (
+    "sigma_max", "l0", "lc", "mu", "fv", "stretch"))
+HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV, HILL_FV = (HillActive.packing.slot(n) for n in (
+    "sigma_max", "lofl", "use_fv", "fv"))
+GF_FMAX, GF_EPS_OPT, GF_S = (GaussianFibre.packing.slot(n) for n in ("fmax", "eps_opt", "s"))
+LAYOUT = (MR_C10, MR_C01, MR_C20, MR_C11, MR_C02, BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2, CS_G1, CS_G2,
+          DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH, HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV, HILL_FV,
+          GF_FMAX, GF_EPS_OPT, GF_S)
 ST_THRESHOLD, ST_ACTIVATION, ST_GAIN, ST_OFFSET, ST_DELAYED, ST_SR_D, ST_RATE_D = range(7)
 
 #: Voigt order (00, 11, 22, 01, 12, 02)
@@ -80,8 +95,8 @@ def _add_law(code, pars, r, states, row, q, inv, w, ww):
     """Add W_a (w[8]) and W_ab (ww[8, 8]) of law ``r`` (code, ``pars[r]``) at point q of state
     row ``row``; ``inv`` the 8 invariant values."""
     if code == 0:  # Mooney–Rivlin on Ĩ1, Ĩ2
-        w1, w2, w11, w12, w22 = laws.mooney_rivlin(inv[I1B], inv[I2B], pars[r, 0], pars[r, 1], pars[r, 2],
-                                                   pars[r, 3], pars[r, 4])
+        w1, w2, w11, w12, w22 = laws.mooney_rivlin(inv[I1B], inv[I2B], pars[r, MR_C10], pars[r, MR_C01],
+                                                   pars[r, MR_C20], pars[r, MR_C11], pars[r, MR_C02])
         w[I1B] += w1
         w[I2B] += w2
         ww[I1B, I1B] += w11
@@ -89,11 +104,12 @@ def _add_law(code, pars, r, states, row, q, inv, w, ww):
         ww[I1B, I2B] += w12
         ww[I2B, I1B] += w12
     elif code == 1:  # Blemker passive fibre on Ĩ4
-        w4, w44 = laws.blemker_fibre(inv[I4B], pars[r, 0], pars[r, 1], pars[r, 2], pars[r, 3], pars[r, 4])
+        w4, w44 = laws.blemker_fibre(inv[I4B], pars[r, BF_SIGMA_MAX], pars[r, BF_LOFL], pars[r, BF_LLIN],
+                                     pars[r, BF_P1], pars[r, BF_P2])
         w[I4B] += w4
         ww[I4B, I4B] += w44
     elif code == 2:  # Criscione shear on Ĩ1, Ĩ4, Ĩ5
-        d = laws.criscione(inv[I1B], inv[I4B], inv[I5B], pars[r, 0], pars[r, 1])
+        d = laws.criscione(inv[I1B], inv[I4B], inv[I5B], pars[r, CS_G1], pars[r, CS_G2])
         w[I1B] += d[0]
         w[I4B] += d[1]
         w[I5B] += d[2]
@@ -106,31 +122,42 @@ def _add_law(code, pars, r, states, row, q, inv, w, ww):
         ww[I4B, I5B] += d[7]
         ww[I5B, I4B] += d[7]
         ww[I5B, I5B] += d[8]
-    elif code == 3:  # DLM active fibre on I4 (par[11] = 0) or Ĩ4 (1)
-        k = I4 if pars[r, 11] == 0.0 else I4B
+    elif code == 3:  # DLM active fibre on I4 (stretch 0) or Ĩ4 (1)
+        k = I4 if pars[r, DLM_STRETCH] == 0.0 else I4B
         sr = math.sqrt(inv[k])
         gain = states[row, q, ST_GAIN]
         rate = gain * sr + states[row, q, ST_OFFSET]
         flag = states[row, q, ST_DELAYED]
         rate_d = rate if flag == 2.0 else states[row, q, ST_RATE_D]
         w4, w44 = laws.dlm_active(inv[k], states[row, q, ST_THRESHOLD], rate, gain, flag != 0.0,
-                                  states[row, q, ST_SR_D], rate_d, pars[r, 0], pars[r, 1], pars[r, 2], pars[r, 3],
-                                  pars[r, 4], pars[r, 5], pars[r, 6], pars[r, 7], pars[r, 8])
+                                  states[row, q, ST_SR_D], rate_d, pars[r, DLM_SIGMA_MAX], pars[r, DLM_L0],
+                                  pars[r, DLM_LC], pars[r, DLM_MU], pars[r, DLM_FV], pars[r, DLM_FV + 1],
+                                  pars[r, DLM_FV + 2], pars[r, DLM_FV + 3], pars[r, DLM_FV + 4])
         w[k] += w4
         ww[k, k] += w44
-    elif code == 4:  # Hill active fibre on Ĩ4 (par[2] = 1: × FV of the stretch rate)
+    elif code == 4:  # Hill active fibre on Ĩ4 (use_fv 1: × FV of the stretch rate)
         sr = math.sqrt(inv[I4B])
         gain = states[row, q, ST_GAIN]
         rate = gain * sr + states[row, q, ST_OFFSET]
-        w4, w44 = laws.hill_active(inv[I4B], states[row, q, ST_ACTIVATION], pars[r, 0], pars[r, 1],
-                                   pars[r, 2] != 0.0, rate, gain, pars[r, 3], pars[r, 4], pars[r, 5], pars[r, 6],
-                                   pars[r, 7])
+        w4, w44 = laws.hill_active(inv[I4B], states[row, q, ST_ACTIVATION], pars[r, HILL_SIGMA_MAX],
+                                   pars[r, HILL_LOFL], pars[r, HILL_USE_FV] != 0.0, rate, gain, pars[r, HILL_FV],
+                                   pars[r, HILL_FV + 1], pars[r, HILL_FV + 2], pars[r, HILL_FV + 3],
+                                   pars[r, HILL_FV + 4])
         w[I4B] += w4
         ww[I4B, I4B] += w44
     elif code == 5:  # sfepy's Gaussian active fibre law on I4
-        w4, w44 = laws.gaussian_fibre(inv[I4], states[row, q, ST_ACTIVATION], pars[r, 0], pars[r, 1], pars[r, 2])
+        w4, w44 = laws.gaussian_fibre(inv[I4], states[row, q, ST_ACTIVATION], pars[r, GF_FMAX], pars[r, GF_EPS_OPT],
+                                      pars[r, GF_S])
         w[I4] += w4
         ww[I4, I4] += w44
+
+
+@_jit
+def compiled_layout():
+    """:data:`LAYOUT` as the compiled kernels hold it (numba froze it when it compiled them)."""
+    return (MR_C10, MR_C01, MR_C20, MR_C11, MR_C02, BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2, CS_G1, CS_G2,
+            DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH, HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV,
+            HILL_FV, GF_FMAX, GF_EPS_OPT, GF_S)
 
 
 @_jit
@@ -615,26 +642,26 @@ def material_row(material):
     known = _known()
     if type(material) not in known or type(material).coefficients is not known[type(material)]:
         return None  # a law the kernels do not know (or one patched at run time)
-    par = np.zeros(N_PAR)
+    check_layout()
     m = material
-    if name == "MooneyRivlin":
-        par[:5] = (m.c10, m.c01, m.c20, m.c11, m.c02)
-    elif name == "BlemkerFibre":
-        par[:5] = (m.sigma_max, m.lofl, m.llin, m.p1, m.p2)
-    elif name == "CriscioneShear":
-        par[:2] = (m.G1, m.G2)
-    elif name == "DLMActive":
-        par[:4] = (m.sigma_max, m.l0, m.lc, m.mu)
-        par[4:9] = m.fv
-        par[11] = 0.0 if m.stretch == "full" else 1.0
-    elif name == "HillActive":
-        par[:3] = (m.sigma_max, m.lofl, 0.0 if m.fv is None else 1.0)
-        par[3:8] = (1.0, 0.0, 0.0, 0.0, 0.0) if m.fv is None else m.fv
-    elif name == "GaussianFibre":
-        par[:3] = (m.fmax, m.eps_opt, m.s)
+    par = m.packing.row(m, N_PAR)
     vol = m.volumetric
     v = (0.0, 0.0) if vol is None or vol.K == 0.0 else (vol.K, float(vol.kind_code))
     return CODES[name], par, v, 1 if m.active else 0
+
+
+_layout_checked = []
+
+
+def check_layout():
+    """Raise unless the compiled kernels read the rows where the materials' packings put the
+    numbers: numba caches a kernel by its own file, so a packing changed in a material's file
+    leaves the cached kernels reading the old positions (once per process)."""
+    if not _layout_checked:
+        if tuple(compiled_layout()) != LAYOUT:
+            raise RuntimeError("the cached compiled kernels read other parameter positions than the materials' "
+                               "packings: a packing changed; touch epcontrol/fem/kernels.py to recompile them")
+        _layout_checked.append(True)
 
 
 def fill_state(material, st, n, nq, out):
