@@ -48,8 +48,9 @@ CODES = {"MooneyRivlin": 0, "BlemkerFibre": 1, "CriscioneShear": 2, "DLMActive":
          "GaussianFibre": 5}
 N_PAR = 16
 N_STATE = 7
+ST_THRESHOLD, ST_ACTIVATION, ST_GAIN, ST_OFFSET, ST_DELAYED, ST_SR_D, ST_RATE_D = range(7)
 #: positions in the parameter rows, from each material's :class:`~.materials.base.Packing`
-#: (numba freezes them into the compiled kernels; :func:`check_layout` sees a stale cache)
+#: (numba freezes them into the compiled kernels: :func:`check_layout` sees a stale cache)
 MR_C10, MR_C01, MR_C20, MR_C11, MR_C02 = (MooneyRivlin.packing.slot(n) for n in ("c10", "c01", "c20", "c11", "c02"))
 BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2 = (BlemkerFibre.packing.slot(n)
                                                 for n in ("sigma_max", "lofl", "llin", "p1", "p2"))
@@ -59,10 +60,6 @@ DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH = (DLMActive.packing.
 HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV, HILL_FV = (HillActive.packing.slot(n) for n in (
     "sigma_max", "lofl", "use_fv", "fv"))
 GF_FMAX, GF_EPS_OPT, GF_S = (GaussianFibre.packing.slot(n) for n in ("fmax", "eps_opt", "s"))
-LAYOUT = (MR_C10, MR_C01, MR_C20, MR_C11, MR_C02, BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2, CS_G1, CS_G2,
-          DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH, HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV, HILL_FV,
-          GF_FMAX, GF_EPS_OPT, GF_S)
-ST_THRESHOLD, ST_ACTIVATION, ST_GAIN, ST_OFFSET, ST_DELAYED, ST_SR_D, ST_RATE_D = range(7)
 
 #: Voigt order (00, 11, 22, 01, 12, 02)
 _VI = np.array([0, 1, 2, 0, 1, 0])
@@ -154,7 +151,8 @@ def _add_law(code, pars, r, states, row, q, inv, w, ww):
 
 @_jit
 def compiled_layout():
-    """:data:`LAYOUT` as the compiled kernels hold it (numba froze it when it compiled them)."""
+    """The row positions as the compiled kernels hold them (numba froze them when it compiled them;
+    its Python function ``py_func`` reads the current ones)."""
     return (MR_C10, MR_C01, MR_C20, MR_C11, MR_C02, BF_SIGMA_MAX, BF_LOFL, BF_LLIN, BF_P1, BF_P2, CS_G1, CS_G2,
             DLM_SIGMA_MAX, DLM_L0, DLM_LC, DLM_MU, DLM_FV, DLM_STRETCH, HILL_SIGMA_MAX, HILL_LOFL, HILL_USE_FV,
             HILL_FV, GF_FMAX, GF_EPS_OPT, GF_S)
@@ -658,7 +656,7 @@ def check_layout():
     numbers: numba caches a kernel by its own file, so a packing changed in a material's file
     leaves the cached kernels reading the old positions (once per process)."""
     if not _layout_checked:
-        if tuple(compiled_layout()) != LAYOUT:
+        if tuple(compiled_layout()) != tuple(getattr(compiled_layout, "py_func", compiled_layout)()):
             raise RuntimeError("the cached compiled kernels read other parameter positions than the materials' "
                                "packings: a packing changed; touch epcontrol/fem/kernels.py to recompile them")
         _layout_checked.append(True)

@@ -60,7 +60,7 @@ def test_the_encoded_entries():
 
 
 def test_the_compiled_kernels_read_the_declared_positions():
-    assert tuple(kernels.compiled_layout()) == kernels.LAYOUT
+    assert tuple(kernels.compiled_layout()) == tuple(kernels.compiled_layout.py_func())
     assert kernels.DLM_MU == DLMActive.packing.slot("mu")
     assert kernels.HILL_FV == HillActive.packing.slot("fv")
     assert kernels.MR_C02 == MooneyRivlin.packing.slot("c02")
@@ -68,8 +68,9 @@ def test_the_compiled_kernels_read_the_declared_positions():
 
 def test_a_stale_compiled_layout_is_refused(monkeypatch):
     """A packing that moved since the kernels were compiled is caught, not read at the old places."""
+    kernels.compiled_layout()  # compiled (or loaded) with today's positions
     monkeypatch.setattr(kernels, "_layout_checked", [])
-    monkeypatch.setattr(kernels, "LAYOUT", tuple(reversed(kernels.LAYOUT)))
+    monkeypatch.setattr(kernels, "DLM_MU", kernels.DLM_MU + 1)  # as if the DLM's packing had moved µ
     with pytest.raises(RuntimeError, match="packings"):
         kernels.material_row(LAWS["dlm"][0])
 
