@@ -1,4 +1,4 @@
-"""Every entry point's default of every muscle-law parameter agrees, or the difference is named.
+"""Every entry point's default of every muscle-law and tissue parameter agrees, or the difference is named.
 
 Collected: the law and material dataclasses, the model and env constructors (their signature
 defaults, and the fields of a default parameter object they take), the lumped-law functions
@@ -20,10 +20,13 @@ import pytest
 import epcontrol
 
 #: parameter names, and the config keys that are another name of one
-PARAMS = ("sigma_max", "lc", "mu", "fv", "td", "stretch", "lofl", "llin", "p1", "p2", "tau_act", "tau_deact")
+PARAMS = ("sigma_max", "lc", "mu", "fv", "td", "stretch", "lofl", "llin", "p1", "p2", "tau_act", "tau_deact",
+          "c10", "c20", "bulk_ratio", "G1", "G2")
 ALIASES = {"step_mu": "mu"}
 HILL_ONLY = {"lofl", "llin", "p1", "p2", "tau_act", "tau_deact"}
 HILL_OWNERS = {"HillActive", "BlemkerFibre", "HillParameters"}
+#: the passive tissue's parameters (the Mooney–Rivlin matrix and Criscione's shear of the bodies)
+TISSUE = {"c10", "c20", "bulk_ratio", "G1", "G2"}
 
 #: (parameter, value) -> (where: label prefixes allowed to hold it, why)
 INTENDED = {
@@ -35,12 +38,21 @@ INTENDED = {
                         "stiffness:lips"),
                        "None: lc = l0/4 of the lips' own rest length"),
     ("DLM.td", 0.025): (("ep_movement", "rc_script.toml"), "the EP-movement protocol is a study with a reflex delay"),
+    ("Tissue.c10", 1037.0): (("TongueTissue", "TongueModel", "tongue_"), "the tongue's tissue: its data source's values"),
+    ("Tissue.c20", 486.0): (("TongueTissue", "TongueModel", "tongue_"), "the tongue's tissue: its data source's values"),
+    ("Tissue.bulk_ratio", 100.0): (("FaceTissue", "FaceModel", "badin_face", "parametric_lips", "lip_protrusion",
+                                    "stiffness:lips", "stiffness.toml:lips"),
+                                   "the face's K = 100·c10 (ν ≈ 0.495, lock-free with mean dilatation)"),
+    ("Tissue.bulk_ratio", 1.0e4): (("verification",), "the verification cases' near-incompressible matrix (Locking: "
+                                                       "K/µ, another ratio under the same key)"),
 }
 
 ROOT = Path(epcontrol.__file__).resolve().parent
 
 
 def _law(owner: str, name: str) -> str:
+    if name in TISSUE:
+        return "Tissue"
     return "Hill" if name in HILL_ONLY or owner in HILL_OWNERS else "DLM"
 
 
@@ -110,7 +122,8 @@ def collect() -> list:
     from epcontrol.muscles import hill, lambda_model
 
     for cls in (muscle_model.MuscleLaw, face.OOPLaw, tongue.TongueLaw, materials.DLMActive, materials.HillActive,
-                materials.BlemkerFibre, Muscle):
+                materials.BlemkerFibre, Muscle, muscle_model.PassiveTissue, face.FaceTissue, tongue.TongueTissue,
+                materials.CriscioneShear):
         _class_defaults(cls, cls.__name__, out)
     for cls in (MusclePair, FibreBar, face.FaceModel, tongue.TongueModel):
         _signature_defaults(cls.__init__, cls.__name__, "DLM", out)
@@ -208,7 +221,7 @@ def test_every_intended_difference_is_still_there():
 
 def test_the_collection_sees_the_known_entry_points():
     labels = {label for label, *_ in collect()}
-    for expected in ("MuscleLaw.mu", "OOPLaw.mu", "TongueLaw.mu", "DLMActive.mu", "MusclePairEnv.DEFAULT_LAW.mu",
+    for expected in ("PassiveTissue.G1", "FaceTissue.c10", "force_length.toml:tissue.c20", "MuscleLaw.mu", "OOPLaw.mu", "TongueLaw.mu", "DLMActive.mu", "MusclePairEnv.DEFAULT_LAW.mu",
                      "LipProtrusionEnv(mu)", "ep_movement.mu", "stiffness:pair.step_mu", "ep_movement.toml:mu",
                      "hill.TAU_ACT", "lip_protrusion:oop.sigma_max"):
         assert expected in labels, expected

@@ -34,7 +34,7 @@ from ..fem.measures import STRAIN_MEASURES, cauchy_stress, strain_tensor, von_mi
 from ..fem.solvers import NewtonOptions
 from ..muscles import DLMParameters, HillParameters, parameter_field
 from .badin import BADIN_MESH, BADIN_OOP, default_badin_dir, load_badin, read_id_list
-from .muscle_model import MuscleLaw, MuscleModel, add_muscle
+from .muscle_model import MuscleLaw, MuscleModel, PassiveTissue, add_muscle
 from .face_geometry import (FaceGeometry, adjacency, cell_centroids, derive_geometry, face_normals,
                             find_landmarks, loop_fibres, mesh_edges, mouth_slit, node_layers, signed_distances,
                             split_lips)
@@ -55,9 +55,10 @@ class FaceTissue:
     data README's static check; the mean-dilatation (Q1P0) formulation keeps it lock-free.
     ``volumetric``: U(J) = K/2 (ln J)² ("log") or K/2 (J − 1)² ("quadratic").
     """
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
-    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
-    bulk_ratio: float = field(default=100.0, metadata={"gt": 0.0, "doc": "K / c10"})
+    c10: float = parameter_field(PassiveTissue, "c10", gt=0.0)
+    c20: float = parameter_field(PassiveTissue, "c20")
+    bulk_ratio: float = parameter_field(PassiveTissue, "bulk_ratio", default=100.0, gt=0.0, doc="K / c10",
+                                        why="the face's K = 100·c10 (see above)")
     density: float = field(default=1040.0, metadata={"gt": 0.0, "unit": "kg/m^3"})
     volumetric: str = "log"
 

@@ -40,11 +40,11 @@ ENDS = ("clamped", "axial")
 @dataclass(frozen=True)
 class PassiveTissue:
     """Passive-tissue parameters (Pa); ``bulk_ratio`` = K / c10."""
-    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c10: float = field(default=2500.0, metadata={"ge": 0.0, "unit": "Pa"})  # the face values (Nazari et al. 2010)
     c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
     bulk_ratio: float = field(default=1000.0, metadata={"ge": 0.0})
-    G1: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
-    G2: float = field(default=500.0, metadata={"ge": 0.0, "unit": "Pa"})
+    G1: float = parameter_field(CriscioneShear, "G1")
+    G2: float = parameter_field(CriscioneShear, "G2")
     fibre: bool = True
     shear: bool = True
     matrix: bool = True

@@ -25,7 +25,7 @@ from ..fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive
                              stress_and_tangent)
 from ..fem.tensor import random_rotation
 from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
-from ..models.muscle_model import hold_axially
+from ..models.muscle_model import PassiveTissue, hold_axially
 from ..muscles import DLMParameters, lambda_model, parameter_field
 from .. import progress
 from . import Protocol, RunOutcome, register
@@ -39,8 +39,8 @@ COLUMNS = ["case", "parameter", "computed", "reference", "rel_error", "tolerance
 class UniaxialMR:
     """Mooney–Rivlin block on rollers, stretched to each λ; nominal stress vs incompressible theory."""
     stretches: list[float] = field(default_factory=lambda: [1.1, 1.2, 1.5], metadata={"gt": 0.0})
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
-    c20: float = field(default=1175.0, metadata={"ge": 0.0, "unit": "Pa"})
+    c10: float = parameter_field(PassiveTissue, "c10", gt=0.0)
+    c20: float = parameter_field(PassiveTissue, "c20")
     bulk_ratio: float = field(default=1e4, metadata={"ge": 1000.0, "doc": "K / c10"})
     cells: int = field(default=2, metadata={"ge": 1, "le": 50})
     load_steps: int = field(default=5, metadata={"ge": 1, "le": 10000})
@@ -97,7 +97,7 @@ class Locking:
     fine: int = field(default=64, metadata={"ge": 2, "le": 256})
     bulk_ratio: float = field(default=1e4, metadata={"ge": 1e4, "doc": "K / µ"})
     load_ratio: float = field(default=0.01, metadata={"gt": 0.0, "le": 0.05, "doc": "shear traction / µ"})
-    c10: float = field(default=2500.0, metadata={"gt": 0.0, "unit": "Pa"})
+    c10: float = parameter_field(PassiveTissue, "c10", gt=0.0)
     tolerance: float = field(default=0.05, metadata={"gt": 0.0})
     report_displacement: bool = True
 
