@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..muscles import hill
 from . import step_rules as rules
 from .history import DelayLine
 from .kinematics import Kinematics
@@ -40,8 +39,8 @@ class MuscleState:
         self.line = DelayLine(self.td, history_dt, self._pack(sr, self.rate), t0) if self.td > 0 else None
         self.hill = muscle.kind == "hill"
         self.activation = float(self.region.state.get("activation", 0.0)) if self.hill else None
-        self.tau_act = float(getattr(muscle, "tau_act", hill.TAU_ACT))
-        self.tau_deact = float(getattr(muscle, "tau_deact", hill.TAU_DEACT))
+        self.tau_act = float(muscle.tau_act)
+        self.tau_deact = float(muscle.tau_deact)
         self.gain, self.offset = None, None
         self._trial = None
         self._saved_state = dict(self.region.state)
