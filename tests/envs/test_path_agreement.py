@@ -78,3 +78,24 @@ def test_the_active_fibre_stress_makes_the_free_pair_unstable_in_the_twist():
     assert passive > 0.0 > passive + active  # the passive tissue resists it, the active stress more than undoes that
     w0, *_ = twist_eigen("rollers")
     assert w0 > 0.0
+
+
+def test_both_paths_take_the_hill_time_constants_from_the_muscle():
+    from epcontrol.models.muscle_model import MuscleLaw
+
+    def activation(compiled, law):
+        old = assembly.COMPILED, dynamics.FAST
+        assembly.COMPILED, dynamics.FAST = compiled, compiled
+        try:
+            env = gym.make(ENV_ID, action_mode="activation", law=law, max_episode_steps=3)
+            env.reset(seed=0)
+            obs, *_ = env.step(np.array([0.9, 0.1]))
+            e = env.unwrapped
+            return obs[e.observation_index("activation_agonist")]
+        finally:
+            assembly.COMPILED, dynamics.FAST = old
+
+    slow = MuscleLaw(tau_act=0.05)
+    a_fast, a_slow = activation(True, MuscleLaw()), activation(True, slow)
+    assert a_slow < a_fast  # a slower activation reaches less within the control step
+    assert activation(False, slow) == pytest.approx(a_slow, rel=1e-12)
