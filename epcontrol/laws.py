@@ -3,7 +3,7 @@
 These are the only definitions: the lumped curves (:mod:`epcontrol.muscles.lambda_model`,
 :mod:`epcontrol.muscles.hill`), the FE materials (:mod:`epcontrol.fem.materials`) and the
 compiled element kernels (:mod:`epcontrol.fem.kernels`) call them.  Scalar float64 in,
-float64 (or a tuple of them) out; ``numba.njit(cache=True, fastmath=False)``, so
+float64 (or a tuple of them) out; compiled by :func:`epcontrol.jit.njit` (``fastmath=False``), so
 ``NUMBA_DISABLE_JIT=1`` runs the very same Python source.
 
 λ model (SI: m, m/s, unit of ``fmax``)::
@@ -21,18 +21,18 @@ Energy derivatives W_a = ∂W/∂I_a, W_ab = ∂²W/∂I_a∂I_b (Pa) of Mooney�
 on Ĩ1, Ĩ2), Blemker's passive fibre (Ĩ4), Criscione's shear (Ĩ1, Ĩ4, Ĩ5), U(J) and the active
 fibre laws (DLM on I4 or Ĩ4, Hill on Ĩ4, sfepy's Gaussian fibre law on I4).
 
-Size: every law in one file on purpose: the one-definition rule is checked by reading one file, and
-numba refreshes cached callers per file (see fem/kernels.py).
+Size: every law in one file on purpose: the one-definition rule is checked by reading one file.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+from .jit import njit
+
+_jit = njit(fastmath=False, nogil=True)
 
 # ---------------------------------------------------------------------------------------
 # λ model

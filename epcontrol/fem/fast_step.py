@@ -27,12 +27,13 @@ import numba
 import numpy as np
 
 from .. import laws
+from ..jit import njit
 from . import assembly
 from ..muscles.hill import TAU_ACT, TAU_DEACT
 from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
                       assemble_block, deformation_gradient, det3, section_forces)
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = njit(fastmath=False, nogil=True)
 
 #: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
 #: (:meth:`Dynamics.jump_commands <epcontrol.fem.dynamics.Dynamics.jump_commands>`)

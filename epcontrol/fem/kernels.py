@@ -21,9 +21,8 @@ Material table: one row per region of the body, ``code`` (see :data:`CODES`), pa
 :data:`N_STATE` numbers: λ*, α, rate gain g, rate offset r (dSR/dt = g·SR + r), delayed flag
 (0: none, 1: SR_d and rate_d given, 2: SR_d given, rate_d = the current rate), SR_d, rate_d.
 
-Size: numba caches a compiled function with its file and refreshes a caller only when the caller's
-own file changes; kernels that call each other stay in one file so that an edit recompiles all of
-them.
+Size: the kernel chain (point, cell, block), the material table it reads and the assembler that
+fills that table change together (the table's layout is their shared contract).
 """
 
 from __future__ import annotations
@@ -34,12 +33,13 @@ import os
 import numba
 import numpy as np
 
-from .. import laws
+from .. import jit, laws
+from ..jit import njit
 from .materials import BlemkerFibre, CriscioneShear, DLMActive, GaussianFibre, HillActive, MooneyRivlin
 from .region_state import region_state_for_block
 from .tensor import sym_cofactors
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+_jit = njit(fastmath=False, nogil=True, error_model="numpy")
 _sym_cofactors = _jit(sym_cofactors)  # the numpy path's C⁻¹ (kinematics.sym_inverse_voigt), compiled
 
 #: material codes of the compiled kernels
@@ -515,7 +515,7 @@ def assemble_block(u, cells, dNdX, dV, V, fibres, has_fibre, cell_ptr, entries, 
     return n_bad
 
 
-_jit_parallel = numba.njit(cache=True, fastmath=False, nogil=True, parallel=True)
+_jit_parallel = njit(fastmath=False, nogil=True, parallel=True)
 #: cells per parallel work item of :func:`assemble_block_parallel`
 PARALLEL_BATCH = 16
 
@@ -816,28 +816,19 @@ _ANNOUNCED = False
 _CHECKED: set = set()
 
 
-def _cached(dispatcher) -> bool | None:
-    """True when numba's cache holds a compiled version of ``dispatcher`` for the current
-    source (None: unknown -- numba internals changed or no cache)."""
-    try:
-        cache = dispatcher._cache
-        return len(cache._cache_file._load_index()) > 0
-    except Exception:  # noqa: BLE001 - numba internals; only decides whether to print a line
-        return None
-
-
 def announce_compile(dispatchers=None):
     """Print "compiling FE kernels…" (stderr) once per process when a compiled FE kernel about
-    to run (``dispatchers``; default: the element kernel) is not in numba's cache (first run
-    after installing or changing epcontrol; compiling then takes tens of seconds; the cache is
-    ``__pycache__`` or, on a read-only install, numba's user cache directory)."""
+    to run (``dispatchers``; default: the element kernel) is not in the cache of compiled code
+    (:mod:`epcontrol.jit`: first run after installing or changing a compiled source, or no
+    writable cache; compiling then takes tens of seconds)."""
     global _ANNOUNCED
     if _ANNOUNCED or numba.config.DISABLE_JIT:
         return
     todo = [d for d in (dispatchers or (assemble_block,)) if id(d) not in _CHECKED]
     _CHECKED.update(id(d) for d in todo)
-    if any(_cached(d) is False for d in todo):
+    if any(jit.cached(d) is False for d in todo):
         import sys
 
         _ANNOUNCED = True
-        print("compiling FE kernels… (once; numba caches them)", file=sys.stderr, flush=True)
+        how = "once; numba caches them" if jit.cache_dir() is not None else "in memory: no writable cache"
+        print(f"compiling FE kernels… ({how})", file=sys.stderr, flush=True)

@@ -65,3 +65,151 @@ def test_a_static_run_with_cached_kernels_says_nothing(tmp_path):
     assert first.stderr.count("compiling FE kernels") == 1
     second = _run(code, NUMBA_CACHE_DIR=str(tmp_path))
     assert "compiling FE kernels" not in second.stderr
+
+
+# ----------------------------------------------------------------------------------------
+# The cache follows every compiled source, honours NUMBA_CACHE_DIR, and is optional
+# ----------------------------------------------------------------------------------------
+
+#: W_11 of Mooney–Rivlin (2·c20 = 1000 Pa) by the numpy path (the material) and by a compiled
+#: kernel of fem/kernels.py that calls the law of laws.py (the smallest such chain)
+PROBE = """
+import json, numpy as np
+from epcontrol.fem import kernels
+from epcontrol.fem.materials import MooneyRivlin
+pars = np.zeros((1, kernels.N_PAR)); pars[0, :5] = [1e3, 2e2, 5e2, 0.0, 0.0]
+w, ww = np.zeros(8), np.zeros((8, 8))
+kernels._add_law(0, pars, 0, np.zeros((1, 1, kernels.N_STATE)), 0, 0, np.full(8, 3.2), w, ww)
+_, d2 = MooneyRivlin(c10=1e3, c01=2e2, c20=5e2).coefficients({"I1b": np.array([3.2]), "I2b": np.array([3.2])},
+                                                             None, True)
+print(json.dumps({"compiled": ww[kernels.I1B, kernels.I1B], "numpy": float(d2[("I1b", "I1b")][0]),
+                  "hits": sum(kernels._add_law._cache_hits.values())}))
+"""
+
+
+def _copy_package(dest):
+    import shutil
+
+    shutil.copytree(ROOT / "epcontrol", dest / "epcontrol", ignore=shutil.ignore_patterns("__pycache__"))
+    return dest
+
+
+def _run_in(root, code, *args, check=True, **env):
+    e = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+    e.update(PYTHONPATH=str(root), PYTHONDONTWRITEBYTECODE="1", **env)
+    cmd = [sys.executable, "-c", code] if code else [sys.executable, *args]
+    p = subprocess.run(cmd, cwd=root, env=e, capture_output=True, text=True, timeout=600)
+    if check:
+        assert p.returncode == 0, p.stderr
+    return p
+
+
+def test_an_edited_law_reaches_its_cached_compiled_callers(tmp_path):
+    """After the cache holds a kernel compiled with the old law, editing the law in laws.py
+    changes the kernel's answer too (not only the numpy path's), in a fresh process."""
+    root = _copy_package(tmp_path / "pkg")
+    cache = tmp_path / "cache"
+    law = root / "epcontrol" / "laws.py"
+
+    def probe():
+        return json.loads(_run_in(root, PROBE, NUMBA_CACHE_DIR=str(cache)).stdout.strip().splitlines()[-1])
+
+    cold = probe()
+    assert cold["compiled"] == cold["numpy"] == 1000.0 and cold["hits"] == 0
+    assert probe()["hits"] == 1  # the second process loads the kernel from the cache
+    text = law.read_text()
+    assert text.count("2.0 * c20, c11, 2.0 * c02)") == 1
+    law.write_text(text.replace("2.0 * c20, c11, 2.0 * c02)", "5.0 * c20, c11, 2.0 * c02)"))
+    edited = probe()
+    assert edited["numpy"] == 2500.0
+    assert edited["compiled"] == 2500.0 and edited["hits"] == 0
+
+
+def test_numba_cache_dir_holds_the_keyed_cache(tmp_path):
+    """With NUMBA_CACHE_DIR set, the compiled laws and kernels are cached under
+    $NUMBA_CACHE_DIR/epcontrol/<key of the compiled sources>, and nowhere in the package."""
+    root = _copy_package(tmp_path / "pkg")
+    code = ("import json; from epcontrol import laws, jit; from epcontrol.fem import kernels\n"
+            "laws.threshold(1.0, 0.25, 0.5); kernels.det3(__import__('numpy').eye(3))\n"
+            "print(json.dumps([jit.source_key(), str(laws.threshold._cache.cache_path)]))")
+    key, path = json.loads(_run_in(root, code, NUMBA_CACHE_DIR=str(tmp_path / "nc")).stdout.strip().splitlines()[-1])
+    assert Path(path) == tmp_path / "nc" / "epcontrol" / key
+    assert {p.name for p in (tmp_path / "nc" / "epcontrol" / key).rglob("*.nbi")} >= {
+        f"laws.threshold-{_line(root, 'laws.py', 'def threshold')}.py{sys.version_info[0]}{sys.version_info[1]}.nbi",
+        f"kernels.det3-{_line(root, 'fem/kernels.py', 'def det3')}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"}
+    assert (tmp_path / "nc" / "epcontrol" / key / "fem").is_dir()
+    assert not list((root / "epcontrol").rglob("*.nbi"))
+
+
+def _line(root, rel, start):
+    """First line number of the decorated function (numba names cache files by it)."""
+    lines = (root / "epcontrol" / rel).read_text().splitlines()
+    return next(i for i, s in enumerate(lines, 1) if s.startswith(start)) - 1
+
+
+def test_read_only_install_compiles_in_memory_and_says_so_once(tmp_path):
+    """No writable cache anywhere (package folders read-only, HOME and every cache dir under a
+    regular file, where not even root can create a folder): ``epcontrol list`` exits 0 with one
+    notice line and no traceback, and a compiled law still runs."""
+    import stat
+
+    root = _copy_package(tmp_path / "pkg")
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    for pyc in (root / "epcontrol" / "__pycache__", root / "epcontrol" / "fem" / "__pycache__"):
+        pyc.write_text("")  # numba's and ours beside the sources: cannot be a folder
+    dirs = [root, *(p for p in root.rglob("*") if p.is_dir())]
+    for d in dirs:
+        d.chmod(d.stat().st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+    env = dict(HOME=str(blocker / "home"), XDG_CACHE_HOME=str(blocker / "cache"),
+               NUMBA_CACHE_DIR=str(blocker / "numba"))
+    try:
+        listing = _run_in(root, None, "-m", "epcontrol.cli", "list", check=False, **env)
+        tiny = _run_in(root, "from epcontrol import laws; print(laws.threshold(1.0, 0.25, 0.5))", check=False, **env)
+    finally:
+        for d in dirs:
+            d.chmod(d.stat().st_mode | stat.S_IWUSR)
+    assert listing.returncode == 0, listing.stderr
+    assert "MusclePair-v0" in listing.stdout
+    for p in (listing, tiny):
+        assert "Traceback" not in p.stderr
+        notices = [s for s in p.stderr.splitlines() if "no writable cache folder" in s]
+        assert len(notices) == 1, p.stderr
+        assert "compiling in memory" in notices[0]
+    assert tiny.returncode == 0 and tiny.stdout.strip() == "1.25"
+
+
+def test_every_compiled_source_is_in_the_cache_key():
+    """The package makes compiled functions only through epcontrol.jit, and every module that
+    uses it is one of the sources hashed into the cache key."""
+    import re
+
+    from epcontrol import jit
+
+    pkg = ROOT / "epcontrol"
+    users, direct = set(), []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg).as_posix()
+        text = path.read_text()
+        if re.search(r"^\s*from\s+(\.+|epcontrol\.)jit\s+import|^\s*from\s+\.+\s+import\s+(.*,\s*)?jit\b", text, re.M):
+            users.add(rel)
+        if rel != "jit.py" and re.search(r"numba\.(n?jit|vectorize|guvectorize|cfunc)\b|from\s+numba\s+import", text):
+            direct.append(rel)
+    assert not direct  # a numba decorator outside epcontrol.jit would bypass the keyed cache
+    assert {"laws.py", "fem/kernels.py", "fem/fast_step.py"} <= users
+    assert users <= set(jit.SOURCES)
+    assert all((pkg / rel).is_file() for rel in jit.SOURCES)
+
+
+def test_the_decorator_refuses_a_source_outside_the_key():
+    import pytest
+
+    from epcontrol import jit
+
+    def f(x):
+        return x
+
+    with pytest.raises(RuntimeError, match="not in epcontrol.jit.SOURCES"):
+        jit.njit()(f)
+    with pytest.raises(TypeError, match="cache"):
+        jit.njit(cache=True)

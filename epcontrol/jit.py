@@ -1,0 +1,183 @@
+"""The one decorator of epcontrol's compiled functions, and where numba caches them.
+
+numba keys a cached function by its own file: a caller compiled with a callee from another
+file would keep the old callee after the callee's file is edited.  So every function compiled
+through :func:`njit` is cached under one folder keyed by all the compiled sources::
+
+    key = "numba-<numba version>-" + sha256(SOURCES, in order)[:16]
+
+so that editing any of :data:`SOURCES` gives every compiled function a fresh cache.  The folder
+is the first writable one of ``$NUMBA_CACHE_DIR/epcontrol/<key>`` (when the variable is set),
+``<package>/__pycache__/numba/<key>`` and ``<user cache dir>/epcontrol/numba/<key>``
+(``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux).  None writable: the functions are compiled in
+memory (again in every process) and one line on stderr says so.
+
+A compiled module says ``from .jit import njit`` (``from ..jit import njit`` in a
+sub-package), ``_jit = njit(nogil=True)``, and is listed in :data:`SOURCES` (the decorator
+refuses a function of a file that is not).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numba
+from numba.core.caching import CompileResultCacheImpl, FunctionCache, NullCache, _CacheLocator
+from numba.core.dispatcher import Dispatcher
+
+#: the package's files with compiled functions (relative to the package; those decorated with
+#: :func:`njit` and those whose functions another module compiles, e.g. ``fem/tensor.py``)
+SOURCES = ("jit.py", "laws.py", "fem/tensor.py", "fem/kernels.py", "fem/fast_step.py")
+
+PACKAGE = Path(__file__).resolve().parent
+
+_NOTICE_SHOWN = False
+
+
+@functools.cache
+def source_key() -> str:
+    """``numba-<version>-<hash>`` of the compiled sources (names and bytes, in order)."""
+    h = hashlib.sha256()
+    for rel in SOURCES:
+        h.update(rel.encode() + b"\0" + (PACKAGE / rel).read_bytes() + b"\0")
+    return f"numba-{numba.__version__}-{h.hexdigest()[:16]}"
+
+
+def _user_cache_dir() -> Path | None:
+    """The platform's per-user cache folder of epcontrol (numba's own rule), None: no home."""
+    try:
+        from numba.misc.appdirs import AppDirs
+
+        return Path(AppDirs(appname="epcontrol", appauthor=False).user_cache_dir)
+    except Exception:  # noqa: BLE001 - no home directory (or numba moved its helper)
+        try:
+            return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "epcontrol"
+        except RuntimeError:
+            return None
+
+
+def candidates() -> list[Path]:
+    """The cache folders tried, in order (see the module docstring)."""
+    key = source_key()
+    out = []
+    if numba.config.CACHE_DIR:
+        out.append(Path(numba.config.CACHE_DIR) / "epcontrol" / key)
+    out.append(PACKAGE / "__pycache__" / "numba" / key)
+    user = _user_cache_dir()
+    if user is not None:
+        out.append(user / "numba" / key)
+    return out
+
+
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+        return True
+    except OSError:
+        return False
+
+
+@functools.cache
+def cache_dir() -> Path | None:
+    """The keyed cache folder of this process (created), None: no writable one (then says so
+    once on stderr)."""
+    tried = candidates()
+    for path in tried:
+        if _writable(path):
+            return path
+    _notice("epcontrol: no writable cache folder for compiled code (tried " + ", ".join(map(str, tried))
+            + "); compiling in memory, in every process")
+    return None
+
+
+def _notice(line: str):
+    global _NOTICE_SHOWN
+    if not _NOTICE_SHOWN:
+        _NOTICE_SHOWN = True
+        print(line, file=sys.stderr, flush=True)
+
+
+def _relative_source(py_file: str) -> str | None:
+    try:
+        return Path(py_file).resolve().relative_to(PACKAGE).as_posix()
+    except ValueError:
+        return None
+
+
+class _KeyedLocator(_CacheLocator):
+    """numba cache locator: ``cache_dir()/<source's sub-package>``, freshness stamp the source key
+    (the folder already changes with every compiled source)."""
+
+    def __init__(self, py_func, py_file):
+        self._lineno = py_func.__code__.co_firstlineno
+        sub = Path(_relative_source(py_file)).parent
+        self._path = str(cache_dir().joinpath(*sub.parts))
+
+    def get_cache_path(self):
+        return self._path
+
+    def get_source_stamp(self):
+        return source_key()
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if cache_dir() is None or _relative_source(py_file) not in SOURCES:
+            return None
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:
+            return None
+        return self
+
+
+class _KeyedImpl(CompileResultCacheImpl):
+    _locator_classes = [_KeyedLocator]
+
+
+class _KeyedCache(FunctionCache):
+    _impl_class = _KeyedImpl
+
+
+def njit(**options):
+    """``numba.njit(**options)`` cached in :func:`cache_dir` (no cache there: in memory); ``cache``
+    is not an option, it is decided here."""
+    if "cache" in options:
+        raise TypeError("epcontrol.jit.njit decides the cache itself; drop cache=")
+
+    def decorate(func):
+        rel = _relative_source(inspect.getfile(func))
+        if rel not in SOURCES:
+            raise RuntimeError(f"{inspect.getfile(func)}: compiled through epcontrol.jit but not in "
+                               f"epcontrol.jit.SOURCES; add it there so that its edits refresh the cache")
+        dispatcher = numba.njit(**options)(func)
+        if isinstance(dispatcher, Dispatcher) and cache_dir() is not None:
+            try:
+                dispatcher._cache = _KeyedCache(dispatcher.py_func)  # as Dispatcher.enable_caching
+            except (OSError, RuntimeError) as exc:  # the folder went away or became read-only
+                _notice(f"epcontrol: compiled code not cached ({exc}); compiling in memory")
+        return dispatcher
+
+    return decorate
+
+
+def cached(dispatcher) -> bool | None:
+    """True when the cache holds a compiled version of ``dispatcher`` for the current sources,
+    False when it will compile (not there, or no cache), None: unknown (numba internals changed)."""
+    try:
+        cache = dispatcher._cache
+        if isinstance(cache, NullCache):
+            return False
+        return len(cache._cache_file._load_index()) > 0
+    except Exception:  # noqa: BLE001 - numba internals; callers only decide whether to print a line
+        return None
