@@ -9,8 +9,10 @@ through :func:`njit` is cached under one folder keyed by all the compiled source
 so that editing any of :data:`SOURCES` gives every compiled function a fresh cache.  The folder
 is the first writable one of ``$NUMBA_CACHE_DIR/epcontrol/<key>`` (when the variable is set),
 ``<package>/__pycache__/numba/<key>`` and ``<user cache dir>/epcontrol/numba/<key>``
-(``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux).  None writable: the functions are compiled in
-memory (again in every process) and one line on stderr says so.
+(``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux); a new key in the package's ``__pycache__``
+drops all but the :data:`KEEP` latest folders there.  None writable: the functions are compiled
+in memory (again in every process) and one line on stderr says so.  (The cache itself is
+numba's, :mod:`numba.core.caching`, with a locator of this folder.)
 
 A compiled module says ``from .jit import njit`` (``from ..jit import njit`` in a
 sub-package), ``_jit = njit(nogil=True)``, and is listed in :data:`SOURCES` (the decorator
@@ -23,6 +25,7 @@ import functools
 import hashlib
 import inspect
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -36,6 +39,9 @@ from numba.core.dispatcher import Dispatcher
 SOURCES = ("jit.py", "laws.py", "fem/tensor.py", "fem/kernels.py", "fem/fast_step.py")
 
 PACKAGE = Path(__file__).resolve().parent
+#: keyed folders kept in the package's ``__pycache__`` (the current one and the latest others:
+#: switching between a few branches recompiles nothing)
+KEEP = 4
 
 _NOTICE_SHOWN = False
 
@@ -84,13 +90,27 @@ def _writable(path: Path) -> bool:
         return False
 
 
+def _prune(parent: Path, keep: Path):
+    """Remove all but the :data:`KEEP` newest (by mtime) keyed folders of ``parent``, ``keep`` one
+    of them."""
+    others = sorted((p for p in parent.glob("numba-*") if p.is_dir() and p != keep),
+                    key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in others[KEEP - 1:]:
+        shutil.rmtree(p, ignore_errors=True)
+
+
 @functools.cache
 def cache_dir() -> Path | None:
     """The keyed cache folder of this process (created), None: no writable one (then says so
-    once on stderr)."""
+    once on stderr).  A new folder in the package's ``__pycache__`` (one source tree) prunes
+    the older ones there to :data:`KEEP`; shared folders (``NUMBA_CACHE_DIR``, the user cache
+    dir) may serve several trees and are left alone."""
     tried = candidates()
     for path in tried:
+        new = not path.is_dir()
         if _writable(path):
+            if new and path.parent == PACKAGE / "__pycache__" / "numba":
+                _prune(path.parent, path)
             return path
     _notice("epcontrol: no writable cache folder for compiled code (tried " + ", ".join(map(str, tried))
             + "); compiling in memory, in every process")

@@ -129,6 +129,9 @@ def test_numba_cache_dir_holds_the_keyed_cache(tmp_path):
     """With NUMBA_CACHE_DIR set, the compiled laws and kernels are cached under
     $NUMBA_CACHE_DIR/epcontrol/<key of the compiled sources>, and nowhere in the package."""
     root = _copy_package(tmp_path / "pkg")
+    stale = [tmp_path / "nc" / "epcontrol" / f"numba-0.0-{i:016d}" for i in range(5)]
+    for d in stale:
+        d.mkdir(parents=True)
     code = ("import json; from epcontrol import laws, jit; from epcontrol.fem import kernels\n"
             "laws.threshold(1.0, 0.25, 0.5); kernels.det3(__import__('numpy').eye(3))\n"
             "print(json.dumps([jit.source_key(), str(laws.threshold._cache.cache_path)]))")
@@ -139,6 +142,26 @@ def test_numba_cache_dir_holds_the_keyed_cache(tmp_path):
         f"kernels.det3-{_line(root, 'fem/kernels.py', 'def det3')}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"}
     assert (tmp_path / "nc" / "epcontrol" / key / "fem").is_dir()
     assert not list((root / "epcontrol").rglob("*.nbi"))
+    assert all(d.is_dir() for d in stale)  # a shared folder may serve other trees: not pruned
+
+
+def test_a_new_key_in_the_package_keeps_the_latest_folders_only(tmp_path):
+    """Each edit of a compiled source makes a new keyed folder in the package's __pycache__; the
+    new one prunes the older ones there to the jit.KEEP latest."""
+    root = _copy_package(tmp_path / "pkg")
+    store = root / "epcontrol" / "__pycache__" / "numba"
+    old = [store / f"numba-0.0-{i:016d}" for i in range(5)]
+    for i, d in enumerate(old):
+        (d / "fem").mkdir(parents=True)
+        os.utime(d, (1e9 + i, 1e9 + i))
+    code = ("import json; from epcontrol import laws, jit; laws.threshold(1.0, 0.25, 0.5)\n"
+            "print(json.dumps([str(jit.cache_dir()), jit.KEEP]))")
+    path, keep = json.loads(_run_in(root, code, XDG_CACHE_HOME=str(tmp_path / "xdg")).stdout.strip().splitlines()[-1])
+    path = Path(path)
+    assert path.parent == store and 1 < keep < len(old)
+    kept = [d.name for d in old[len(old) - (keep - 1):]]  # the newest others
+    assert sorted(p.name for p in store.iterdir()) == sorted([path.name, *kept])
+    assert list(path.glob("laws.threshold-*.nbi"))
 
 
 def _line(root, rel, start):
