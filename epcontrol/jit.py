@@ -4,9 +4,9 @@ numba keys a cached function by its own file: a caller compiled with a callee fr
 file would keep the old callee after the callee's file is edited.  So every function compiled
 through :func:`njit` is cached under one folder keyed by all the compiled sources::
 
-    key = "numba-<numba version>-" + sha256(SOURCES, in order)[:16]
+    key = "numba-<numba version>-" + sha256(names and bytes of sources(), sorted)[:16]
 
-so that editing any of :data:`SOURCES` gives every compiled function a fresh cache.  The folder
+so that editing any compiled source gives every compiled function a fresh cache.  The folder
 is the first writable one of ``$NUMBA_CACHE_DIR/epcontrol/<key>`` (when the variable is set),
 ``<package>/__pycache__/numba/<key>`` and ``<user cache dir>/epcontrol/numba/<key>``
 (``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux); a new key in the package's ``__pycache__``
@@ -14,9 +14,10 @@ drops all but the :data:`KEEP` latest folders there.  None writable: the functio
 in memory (again in every process) and one line on stderr says so.  (The cache itself is
 numba's, :mod:`numba.core.caching`, with a locator of this folder.)
 
-A compiled module says ``from .jit import njit`` (``from ..jit import njit`` in a
-sub-package), ``_jit = njit(nogil=True)``, and is listed in :data:`SOURCES` (the decorator
-refuses a function of a file that is not).
+A compiled module just says ``from .jit import njit`` (``from ..jit import njit`` in a
+sub-package) and ``_jit = njit(nogil=True)``: that import line makes it a compiled source.  A file
+whose functions another module compiles is listed in :data:`COMPILED_ELSEWHERE`; the decorator
+refuses a function of a file that is neither.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import functools
 import hashlib
 import inspect
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -34,11 +36,12 @@ import numba
 from numba.core.caching import CompileResultCacheImpl, FunctionCache, NullCache, _CacheLocator
 from numba.core.dispatcher import Dispatcher
 
-#: the package's files with compiled functions (relative to the package; those decorated with
-#: :func:`njit` and those whose functions another module compiles, e.g. ``fem/tensor.py``)
-SOURCES = ("jit.py", "laws.py", "fem/tensor.py", "fem/kernels.py", "fem/fast_step.py")
+#: files (relative to the package) whose functions another module compiles with :func:`njit`
+COMPILED_ELSEWHERE = ("fem/tensor.py",)
 
 PACKAGE = Path(__file__).resolve().parent
+#: the line that makes a module a compiled source
+_IMPORT = re.compile(rb"^[ \t]*from[ \t]+(?:\.+|epcontrol\.)jit[ \t]+import[ \t]+njit\b", re.M)
 #: keyed folders kept in the package's ``__pycache__`` (the current one and the latest others:
 #: switching between a few branches recompiles nothing)
 KEEP = 4
@@ -47,10 +50,22 @@ _NOTICE_SHOWN = False
 
 
 @functools.cache
+def sources() -> tuple[str, ...]:
+    """The compiled sources (relative to the package, sorted): this file, every module that
+    imports :func:`njit` from it, and :data:`COMPILED_ELSEWHERE`."""
+    found = set()
+    for path in PACKAGE.rglob("*.py"):
+        text = path.read_bytes()
+        if b"jit import njit" in text and _IMPORT.search(text):  # (the substring test is the fast one)
+            found.add(path.relative_to(PACKAGE).as_posix())
+    return tuple(sorted(found | {"jit.py", *COMPILED_ELSEWHERE}))
+
+
+@functools.cache
 def source_key() -> str:
-    """``numba-<version>-<hash>`` of the compiled sources (names and bytes, in order)."""
+    """``numba-<version>-<hash>`` of the compiled sources (names and bytes)."""
     h = hashlib.sha256()
-    for rel in SOURCES:
+    for rel in sources():
         h.update(rel.encode() + b"\0" + (PACKAGE / rel).read_bytes() + b"\0")
     return f"numba-{numba.__version__}-{h.hexdigest()[:16]}"
 
@@ -151,7 +166,7 @@ class _KeyedLocator(_CacheLocator):
 
     @classmethod
     def from_function(cls, py_func, py_file):
-        if cache_dir() is None or _relative_source(py_file) not in SOURCES:
+        if cache_dir() is None or _relative_source(py_file) not in sources():
             return None
         self = cls(py_func, py_file)
         try:
@@ -176,10 +191,10 @@ def njit(**options):
         raise TypeError("epcontrol.jit.njit decides the cache itself; drop cache=")
 
     def decorate(func):
-        rel = _relative_source(inspect.getfile(func))
-        if rel not in SOURCES:
-            raise RuntimeError(f"{inspect.getfile(func)}: compiled through epcontrol.jit but not in "
-                               f"epcontrol.jit.SOURCES; add it there so that its edits refresh the cache")
+        if _relative_source(inspect.getfile(func)) not in sources():
+            raise RuntimeError(f"{inspect.getfile(func)}: compiled through epcontrol.jit but not a compiled source "
+                               f"(it must import njit from epcontrol.jit, or be in "
+                               f"epcontrol.jit.COMPILED_ELSEWHERE) so that its edits refresh the cache")
         dispatcher = numba.njit(**options)(func)
         if isinstance(dispatcher, Dispatcher) and cache_dir() is not None:
             try:

@@ -126,21 +126,28 @@ def test_an_edited_law_reaches_its_cached_compiled_callers(tmp_path):
 
 
 def test_numba_cache_dir_holds_the_keyed_cache(tmp_path):
-    """With NUMBA_CACHE_DIR set, the compiled laws and kernels are cached under
-    $NUMBA_CACHE_DIR/epcontrol/<key of the compiled sources>, and nowhere in the package."""
+    """With NUMBA_CACHE_DIR set, the compiled laws and kernels -- and those of a new module that
+    only imports the decorator -- are cached under $NUMBA_CACHE_DIR/epcontrol/<key of the
+    compiled sources>, and nowhere in the package."""
     root = _copy_package(tmp_path / "pkg")
+    (root / "epcontrol" / "fem" / "new_rules.py").write_text(
+        "from ..jit import njit\n\n_jit = njit(nogil=True)\n\n\n@_jit\ndef twice(x):\n    return 2.0 * x\n")
     stale = [tmp_path / "nc" / "epcontrol" / f"numba-0.0-{i:016d}" for i in range(5)]
     for d in stale:
         d.mkdir(parents=True)
-    code = ("import json; from epcontrol import laws, jit; from epcontrol.fem import kernels\n"
-            "laws.threshold(1.0, 0.25, 0.5); kernels.det3(__import__('numpy').eye(3))\n"
-            "print(json.dumps([jit.source_key(), str(laws.threshold._cache.cache_path)]))")
-    key, path = json.loads(_run_in(root, code, NUMBA_CACHE_DIR=str(tmp_path / "nc")).stdout.strip().splitlines()[-1])
-    assert Path(path) == tmp_path / "nc" / "epcontrol" / key
-    assert {p.name for p in (tmp_path / "nc" / "epcontrol" / key).rglob("*.nbi")} >= {
-        f"laws.threshold-{_line(root, 'laws.py', 'def threshold')}.py{sys.version_info[0]}{sys.version_info[1]}.nbi",
-        f"kernels.det3-{_line(root, 'fem/kernels.py', 'def det3')}.py{sys.version_info[0]}{sys.version_info[1]}.nbi"}
-    assert (tmp_path / "nc" / "epcontrol" / key / "fem").is_dir()
+    code = ("import json; from epcontrol import laws, jit; from epcontrol.fem import kernels, new_rules\n"
+            "laws.threshold(1.0, 0.25, 0.5); kernels.det3(__import__('numpy').eye(3)); new_rules.twice(1.0)\n"
+            "print(json.dumps([jit.source_key(), str(laws.threshold._cache.cache_path), jit.sources()]))")
+    out = _run_in(root, code, NUMBA_CACHE_DIR=str(tmp_path / "nc")).stdout.strip().splitlines()[-1]
+    key, path, sources = json.loads(out)
+    assert "fem/new_rules.py" in sources
+    folder = tmp_path / "nc" / "epcontrol" / key
+    assert Path(path) == folder
+    py = f"py{sys.version_info[0]}{sys.version_info[1]}"
+    assert {p.relative_to(folder).as_posix() for p in folder.rglob("*.nbi")} >= {
+        f"laws.threshold-{_line(root, 'laws.py', 'def threshold')}.{py}.nbi",
+        f"fem/kernels.det3-{_line(root, 'fem/kernels.py', 'def det3')}.{py}.nbi",
+        f"fem/new_rules.twice-6.{py}.nbi"}
     assert not list((root / "epcontrol").rglob("*.nbi"))
     assert all(d.is_dir() for d in stale)  # a shared folder may serve other trees: not pruned
 
@@ -220,8 +227,7 @@ def test_every_compiled_source_is_in_the_cache_key():
             direct.append(rel)
     assert not direct  # a numba decorator outside epcontrol.jit would bypass the keyed cache
     assert {"laws.py", "fem/kernels.py", "fem/fast_step.py"} <= users
-    assert users <= set(jit.SOURCES)
-    assert all((pkg / rel).is_file() for rel in jit.SOURCES)
+    assert users | {"jit.py", "fem/tensor.py"} == set(jit.sources())
 
 
 def test_the_decorator_refuses_a_source_outside_the_key():
@@ -232,7 +238,7 @@ def test_the_decorator_refuses_a_source_outside_the_key():
     def f(x):
         return x
 
-    with pytest.raises(RuntimeError, match="not in epcontrol.jit.SOURCES"):
+    with pytest.raises(RuntimeError, match="test_jit.py: compiled through epcontrol.jit but not a compiled source"):
         jit.njit()(f)
     with pytest.raises(TypeError, match="cache"):
         jit.njit(cache=True)
