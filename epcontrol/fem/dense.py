@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+from ..jit import njit
+
+_jit = njit(fastmath=False, nogil=True)
 
 
 @_jit

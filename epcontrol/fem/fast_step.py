@@ -22,15 +22,15 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
+from ..jit import njit
 from . import step_rules as rules
 from .dense import band_factor_solve, csr_matvec, dense_solve, norm_sel, pairwise_sum
 from .kernels import (ST_ACTIVATION, ST_DELAYED, ST_GAIN, ST_OFFSET, ST_RATE_D, ST_SR_D, ST_THRESHOLD,
                       assemble_block, deformation_gradient, det3, section_forces)
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = njit(fastmath=False, nogil=True)
 
 #: failure codes of a trial step
 OK, INVERTED, NONFINITE, DIVERGING, SINGULAR, NONFINITE_INC, NO_CONVERGENCE = range(7)

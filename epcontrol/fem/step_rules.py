@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import math
 
-import numba
 
 from .. import laws
+from ..jit import njit
 
-_jit = numba.njit(cache=True, fastmath=False, nogil=True)
+_jit = njit(fastmath=False, nogil=True)
 
 #: (αm, αf, γ, β_N) of the steps after a command jump, with a₀ = 0: implicit Euler
 RESTART = (0.0, 0.0, 1.0, 1.0)
