@@ -9,7 +9,8 @@ epcontrol ships no third-party data.  A data folder is found, in this order, fro
    root, as the README's commands are).
 
 Nothing else: no absolute machine path.  :func:`require_data_dir` turns a miss into one
-:class:`~epcontrol.errors.InputError` line that says which folder is needed and how to give it.
+:class:`~epcontrol.errors.InputError` line that says which folder is needed, how to give it and
+the command that downloads it (``epcontrol data fetch <name>``, :mod:`epcontrol.data_fetch`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["DATASETS", "DataSet", "example_file", "find_data_dir", "require_data_dir"]
+__all__ = ["DATASETS", "DataSet", "checkout_candidates", "example_file", "find_data_dir", "locate_data_dir",
+           "require_data_dir"]
 
 
 @dataclass(frozen=True)
@@ -37,10 +39,16 @@ class DataSet:
 DATASETS = {
     "badinface": DataSet("badinface", "badinface", "EPCONTROL_BADIN_DIR", "mesh",
                          "the Badin face data package (the ArtiSynth 'face' model files of artisynth/"
-                         "artisynth_models with the derived OOP lists; its README gives provenance and citation)"),
+                         "artisynth_models with the derived OOP lists)"),
     "tongue": DataSet("tongue", "tongue", "EPCONTROL_TONGUE_DIR", "mesh",
-                      "the ICP/ArtiSynth 3-D tongue (Buchaillard et al. 2009, see shared/data/tongue/README.md)"),
+                      "the ICP/ArtiSynth 3-D tongue (Buchaillard et al. 2009; the tongue3d model files of "
+                      "artisynth/artisynth_models with the derived muscle tables)"),
 }
+
+
+def checkout_candidates(ds: DataSet) -> list[Path]:
+    """The ``../shared/data/<folder>`` places beside the checkout, in the order they are tried."""
+    return _checkout_candidates(ds)
 
 
 def _checkout_candidates(ds: DataSet) -> list[Path]:
@@ -65,12 +73,27 @@ def find_data_dir(dataset: str, explicit=None) -> Path | None:
     return next((c for c in _checkout_candidates(ds) if c.is_dir()), None)
 
 
+def locate_data_dir(dataset: str, explicit=None) -> tuple[Path | None, str]:
+    """Where :func:`find_data_dir` finds ``dataset`` and from what: ``(path, origin)`` with origin
+    one of ``"config key"``, ``"$<ENV_VAR>"``, ``"../shared/data beside the checkout"`` or
+    ``"missing"`` (path None)."""
+    ds = DATASETS[dataset]
+    d = find_data_dir(dataset, explicit)
+    if d is None:
+        return None, "missing"
+    if explicit is not None:
+        return d, "config key"
+    if os.environ.get(ds.env_var):
+        return d, f"${ds.env_var}"
+    return d, "../shared/data beside the checkout"
+
+
 def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir", file=None) -> Path:
     """Like :func:`find_data_dir`, but a missing or invalid folder is an :class:`InputError`."""
     ds = DATASETS[dataset]
     d = find_data_dir(dataset, explicit)
-    how = (f"set {key} (e.g. --set {key}='\"/path/to/{ds.folder}\"') or ${ds.env_var} to a copy of "
-           f"{ds.source}")
+    how = (f"download it with `epcontrol data fetch {ds.name}`, or set {key} (e.g. --set "
+           f"{key}='\"/path/to/{ds.folder}\"') or ${ds.env_var} to a copy of {ds.source}")
     if d is None:
         raise InputError(f"needs the '{ds.folder}' data folder and none was found (${ds.env_var} is not set, "
                          f"none of {' or '.join(str(c) for c in _checkout_candidates(ds))}); {how}", file=file, key=key)
@@ -79,7 +102,8 @@ def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir"
         raise InputError(f"data folder {origin} does not exist or is not a folder: {d}; {how}", file=file, key=key)
     if not (d / ds.marker).exists():
         raise InputError(f"data folder {origin} has no '{ds.marker}' inside, so it is not a copy of "
-                         f"{ds.source}: {d}", file=file, key=key)
+                         f"{ds.source}: {d}; `epcontrol data fetch {ds.name} --dest DIR` downloads one",
+                         file=file, key=key)
     return d
 
 

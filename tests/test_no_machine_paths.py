@@ -66,7 +66,7 @@ def test_a_config_that_needs_data_says_which_folder_before_any_output(config, ke
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert f"key '{key}'" in err and "'badinface' data folder" in err
-    assert "EPCONTROL_BADIN_DIR" in err and str(missing) in err and "README" in err
+    assert "EPCONTROL_BADIN_DIR" in err and str(missing) in err and "epcontrol data fetch badinface" in err
     assert not out.exists()
 
 
