@@ -3,7 +3,10 @@
 ``render_mode="rgb_array"``: :meth:`render` returns a ``uint8`` array of shape
 :data:`FRAME_SHAPE` ``[task]`` (height, width, 3), drawn off-screen (Agg canvas).
 ``render_mode="human"``: the same picture in a matplotlib window, redrawn at every ``render()``
-call; where no display exists the first call raises a one-line :class:`~epcontrol.errors.InputError`.
+call (which returns None).  Where no window can open (no display, or an off-screen matplotlib
+backend such as Agg) the env still accepts "human" -- headless servers and
+``gymnasium.utils.env_checker.check_env`` need that -- and its first ``render()`` warns once
+(:class:`HeadlessRenderWarning`) and draws off-screen from then on.
 
 * **pair** (:func:`draw_pair`): side view (x–z, mm) of the deformed pair's y = min face, each
   cell filled with its volume-mean Cauchy fibre stress σ_ff = f·σ·f (kPa, colour bar), f = F a₀/|F a₀|;
@@ -11,6 +14,9 @@ call; where no display exists the first call raises a one-line :class:`~epcontro
 * **lips** (:func:`draw_lips`): the deformed lip surface (boundary faces, depth-sorted, shaded by
   their normal; OOP faces in red) in a sagittal (x–z, anterior to the left) and a frontal (y–z)
   view, the landmarks, the rest and the target protrusion planes, p and p* in the title.
+* **tongue** (:func:`draw_tongue`): the midsagittal contour (x–z, mm) at rest and deformed, the
+  five landmarks and their targets, seen from the subject's left like the ``tongue_vcv``
+  protocol's figure: x (posterior) to the right, the face on the left, z up.
 
 Frames go to :class:`gymnasium.wrappers.RecordVideo` unchanged (the shapes are even, as H.264 needs).
 """
@@ -19,13 +25,12 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 
 import numpy as np
 
-from ..errors import InputError
-
 #: (height, width, 3) of an ``rgb_array`` frame per task (pixels at :data:`DPI`)
-FRAME_SHAPE = {"pair": (360, 720, 3), "lips": (400, 800, 3)}
+FRAME_SHAPE = {"pair": (360, 720, 3), "lips": (400, 800, 3), "tongue": (480, 720, 3)}
 DPI = 100
 #: colour map of the pair's fibre stress and its fixed range (kPa): σmax = 200 kPa at default
 STRESS_CMAP = "coolwarm"
@@ -38,29 +43,38 @@ def has_display() -> bool:
     return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def check_display() -> None:
-    """Raise a one-line InputError when ``render_mode="human"`` cannot open a window."""
+class HeadlessRenderWarning(UserWarning):
+    """``render_mode="human"`` where no window can open: frames are drawn off-screen, not shown."""
+
+
+def no_window_reason() -> str | None:
+    """Why ``render_mode="human"`` cannot open a window here, or None when it can."""
     if not has_display():
-        raise InputError("render_mode 'human' needs a display (DISPLAY and WAYLAND_DISPLAY are unset)",
-                         key="render_mode", value="human", allowed="rgb_array (off-screen frames)")
+        return "no display (DISPLAY and WAYLAND_DISPLAY are unset)"
     import matplotlib
 
     backend = str(matplotlib.get_backend()).lower()
     if backend in _OFFSCREEN:
-        raise InputError(f"render_mode 'human' needs an interactive matplotlib backend, not {backend!r} "
-                         "(set MPLBACKEND, e.g. TkAgg)", key="render_mode", value="human",
-                         allowed="rgb_array (off-screen frames)")
+        return f"the matplotlib backend {backend!r} draws no window (set MPLBACKEND, e.g. TkAgg)"
+    return None
 
 
 class Renderer:
-    """One figure per env: ``draw(fig, env)`` fills it; :meth:`frame` returns the picture."""
+    """One figure per env: ``draw(fig, env)`` fills it; :meth:`frame` returns the picture
+    ("rgb_array") or shows it ("human"; off-screen, after one warning, where no window can open)."""
 
     def __init__(self, task: str, draw, mode: str):
         self.task, self.draw, self.mode = task, draw, mode
         h, w, _ = FRAME_SHAPE[task]
         size = (w / DPI, h / DPI)
+        self.window = False
         if mode == "human":
-            check_display()
+            reason = no_window_reason()
+            if reason is not None:
+                warnings.warn(f"render_mode 'human': {reason}; frames are drawn off-screen and not shown "
+                              "(render_mode='rgb_array' returns them)", HeadlessRenderWarning, stacklevel=4)
+            self.window = reason is None
+        if self.window:
             import matplotlib.pyplot as plt
 
             self.fig = plt.figure(figsize=size, dpi=DPI)
@@ -75,19 +89,21 @@ class Renderer:
         fig = self.fig
         fig.clear()
         self.draw(fig, env)
-        if self.mode == "human":
+        if self.window:
             import matplotlib.pyplot as plt
 
             fig.canvas.draw_idle()
             plt.pause(1.0 / float(env.metadata.get("render_fps", 30)))
             return None
         fig.canvas.draw()
+        if self.mode == "human":
+            return None
         img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
         assert img.shape == FRAME_SHAPE[self.task], (img.shape, FRAME_SHAPE[self.task])
         return img
 
     def close(self):
-        if self.mode == "human":
+        if self.window:
             import matplotlib.pyplot as plt
 
             plt.close(self.fig)
@@ -241,7 +257,36 @@ def draw_lips(fig, env) -> None:
                  f"(red: OOP)", fontsize=9)
 
 
-DRAW = {"pair": draw_pair, "lips": draw_lips}
+# --- the tongue -------------------------------------------------------------------------------
 
-__all__ = ["DPI", "FRAME_SHAPE", "Renderer", "cell_fibre_stress", "check_display", "close", "has_display", "draw_lips",
-           "draw_pair", "render"]
+def draw_tongue(fig, env) -> None:
+    g = env.geometry
+    X = g.mesh.points
+    x = (X + env.model.body.u) * 1e3
+    c = g.contour
+    ax = fig.add_axes((0.1, 0.2, 0.86, 0.66))
+    ax.plot(X[c, 0] * 1e3, X[c, 2] * 1e3, color="0.6", lw=1.0, ls=":", label="rest")
+    ax.plot(x[c, 0], x[c, 2], color="tab:blue", lw=1.6, label="contour")
+    lm = x[env._nodes]
+    tg = env.target * 1e3
+    for a, b in zip(lm, tg):
+        ax.plot([a[0], b[0]], [a[2], b[2]], color="tab:green", lw=0.8, alpha=0.6)
+    ax.plot(lm[:, 0], lm[:, 2], "o", ms=5, mfc="tab:blue", mec="k", mew=0.5, label="landmarks")
+    ax.plot(tg[:, 0], tg[:, 2], "x", color="tab:green", ms=7, mew=1.6, label="targets")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, color="0.9", lw=0.6)
+    ax.set_xlabel("x (mm, posterior →; face on the left)", fontsize=10)
+    ax.set_ylabel("z (mm, up)", fontsize=10)
+    ax.tick_params(labelsize=9)
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=9, frameon=False,
+               bbox_to_anchor=(0.5, 0.01))
+    d = np.linalg.norm(lm - tg, axis=1)
+    ax.set_title("midsagittal plane, seen from the subject's left", fontsize=9)
+    fig.suptitle(f"Tongue  t = {env.time:.2f} s   target '{env.target_name}'   mean landmark distance to it "
+                 f"{d.mean():.2f} mm", fontsize=10)
+
+
+DRAW = {"pair": draw_pair, "lips": draw_lips, "tongue": draw_tongue}
+
+__all__ = ["DPI", "FRAME_SHAPE", "HeadlessRenderWarning", "Renderer", "cell_fibre_stress", "close", "draw_lips",
+           "draw_pair", "draw_tongue", "has_display", "no_window_reason", "render"]

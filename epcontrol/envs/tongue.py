@@ -88,7 +88,7 @@ class TongueEnv(FEMEnv):
     ``max_cutbacks``        6                    step halvings before a step counts as failed
     ``failure_penalty``     100.0                reward_failure
     ``normalize_actions``   False                expose the action box as [−1, 1]
-    ``render_mode``         None                 None | "rgb_array"
+    ``render_mode``         None                 None | "rgb_array" | "human" (see :mod:`.render`)
     ``tangent_reuse``       "krylov"             Newton factorisation reuse in the dynamics
     ``predictor``           "velocity"           first Newton guess u_n + Δt·v_n ("constant": u_n)
     ======================  ===================  ==============================================================
@@ -234,19 +234,9 @@ class TongueEnv(FEMEnv):
         d = self._distances(self._last_obs)
         return {"position_error": float(d.max()), "target": self.target_name}
 
-    def draw(self, ax):
-        """Midsagittal contour (x–z, mm; tip to the right), the landmarks and the target."""
-        g = self.geometry
-        X = g.mesh.points
-        x = X + self.model.body.u
-        c = g.contour
-        ax.plot(X[c, 0] * 1e3, X[c, 2] * 1e3, color="0.75", lw=1)
-        ax.plot(x[c, 0] * 1e3, x[c, 2] * 1e3, color="tab:blue", lw=1.2)
-        ax.plot(self.target[:, 0] * 1e3, self.target[:, 2] * 1e3, "x", color="tab:green", ms=4)
-        ax.invert_xaxis()
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (mm; posterior to the left)", fontsize=6)
-        ax.set_ylabel("z (mm)", fontsize=6)
+    # rendering: :mod:`.render` ("rgb_array" frames of FRAME_SHAPE["tongue"], or a "human" window)
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 100}
+    render_kind = "tongue"
 
 
 __all__ = ["MUSCLE_MODELS", "TongueEnv", "vowel_targets"]

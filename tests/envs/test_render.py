@@ -9,7 +9,6 @@ import pytest
 
 import epcontrol  # noqa: F401  (registers the envs)
 from epcontrol.envs import render
-from epcontrol.errors import InputError
 
 FAST = dict(dt=0.005, frame_skip=2)
 
@@ -86,15 +85,33 @@ def test_vector_env_renders_one_frame_per_env():
     envs.close()
 
 
-def test_human_mode_without_a_display_is_a_one_line_error(monkeypatch):
+def test_human_mode_without_a_display_warns_once_and_draws_off_screen(monkeypatch):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(render.sys, "platform", "linux")
     env = pair(render_mode="human")
     env.reset(seed=0)
-    with pytest.raises(InputError, match="display") as e:
-        env.render()
-    assert "\n" not in str(e.value)
+    with pytest.warns(render.HeadlessRenderWarning, match="no display") as caught:
+        assert env.render() is None
+        env.step(np.array([0.07, 0.095]))
+        assert env.render() is None
+    assert len([w for w in caught if w.category is render.HeadlessRenderWarning]) == 1
+    r = env.unwrapped._renderer
+    assert r.window is False and r.fig.canvas.get_width_height() == render.FRAME_SHAPE["pair"][1::-1]
+    env.close()
+
+
+def test_human_mode_with_an_off_screen_backend_warns_too(monkeypatch):
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(render.sys, "platform", "linux")
+    import matplotlib
+
+    monkeypatch.setattr(matplotlib, "get_backend", lambda: "agg")
+    env = pair(render_mode="human")
+    env.reset(seed=0)
+    with pytest.warns(render.HeadlessRenderWarning, match="'agg' draws no window"):
+        assert env.render() is None
+    env.close()
 
 
 @pytest.mark.skipif(importlib.util.find_spec("moviepy") is None, reason="RecordVideo needs moviepy (imageio-ffmpeg)")
