@@ -161,15 +161,16 @@ def bundle_directions(mid: np.ndarray, seg_dir: np.ndarray, centres: np.ndarray)
 
     tri = Delaunay(mid)
     simplex = tri.find_simplex(centres)
+    transform, hull_faces = tri.transform, tri.convex_hull  # (scipy computes them at each access)
     out, hull = np.zeros_like(centres), simplex < 0
     for i, (c, s) in enumerate(zip(centres, simplex)):
         if s >= 0:
-            T = tri.transform[s]
+            T = transform[s]
             b = T[:3] @ (c - T[3])
             verts, w = tri.simplices[s], np.append(b, 1 - b.sum())
         else:
             best = None
-            for f in tri.convex_hull:
+            for f in hull_faces:
                 w3 = _closest_on_triangle(c, *mid[f])
                 d = np.linalg.norm(w3 @ mid[f] - c)
                 if best is None or d < best[0]:

@@ -184,6 +184,10 @@ def test_fetch_from_loopback_mirror_equals_shared_data(dataset, tmp_path, capsys
     _compare(dest, shared, dataset)
     assert sorted(p.name for p in dest.parent.iterdir()) == [dataset]  # no temporary folder left
     assert data.require_data_dir(dataset, dest) == dest
+    if dataset == "tongue":  # the package reads the fetched folder as it reads the shared one
+        from epcontrol.models.tongue import load_tongue
+
+        assert len(load_tongue(dest).bundles) == 21
 
 
 def _fetch_fails(dataset, dest, mirror, capsys):
