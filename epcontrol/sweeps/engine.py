@@ -91,7 +91,11 @@ def _prepare(out: Path) -> Path:
     if out.is_dir() and any(out.iterdir()) and not (out / "sweep.toml").is_file():
         raise InputError("output folder is not empty and holds no sweep results", file=str(out),
                          allowed="a new or empty folder, or the folder of an earlier run of this sweep")
-    (out / "points").mkdir(parents=True, exist_ok=True)
+    try:
+        (out / "points").mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a parent that is a file, a read-only or virtual file system, ...
+        raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(out),
+                         allowed="a folder you can write to") from None
     lock = out / LOCK_FILE
     me = f"{socket.gethostname()} {os.getpid()}"
     for _ in range(2):
@@ -108,6 +112,9 @@ def _prepare(out: Path) -> Path:
                                  file=str(out), allowed="one sweep per folder at a time") from None
             lock.unlink(missing_ok=True)
             continue
+        except OSError as e:  # a folder that exists but takes no files
+            raise InputError(f"cannot write into the output folder ({e.strerror or e})", file=str(out),
+                             allowed="a folder you can write to") from None
         with os.fdopen(fd, "w") as f:
             f.write(me)
         break

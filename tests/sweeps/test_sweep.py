@@ -587,3 +587,51 @@ def test_shipped_example_runs(tmp_path):
     for _, g in df.groupby("step"):
         assert (np.diff(g.sort_values("model.law.lc").force) < 0).all()  # a stiffer IC (small lc), more force
     assert (out / "sweep.png").stat().st_size > 20_000
+
+
+# --------------------------------------------------------------------------------------
+# Output folders that cannot be created, and a killed sweep's workers
+# --------------------------------------------------------------------------------------
+def test_out_under_a_file_exits_2_like_run(tmp_path, capsys):
+    f = demo_sweep(tmp_path, "[grid]\nx = [1.0]\n")
+    (tmp_path / "afile").write_text("not a folder")
+    out = tmp_path / "afile" / "sub"
+    assert run_cli(f, "--out", out, "--executor", "serial") == 2
+    line = one_line_error(capsys.readouterr().err)
+    assert "cannot create the output folder" in line and str(out) in line
+    assert (tmp_path / "afile").read_text() == "not a folder"
+    assert main(["run", str(tmp_path / "demo.toml"), "--out", str(out)]) == 2  # as run does
+    one_line_error(capsys.readouterr().err)
+
+
+def _read_only_parent(tmp_path: Path) -> Path:
+    """A folder no new folder can be made in: mode 0o555 (a non-root user), else /sys (which root
+    cannot write either); skipped when neither holds."""
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        return ro
+    probe = Path("/sys") / f"epcontrol-probe-{os.getpid()}"
+    try:
+        probe.mkdir()
+    except OSError:
+        return Path("/sys")
+    probe.rmdir()
+    pytest.skip("running as root, which ignores chmod, and /sys takes new folders here")
+
+
+def test_out_in_a_read_only_folder_exits_2_like_run(tmp_path, capsys):
+    f = demo_sweep(tmp_path, "[grid]\nx = [1.0]\n")
+    ro = _read_only_parent(tmp_path)
+    try:
+        out = ro / "new_sweep_folder"
+        assert run_cli(f, "--out", out, "--executor", "serial") == 2
+        line = one_line_error(capsys.readouterr().err)
+        assert "output folder" in line and str(ro) in line
+        assert not out.exists()
+        assert main(["run", str(tmp_path / "demo.toml"), "--out", str(out)]) == 2  # as run does
+        one_line_error(capsys.readouterr().err)
+    finally:
+        if ro.is_relative_to(tmp_path):
+            ro.chmod(0o755)
