@@ -18,6 +18,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from .data_files import expand_home
 from .errors import InputError
 
 __all__ = ["DATASETS", "DataSet", "example_file", "find_data_dir", "require_data_dir"]
@@ -50,25 +51,26 @@ def _checkout_candidates(ds: DataSet) -> list[Path]:
             Path.cwd().resolve().parent / "shared" / "data" / ds.folder]
 
 
-def find_data_dir(dataset: str, explicit=None) -> Path | None:
+def find_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir", file=None) -> Path | None:
     """The folder of ``dataset`` (a key of :data:`DATASETS`), or None when none is found.
 
     ``explicit`` (a config value) wins and is returned as given, existing or not, so that the
     caller's validation can name it; otherwise the environment variable, then the checkout.
+    A ``~user`` that names no user is an :class:`InputError` naming ``key`` (or the variable).
     """
     ds = DATASETS[dataset]
     if explicit is not None:
-        return Path(explicit).expanduser()
+        return expand_home(explicit, file=file, key=key)
     env = os.environ.get(ds.env_var)
     if env:
-        return Path(env).expanduser()
+        return expand_home(env, key=f"${ds.env_var}")
     return next((c for c in _checkout_candidates(ds) if c.is_dir()), None)
 
 
 def require_data_dir(dataset: str, explicit=None, *, key: str = "model.data_dir", file=None) -> Path:
     """Like :func:`find_data_dir`, but a missing or invalid folder is an :class:`InputError`."""
     ds = DATASETS[dataset]
-    d = find_data_dir(dataset, explicit)
+    d = find_data_dir(dataset, explicit, key=key, file=file)
     how = (f"set {key} (e.g. --set {key}='\"/path/to/{ds.folder}\"') or ${ds.env_var} to a copy of "
            f"{ds.source}")
     if d is None:

@@ -21,7 +21,8 @@ Safety rules:
     with ResultWriter("results/pair", overwrite=True) as out:
         out.write_csv("results.csv", df)
         out.save_figure("force.png", fig)
-    # committed with status "ok"; on an exception: committed with the error, re-raised
+    # committed with status "ok"; on an exception: committed with the error, re-raised --
+    # except invalid input (an InputError), which leaves the output folder as it was
 
 Size: the output-safety contract (staging, lock, atomic commit, status file, restore) is one state
 machine; its invariants would otherwise span files.
@@ -534,12 +535,13 @@ class ResultWriter:
         if exc is None:
             self.commit("ok")
             return False
+        if isinstance(exc, InputError):  # invalid input found after the checks: no results at all
+            self.abandon()
+            return False
         if isinstance(exc, KeyboardInterrupt):
             status = "interrupted"
         elif isinstance(exc, NumericalError):
             status = "numerical failure"
-        elif isinstance(exc, InputError):
-            status = "invalid input"
         else:
             status = "error"
         try:

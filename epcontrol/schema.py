@@ -361,7 +361,9 @@ def _convert(tp, value, *, file, key, meta, base_dir, default=None):
             raise _TypeMismatch("expected a path (string)", file=file, key=key, value=_shown(value))
         if not value:
             raise ConfigError("expected a non-empty path", file=file, key=key, value=value)
-        p = Path(value).expanduser()
+        from .data_files import expand_home
+
+        p = expand_home(value, file=file, key=key)
         if not p.is_absolute():
             p = Path(base_dir) / p
         p = Path(os.path.abspath(p))

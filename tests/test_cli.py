@@ -180,7 +180,15 @@ def test_exit_2_on_input_error_inside_protocol(tmp_path, capsys):
     err = capsys.readouterr().err
     assert_one_line_error(err)
     assert "fake.msh: key 'cells': degenerate cell (got 3)" in err
-    assert (out / "status.txt").read_text().startswith("status: invalid input")
+    # invalid input found inside the run leaves no folder behind: the corrected re-run is not refused
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    assert main(["run", str(make_config(tmp_path, n=3)), "--out", str(out)]) == 0
+    before = (out / "demo.csv").read_bytes()
+    capsys.readouterr()
+    # and a folder holding earlier results keeps them as they were
+    assert main(["run", str(make_config(tmp_path, mode="input")), "--out", str(out), "--overwrite"]) == 2
+    assert (out / "demo.csv").read_bytes() == before and (out / "status.txt").read_text().startswith("status: ok")
+    assert not list(tmp_path.glob("out.incomplete*"))
 
 
 def test_overwrite_refusal_and_replacement(tmp_path, capsys):

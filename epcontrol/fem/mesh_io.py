@@ -16,6 +16,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from epcontrol.data_files import data_lines, read_text
 from epcontrol.errors import MeshError
 from epcontrol.fem.mesh import (
     MAX_COORDINATE,
@@ -35,18 +36,9 @@ _MESHIO_ALLOWED = "hexahedron (-> hex8), wedge (-> wedge6)"
 
 
 # ====================================================================== text tables
-def _strip_comment(line: str) -> str:
-    for c in _COMMENTS:
-        k = line.find(c)
-        if k >= 0:
-            line = line[:k]
-    return line.strip()
-
-
 def _data_lines(path: Path) -> list[tuple[int, str]]:
     """(1-based line number, text) of the non-blank, non-comment lines (the rows np.loadtxt reads)."""
-    with open(path, encoding="utf-8", errors="replace", newline=None) as f:
-        return [(i + 1, s) for i, raw in enumerate(f) if (s := _strip_comment(raw))]
+    return data_lines(path, comments=_COMMENTS, what="mesh file", error=MeshError)
 
 
 def _scan_for_error(path: Path, integer: bool, ncols: tuple[int, ...]) -> None:
@@ -72,18 +64,15 @@ def _load_table(path: Path, integer: bool, ncols: tuple[int, ...]) -> np.ndarray
     """Fast vectorised read of a whitespace table; precise MeshError (file, line) on failure."""
     if not path.is_file():
         raise MeshError("file not found", file=path)
+    lines = read_text(path, what="mesh file", error=MeshError).splitlines()  # UTF-8, a defect named by line
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data"
-            arr = np.loadtxt(path, dtype=np.int64 if integer else np.float64,
+            arr = np.loadtxt(lines, dtype=np.int64 if integer else np.float64,
                              comments=_COMMENTS, ndmin=2)
     except ValueError as exc:
         _scan_for_error(path, integer, ncols)
         raise MeshError(f"cannot parse table ({' '.join(str(exc).split())})", file=path) from None
-    except UnicodeDecodeError:
-        raise MeshError("not a text file", file=path) from None
-    except OSError as exc:
-        raise MeshError(f"cannot read file ({exc.strerror})", file=path) from None
     if arr.shape[0] == 0:
         raise MeshError("file holds no data lines", file=path)
     if arr.shape[1] not in ncols:

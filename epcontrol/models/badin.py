@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data_files import read_ids
 from ..errors import MeshError
 from ..fem.mesh import Mesh
 from ..fem.mesh_io import read_ansys
@@ -60,29 +61,9 @@ def _require(data_dir: Path, names, what: str, subdirs=_SUBDIRS) -> Path:
 
 
 def read_id_list(path: Path, *, columns: str = "all") -> np.ndarray:
-    """Integers of a whitespace-separated id list ('#' comments); ``columns="first"`` keeps the
-    first column of each line (``.node`` files)."""
-    out = []
-    try:
-        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError as e:
-        raise MeshError(f"cannot read id list ({e.strerror})", file=path) from None
-    for ln, raw in enumerate(lines, 1):
-        s = raw.split("#")[0].split("!")[0].strip()
-        if not s:
-            continue
-        tok = s.split()[:1] if columns == "first" else s.split()
-        for t in tok:
-            try:
-                v = float(t)
-            except ValueError:
-                raise MeshError(f"line {ln}: not an integer id", file=path, value=t) from None
-            if v != int(v):
-                raise MeshError(f"line {ln}: not an integer id", file=path, value=t)
-            out.append(int(v))
-    if not out:
-        raise MeshError("id list is empty", file=path)
-    return np.array(out, dtype=np.int64)
+    """Integers of a whitespace-separated id list ('#' and '!' comments); ``columns="first"`` keeps
+    the first column of each line (``.node`` files).  Read by :func:`epcontrol.data_files.read_ids`."""
+    return read_ids(path, columns=columns, comments=("#", "!"), error=MeshError)[0]
 
 
 def _nodes_of(mesh: Mesh, ids, path) -> np.ndarray:

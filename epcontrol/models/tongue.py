@@ -63,7 +63,6 @@ l0 rules, and the palate contact.
 
 from __future__ import annotations
 
-import csv
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -72,6 +71,8 @@ from pathlib import Path
 import numpy as np
 
 from ..data import require_data_dir
+from ..data_files import Column, read_csv, read_ids
+from ..data_files import read_obj as read_obj_file
 from ..errors import InputError, MeshError
 from ..fem.body import Body
 from ..fem.materials import DLMActive, HillActive, MooneyRivlin
@@ -94,21 +95,14 @@ _R = np.array([1.0, -1.0, 1.0])
 
 
 # ====================================================================== data
-def _rows(path: Path) -> list[dict]:
-    try:
-        lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln and not ln.startswith("#")]
-    except OSError as e:
-        raise MeshError(f"tongue data: cannot read ({e.strerror})", file=path) from None
-    return list(csv.DictReader(lines))
-
-
-def _ids(path: Path) -> np.ndarray:
-    try:
-        vals = [int(ln.split()[0]) for ln in path.read_text(encoding="utf-8").splitlines()
-                if ln.strip() and not ln.lstrip().startswith("#")]
-    except (OSError, ValueError) as e:
-        raise MeshError(f"tongue data: not an id list ({e})", file=path) from None
-    return np.asarray(vals, dtype=np.int64)
+#: the columns read from the package's tables (:func:`epcontrol.data_files.read_csv`)
+SUMMARY_COLUMNS = {"muscle": Column("str"), "group": Column("str", choices=GROUPS),
+                   "side": Column("str", choices=("L", "R", "both")), "max_force_N": Column(gt=0.0)}
+BUNDLE_COLUMNS = {"elem_id": Column("int"), "dx": Column(), "dy": Column(), "dz": Column()}
+SEGMENT_COLUMNS = {"muscle": Column("str"), "fibre": Column("int"), "node_a": Column("int"),
+                   "node_b": Column("int"), "rest_length_m": Column(gt=0.0)}
+LANDMARK_COLUMNS = {"name": Column("str"), "node_id": Column("int")}
+UNIT_TOL = 1e-3  # a fibre direction is a unit vector within this (the package's: 1e-9)
 
 
 def _need(d: Path, rel: str) -> Path:
@@ -116,6 +110,35 @@ def _need(d: Path, rel: str) -> Path:
     if not p.is_file():
         raise MeshError(f"tongue data: {rel} not found", file=d)
     return p
+
+
+def _by_id(mesh, kind: str, ids: np.ndarray, lines: list, path: Path) -> np.ndarray:
+    """Indices of the mesh's nodes / cells with the file ids ``ids`` read from ``path``
+    (``lines``: the line of each); an id the mesh lacks is named with its line."""
+    known = mesh.node_ids if kind == "node" else mesh.cell_ids
+    ok = np.isin(ids, known)
+    if not ok.all():
+        k = int(np.argmin(ok))
+        raise MeshError(f"line {lines[k]}: {kind} id {int(ids[k])} is not in the tongue mesh", file=path,
+                        value=int(ids[k]), allowed=f"{kind} ids {int(known.min())}..{int(known.max())}")
+    by = mesh.nodes_by_id if kind == "node" else mesh.cells_by_id
+    return np.asarray(by(ids), dtype=np.int64).ravel()
+
+
+def _ids(mesh, path: Path) -> np.ndarray:
+    ids, lines = read_ids(path, error=MeshError)
+    return _by_id(mesh, "node", ids, lines, path)
+
+
+def _directions(table) -> np.ndarray:
+    """The (n, 3) fibre directions (dx, dy, dz) of a bundle table, each a unit vector."""
+    a = table.array("dx", "dy", "dz")
+    bad = np.flatnonzero(np.abs(np.linalg.norm(a, axis=1) - 1.0) > UNIT_TOL)
+    if bad.size:
+        k = int(bad[0])
+        raise table.error(k, "the fibre direction (dx, dy, dz) is not a unit vector", value=a[k].tolist(),
+                          allowed=f"|(dx, dy, dz)| = 1 within {UNIT_TOL:g}")
+    return a
 
 
 @dataclass
@@ -172,7 +195,11 @@ def _mirror_maps(mesh):
 
 
 def load_tongue(data_dir=None, *, symmetric: bool = False, key: str = "model.data_dir", file=None) -> TongueGeometry:
-    """Read the tongue package (``data_dir`` as the config gives it; None: env var / checkout)."""
+    """Read the tongue package (``data_dir`` as the config gives it; None: env var / checkout).
+
+    Every file is read by :mod:`epcontrol.data_files` and checked (ids the mesh has, unit fibre
+    directions, finite positive forces and rest lengths): a defect is one :class:`MeshError`
+    line naming the file and its line."""
     d = require_data_dir("tongue", data_dir, key=key, file=file)
     mesh = read_ansys(_need(d, "mesh/tongue.node"), _need(d, "mesh/tongue.elem"))
     if mesh.n_cells != 740 or mesh.n_nodes != 946 or len(mesh.blocks) != 1:
@@ -182,35 +209,40 @@ def load_tongue(data_dir=None, *, symmetric: bool = False, key: str = "model.dat
     if symmetric:
         P = 0.5 * (mesh.points + mesh.points[mirror] * _R)
         mesh = mesh.with_points(P)
-    fixed = np.asarray(mesh.nodes_by_id(_ids(_need(d, "bc/fixed_nodes.txt"))), dtype=np.int64).ravel()
+    fixed = _ids(mesh, _need(d, "bc/fixed_nodes.txt"))
     lengths: dict = {}
-    for r in _rows(_need(d, "muscles/fibre_segments.csv")):
-        if int(r["node_a"]) > 946 or int(r["node_b"]) > 946:  # a styloid point: outside the mesh
+    for r in read_csv(_need(d, "muscles/fibre_segments.csv"), SEGMENT_COLUMNS, error=MeshError).rows:
+        if r["node_a"] > mesh.n_nodes or r["node_b"] > mesh.n_nodes:  # a styloid point: outside the mesh
             continue
-        k = (r["muscle"], int(r["fibre"]))
-        lengths[k] = lengths.get(k, 0.0) + float(r["rest_length_m"])
-    forces = {r["muscle"]: r for r in _rows(_need(d, "muscles/summary.csv"))}
+        k = (r["muscle"], r["fibre"])
+        lengths[k] = lengths.get(k, 0.0) + r["rest_length_m"]
+    summary = read_csv(_need(d, "muscles/summary.csv"), SUMMARY_COLUMNS, error=MeshError)
     bundles = {}
-    for name, r in forces.items():
-        rows = _rows(_need(d, f"muscles/{name}.csv"))
-        ids = np.array([int(x["elem_id"]) for x in rows], dtype=np.int64)
-        cells = np.asarray(mesh.cells_by_id(ids), dtype=np.int64).ravel()
-        dirs = np.array([[float(x["dx"]), float(x["dy"]), float(x["dz"])] for x in rows])
+    for i, r in enumerate(summary.rows):
+        name = r["muscle"]
         fl = np.array([v for (m, _), v in lengths.items() if m == name])
-        if r["group"] not in GROUPS or not len(fl):
-            raise MeshError("tongue data: unknown muscle group or bundle without fibres",
-                            file=d / "muscles/summary.csv", value=name, allowed=", ".join(GROUPS))
-        bundles[name] = Bundle(name, r["group"], r["side"], cells, dirs, float(r["max_force_N"]),
+        if name in bundles or not len(fl):
+            raise summary.error(i, "a bundle listed twice or without fibres in muscles/fibre_segments.csv",
+                                value=name)
+        path = _need(d, f"muscles/{name}.csv")
+        t = read_csv(path, BUNDLE_COLUMNS, error=MeshError)
+        cells = _by_id(mesh, "cell", np.array([x["elem_id"] for x in t.rows], dtype=np.int64), t.lines, path)
+        bundles[name] = Bundle(name, r["group"], r["side"], cells, _directions(t), r["max_force_N"],
                                float(mesh.cell_volumes()[cells].sum()), fl)
+    missing = [g for g in GROUPS if not any(b.group == g for b in bundles.values())]
+    if missing:
+        raise MeshError("tongue data: a muscle group has no bundle", file=summary.path, value=missing[0],
+                        allowed="a row for each of " + ", ".join(GROUPS))
     if symmetric:
         _symmetrise_fibres(bundles, cell_mirror)
-    lm_rows = _rows(_need(d, "landmarks.csv"))
-    lm = {r["name"]: int(mesh.nodes_by_id([int(r["node_id"])])[0]) for r in lm_rows}
+    lm_path = _need(d, "landmarks.csv")
+    lt = read_csv(lm_path, LANDMARK_COLUMNS, error=MeshError)
+    nodes = _by_id(mesh, "node", np.array([r["node_id"] for r in lt.rows], dtype=np.int64), lt.lines, lm_path)
+    lm = {r["name"]: int(n) for r, n in zip(lt.rows, nodes)}
     missing = [n for n in LANDMARKS if n not in lm]
     if missing:
-        raise MeshError("tongue data: landmark missing", file=d / "landmarks.csv", value=missing[0])
-    contour = np.asarray(mesh.nodes_by_id(_ids(_need(d, "midsagittal_contour_nodes.txt"))),
-                         dtype=np.int64).ravel()
+        raise MeshError("tongue data: landmark missing", file=lm_path, value=missing[0])
+    contour = _ids(mesh, _need(d, "midsagittal_contour_nodes.txt"))
     info = {"data_dir": str(d), "n_fixed": int(len(fixed))}
     return TongueGeometry(mesh, fixed, bundles, lm, contour, mirror, cell_mirror, merr, d, symmetric, info)
 
@@ -290,28 +322,9 @@ def group_parameters(geometry: TongueGeometry, law: TongueLaw = TongueLaw()) -> 
 
 # ====================================================================== tongue-palate contact
 def read_obj(path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (n, 3) and triangles (m, 3; polygons split as fans) of a Wavefront OBJ (m)."""
-    V, T = [], []
-    try:
-        lines = Path(path).read_text(encoding="utf-8", errors="replace").splitlines()
-    except OSError as e:
-        raise MeshError(f"cannot read the palate surface ({e.strerror})", file=path) from None
-    for ln, raw in enumerate(lines, 1):
-        tok = raw.split()
-        if not tok:
-            continue
-        try:
-            if tok[0] == "v":
-                V.append([float(t) for t in tok[1:4]])
-            elif tok[0] == "f":
-                idx = [int(t.split("/")[0]) for t in tok[1:]]
-                idx = [i - 1 if i > 0 else len(V) + i for i in idx]
-                T.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
-        except ValueError:
-            raise MeshError(f"line {ln}: not an OBJ vertex or face", file=path, value=raw.strip()[:40]) from None
-    if not V or not T:
-        raise MeshError("the OBJ file has no vertices or no faces", file=path)
-    return np.asarray(V, dtype=float), np.asarray(T, dtype=np.int64)
+    """Vertices (n, 3) and triangles (m, 3; polygons split as fans) of a Wavefront OBJ (m), checked
+    by :func:`epcontrol.data_files.read_obj`."""
+    return read_obj_file(path, what="palate surface", error=MeshError)
 
 
 def orient_triangles(V: np.ndarray, T: np.ndarray, towards: np.ndarray) -> np.ndarray:

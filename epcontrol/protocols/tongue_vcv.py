@@ -189,27 +189,23 @@ class TongueVCVParams:
 
 
 def read_calibration(path) -> dict:
-    """vowel -> {group: λ (m)} from a ``tongue_vowels`` calibration.csv."""
+    """vowel -> {group: λ (m)} from a ``tongue_vowels`` calibration.csv (read by
+    :func:`epcontrol.data_files.read_csv`: a defect names the file and the line)."""
+    from ..data_files import Column, read_csv
     from ..models.tongue import GROUPS
 
     path = Path(path)
-    try:
-        df = pd.read_csv(path, comment="#")
-    except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the vowel calibration ({e})", file=str(path), key="calibration") from None
-    need = {"vowel", "group", "dlm_lambda"}
-    if not need <= set(df.columns):
-        raise InputError("the vowel calibration needs columns vowel, group, dlm_lambda", file=str(path),
-                         key="calibration", value=sorted(df.columns), allowed="vowel, group, dlm_lambda")
-    out = {}
-    for v, d in df.groupby("vowel"):
-        lam = {str(g): float(x) for g, x in zip(d.group, d.dlm_lambda)}
+    table = read_csv(path, {"vowel": Column("str"), "group": Column("str"), "dlm_lambda": Column(gt=0.0)},
+                     what="vowel calibration")
+    out: dict = {}
+    for r in table.rows:
+        out.setdefault(r["vowel"], {})[r["group"]] = r["dlm_lambda"]
+    for v, lam in out.items():
         missing = [g for g in GROUPS if g not in lam]
         unknown = [g for g in lam if g not in GROUPS]
         if missing or unknown:
             raise InputError(f"vowel {v}: the calibration must give λ for exactly the 11 groups", file=str(path),
                              key="group", value=(unknown or missing)[0], allowed=", ".join(GROUPS))
-        out[str(v)] = lam
     return out
 
 
@@ -285,10 +281,15 @@ def plan(p: TongueVCVParams, vowels: dict | None = None, geometry=None) -> Plan:
 
 
 def check(config) -> None:
-    """Before the output folder exists: the script, the calibration and every case's λ boxes."""
+    """Before the output folder exists: the tongue package and its palate surface (read and
+    checked whole), the script, the calibration and every case's λ boxes."""
+    from ..models.tongue import load_tongue, read_obj
+
     p: TongueVCVParams = config.params
+    geometry = load_tongue(p.model.data_dir, symmetric=p.model.symmetric)
+    read_obj(geometry.palate_path)
     if not p.calibrate:
-        plan(p)
+        plan(p, geometry=geometry)
 
 
 # ====================================================================== vowels by the tongue_vowels code

@@ -421,5 +421,14 @@ def run_tongue_vowels(config, writer) -> RunOutcome:
     return RunOutcome(ok=ok, tables={"summary": summary}, summary="\n".join(lines))
 
 
+def check(config) -> None:
+    """Before the output folder exists: the tongue package is read and checked whole
+    (:func:`epcontrol.models.tongue.load_tongue`) and its group parameters derived."""
+    from ..models.tongue import group_parameters, load_tongue
+
+    p: TongueVowelsParams = config.params
+    group_parameters(load_tongue(p.model.data_dir, symmetric=p.model.symmetric))
+
+
 register(Protocol("tongue_vowels", TongueVowelsParams, run_tongue_vowels,
-                  "P7: /i/, /a/, /u/ on the 3-D tongue, Hill activations and calibrated DLM lambdas"))
+                  "P7: /i/, /a/, /u/ on the 3-D tongue, Hill activations and calibrated DLM lambdas", check=check))

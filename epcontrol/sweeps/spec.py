@@ -31,6 +31,7 @@ from ..config import (
     shipped_configs,
     to_dict,
 )
+from ..data_files import expand_home
 from ..errors import ConfigError
 from ..schema import UnknownKey, key_type
 
@@ -366,7 +367,7 @@ def _resolve_base(base, sweep_file: Path):
     if not isinstance(base, str) or not base:
         raise _err(sweep_file, "expected a non-empty string", key="base", value=base,
                    allowed="a shipped config name or a path to a config (relative to the sweep file)")
-    p = Path(base).expanduser()
+    p = expand_home(base, file=sweep_file, key="base")
     rel = p if p.is_absolute() else sweep_file.parent / p
     if base.endswith(".toml") or "/" in base or os.sep in base or rel.is_file():
         if not rel.is_file():
