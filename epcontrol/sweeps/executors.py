@@ -13,6 +13,8 @@ the workers.
 * :class:`ProcessExecutor`: ``concurrent.futures.ProcessPoolExecutor`` (spawn) -- the
   fallback without dask.  A dead worker process breaks the pool: the pool is restarted and
   the unfinished points resubmitted; a point running when a worker died 3 times is failed.
+  Each worker ends itself within :data:`PARENT_POLL` once the coordinating process is gone
+  (killed by SIGKILL), so no idle worker outlives a sweep.
 * :class:`SerialExecutor`: one point after another in this process (debugging).
 
 Workers we start get ``OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = MKL_NUM_THREADS = 1`` so a
@@ -26,11 +28,13 @@ import contextlib
 import logging
 import os
 import signal
+import threading
+import time
 import uuid
 from collections import Counter
 
 from ..errors import InputError
-from .worker import run_point
+from .worker import discard_scratch, run_point
 
 __all__ = ["BLAS_ENV", "DaskExecutor", "KINDS", "ProcessExecutor", "SerialExecutor", "check_executor",
            "dask_available", "make_executor"]
@@ -90,12 +94,30 @@ class SerialExecutor:
 # Local process pool
 # --------------------------------------------------------------------------------------
 _STARTED = None  # in pool workers: the queue that announces (hash, pid) when a point starts
+#: s between a pool worker's checks that the coordinating process still lives
+PARENT_POLL = 0.5
+#: exit code of a pool worker that ended because its coordinator was gone
+EXIT_ORPHANED = 3
 
 
-def _init_pool_worker(queue):
+def _watch_parent(parent: int, period: float = PARENT_POLL) -> None:
+    """End this (pool worker) process once ``parent`` is gone, i.e. once it is re-parented: a
+    coordinator killed by SIGKILL cannot end its workers itself.  A daemon thread polls
+    ``os.getppid()``; the point it was running is dropped with its scratch folder."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(period)
+        discard_scratch()
+        os._exit(EXIT_ORPHANED)
+
+    threading.Thread(target=watch, name="epcontrol-parent-watch", daemon=True).start()
+
+
+def _init_pool_worker(queue, parent: int):
     global _STARTED
     _STARTED = queue
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is handled by the coordinator
+    _watch_parent(parent)
 
 
 def _pool_run(task):
@@ -136,7 +158,7 @@ class ProcessExecutor:
             while pending:
                 started = ctx.SimpleQueue()
                 pool = ProcessPoolExecutor(max_workers=min(self.n_workers, len(pending)), mp_context=ctx,
-                                           initializer=_init_pool_worker, initargs=(started,))
+                                           initializer=_init_pool_worker, initargs=(started, os.getpid()))
                 self._pool = pool
                 running: dict = {}  # pid -> hash
 

@@ -139,6 +139,15 @@ def _read_files(folder: Path) -> dict:
     return files
 
 
+_SCRATCH: list = []  # the scratch folder of the point running in this process, if any
+
+
+def discard_scratch() -> None:
+    """Remove the scratch folder of the point running in this process (a worker ending early)."""
+    for p in list(_SCRATCH):
+        shutil.rmtree(p, ignore_errors=True)
+
+
 def run_point(task: dict) -> dict:
     """Run one point; returns ``{hash, state, status, error, summary, files, info, warnings}``.
 
@@ -158,6 +167,7 @@ def run_point(task: dict) -> dict:
     result = {"hash": task["hash"], "state": "failed", "status": "error", "error": "", "summary": None,
               "files": {}, "warnings": []}
     scratch = Path(tempfile.mkdtemp(prefix=f"epcontrol-point-{task['hash']}-"))
+    _SCRATCH.append(scratch)
     outcome = None
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -207,6 +217,7 @@ def run_point(task: dict) -> dict:
                         pass
             result["summary"] = summarise_outputs(dict(outcome.tables or {}) if outcome else {}, csvs)
     finally:
+        _SCRATCH.remove(scratch)
         shutil.rmtree(scratch, ignore_errors=True)
     info["time_s"] = time.perf_counter() - t0
     result["info"] = info
