@@ -89,7 +89,7 @@ class Column:
 
     def allowed(self) -> str:
         if self.kind == "str":
-            return ", ".join(self.choices) if self.choices else "text"
+            return "one of " + ", ".join(self.choices) if self.choices else "text"
         what = "an integer" if self.kind == "int" else "a finite number"
         bounds = ([f"> {self.gt:g}"] if self.gt is not None else []) + \
                  ([f">= {self.ge:g}"] if self.ge is not None else [])

@@ -11,8 +11,9 @@ Sections, each computed now (nothing is copied from an earlier run except the so
    random sample of the accepted mutations run for real on small meshes (exit codes, time,
    never a traceback or a hang).
 2. Failure cases: tests/test_reliability.py run under pytest (numerical failures, atomic
-   writes, interrupts, overwrites, bad meshes/scripts), with the outcome of each, and the
-   property tests of tests/fem/test_properties.py (how many, which laws).
+   writes, interrupts, overwrites, bad meshes/scripts), with the outcome of each, the
+   property tests of tests/fem/test_properties.py (how many, which laws), and the files of
+   corrupted data, signals and sweeps (counts per file).
 3. Soak: the figures of ``benchmarks/soak.py`` (read from its JSON, or run with
    ``--run-soak``).
 """
@@ -155,7 +156,9 @@ def pytest_section(log) -> str:
     results, durations, summary = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in ("test_reliability.py", "fem/test_properties.py", "test_fuzz.py", "test_output_safety.py",
-                     "test_adversarial_inputs.py", "test_signals.py"):
+                     "test_adversarial_inputs.py", "test_signals.py", "test_data_files.py",
+                     "protocols/test_tongue_data_files.py", "protocols/test_badin_data_files.py",
+                     "sweeps/test_sweep_reliability.py"):
             xml = Path(tmp) / f"{name.replace('/', '_')}.xml"
             log(f"pytest tests/{name}")
             t0 = time.perf_counter()
@@ -338,8 +341,37 @@ FOUND_17 = [
 ]
 
 
+#: found by the adversarial pass on data files, paths and sweeps, how it holds now
+FOUND_DATA = [
+    ("a truncated `mesh/tongue.node`, an empty or garbage `contact/ICPPalate3.obj`, a NaN or zero fibre direction, "
+     "a NaN `max_force_N` (tongue_vowels, tongue_vcv)", "found while building the model: 'status: invalid input' in a "
+     "fresh output folder, which refused the corrected re-run; 'got cell 17' naming no file",
+     "both tongue protocols read and check the whole package (and tongue_vcv the palate) in `Protocol.check`, "
+     "before any folder; invalid input found inside a run leaves no folder (earlier results untouched)",
+     "test_tongue_data_files (16 corruptions), test_cli::test_exit_2_on_input_error_inside_protocol"),
+    ("a text value in `muscles/GGP_L.csv` or `fibre_segments.csv`, a truncated `summary.csv`, a non-UTF-8 "
+     "`landmarks.csv`, OBJ faces `f 1 2 999999` / `f 0 1 2`, a NaN palate vertex, negative rest lengths",
+     "'internal error' (ValueError, TypeError, UnicodeDecodeError, IndexError), exit 1, naming no file; the NaN "
+     "vertex accepted; negative rest lengths blamed on the shipped `tongue_vowel_lambdas.csv`",
+     "every tongue and Badin data file read by one checked reader (`epcontrol.data_files`): exit 2 naming the "
+     "file, the line and what was expected (finite, > 0, unit vector, an id the mesh has, 1..n)",
+     "test_tongue_data_files, test_badin_data_files, test_data_files"),
+    ("`~unknownuser/...` in `script`, `calibration`, `model.data_dir`, `$EPCONTROL_TONGUE_DIR`, a sweep's `base`",
+     "'internal error: RuntimeError: Could not determine home directory', exit 1",
+     "exit 2 naming the key", "test_data_files::test_unknown_user_*"),
+    ("a process-pool sweep killed by SIGKILL", "its 2 pool workers and the resource tracker still alive 120 s later",
+     "each worker polls its parent (0.5 s) and ends itself; resume as before",
+     "test_sweep_reliability::test_a_sigkilled_sweep_leaves_no_worker_processes_and_resumes"),
+    ("`sweep --out` under a file, or a new folder in a read-only folder", "a traceback, exit 1",
+     "exit 2 with one line, as `run`", "test_sweep_reliability::test_out_*"),
+]
+
+
 #: found while trying, left to the code's owners (reported to the lead)
 OPEN = [
+    "`epcontrol sweep` does not run the protocols' `check` before its points: a sweep over a corrupted data "
+    "folder is not refused up front; each point fails with the one-line error in `status.csv` (exit 1 when "
+    "every point failed).",
     "The static solver still closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) "
     "down to the minimum load step (1e-9 of the range) and keeps the last state short of it, which may "
     "be nearly collapsed (det F ≈ 1e-37 at the Gauss points); a floor on det F would stop it earlier.",
@@ -368,6 +400,11 @@ def found_section() -> str:
                       "after any signal were found; what was found, and how it holds now (each guarded by a test "
                       "of the class of input, run in section 2):", "",
                       _table(["input", "before", "now", "guarded by"], FOUND_17), "",
+                      "### Third pass: data files, paths and sweeps", "",
+                      "Corrupted copies of the real tongue and Badin data folders (one file each), path values "
+                      "naming an unknown user, sweeps killed or pointed at unwritable folders; what was found, and "
+                      "how it holds now (each guarded by a test run in section 2):", "",
+                      _table(["input", "before", "now", "guarded by"], FOUND_DATA), "",
                       "## 5. Found, not fixed here (other code owners)", ""] + [f"- {t}" for t in OPEN])
 
 

@@ -84,6 +84,13 @@ def test_read_csv_converts_bounds_and_names_line_and_column(tmp_path):
         assert fragment in str(e.value) and str(p) in str(e.value), str(e.value)
 
 
+def test_read_csv_choices(tmp_path):
+    p = tmp_path / "s.csv"
+    p.write_text("muscle,side\nGGP_L,L\nGGP_R,X\n")
+    with pytest.raises(InputError, match=r"line 3: column 'side' is not one of L, R, both \(got 'X'\)"):
+        read_csv(p, {"muscle": Column("str"), "side": Column("str", choices=("L", "R", "both"))})
+
+
 def test_read_ids(tmp_path):
     p = tmp_path / "ids.txt"
     p.write_text("# ids\n3 4\n5.0 ! comment\n")
