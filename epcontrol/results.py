@@ -14,6 +14,9 @@ Safety rules:
   so a second writer into the same folder is refused;
 - earlier results are replaced only by a run that ended (status ``ok`` or ``failed``); the
   partial results of an interrupted or broken run go beside them (``<name>.incomplete``);
+- invalid input (an :class:`~epcontrol.errors.InputError`) found inside a run writes nothing:
+  the staging folder is removed, the output folder stays as it was (absent, or the earlier
+  results), so the corrected re-run is not refused;
 - staging folders left by a killed run (``.<name>.partial-PID``) are reported and removed
   by the next writer of the same folder (one holding a complete ``status.txt`` is kept,
   renamed to ``<name>.incomplete``).

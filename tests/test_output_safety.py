@@ -248,8 +248,27 @@ def test_the_lock_is_exclusive_reentrant_and_rechecked_under_the_lock(tmp_path):
 # --------------------------------------------------------------------------------------
 # 3: --overwrite keeps the earlier results until the new run ends
 # --------------------------------------------------------------------------------------
-@pytest.mark.parametrize("exc", [KeyboardInterrupt(), NumericalError("diverged"), RuntimeError("bug"),
-                                 InputError("bad", key="k")], ids=lambda e: type(e).__name__)
+def test_invalid_input_inside_a_run_writes_nothing(tmp_path):
+    """An InputError raised inside the writer: no folder (fresh), earlier results untouched, no
+    ``.incomplete`` and no staging folder left."""
+    out = tmp_path / "res"
+    with pytest.raises(InputError):
+        with ResultWriter(out) as w:
+            w.write_text("results.csv", "partial\n")
+            raise InputError("bad", key="k")
+    assert list(tmp_path.iterdir()) == []
+    with ResultWriter(out) as w:
+        w.write_text("results.csv", "old\n")
+    before = tree(out)
+    with pytest.raises(InputError):
+        with ResultWriter(out, overwrite=True) as w:
+            w.write_text("results.csv", "partial\n")
+            raise InputError("bad", key="k")
+    assert tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt(), NumericalError("diverged"), RuntimeError("bug")],
+                         ids=lambda e: type(e).__name__)
 def test_a_run_that_does_not_end_never_replaces_earlier_results(tmp_path, exc):
     out = tmp_path / "res"
     with ResultWriter(out) as w:
