@@ -512,6 +512,9 @@ def cmd_sweep(args) -> int:
     check_executor(args.executor, args.scheduler)
     sweep = load_sweep(args.sweep, tuple(args.set or ()))
     if args.dry_run:
+        from .sweeps.engine import preflight
+
+        preflight(sweep)
         import pandas as pd
 
         rows = [{"point": p.index, **p.values, "hash": p.hash} for p in sweep.points]

@@ -364,14 +364,14 @@ FOUND_DATA = [
      "test_sweep_reliability::test_a_sigkilled_sweep_leaves_no_worker_processes_and_resumes"),
     ("`sweep --out` under a file, or a new folder in a read-only folder", "a traceback, exit 1",
      "exit 2 with one line, as `run`", "test_sweep_reliability::test_out_*"),
+    ("a sweep over a corrupted data folder", "each point failed at run time, exit 1, an output folder made",
+     "the protocols' checks run for every distinct point before the folder (also `--dry-run`): exit 2 naming "
+     "the point and the file", "test_sweep_reliability::test_a_sweep_checks_its_points_before_the_output_folder"),
 ]
 
 
 #: found while trying, left to the code's owners (reported to the lead)
 OPEN = [
-    "`epcontrol sweep` does not run the protocols' `check` before its points: a sweep over a corrupted data "
-    "folder is not refused up front; each point fails with the one-line error in `status.csv` (exit 1 when "
-    "every point failed).",
     "The static solver still closes in on a load factor it cannot pass (e.g. a bar pushed to zero length) "
     "down to the minimum load step (1e-9 of the range) and keeps the last state short of it, which may "
     "be nearly collapsed (det F ≈ 1e-37 at the Gauss points); a floor on det F would stop it earlier.",

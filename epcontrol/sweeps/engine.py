@@ -283,6 +283,24 @@ def make_task(sweep: Sweep, point) -> dict:
     }
 
 
+def preflight(sweep: Sweep) -> None:
+    """Every check of every distinct point config that can be made before the sweep runs (its
+    protocol's ``check``: data folders and files, ...), so that bad input is refused before the
+    output folder exists; the error names the point."""
+    from .. import protocols
+
+    seen = set()
+    for p in sweep.points:
+        if p.hash in seen:
+            continue
+        seen.add(p.hash)
+        try:
+            protocols.preflight(p.config)
+        except InputError as e:
+            raise InputError(f"sweep point {p.index} ({p.label()}): " + " ".join(str(e).split()),
+                             file=str(sweep.path)) from None
+
+
 def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: str | None = None,
               workers: int | None = None, retry_failed: bool = False, plot: bool = True,
               progress: bool = True, log=None) -> SweepReport:
@@ -299,6 +317,7 @@ def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: 
         raise InputError("expected an integer >= 1", key="--workers", value=workers)
     out = Path(out_dir) if out_dir is not None else Path("results") / sweep.name
     t_start = time.perf_counter()
+    preflight(sweep)
     lock = _prepare(out)
     try:
         atomic_write(out / "sweep.toml", lambda t: Path(t).write_text(sweep.text, encoding="utf-8"))

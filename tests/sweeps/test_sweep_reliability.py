@@ -132,3 +132,29 @@ def test_a_sigkilled_sweep_leaves_no_worker_processes_and_resumes(tmp_path):
     after = records(out)
     assert all(after[h] == r for h, r in done_before.items())
     assert (pd.read_csv(out / "status.csv").state == "done").all() and len(after) == 8
+
+
+def test_a_sweep_checks_its_points_before_the_output_folder(tmp_path, capsys):
+    """The protocols' checks (here: the tongue package read whole) run for every distinct point
+    before the sweep makes its folder, also with --dry-run."""
+    import shutil
+
+    from epcontrol.data import find_data_dir
+
+    tongue = find_data_dir("tongue")
+    if tongue is None or not (tongue / "mesh").is_dir():
+        pytest.skip("the tongue data package is not available")
+    d = tmp_path / "tongue"
+    shutil.copytree(tongue, d)
+    for p in d.rglob("*"):
+        p.chmod(0o755 if p.is_dir() else 0o644)
+    summary = d / "muscles" / "summary.csv"
+    summary.write_text(summary.read_text(encoding="utf-8").replace(",18.5,", ",nan,", 1), encoding="utf-8")
+    f = tmp_path / "s.toml"
+    f.write_text(f'base = "tongue_vowels"\n[set]\n"model.data_dir" = "{d}"\n[grid]\ndt = [0.01, 0.005]\n')
+    out = tmp_path / "o"
+    for extra in ([], ["--dry-run"]):
+        assert run_cli(f, "--out", out, "--executor", "serial", *extra) == 2
+        line = one_line_error(capsys.readouterr().err)
+        assert "sweep point 0 (dt=0.01)" in line and str(summary) in line and "max_force_N" in line, line
+        assert not out.exists()
