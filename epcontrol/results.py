@@ -14,6 +14,9 @@ Safety rules:
   so a second writer into the same folder is refused;
 - earlier results are replaced only by a run that ended (status ``ok`` or ``failed``); the
   partial results of an interrupted or broken run go beside them (``<name>.incomplete``);
+- invalid input (an :class:`~epcontrol.errors.InputError`) found inside a run writes nothing:
+  the staging folder is removed, the output folder stays as it was (absent, or the earlier
+  results), so the corrected re-run is not refused;
 - staging folders left by a killed run (``.<name>.partial-PID``) are reported and removed
   by the next writer of the same folder (one holding a complete ``status.txt`` is kept,
   renamed to ``<name>.incomplete``).
@@ -21,7 +24,8 @@ Safety rules:
     with ResultWriter("results/pair", overwrite=True) as out:
         out.write_csv("results.csv", df)
         out.save_figure("force.png", fig)
-    # committed with status "ok"; on an exception: committed with the error, re-raised
+    # committed with status "ok"; on an exception: committed with the error, re-raised --
+    # except invalid input (an InputError), which leaves the output folder as it was
 
 Size: the output-safety contract (staging, lock, atomic commit, status file, restore) is one state
 machine; its invariants would otherwise span files.
@@ -534,12 +538,13 @@ class ResultWriter:
         if exc is None:
             self.commit("ok")
             return False
+        if isinstance(exc, InputError):  # invalid input found after the checks: no results at all
+            self.abandon()
+            return False
         if isinstance(exc, KeyboardInterrupt):
             status = "interrupted"
         elif isinstance(exc, NumericalError):
             status = "numerical failure"
-        elif isinstance(exc, InputError):
-            status = "invalid input"
         else:
             status = "error"
         try:

@@ -91,7 +91,11 @@ def _prepare(out: Path) -> Path:
     if out.is_dir() and any(out.iterdir()) and not (out / "sweep.toml").is_file():
         raise InputError("output folder is not empty and holds no sweep results", file=str(out),
                          allowed="a new or empty folder, or the folder of an earlier run of this sweep")
-    (out / "points").mkdir(parents=True, exist_ok=True)
+    try:
+        (out / "points").mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a parent that is a file, a read-only or virtual file system, ...
+        raise InputError(f"cannot create the output folder ({e.strerror or e})", file=str(out),
+                         allowed="a folder you can write to") from None
     lock = out / LOCK_FILE
     me = f"{socket.gethostname()} {os.getpid()}"
     for _ in range(2):
@@ -108,6 +112,9 @@ def _prepare(out: Path) -> Path:
                                  file=str(out), allowed="one sweep per folder at a time") from None
             lock.unlink(missing_ok=True)
             continue
+        except OSError as e:  # a folder that exists but takes no files
+            raise InputError(f"cannot write into the output folder ({e.strerror or e})", file=str(out),
+                             allowed="a folder you can write to") from None
         with os.fdopen(fd, "w") as f:
             f.write(me)
         break
@@ -276,6 +283,24 @@ def make_task(sweep: Sweep, point) -> dict:
     }
 
 
+def preflight(sweep: Sweep) -> None:
+    """Every check of every distinct point config that can be made before the sweep runs (its
+    protocol's ``check``: data folders and files, ...), so that bad input is refused before the
+    output folder exists; the error names the point."""
+    from .. import protocols
+
+    seen = set()
+    for p in sweep.points:
+        if p.hash in seen:
+            continue
+        seen.add(p.hash)
+        try:
+            protocols.preflight(p.config)
+        except InputError as e:
+            raise InputError(f"sweep point {p.index} ({p.label()}): " + " ".join(str(e).split()),
+                             file=str(sweep.path)) from None
+
+
 def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: str | None = None,
               workers: int | None = None, retry_failed: bool = False, plot: bool = True,
               progress: bool = True, log=None) -> SweepReport:
@@ -292,6 +317,7 @@ def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: 
         raise InputError("expected an integer >= 1", key="--workers", value=workers)
     out = Path(out_dir) if out_dir is not None else Path("results") / sweep.name
     t_start = time.perf_counter()
+    preflight(sweep)
     lock = _prepare(out)
     try:
         atomic_write(out / "sweep.toml", lambda t: Path(t).write_text(sweep.text, encoding="utf-8"))
