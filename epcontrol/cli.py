@@ -274,27 +274,20 @@ def _cmd_run(args) -> int:
 # list
 # --------------------------------------------------------------------------------------
 def _run_times() -> tuple[dict, str]:
-    """Measured wall times of the shipped configs (``experiments/run_times.csv``: ``name,
-    time, note``) and the machine they were measured on (its ``# measured on:`` line)."""
-    from importlib import resources
+    """Expected wall times of the shipped configs by name and the machine they were measured on
+    (:mod:`epcontrol.run_times`)."""
+    from .run_times import machine, read_run_times
 
-    times, machine = {}, ""
     try:
-        text = (resources.files("epcontrol") / "experiments" / "run_times.csv").read_text(encoding="utf-8")
+        rows, comments = read_run_times()
     except (FileNotFoundError, OSError):
-        return times, machine
-    for line in text.splitlines():
-        if line.startswith("# measured on:"):
-            machine = line.split(":", 1)[1].strip()
-        elif line.strip() and not line.startswith("#") and not line.startswith("name,"):
-            name, _, rest = line.partition(",")
-            times[name.strip()] = rest.split(",", 1)[0].strip()
-    return times, machine
+        return {}, ""
+    return {n: r.time for n, r in rows.items()}, machine(comments)
 
 
 def cmd_list(args) -> int:
     from . import protocols
-    from .config import read_toml, shipped_configs
+    from .config import needed_datasets, read_toml, shipped_configs
     from .errors import ConfigError
     from .sweeps.spec import shipped_sweeps
 
@@ -323,7 +316,13 @@ def cmd_list(args) -> int:
     twidth = max((len(times.get(n, "")) for n in shipped), default=0)
     for name, entry in shipped.items():
         text = describe(entry, "protocol", "description")
-        print(f"  {name:<{width}}  {times.get(name, ''):<{twidth}}  {text}".rstrip())
+        try:
+            needs = needed_datasets(entry)
+        except ConfigError:
+            needs = []
+        data = f"[needs data: {', '.join(needs)}] " if needs else ""
+        print(f"  {name:<{width}}  {times.get(name, ''):<{twidth}}  {data}{text}".rstrip())
+    print("  [needs data: ...]: reads an external data set, not shipped (see `epcontrol data status`)")
     print()
     print("Shipped sweeps (epcontrol sweep NAME):")
     sweeps = shipped_sweeps()

@@ -44,6 +44,7 @@ __all__ = [
     "dumps_toml",
     "from_dict",
     "load_config",
+    "needed_datasets",
     "parse_override",
     "read_toml",
     "run_environment",
@@ -328,3 +329,37 @@ def load_config(path_or_name, overrides: Sequence[str] = ()) -> ExperimentConfig
     source = Path(os.path.abspath(path))
     return config_from_dict(raw, file=label, source=source, name=path.stem,
                             overrides=tuple(overrides), base_dir=source.parent)
+
+
+def needed_datasets(path_or_name) -> list[str]:
+    """The external data sets (keys of :data:`epcontrol.data.DATASETS`) a config's bodies read,
+    from its TOML tables alone (nothing is loaded or checked): every table whose class declares
+    ``dataset_of(table)``."""
+    import dataclasses
+    import typing
+
+    from .protocols import REGISTRY
+
+    raw = read_toml(_resolve_source(path_or_name))
+    protocol = REGISTRY.get(raw.get("protocol"))
+    found: list[str] = []
+
+    def walk(cls, table):
+        if not isinstance(table, Mapping):
+            return
+        if hasattr(cls, "dataset_of"):
+            ds = cls.dataset_of(table)
+            if ds and ds not in found:
+                found.append(ds)
+        try:
+            hints = typing.get_type_hints(cls)
+        except Exception:  # an annotation that does not resolve: nothing below to see
+            return
+        for f in dataclasses.fields(cls):
+            sub = hints.get(f.name)
+            if dataclasses.is_dataclass(sub):
+                walk(sub, table.get(f.name, {}))
+
+    if protocol is not None and dataclasses.is_dataclass(protocol.config_class):
+        walk(protocol.config_class, raw)
+    return found

@@ -291,6 +291,31 @@ def test_list_states_a_measured_time_for_every_shipped_config(capsys):
     assert f"as measured on {machine}" in out and times["verification"] in out
 
 
+def test_list_marks_the_configs_that_need_external_data(capsys, monkeypatch):
+    # the marks come from the configs' model keys, whether or not the data are on this machine
+    monkeypatch.setenv("EPCONTROL_BADIN_DIR", "/nonexistent/badinface")
+    monkeypatch.setenv("EPCONTROL_TONGUE_DIR", "/nonexistent/tongue")
+    assert main(["list"]) == 0
+    section = capsys.readouterr().out.split("Shipped experiment configs", 1)[1].split("\n\n", 1)[0]
+    rows = {ln.split()[0]: ln for ln in section.splitlines()[1:] if ln.startswith("  ") and ln.split()}
+    assert "[needs data: badinface]" in rows["lip_protrusion_badin"]
+    assert "[needs data: tongue]" in rows["tongue_vowels"] and "[needs data: tongue]" in rows["tongue_vcv"]
+    for name in ("lip_protrusion", "stiffness", "verification", "pair_equilibrium", "ep_movement"):
+        assert "needs data" not in rows[name], rows[name]
+
+
+def test_needed_datasets_reads_the_model_keys_and_overrides(tmp_path):
+    from epcontrol import protocols
+    from epcontrol.config import needed_datasets
+
+    protocols.load_builtin()
+    assert needed_datasets("lip_protrusion_badin") == ["badinface"]
+    assert needed_datasets("lip_protrusion") == []
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('protocol = "stiffness"\n[lips.model]\nkind = "badin"\n', encoding="utf-8")
+    assert needed_datasets(cfg) == ["badinface"]  # a nested body table counts too
+
+
 def test_every_subcommand_help_has_a_description():
     from epcontrol.cli import build_parser
 

@@ -135,7 +135,13 @@ class LipModelParams:
     tissue: FaceTissue = field(default_factory=FaceTissue)
     geometry: LipGeometry = field(default_factory=LipGeometry)
 
-    #: the flat keys of before issue 19: an error naming the new key
+    @classmethod
+    def dataset_of(cls, table: dict) -> str | None:
+        """The external data set (a key of :data:`epcontrol.data.DATASETS`) the body of this
+        config ``table`` reads, without reading it."""
+        return "badinface" if table.get("kind", cls.kind) == "badin" else None
+
+    #: flat keys that moved into ``tissue``: an error naming the new key
     MOVED_KEYS = {"c10": "tissue.c10", "c20": "tissue.c20", "bulk_ratio": "tissue.bulk_ratio",
                   "density": "tissue.density"}
 

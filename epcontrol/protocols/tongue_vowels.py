@@ -86,8 +86,13 @@ class TongueModelParams:
     tissue: TongueTissue = field(default_factory=TongueTissue,
                                  metadata={"doc": "passive tissue (c10, c20 Pa, K = bulk_ratio c10, density)"})
 
-    #: the flat key of before issue 19: an error naming the new key
+    #: a flat key that moved into ``tissue``: an error naming the new key
     MOVED_KEYS = {"bulk_ratio": "tissue.bulk_ratio"}
+
+    @classmethod
+    def dataset_of(cls, table: dict) -> str:
+        """The external data set (a key of :data:`epcontrol.data.DATASETS`) this body reads."""
+        return "tongue"
 
 
 def _check_groups(name: str, table: dict, lo: float, hi: float):
