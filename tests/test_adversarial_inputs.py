@@ -1,11 +1,11 @@
-"""Adversarial input (issue 17.7-13): each class of input exits 2 (or raises InputError) naming
+"""Adversarial input: each class of input exits 2 (or raises InputError) naming
 the file / key, never a traceback, an OverflowError, a RecursionError or a numpy warning.
 
 * huge integers (over 4 300 digits) and deep nesting in a config, a ``--set`` value, a script;
   numbers beyond the float range in a script and in an env action;
 * EP script bounds (each shift / hold, the whole duration, the row count) and encodings (a
   non-UTF-8 byte named with the script's file and line, a UTF-8 BOM, trailing ``#`` comments
-  -- the README's CSV example as shown);
+  -- the example of docs/protocols/ep_movement.md as shown);
 * mesh files: coordinates beyond the float-safe range, node ids beyond 2^53; ``mesh --vtu`` to
   a folder, under a file, a too-long name;
 * config file names with spaces or accents;
@@ -161,9 +161,9 @@ def test_a_config_with_a_bom_loads(tmp_path):
     assert load_config(tmp_path / "c.toml").protocol == "isometric"
 
 
-def test_trailing_comments_in_a_csv_script_and_the_readme_example(tmp_path):
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    block = "    shift,hold,R,C" + readme.split("\n    shift,hold,R,C", 1)[1].split("\n\n", 1)[0]
+def test_trailing_comments_in_a_csv_script_and_the_documented_example(tmp_path):
+    page = (ROOT / "docs" / "protocols" / "ep_movement.md").read_text(encoding="utf-8")
+    block = "    shift,hold,R,C" + page.split("\n    shift,hold,R,C", 1)[1].split("\n\n", 1)[0]
     example = "\n".join(ln[4:] for ln in block.splitlines()) + "\n"
     assert example.startswith("shift,hold,R,C") and "#" in example
     (tmp_path / "readme.csv").write_text(example)

@@ -176,12 +176,12 @@ def test_the_default_job_replaces_only_results_recorded_as_the_default_jobs(tmp_
         assert tree(out) == before
 
 
-def test_readme_and_help_state_the_default_job_rule(capsys):
+def test_docs_and_help_state_the_default_job_rule(capsys):
     assert main(["run", "--help"]) == 0
     text = " ".join(capsys.readouterr().out.split())
     assert "replaces only what an earlier no-argument run wrote" in text
-    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text().split())
-    assert "replaces only what an earlier no-argument run wrote" in readme
+    page = " ".join((Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text(encoding="utf-8").split())
+    assert "replaces only what an earlier no-argument run wrote" in page
 
 
 # --------------------------------------------------------------------------------------

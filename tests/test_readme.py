@@ -1,4 +1,5 @@
-"""The README's Python snippets run as written from a folder that is not the checkout."""
+"""The README: its Python snippets run as written from a folder that is not the checkout, its
+quick start is the two commands, its run-time table is the package's table, and it stays short."""
 
 import os
 import re
@@ -53,3 +54,31 @@ def test_example_file_finds_shipped_files_and_refuses_others():
     for bad in ("nope.csv", "../pyproject.toml", "/etc/passwd"):
         with pytest.raises(InputError, match="no such shipped example file"):
             example_file(bad)
+
+
+def test_quick_start_is_the_two_commands_right_under_its_heading():
+    text = README.read_text(encoding="utf-8")
+    block = text.split("\n## Quick start\n\n", 1)[1].split("\n\n", 1)[0]
+    assert block == '```bash\npip install . && epcontrol run\npip install ".[test]" && pytest\n```'
+
+
+def test_readme_is_short():
+    assert len(README.read_text(encoding="utf-8").splitlines()) <= 200
+
+
+def test_readme_run_time_table_is_the_shipped_table():
+    from epcontrol.run_times import markdown_table
+
+    text = README.read_text(encoding="utf-8")
+    start = text.index("<!-- run-times:")
+    table = text[text.index("\n", start) + 1:text.index("<!-- /run-times -->")]
+    assert table == markdown_table(), "README run times differ from epcontrol/experiments/run_times.csv: " \
+        "paste epcontrol.run_times.markdown_table() between the markers"
+
+
+def test_readme_links_point_at_files_that_exist():
+    root = README.parent
+    links = re.findall(r"\]\(((?:docs|benchmarks|examples)/[^)#]+)", README.read_text(encoding="utf-8"))
+    assert links
+    missing = [ln for ln in links if not (root / ln).exists()]
+    assert not missing, missing
