@@ -52,7 +52,8 @@ plugins:
             show_if_no_docstring: false
             filters: ["!^_"]
 
-not_in_nav: |
+exclude_docs: |
+  hooks.py
   scripts/
 
 nav:

@@ -6,7 +6,7 @@ Two DLM bars in series, outer ends clamped. The reciprocal command R = (λ_ag �
 where the junction comes to rest (x = R without passive tissue); the co-activation command
 C = L0 − (λ_ag + λ_ant)/2 sets how hard both muscles pull, F = Fmax·(exp(C/lc) − 1), without
 moving it. The finite-element pair is solved statically for a few commands and set beside that
-lumped theory.
+lumped theory: both co-activation levels put the junction at the same place.
 """
 
 # %%
@@ -29,9 +29,9 @@ rows = np.array(rows)
 # %%
 plt = pyplot()
 fig, ax = plt.subplots(figsize=(6, 3.5))
-for C in (0.01, 0.02):
+for C, style in ((0.01, dict(marker="o", ms=10, mfc="none")), (0.02, dict(marker="x", ms=7))):
     r = rows[rows[:, 0] == C]
-    ax.plot(r[:, 1] * 1e3, r[:, 2] * 1e3, "o", label=f"FE, C = {C * 1e3:.0f} mm")
+    ax.plot(r[:, 1] * 1e3, r[:, 2] * 1e3, ls="none", label=f"FE, C = {C * 1e3:.0f} mm", **style)
 ax.plot(rows[:5, 1] * 1e3, rows[:5, 3] * 1e3, "k-", lw=1, label="lumped theory x = R")
 ax.set_xlabel("reciprocal command R (mm)")
 ax.set_ylabel("junction displacement x (mm)")
