@@ -8,7 +8,7 @@ middle 60 % of the box; activation mode: excitations 0.02–0.08, see tests/fem/
 is run with dt = 10 ms / frame_skip and with dt/4 (frame_skip 5, 3, 2, 1, and 10 with the delay,
 whose env default is dt = 1 ms).  Error = max over the control instants of
 |x − x_ref| (junction displacement) over the motion max x_ref − min x_ref; the muscle forces'
-error relative to their range is printed too.  Criterion (issue 18): displacement error ≤ 1 %.
+error relative to their range is printed too.  Criterion: displacement error ≤ 1 %.
 Prints a table and writes JSON (default ``benchmarks/dt_study.json``; the last run is committed).
 """
 

@@ -7,7 +7,7 @@ ramped over 0.1 s, or the DLM command at λ = 0.97·l0) is run to ``t_end`` (def
 each dt and with dt/4 (generalised-α, the tongue's Rayleigh damping, tangent_reuse "krylov",
 velocity predictor).  Error = max over the common instants (every dt) and the five landmarks of
 |d − d_ref| (displacement vectors), over the motion = max over instants and landmarks of
-|d_ref|.  Criterion (issue 18/21): error ≤ 1 % of the motion before a larger dt is used.
+|d_ref|.  Criterion: error ≤ 1 % of the motion before a larger dt is used.
 Prints a table and writes JSON (default ``benchmarks/tongue_dt_study.json``).
 Skipped without the tongue data package.
 """

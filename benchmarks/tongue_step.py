@@ -1,4 +1,4 @@
-"""The ``tongue_step`` benchmark: 1 s of tongue motion (SPEC P7) in the implicit dynamics.
+"""The ``tongue_step`` benchmark: 1 s of tongue motion (P7) in the implicit dynamics.
 
     python benchmarks/tongue_step.py [--quick] [--json OUT]      (or through run.py --cases tongue_step)
 

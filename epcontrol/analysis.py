@@ -1,4 +1,4 @@
-"""Equilibrium analysis (SPEC §1–§2): the EP map, its inverse, and the apparent stiffness.
+"""Equilibrium analysis (docs/protocols/stiffness.md): the EP map, its inverse, and the apparent stiffness.
 
 Generic over a :class:`~epcontrol.models.muscle_model.MuscleModel` (a body and named muscles, each
 driven by one command: λ in m for the DLM, the activation α for the Hill model).

@@ -1,6 +1,6 @@
 """Exception hierarchy.
 
-Two families, matching the CLI's exit codes (ARCHITECTURE.md):
+Two families, matching the CLI's exit codes (docs/cli.md):
 
 * :class:`InputError` (exit code 2): invalid input -- a config, mesh, script or argument.
   The message is one line naming the file, the key, the offending value and what is allowed.

@@ -1,4 +1,4 @@
-"""Equilibrium analysis (issue 10): the EP map and its inverse, the apparent stiffness and its
+"""Equilibrium analysis: the EP map and its inverse, the apparent stiffness and its
 active/passive split, and the stiffness and unloading protocols.
 
 References: the lumped λ model (IC force and slope), finite differences of full equilibria, and

@@ -1,4 +1,4 @@
-"""Lumped muscle laws (SPEC §1.1, §1.4): Feldman's λ model and Blemker's Hill-type curves.
+"""Lumped muscle laws (docs/theory.md): Feldman's λ model and Blemker's Hill-type curves.
 
 Every check compares with a closed form, a finite difference or a continuity condition.
 """

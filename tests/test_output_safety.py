@@ -1,4 +1,4 @@
-"""The output folder: epcontrol never deletes or overwrites what it did not write (issue 17.1-5, 16.6).
+"""The output folder: epcontrol never deletes or overwrites what it did not write.
 
 * a folder holding anything epcontrol did not write is refused, with ``--overwrite`` and by the
   default job alike, and left byte for byte as it was;

@@ -1,4 +1,4 @@
-"""Signals (issue 17.14): SIGTERM and SIGHUP take the Ctrl-C path in ``run`` and ``sweep``.
+"""Signals: SIGTERM and SIGHUP take the Ctrl-C path in ``run`` and ``sweep``.
 
 Each test starts a real ``epcontrol`` process, waits (polling the file system, generous
 timeouts: the machine may be loaded) until it has done some work, sends the signal and checks

@@ -1,4 +1,4 @@
-"""Controllers: equilibrium-point sequences and the λ controller, the Hill baseline (SPEC §2), and
+"""Controllers: equilibrium-point sequences and the λ controller, the Hill baseline, and
 both as agents (obs -> action) for the envs' reach tasks."""
 
 from .env_agents import EPEnvController, HillEnvController

@@ -1,4 +1,4 @@
-"""Equilibrium-point sequences: discrete targets in command space, in time (SPEC §2).
+"""Equilibrium-point sequences: discrete targets in command space, in time.
 
 A sequence is a list of targets.  Each target is either an (R, C) pair (m) of the
 agonist–antagonist pair, a λ per muscle (m), or -- for the Hill baseline -- a position x
@@ -565,7 +565,7 @@ def _target_index(key):
 
 
 def rc_to_lambda(R: float, C: float, L0: float) -> dict:
-    """λ_ag = L0 − C + R, λ_ant = L0 − C − R (m; SPEC §2)."""
+    """λ_ag = L0 − C + R, λ_ant = L0 − C − R (m)."""
     return {"agonist": L0 - C + R, "antagonist": L0 - C - R}
 
 

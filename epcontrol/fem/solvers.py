@@ -6,7 +6,7 @@ Newton converges when both
 
     ‖R_free‖ ≤ max(rtol · max(‖f_ext‖, ‖f_int‖), atol · f_body)    and    ‖Δu‖ ≤ utol · max(‖u‖, length scale)
 
-(NUMERICS.md; f_body = Σ stiffness scales · size² is a floor for stress-free solutions such
+(docs/theory.md, statics; f_body = Σ stiffness scales · size² is a floor for stress-free solutions such
 as rigid rotations), or when Newton stagnates at a round-off floor below ``stagnation_rtol``
 (near-incompressible laws at tiny loads).  Dirichlet DOFs are eliminated by index; the first iteration of a step
 includes the prescribed increment through K_fp (a consistent predictor).  A full Newton step

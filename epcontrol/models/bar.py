@@ -1,4 +1,4 @@
-"""A fibre bar along x, one end held axially or clamped (SPEC §3; the end conditions and the
+"""A fibre bar along x, one end held axially or clamped (docs/protocols/pair.md; the end conditions and the
 passive tissue: :mod:`epcontrol.models.muscle_model`)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""3-D face models for lip protrusion by the orbicularis oris peripheralis (OOP), SPEC P5.
+"""3-D face models for lip protrusion by the orbicularis oris peripheralis (OOP), P5.
 
 Two bodies share one class, :class:`FaceModel`, and one set of geometric rules
 (:mod:`epcontrol.models.face_geometry`):
@@ -48,9 +48,9 @@ OOP = "OOP"
 # ====================================================================== parameters
 @dataclass(frozen=True)
 class FaceTissue:
-    """Passive face tissue (SPEC P5): Mooney–Rivlin c10, c20 (Pa), K = bulk_ratio·c10.
+    """Passive face tissue (P5): Mooney–Rivlin c10, c20 (Pa), K = bulk_ratio·c10.
 
-    Default K = 100·c10 = 250 kPa (ν ≈ 0.495; SPEC §1.3 "≈ 100·c10 or more"), the value of the
+    Default K = 100·c10 = 250 kPa (ν ≈ 0.495; nearly incompressible), the value of the
     data README's static check; the mean-dilatation (Q1P0) formulation keeps it lock-free.
     ``volumetric``: U(J) = K/2 (ln J)² ("log") or K/2 (J − 1)² ("quadratic").
     """
@@ -70,7 +70,7 @@ class FaceTissue:
 
 @dataclass(frozen=True)
 class OOPLaw:
-    """The OOP muscle (SPEC P5): σmax (Pa) for both models; DLM lc (m, None → l0/4), µ (s),
+    """The OOP muscle (P5): σmax (Pa) for both models; DLM lc (m, None → l0/4), µ (s),
     reflex delay td (s; dynamics only, needs the time step ≤ td); ``activation_dynamics``: in
     dynamics the Hill command is the excitation (True) or the activation itself (False); fibre
     stretch ("full"
@@ -84,7 +84,7 @@ class OOPLaw:
     td: float = field(default=0.0, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     activation_dynamics: bool = True
 
-    #: the lip protocol's key of before issue 19 (``[oop] hill_command``): an error naming the new key
+    #: the lip protocol's former key ``[oop] hill_command``: an error naming the new key
     MOVED_KEYS = {"hill_command": ("activation_dynamics", 'true for "excitation", false for "activation"')}
 
     def __post_init__(self):
@@ -182,7 +182,7 @@ class FaceModel(MuscleModel):
 
     @property
     def model(self) -> str:
-        """The law kind under its name before issue 19 (use :attr:`kind`)."""
+        """The law kind under its former name (use :attr:`kind`)."""
         warnings.warn("FaceModel.model is now FaceModel.kind", DeprecationWarning, stacklevel=2)
         return self.kind
 

@@ -11,7 +11,7 @@ its DLM threshold λ to a target lip protrusion.
   (bracketed root search on the final state, :func:`epcontrol.roots.illinois`),
   :func:`calibrate_dlm_dynamic` (secant on whole dynamic runs, seeded by statics).
 
-Used by :mod:`epcontrol.protocols.lip_protrusion` (SPEC P5), whose docstring states the
+Used by :mod:`epcontrol.protocols.lip_protrusion` (P5), whose docstring states the
 protocol and the measured behaviour.
 """
 
@@ -68,7 +68,7 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
                     tangent_reuse: str = "off") -> _DynamicReport:
     """Advance ``model`` from t0 to t1 with the implicit dynamics (:mod:`epcontrol.fem.dynamics`:
     mass 1040 kg/m³, Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s,
-    β = 0.055 s of SPEC §1.3 by default, generalised-α, steps of at most ``dt``), the OOP command
+    β = 0.055 s (docs/theory.md, dynamics) by default, generalised-α, steps of at most ``dt``), the OOP command
     ``command_at(t)`` at every step (λ for the DLM; for the Hill model the excitation, which the
     activation follows with its first-order dynamics).  With lip contact its pairs are renewed
     before every step (small sliding within a step).  A run that starts at t0 = 0 starts from rest;

@@ -1,4 +1,4 @@
-"""Parametric lip model: a curved perioral slab around a mouth slit, made by code (SPEC P5).
+"""Parametric lip model: a curved perioral slab around a mouth slit, made by code (P5).
 
 The embedded default face of the lip-protrusion protocol: it needs no data and uses the same
 frame, rules and :class:`~epcontrol.models.face.FaceModel` as the Badin face (x posterior,

@@ -1,4 +1,4 @@
-"""The agonist–antagonist muscle pair (SPEC §3) and its lumped equilibrium.
+"""The agonist–antagonist muscle pair (docs/protocols/pair.md) and its lumped equilibrium.
 
 Frame: the agonist occupies x ∈ [−L0, 0], the antagonist x ∈ [0, L0]; the junction is the
 plane x = 0, so a displacement towards the agonist is negative (l_ag = L0 + x, l_ant = L0 − x).

@@ -1,4 +1,4 @@
-"""The ICP / ArtiSynth 3-D finite-element tongue (SPEC P7), driven by λ commands or activations.
+"""The ICP / ArtiSynth 3-D finite-element tongue (P7), driven by λ commands or activations.
 
 Data: the package ``shared/data/tongue`` (not shipped; found by
 :func:`epcontrol.data.require_data_dir`: config key ``model.data_dir``, ``$EPCONTROL_TONGUE_DIR``,
@@ -23,7 +23,7 @@ Body (the source's values, data README "Materials and solver"):
   method).  The mean-dilatation (Q1P0) element has the same constraint space, one pressure per
   element, here as a penalty: K = ``bulk_ratio``·C10 with ``bulk_ratio`` = 1000 (K = 1.037 MPa,
   ν ≈ 0.4995), 100 times ArtiSynth's own κ = 10·C10 that only regularises its constraint; the
-  volume change it leaves is reported by :meth:`TongueModel.volume_change` (README table);
+  volume change it leaves is reported by :meth:`TongueModel.volume_change` (docs/protocols/tongue.md);
 * tongue–palate contact optional (``contact="palate"``, :class:`PalateContact`, off by default:
   the source has none);
 * gravity (0, 0, −9.8) m/s² optional (``gravity=True``): dead nodal forces ρ g ∫N_a dV.
@@ -42,7 +42,7 @@ Per-group rules (:func:`group_parameters`):
 * **rest length** l0 = mean rest length of the group's fibre polylines (``fibres.csv``), counting
   only segments between mesh nodes (the styloglossus segments to the styloid points lie outside
   the mesh, where the element muscle does not reach);
-* **lc** = l0/4 (``lc_ratio``; the l0/lc of the SPEC's 0.1 m bar with lc = 0.025 m, the face's
+* **lc** = l0/4 (``lc_ratio``; the l0/lc of the pair's 0.1 m bar with lc = 0.025 m, the face's
   rule);
 * **σmax** = F_max / A with A = V/l0 the group's mean cross-section (its element volume over its
   fibre length) and F_max the source's maximum force of the group (``MuscleMaxForce.txt``; a
@@ -53,7 +53,7 @@ Landmarks (package ``landmarks.csv``): tip, blade, dorsum, back, root; the 27 mi
 contour nodes (``midsagittal_contour_nodes.txt``, which holds ids).
 
 Mirror map (:attr:`TongueGeometry.mirror`): the node nearest to each node's reflection y → −y
-(README: every node has a partner within 4.2 µm, the file's rounding).  ``symmetric=True``
+(every node has a partner within 4.2 µm, the file's rounding).  ``symmetric=True``
 replaces the points by their mirror means and the ``_R`` directions by the mirrored ``_L``
 ones, so a symmetric command gives a symmetric answer to round-off (the tests' check).
 
@@ -89,7 +89,7 @@ SIDES = ("together", "separate")
 CONTACT = ("none", "palate")
 MODELS = ("dlm", "hill")
 GRAVITY = np.array([0.0, 0.0, -9.8])  # m/s², the ArtiSynth MechModel default
-MIRROR_TOL = 1e-5  # m: a node's mirror partner must lie this close (README: 4.2 µm)
+MIRROR_TOL = 1e-5  # m: a node's mirror partner must lie this close (the data's largest: 4.2 µm)
 _R = np.array([1.0, -1.0, 1.0])
 
 
@@ -482,7 +482,7 @@ class TongueModel(MuscleModel):
 
     @property
     def model(self) -> str:
-        """The law kind under its name before issue 19 (use :attr:`kind`)."""
+        """The law kind under its former name (use :attr:`kind`)."""
         warnings.warn("TongueModel.model is now TongueModel.kind", DeprecationWarning, stacklevel=2)
         return self.kind
 

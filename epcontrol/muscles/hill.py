@@ -1,4 +1,4 @@
-"""Hill-type muscle laws of Blemker et al. (2005), lumped form (SPEC §1.3–1.4).
+"""Hill-type muscle laws of Blemker et al. (2005), lumped form (docs/theory.md).
 
 The FE materials :class:`BlemkerFibre` and
 :class:`HillActive` and the theory curves call these functions.

@@ -1,4 +1,4 @@
-"""Feldman's λ model, lumped (1-D) form (SPEC §1.1).
+"""Feldman's λ model, lumped (1-D) form (docs/theory.md).
 
 The law itself is the compiled scalar functions of :mod:`epcontrol.laws`; these are
 their numpy forms.  The FE material :class:`epcontrol.fem.materials.DLMActive`
@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import laws
 
-#: Starting values of SPEC §1.1.
+#: Default parameters (docs/theory.md, the λ model).
 LC_3D = 0.025  # m, characteristic length (3-D tongue)
 MU = 0.01  # s, damping coefficient
 FV_PARAMETERS = (0.80, 0.5, 0.43, 0.533, 0.0329)  # f1, f2, f3, f4 (s), f5 (s)

@@ -1,4 +1,4 @@
-"""EP movement of the agonist–antagonist pair in time (SPEC P6).
+"""EP movement of the agonist–antagonist pair in time (P6).
 
 An EP sequence -- R shifted at constant rate between targets at a fixed co-activation C,
 or a user-written R/C (or λ) script -- drives the pair through the implicit dynamics
@@ -8,7 +8,7 @@ change of command).  Conditions: one per C (or the script), an optional repeat o
 with td = 0 (no overshoot) and an optional Hill baseline (:class:`HillActivationController`)
 that tracks the static equilibria of the first condition's targets with activations.
 
-Writes ``trajectory.csv`` (ARCHITECTURE.md columns + ``condition``; Hill rows have no λ/R/C
+Writes ``trajectory.csv`` (the columns of docs/protocols/ep_movement.md + ``condition``; Hill rows have no λ/R/C
 and add ``activation_*``), ``holds.csv`` (per condition and target: the static equilibrium
 x_eq of the held command from the static solver, x at the end of the hold, |x − x_eq| / |ΔR|),
 ``pulse.csv`` (deflection under the load pulse) and figures ``trajectory.png``,
@@ -89,7 +89,7 @@ class EPMovementParams:
                 raise ValueError("R needs at least one value (m)")
             if not self.C:
                 raise ValueError("C needs at least one value (m)")
-            for C in self.C:  # λ_ag = L0 − C + R, λ_ant = L0 − C − R (SPEC §2): both > 0
+            for C in self.C:  # λ_ag = L0 − C + R, λ_ant = L0 − C − R: both > 0
                 for R in self.R:
                     if not self.model.L0 - C - abs(R) > 0.0:
                         raise ValueError(f"R = {R:g} m with C = {C:g} m gives λ = {self.model.L0 - C - abs(R):g} m: "

@@ -1,4 +1,4 @@
-"""P1 force–length curves of a DLM bar (SPEC §3 P1).
+"""P1 force–length curves of a DLM bar (docs/protocols/force_length.md).
 
 ``epcontrol run force_length`` writes ``force_length.csv`` with columns
 ``lambda, case, length, force`` (m, N), four figures, and a per-λ table
@@ -52,7 +52,7 @@ Summary (``force_length_summary.csv`` and the printed table), per λ:
   fails (exit code 1) if it exceeds ``tolerance`` (0.5 %) for any λ.
 * ``threshold_shift_mm``: the shift of the effective threshold λ*_eff − λ of the total DLM,
   with λ*_eff = l_dlm_total − lc·ln(1 + F/Fmax) at the lowest swept force (where the curve
-  leaves its threshold), in mm.  SPEC P1 expects > 0 (λ* rises: the compressed tissue pushes
+  leaves its threshold), in mm.  P1 expects > 0 (λ* rises: the compressed tissue pushes
   back) for λ below the rest length and < 0, growing, above it.
 * ``mean_shift_mm``: the mean over the sweep of (l_dlm_total − l_ic) at equal force.
   ``shift_below_rest_mm`` /
@@ -86,7 +86,7 @@ PASSIVE_CASES = ("passive_fibre", "passive_matrix", "passive_total")
 SUMMARY_COLUMNS = ["lambda", "max_rel_error_active", "within_tolerance", "threshold_shift_mm",
                    "mean_shift_mm", "shift_below_rest_mm", "shift_above_rest_mm"]
 
-#: deviatoric stiffness (Pa) of the carrier of the fibre-only case (SPEC §3: "vanishing", ≤ 1 Pa)
+#: deviatoric stiffness (Pa) of the carrier of the fibre-only case (vanishing, ≤ 1 Pa: docs/theory.md)
 VANISHING_C10 = 1.0
 
 
@@ -116,7 +116,7 @@ class ForceLengthParams:
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
-    #: the flat keys of before issue 19: an error naming the new key
+    #: flat keys that moved into ``law`` / ``tissue``: an error naming the new key
     MOVED_KEYS = {"sigma_max": "law.sigma_max", "lc": "law.lc", "stretch": "law.stretch"}
 
     def __post_init__(self):
@@ -219,7 +219,7 @@ def summarise(df: pd.DataFrame, p: ForceLengthParams) -> pd.DataFrame:
 
 
 def _spec_check(summary: pd.DataFrame, l0: float) -> str:
-    """SPEC P1's shift expectation, λ by λ: > 0 for λ < l0, < 0 for λ > l0, |shift| growing
+    """P1's shift expectation, λ by λ: > 0 for λ < l0, < 0 for λ > l0, |shift| growing
     with |λ − l0| on each side (informative; it does not fail the run)."""
     s = summary.dropna(subset=["threshold_shift_mm"])
     bad = [f"{lam:g} m ({sh:+.4g} mm)" for lam, sh in zip(s["lambda"], s.threshold_shift_mm)
@@ -230,7 +230,7 @@ def _spec_check(summary: pd.DataFrame, l0: float) -> str:
         mag = side.threshold_shift_mm.abs().to_numpy()
         if len(mag) > 1 and not np.all(np.diff(mag) > 0):
             bad.append(f"|shift| not growing with |λ − l0| on the {name} side")
-    return "as SPEC P1 expects" if not bad else "differs from SPEC P1 for: " + "; ".join(bad)
+    return "as P1 expects" if not bad else "differs from P1's expectation for: " + "; ".join(bad)
 
 
 # --- figures ----------------------------------------------------------------------------

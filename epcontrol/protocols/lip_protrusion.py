@@ -1,4 +1,4 @@
-"""P5 lip protrusion by the orbicularis oris peripheralis (OOP): DLM against Hill (SPEC P5).
+"""P5 lip protrusion by the orbicularis oris peripheralis (OOP): DLM against Hill (docs/protocols/lips.md).
 
 ``epcontrol run lip_protrusion`` (the parametric lips, no data needed) and
 ``epcontrol run lip_protrusion_badin --set model.data_dir=...`` (the Badin face).
@@ -20,9 +20,9 @@ For each activation level a (``levels``, e.g. 0.3 and 1.0):
 between output times through ONE function, the *stepper*: ``stepper(model, command_at, t0, t1)``.
 ``integrator = "dynamic"`` (default) uses :func:`dynamic_stepper`: the implicit dynamics of
 :mod:`epcontrol.fem.dynamics` (generalised-α, steps of at most ``dt``, mass 1040 kg/m³,
-Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s, β = 0.055 s of SPEC §1.3;
+Rayleigh damping C = α·M + β·K0 with the face values α = 19 /s, β = 0.055 s (docs/theory.md, dynamics);
 Hill: the ramp drives the activation itself, as the issue states it (``oop.activation_dynamics =
-true`` makes it the excitation that SPEC §1.4's first-order activation dynamics follow,
+true`` makes it the excitation that the Hill muscle's first-order activation dynamics (docs/theory.md) follow,
 τact = 10 ms); DLM: µ and FV act through the fibre stretch rate, reflex delay ``oop.td``
 (default 0)).  The dynamic objective needs a whole run per
 evaluation, so :func:`calibrate_dlm_dynamic` starts from the quasi-static λ and iterates a
@@ -55,7 +55,7 @@ ahead).
 Outputs (SI units):
 
 * ``landmarks.csv``: ``model, level, time, node, von_mises_stress, von_mises_strain, dx, dy, dz``
-  (ARCHITECTURE.md); node ∈ {lip_corner, upper_lip, lower_lip}.  von_mises_stress (Pa) is
+  (docs/protocols/lips.md); node ∈ {lip_corner, upper_lip, lower_lip}.  von_mises_stress (Pa) is
   that of the Cauchy stress; von_mises_strain that of the Hencky (logarithmic) strain
   ½ ln(F Fᵀ) by default (``strain_measure = "green_lagrange"``: of E = ½(FᵀF − I)); nodal
   values from the volume-weighted mean tensors of the cells sharing the node
@@ -77,7 +77,7 @@ Outputs (SI units):
   frontal views, displacements magnified), ``stress_strain_time.png``,
   ``stress_vs_strain.png``, ``displacement_time.png``; VTU series ``vtu/<model>_level_<a>.pvd``.
 
-Lip–lip contact (SPEC P5: "the lips touch at rest and OOP closes them further"):
+Lip–lip contact (the lips touch at rest and the OOP closes them further):
 ``model.contact = "penalty"`` (default) adds frictionless small-sliding penalty contact
 between the upper and lower lip surfaces (:class:`epcontrol.models.face.LipContact`); "none"
 leaves it out.  Either way the smallest lip gap is reported, and a level at which either
@@ -147,7 +147,7 @@ class LipModelParams:
 
 
 def _protocol_oop() -> OOPLaw:
-    """The protocol's OOP law: the Hill ramp drives the activation itself (SPEC P5)."""
+    """The protocol's OOP law: the Hill ramp drives the activation itself (P5)."""
     return OOPLaw(activation_dynamics=False)
 
 
@@ -166,9 +166,9 @@ class LipProtrusionParams:
     dt: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.025, "unit": "s",
                                                "doc": "largest implicit time step (integrator = 'dynamic')"})
     damping_alpha: float = field(default=19.0, metadata={"ge": 0.0, "le": 1e3, "unit": "1/s",
-                                                         "doc": "Rayleigh mass factor (face, SPEC §1.3)"})
+                                                         "doc": "Rayleigh mass factor (face values)"})
     damping_beta: float = field(default=0.055, metadata={"ge": 0.0, "le": 1.0, "unit": "s",
-                                                         "doc": "Rayleigh stiffness factor (face, SPEC §1.3)"})
+                                                         "doc": "Rayleigh stiffness factor (face values)"})
     strain_measure: Literal["hencky", "green_lagrange"] = "hencky"
     calibration_rtol: float = field(default=0.005, metadata={"gt": 0.0, "le": 0.01})
     calibration_max_iter: int = field(default=25, metadata={"ge": 2, "le": 200})

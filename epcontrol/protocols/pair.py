@@ -1,4 +1,4 @@
-"""Agonist–antagonist pair protocols (SPEC P2–P4).
+"""Agonist–antagonist pair protocols (P2–P4).
 
 * ``pair_equilibrium`` (P2): λ_ag = 0.08 m, λ_ant = 0.09 m; the static junction displacement
   and force for both end conditions, with and without passive tissue, per refinement
@@ -41,7 +41,7 @@ class PairModelParams:
     tissue: PassiveTissue = field(default_factory=PassiveTissue)
     load_steps: int = field(default=4, metadata={"ge": 1, "le": 10000})
 
-    #: the flat keys of before issue 19: an error naming the new key
+    #: flat keys that moved into ``law`` / ``tissue``: an error naming the new key
     MOVED_KEYS = {"sigma_max": "law.sigma_max", "lc": "law.lc", "c10": "tissue.c10", "c20": "tissue.c20",
                   "bulk_ratio": "tissue.bulk_ratio", "G1": "tissue.G1", "G2": "tissue.G2"}
 

@@ -1,4 +1,4 @@
-"""Apparent stiffness of a body at its equilibria (issue 10; SPEC §1–§2).
+"""Apparent stiffness of a body at its equilibria (docs/protocols/stiffness.md).
 
 ``epcontrol run stiffness`` writes ``stiffness.csv`` with the columns
 ``body, passive, R, C, point, direction, stiffness, stiffness_active, stiffness_passive,
@@ -17,7 +17,7 @@ Bodies (``bodies``; one table each):
     The agonist–antagonist pair (``[pair]``, :class:`~epcontrol.models.MusclePair`, ends
     ``axial`` by default: the lumped theory holds at any mesh), point ``junction`` (the
     tributary-area mean of the junction plane), direction ``x``.  Commands from R and C
-    (SPEC §2: λ_ag = L0 − C + R, λ_ant = L0 − C − R): a sweep of ``C_values`` at R = ``R``
+    (λ_ag = L0 − C + R, λ_ant = L0 − C − R): a sweep of ``C_values`` at R = ``R``
     and a sweep of ``R_values`` at C = ``C`` (each (R, C) once), for every ``passive``.
     ``lumped_prediction``: the sum of both muscles' IC slopes at the FE equilibrium lengths
     (l_ag = L0 + x, l_ant = L0 − x): Fmax/lc·(exp(A_ag/lc) + exp(A_ant/lc)); without passive

@@ -1,4 +1,4 @@
-"""P7 sequences on the 3-D tongue: /aka/ by constant-rate λ shifts, the dorsum's loop (issue 21.4).
+"""P7 sequences on the 3-D tongue: /aka/ by constant-rate λ shifts, the dorsum's loop.
 
 ``epcontrol run tongue_vcv`` (data found as for ``tongue_vowels``: ``model.data_dir``,
 ``$EPCONTROL_TONGUE_DIR`` or ``../shared/data/tongue``).  Cite Buchaillard, Perrier & Payan (2009)

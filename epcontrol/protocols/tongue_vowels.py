@@ -8,7 +8,7 @@ Stavness et al. (2011) (data README, LICENSE).
 Per vowel v (``vowels``):
 
 1. **Hill**: the excitations ``hill_<v>`` (group -> u ∈ [0, 1]) ramp linearly from 0 over
-   ``ramp_time`` and hold; SPEC §1.4's activation dynamics follow them; implicit dynamics
+   ``ramp_time`` and hold; the Hill activation dynamics (docs/theory.md) follow them; implicit dynamics
    (generalised-α, ``dt``, Rayleigh α = 40 /s, β = 0.03 s, 1040 kg/m³) from rest to ``duration``.
    The equilibrium is the static solution from that end state with α = u (``equilibrium.csv``;
    if that solve fails, from rest in 8 load steps).

@@ -1,4 +1,4 @@
-"""Feldman's (1986) unloading experiment in silico on a DLM bar (issue 10).
+"""Feldman's (1986) unloading experiment in silico on a DLM bar.
 
 ``epcontrol run unloading`` writes ``unloading.csv`` with the columns
 ``lambda, load_before, load_after, length, force`` (m, N), ``unloading_comparison.csv`` and
@@ -17,7 +17,7 @@ curve, the muscle's invariant characteristic; here, the 3-D muscle's.
 ``passive = false`` (default): the active DLM on the vanishing matrix (c10 = 1 Pa, K = 1 kPa).
 The points lie on the lumped IC l = λ + lc·ln(1 + F/Fmax), Fmax = σmax·width².
 ``passive = true``: with the passive tissue of P1 (``[tissue]``): the points lie on P1's total
-force–length curve of the same bar and λ (computed here by P1's force sweep), which SPEC P1 says
+force–length curve of the same bar and λ (computed here by P1's force sweep), which P1 says
 is shifted from the IC -- towards longer lengths below the rest length (the compressed tissue
 pushes back), towards shorter lengths above it (the stretched tissue carries load).
 
@@ -73,7 +73,7 @@ class UnloadingParams:
     max_iter: int = field(default=30, metadata={"ge": 1, "le": 1000})
     max_cutbacks: int = field(default=10, metadata={"ge": 0, "le": 30})
 
-    #: the flat keys of before issue 19: an error naming the new key
+    #: flat keys that moved into ``law`` / ``tissue``: an error naming the new key
     MOVED_KEYS = P1.ForceLengthParams.MOVED_KEYS
 
     def __post_init__(self):

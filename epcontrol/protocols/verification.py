@@ -1,4 +1,4 @@
-"""Verification of the FE backend against analytic and lumped references (issue 2).
+"""Verification of the FE backend against analytic and lumped references.
 
 ``epcontrol run experiments/verification.toml`` writes ``verification.csv`` with columns
 ``case, parameter, computed, reference, rel_error, tolerance`` and fails (exit code 1) if

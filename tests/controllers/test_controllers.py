@@ -1,4 +1,4 @@
-"""EP sequences, the EP controller and the Hill baseline controller (SPEC §2)."""
+"""EP sequences, the EP controller and the Hill baseline controller."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""``epcontrol/LipProtrusion-v0`` (issue 6, item 4): API compliance, seeding, physics, arguments, failures.
+"""``epcontrol/LipProtrusion-v0``: API compliance, seeding, physics, arguments, failures.
 
 The env's coarse default lips (6 rings × 16 cells round × 2 layers), dt = 5 ms, two solver
 steps per control step.  A control step costs ~0.1–0.3 s here, so episodes are a few steps.

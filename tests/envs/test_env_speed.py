@@ -1,4 +1,4 @@
-"""The fast dynamics path (issue 7) gives the trajectories of the plain full-Newton path.
+"""The fast dynamics path gives the trajectories of the plain full-Newton path.
 
 The reference below is the integrator's Newton loop as it was before the speed work: a fresh
 tangent every iteration, the sparse direct solve of ``solvers.linear_solve``, a det F check of
@@ -27,7 +27,7 @@ N_STEPS = 50
 
 
 class ReferenceDynamics(Dynamics):
-    """Dynamics with the plain full-Newton step (the pre-issue-7 algorithm)."""
+    """Dynamics with the plain full-Newton step (Newton with a fresh factorisation each iteration, no reuse)."""
 
     def _newton(self, dt, am, af, gam, bet):
         body, opt = self.body, self.options.newton

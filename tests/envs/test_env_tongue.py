@@ -1,4 +1,4 @@
-"""``epcontrol/Tongue-v0`` (issue 21.4) on the real tongue package (skipped without it).
+"""``epcontrol/Tongue-v0`` on the real tongue package (skipped without it).
 
 Targets are given explicitly (rest positions shifted by a few mm) so no Hill equilibrium is
 solved; a control step (10 ms, 946 nodes) costs ~0.3-1 s, so episodes are a few steps.

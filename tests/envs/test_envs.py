@@ -1,4 +1,4 @@
-"""Gymnasium envs over the FE pair (issue 5): API compliance, seeding, actions, failures, physics.
+"""Gymnasium envs over the FE pair: API compliance, seeding, actions, failures, physics.
 
 Cheap settings throughout: the env's coarse default mesh (4 × 1 × 1 cells per muscle), dt = 5 ms,
 two solver steps per control step.

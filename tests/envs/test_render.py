@@ -1,4 +1,4 @@
-"""Rendering of the task envs (issue 20.3): frames of the declared shape and dtype, the fibre stress
+"""Rendering of the task envs: frames of the declared shape and dtype, the fibre stress
 they colour, the human mode without a display, RecordVideo when its video backend is there."""
 
 import importlib.util

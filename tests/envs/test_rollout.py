@@ -1,4 +1,4 @@
-"""TrajectoryLogger (a gymnasium wrapper -> tidy pandas) and epcontrol.rollout (issue 5)."""
+"""TrajectoryLogger (a gymnasium wrapper -> tidy pandas) and epcontrol.rollout."""
 
 import sys
 from pathlib import Path

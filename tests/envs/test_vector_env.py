@@ -1,4 +1,4 @@
-"""The native vector env (issue 20.1): SyncVectorEnv semantics step by step, per-env failures,
+"""The native vector env: SyncVectorEnv semantics step by step, per-env failures,
 arguments, determinism across processes.
 
 Cheap settings: the pair's coarse mesh, dt = 5 ms, two solver steps per control step, and short

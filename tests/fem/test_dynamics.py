@@ -1,4 +1,4 @@
-"""Implicit dynamics (SPEC P6): mass, scheme accuracy and energy, delays, settling, failure."""
+"""Implicit dynamics (P6): mass, scheme accuracy and energy, delays, settling, failure."""
 
 import math
 import os

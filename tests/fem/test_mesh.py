@@ -444,11 +444,11 @@ def test_badin_face_mesh():
     np.testing.assert_array_equal(el[rows, 13], m.cell_ids)
     hexes, wedges = m.blocks
     hex_rows, wedge_rows = rows[: hexes.n_cells], rows[hexes.n_cells:]
-    # README: every hex needs the ArtiSynth reorder, every wedge is (I,J,K,M,N,O) as is
+    # data README: every hex needs the ArtiSynth reorder, every wedge is (I,J,K,M,N,O) as is
     np.testing.assert_array_equal(m.node_ids[hexes.cells], el[hex_rows][:, [3, 2, 1, 0, 7, 6, 5, 4]])
     np.testing.assert_array_equal(m.node_ids[wedges.cells], el[wedge_rows][:, [0, 1, 2, 4, 5, 6]])
     assert m.cells_by_id(3013) == hexes.n_cells  # first wedge in the file
-    # OOP ring: 58 elements, 52 hexes + 6 wedges (README)
+    # OOP ring: 58 elements, 52 hexes + 6 wedges (data README)
     oop = np.loadtxt(DATA / "oop_elements.txt", dtype=int, comments="#")
     kinds = m.cell_type_of(m.cells_by_id(oop))
     assert (kinds == "hex8").sum() == 52 and (kinds == "wedge6").sum() == 6

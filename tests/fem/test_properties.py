@@ -230,7 +230,7 @@ def test_passive_laws_stress_free_at_identity(c10, c01, c20, c02, t, sigma_max, 
 @given(sigma_max=st.floats(1e3, 1e6), l0=st.floats(0.02, 0.2), lc=st.floats(0.005, 0.05),
        excess=st.floats(0.0, 0.05), a0=unit_vector(), stretch=st.sampled_from(["full", "isochoric"]))
 def test_active_laws_stress_free_at_rest_without_command(sigma_max, l0, lc, excess, a0, stretch):
-    # no active force at rest: λ* ≥ l0 (SPEC P5: "λ starting at l0"), α = 0
+    # no active force at rest: λ* ≥ l0 (λ starts at l0), α = 0
     dlm = DLMActive(sigma_max=sigma_max, l0=l0, lc=lc, stretch=stretch)
     for st_ in ({"threshold": l0 * (1.0 + excess)}, {"threshold": l0}):
         S, _ = tensor_path(dlm, np.eye(3), a0, st_)

@@ -103,7 +103,7 @@ def dlm_bar(*, matrix=True, lateral_constraints=False, n=4, threshold=L0):
     m = fem_mesh.bar(L0, W, W, n_length=n)
     body = Body(m)
     body.set_fibres([1.0, 0.0, 0.0])
-    if matrix:  # a matrix of vanishing stiffness for the cross-fibre directions (SPEC §3)
+    if matrix:  # a matrix of vanishing stiffness for the cross-fibre directions (docs/protocols/pair.md)
         body.add_material(MooneyRivlin(c10=1.0, K=1e3))
     region = body.add_material(DLMActive(sigma_max=SIGMA_MAX, l0=L0, lc=LC), state={"threshold": threshold})
     ns = m.node_sets

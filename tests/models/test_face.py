@@ -1,4 +1,4 @@
-"""Face models and the lip-protrusion protocol (SPEC P5).
+"""Face models and the lip-protrusion protocol (P5).
 
 Parametric lips: geometry rules, the OOP fibre loop, von Mises measures against analytic
 uniaxial states, the contact law and its tangent by finite differences, protrusion and

@@ -1,4 +1,4 @@
-"""Agonist–antagonist pair (SPEC P2–P4): the behaviours the λ model predicts, not one run's numbers."""
+"""Agonist–antagonist pair (P2–P4): the behaviours the λ model predicts, not one run's numbers."""
 
 from __future__ import annotations
 

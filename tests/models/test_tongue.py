@@ -1,4 +1,4 @@
-"""The ICP / ArtiSynth tongue (SPEC P7) on the real data package (skipped without it).
+"""The ICP / ArtiSynth tongue (P7) on the real data package (skipped without it).
 
 Cite Buchaillard, Perrier & Payan (2009) JASA 126:2033 and Stavness et al. (2011) IJNMBE 27:367
 when publishing work based on the model (data README, LICENSE).
@@ -85,7 +85,7 @@ def test_counts_fixed_nodes_landmarks(geometry):
     assert (g.mesh.n_nodes, g.mesh.n_cells) == (946, 740)
     assert len(g.fixed) == 115 and len(np.unique(g.fixed)) == 115
     assert len(g.bundles) == 21 and len(g.contour) == 27
-    assert g.mirror_error < 4.3e-6  # README: every node has a mirror partner within 4.2 µm
+    assert g.mirror_error < 4.3e-6  # the data: every node has a mirror partner within 4.2 µm
     m = TongueModel(g)
     mask = m.body.bc_mask.reshape(-1, 3)
     assert mask[g.fixed].all() and mask.all(axis=1).sum() == 115

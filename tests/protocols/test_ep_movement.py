@@ -1,4 +1,4 @@
-"""Protocol ep_movement (SPEC P6) end to end on a coarse pair."""
+"""Protocol ep_movement (P6) end to end on a coarse pair."""
 
 import pandas as pd
 import pytest

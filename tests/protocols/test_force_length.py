@@ -1,4 +1,4 @@
-"""P1 force–length protocol (SPEC §3 P1): active DLM = lumped IC, passive parts, the threshold
+"""P1 force–length protocol (docs/protocols/force_length.md): active DLM = lumped IC, passive parts, the threshold
 shift of the total DLM, and the error paths (bad config → exit 2, numerical failure → exit 1
 with the rows computed so far kept)."""
 

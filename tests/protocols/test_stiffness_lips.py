@@ -1,4 +1,4 @@
-"""The EP map and the apparent stiffness on the parametric lips (issue 10): the λ of the DLM
+"""The EP map and the apparent stiffness on the parametric lips: the λ of the DLM
 OOP whose static equilibrium puts a lip landmark at a target (``commands_for``), its
 sensitivity dx/dλ against finite differences of equilibria, the landmark stiffness against
 finite differences of loaded equilibria, and the ``lips`` entry of the stiffness protocol.

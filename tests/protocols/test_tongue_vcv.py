@@ -1,7 +1,7 @@
-"""Protocol ``tongue_vcv`` (issue 21.4): timed λ scripts per muscle group, constant-rate shifts, the
+"""Protocol ``tongue_vcv``: timed λ scripts per muscle group, constant-rate shifts, the
 loop's area and direction, a very short /aka/ run, palate contact.
 
-The study itself (4-9 cases of 0.5 s) is a documented experiment (README, "Tongue sequences").
+The study itself (4-9 cases of 0.5 s) is a documented experiment (docs/protocols/tongue.md).
 The short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11).
 """
 

@@ -1,7 +1,7 @@
-"""Protocol ``tongue_vowels`` (issue 21.3): bad input fails in one line, exit 2, no output folder.
+"""Protocol ``tongue_vowels``: bad input fails in one line, exit 2, no output folder.
 
 The full protocol (three vowels, ~30-40 min on 2 shared cores) is a documented experiment: its
-measured results are in the README ("The tongue (SPEC P7)").  A short run (one vowel, 0.1 s,
+measured results are in docs/protocols/tongue.md.  A short run (one vowel, 0.1 s,
 no calibration target) is marked slow.
 """
 

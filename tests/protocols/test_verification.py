@@ -1,4 +1,4 @@
-"""The verification protocol (issue 2): every case passes, references come from formulas,
+"""The verification protocol: every case passes, references come from formulas,
 a broken tangent is caught, and bad input exits with code 2 and a one-line message."""
 
 from __future__ import annotations

@@ -569,7 +569,7 @@ def test_unreachable_scheduler_exit_2(tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------------------
-# The shipped example, run in full (README: a few minutes at most on 2 cores)
+# The shipped example, run in full (a few minutes at most on 2 cores, docs/run_times.md)
 # --------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_shipped_example_runs(tmp_path):
