@@ -338,6 +338,7 @@ def cmd_list(args) -> int:
         print(f"  {name}  {protocols.REGISTRY[name].description}".rstrip())
     if not protocols.REGISTRY:
         print("  (none registered)")
+    print("  P1-P7: the seven core experiments, each defined on the documentation's Protocols page")
     try:
         from . import envs
 

@@ -296,12 +296,14 @@ def test_list_marks_the_configs_that_need_external_data(capsys, monkeypatch):
     monkeypatch.setenv("EPCONTROL_BADIN_DIR", "/nonexistent/badinface")
     monkeypatch.setenv("EPCONTROL_TONGUE_DIR", "/nonexistent/tongue")
     assert main(["list"]) == 0
-    section = capsys.readouterr().out.split("Shipped experiment configs", 1)[1].split("\n\n", 1)[0]
+    out = capsys.readouterr().out
+    section = out.split("Shipped experiment configs", 1)[1].split("\n\n", 1)[0]
     rows = {ln.split()[0]: ln for ln in section.splitlines()[1:] if ln.startswith("  ") and ln.split()}
     assert "[needs data: badinface]" in rows["lip_protrusion_badin"]
     assert "[needs data: tongue]" in rows["tongue_vowels"] and "[needs data: tongue]" in rows["tongue_vcv"]
     for name in ("lip_protrusion", "stiffness", "verification", "pair_equilibrium", "ep_movement"):
         assert "needs data" not in rows[name], rows[name]
+    assert "P1-P7: the seven core experiments, each defined on the documentation's Protocols page" in out
 
 
 def test_needed_datasets_reads_the_model_keys_and_overrides(tmp_path):
