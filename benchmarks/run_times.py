@@ -7,7 +7,8 @@ one table of run times (``epcontrol list``, the README and the docs read it), tr
     python benchmarks/run_times.py --readme                # rewrite the README's table from the CSV
 
 Each run is ``epcontrol run NAME --out TMP -q`` (``epcontrol run -q`` for ``(default job)``,
-``epcontrol sweep NAME --workers 2`` for ``sweep NAME``) in a fresh temporary folder, timed from
+``epcontrol sweep NAME --workers 2`` for ``sweep NAME``, ``pytest`` for ``(test suite)``) in a
+fresh temporary folder, timed from
 start to exit; the 1-minute load average at its start goes into the ``load`` column.  A
 measurement outside its row's range is reported (exit 1) unless ``--widen`` widens the range to
 it.  One unmeasured ``isometric`` run first compiles the FE kernels (``--no-warm`` skips it).
@@ -41,6 +42,8 @@ def command(name: str, out: Path) -> list[str]:
         return [*cli, "run", "-q"]
     if name.startswith("sweep "):
         return [*cli, "sweep", name.split(" ", 1)[1], "--out", str(out), "--workers", "2"]
+    if name == "(test suite)":
+        return [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(ROOT / "tests")]
     return [*cli, "run", name, "--out", str(out), "-q"]
 
 

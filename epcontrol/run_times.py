@@ -1,7 +1,8 @@
 """Expected wall times of the shipped configs: one table, ``experiments/run_times.csv``.
 
 ``epcontrol list``, the README and the documentation all show this table; nothing else states a
-run time.  Columns: ``name`` (a shipped config, ``sweep NAME`` or ``(default job)``), ``time``
+run time.  Columns: ``name`` (a shipped config, ``sweep NAME``, ``(default job)`` or
+``(test suite)``), ``time``
 (the expected range, quiet machine to a machine shared with other jobs, e.g. ``15-50 s``),
 ``measured_s`` (the last measured wall time, s), ``load`` (the 1-minute load average when that
 measurement started), ``date`` (its day, ISO 8601) and ``note``.  The ``# measured on:`` comment
@@ -88,6 +89,8 @@ def command(name: str) -> str:
     or ``epcontrol run NAME``."""
     if name == "(default job)":
         return "`epcontrol run`"
+    if name == "(test suite)":
+        return "`pytest`"
     if name.startswith("sweep "):
         return f"`epcontrol {name}`"
     return f"`epcontrol run {name}`"
@@ -107,11 +110,11 @@ def markdown_table(rows: dict[str, RunTime] | None = None) -> str:
 
 
 def expected_names() -> list[str]:
-    """The rows the table must have: the default job, every shipped config and sweep."""
+    """The rows the table must have: the default job, every shipped config and sweep, the tests."""
     from .config import shipped_configs
     from .sweeps.spec import shipped_sweeps
 
-    return ["(default job)", *shipped_configs(), *(f"sweep {s}" for s in shipped_sweeps())]
+    return ["(default job)", *shipped_configs(), *(f"sweep {s}" for s in shipped_sweeps()), "(test suite)"]
 
 
 def check(rows: dict[str, RunTime]) -> list[str]:
