@@ -49,3 +49,35 @@ def test_the_hook_puts_the_run_time_table_into_a_page():
     out = hooks.on_page_markdown(page, None, None, None)
     assert hooks.MARKER not in out and markdown_table() in out
     assert hooks.on_page_markdown("no marker", None, None, None) == "no marker"
+
+
+def _run_gallery(name, capsys):
+    import runpy
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+    runpy.run_path(str(ROOT / "examples" / "gallery" / name), run_name="__main__")
+    assert plt.get_fignums(), f"{name} drew no figure"
+    plt.close("all")
+    return capsys.readouterr().out
+
+
+def test_gallery_invariant_characteristic(capsys):
+    out = _run_gallery("plot_invariant_characteristic.py", capsys)
+    # l = λ* + lc ln(1 + F/Fmax) = 90 mm + 25 mm · ln 1.5 = 100.137 mm
+    assert out.strip() == "100.137 mm"
+
+
+def test_gallery_pair_equilibrium_lies_on_the_lumped_theory(capsys):
+    out = _run_gallery("plot_pair_equilibrium.py", capsys)
+    err = float(re.search(r"= ([0-9.e+-]+) mm", out).group(1))
+    assert err < 0.01  # mm, against R up to 6 mm
+
+
+def test_gallery_env_rollout_reaches_its_target(capsys):
+    out = _run_gallery("plot_env_rollout.py", capsys)
+    assert float(re.search(r"final error ([0-9.]+) mm", out).group(1)) < 0.5
