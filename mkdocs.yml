@@ -1,7 +1,5 @@
 site_name: epcontrol
 site_description: Motor control under Feldman's Equilibrium Point Hypothesis on 3-D finite-element soft bodies
-repo_url: https://github.com/epcontrol/epcontrol
-edit_uri: ""
 docs_dir: docs
 strict: true
 

@@ -81,3 +81,39 @@ def test_gallery_pair_equilibrium_lies_on_the_lumped_theory(capsys):
 def test_gallery_env_rollout_reaches_its_target(capsys):
     out = _run_gallery("plot_env_rollout.py", capsys)
     assert float(re.search(r"final error ([0-9.]+) mm", out).group(1)) < 0.5
+
+
+def _blocks(page: str) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", (DOCS / page).read_text(encoding="utf-8"), flags=re.S)
+
+
+def _run(code: str, folder: Path):
+    import os
+    import subprocess
+    import sys
+
+    (folder / "snippet.py").write_text(code, encoding="utf-8")
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    return subprocess.run([sys.executable, "snippet.py"], cwd=folder, env=env, capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_the_python_tour_runs_and_the_bar_shortens_towards_its_threshold(tmp_path):
+    (code,) = _blocks("python.md")
+    r = _run(code, tmp_path)
+    assert r.returncode == 0, r.stderr
+    length = float(r.stdout.strip().splitlines()[-1])
+    # λ* = 0.09 m under 5 N of Fmax = 20 N: the lumped IC gives 0.09 + 0.025 ln 1.25 = 0.0956 m;
+    # the passive tissue holds the bar a little longer
+    assert 0.0955 < length < 0.1
+    assert (tmp_path / "bar.vtu").stat().st_size > 0
+
+
+def test_the_extending_page_body_example_builds_and_contracts(tmp_path):
+    body_code = _blocks("extending.md")[0]
+    r = _run(body_code + "\ns = Strap(passive=False)\ns.equilibrate({'strap': 0.045})\n"
+             "print(s.body.u[s.body.mesh.node_sets['xmax'], 0].mean())\n", tmp_path)
+    assert r.returncode == 0, r.stderr
+    # a free DLM strap of rest length 0.05 m shortens to about its threshold 0.045 m (the clamped
+    # end's cross-section cannot narrow, so the free end's mean shortening is not exactly 5 mm)
+    assert -0.0055 < float(r.stdout.strip().splitlines()[-1]) < -0.0045
