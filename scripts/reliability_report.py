@@ -281,8 +281,8 @@ FOUND_17 = [
      "only a folder whose `status.txt` lists every entry is replaced; anything else: exit 2, untouched",
      "test_output_safety::test_overwrite_never_replaces_a_folder_epcontrol_did_not_write (6 kinds of foreign content)"),
     ("16.6 the default job over a folder it did not write", "replaced folders with any `status.txt`",
-     "replaces only results recorded `job: default` that hold nothing else; README and `run --help` say so",
-     "test_output_safety::test_the_default_job_*, test_readme_and_help_state_the_default_job_rule"),
+     "replaces only results recorded `job: default` that hold nothing else; docs/cli.md and `run --help` say so",
+     "test_output_safety::test_the_default_job_*, test_docs_and_help_state_the_default_job_rule"),
     ("17.2 two runs into the same new `--out`", "both exit 0, the later silently wins",
      "a lock (`flock` on `.DIR.lock`) taken before the run; the second exits 2 naming the pid; the kernel "
      "drops it if the holder is killed", "test_output_safety::test_a_second_run_into_the_same_folder_*, "
@@ -315,7 +315,7 @@ FOUND_17 = [
     ("17.9 a script row `0.1,1e300,0,0.01`; 10 000 rows", "ran for ever; ~35 ms a row",
      "each shift / hold ≤ 100 s, the script ≤ 1 000 s, ≤ 1 000 targets: exit 2 saying so",
      "test_adversarial_inputs::test_script_durations_and_rows_are_bounded"),
-    ("17.10 a non-UTF-8 script, a UTF-8 BOM, the README's CSV example", "blamed on the config; a bare "
+    ("17.10 a non-UTF-8 script, a UTF-8 BOM, the CSV example of docs/protocols/ep_movement.md", "blamed on the config; a bare "
      "UnicodeDecodeError; `key '\\ufeffshift'`; 'duplicate column'",
      "the script's file and line named; a BOM accepted (scripts and configs); trailing `#` comments accepted",
      "test_adversarial_inputs::test_a_non_utf8_*, test_a_utf8_bom_is_accepted, test_trailing_comments_*"),
