@@ -1,4 +1,4 @@
-"""Feldman's λ model, lumped (1-D) form (SPEC §1.1).
+"""Feldman's λ model, lumped (1-D) form (docs/theory.md).
 
 The law itself is the compiled scalar functions of :mod:`epcontrol.laws`; these are
 their numpy forms.  The FE material :class:`epcontrol.fem.materials.DLMActive`

@@ -8,7 +8,7 @@ Stavness et al. (2011) (data README, LICENSE).
 Per vowel v (``vowels``):
 
 1. **Hill**: the excitations ``hill_<v>`` (group -> u ∈ [0, 1]) ramp linearly from 0 over
-   ``ramp_time`` and hold; SPEC §1.4's activation dynamics follow them; implicit dynamics
+   ``ramp_time`` and hold; the Hill activation dynamics (docs/theory.md) follow them; implicit dynamics
    (generalised-α, ``dt``, Rayleigh α = 40 /s, β = 0.03 s, 1040 kg/m³) from rest to ``duration``.
    The equilibrium is the static solution from that end state with α = u (``equilibrium.csv``;
    if that solve fails, from rest in 8 load steps).
@@ -86,8 +86,13 @@ class TongueModelParams:
     tissue: TongueTissue = field(default_factory=TongueTissue,
                                  metadata={"doc": "passive tissue (c10, c20 Pa, K = bulk_ratio c10, density)"})
 
-    #: the flat key of before issue 19: an error naming the new key
+    #: a flat key that moved into ``tissue``: an error naming the new key
     MOVED_KEYS = {"bulk_ratio": "tissue.bulk_ratio"}
+
+    @classmethod
+    def dataset_of(cls, table: dict) -> str:
+        """The external data set (a key of :data:`epcontrol.data.DATASETS`) this body reads."""
+        return "tongue"
 
 
 def _check_groups(name: str, table: dict, lo: float, hi: float):
