@@ -1,4 +1,4 @@
-"""Every constitutive law of epcontrol, written once as a scalar compiled function (SPEC §1.1–1.4).
+"""Every constitutive law of epcontrol, written once as a scalar compiled function (docs/theory.md).
 
 These are the only definitions: the lumped curves (:mod:`epcontrol.muscles.lambda_model`,
 :mod:`epcontrol.muscles.hill`), the FE materials (:mod:`epcontrol.fem.materials`) and the

@@ -214,7 +214,7 @@ def _every(rows, n):
     return [rows[i] for i in idx]
 
 
-#: what broke when it was tried (issue 8), how it holds now, and the test that guards it
+#: what broke when it was first tried, how it holds now, and the test that guards it
 FOUND = [
     ("an integer count of 2⁶² (`model.n_length`, `load_steps`, ...)", "IndexError traceback in the mesh generator, "
      "or a run that never ends", "every `int` field limited to 2³¹−1, counts bounded in the protocol configs, "
@@ -278,7 +278,7 @@ FOUND = [
 ]
 
 
-#: found by the adversarial pass of issue 17 (about 2 450 generated cases), how it holds now
+#: found by the second, adversarial pass (about 2 450 generated cases), how it holds now
 FOUND_17 = [
     ("17.1 `--overwrite` into a folder holding other files (`thesis/thesis.tex`)", "exit 0, the folder deleted",
      "only a folder whose `status.txt` lists every entry is replaced; anything else: exit 2, untouched",
@@ -384,7 +384,7 @@ OPEN = [
     "an exception removes the staging folder and only a complete folder is renamed into place, so a torn "
     "file is never committed -- but a SIGKILL mid-write leaves the hidden staging folder behind.",
     "`epcontrol mesh` reads with full validation, so a mesh with a slit on purpose (coincident nodes) is "
-    "refused there (issue 16.3, another helper).",
+    "refused there.",
     "The output-folder lock is `flock`: on a network file system without lock support two hosts writing into "
     "one folder are not kept apart (the final rename still never mixes two runs).",
     "Physically absurd but finite values inside the declared ranges (a 10³⁰ m width, a 10³⁰ Pa σmax) are "
@@ -395,7 +395,7 @@ OPEN = [
 def found_section() -> str:
     return "\n".join(["## 4. Found while trying, and fixed", "",
                       _table(["input", "before", "now", "guarded by"], FOUND), "",
-                      "### Second pass (issue 17: an adversarial tester, about 2 450 generated cases)", "",
+                      "### Second pass (an adversarial tester, about 2 450 generated cases)", "",
                       "No code execution, no write outside `--out`, no NaN in observations, no half-written CSV "
                       "after any signal were found; what was found, and how it holds now (each guarded by a test "
                       "of the class of input, run in section 2):", "",

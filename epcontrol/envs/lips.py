@@ -1,10 +1,10 @@
 """``epcontrol/LipProtrusion-v0``: protrude the lips to a target with the orbicularis oris (OOP).
 
-The body is a :class:`~epcontrol.models.face.FaceModel` (SPEC P5): by default the parametric
+The body is a :class:`~epcontrol.models.face.FaceModel` (P5, docs/protocols/lips.md): by default the parametric
 lips of :mod:`epcontrol.models.lips` at a coarse resolution (:data:`COARSE_GEOMETRY`), or the
 protocol's default lips (``geometry="protocol"``), any :class:`~epcontrol.models.lips.LipGeometry`,
 or the Badin face (``data_dir=``), in the implicit dynamics of :mod:`epcontrol.fem.dynamics`
-with the face's Rayleigh damping (α = 19 /s, β = 0.055 s, SPEC §1.3) and upper–lower lip
+with the face's Rayleigh damping (α = 19 /s, β = 0.055 s) and upper–lower lip
 penalty contact.  Frame: x posterior (anterior = −x), z up, y = 0 midsagittal.
 
 One muscle, ``"OOP"``: with ``muscle_model="dlm"`` the action is its threshold λ (m, in
@@ -86,7 +86,7 @@ class LipProtrusionEnv(FEMEnv):
     ``hold_lips``           "x"                    "x" (lips' inner surface slides on the teeth) | "free"
     ``contact``             "penalty"              "penalty" (upper–lower lip contact) | "none"
     ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h)
-    ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, SPEC P5)
+    ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, P5)
     ``lc``                  None                   DLM characteristic length (m; None: l0/4)
     ``mu``                  0.01                   DLM damping coefficient µ (s)
     ``lambda_range``        (0.6·l0, l0)           action box of λ (m), DLM
@@ -97,7 +97,7 @@ class LipProtrusionEnv(FEMEnv):
     ``dt``                  0.005                  solver time step (s)
     ``frame_skip``          2                      solver steps per control step (control period 10 ms)
     ``rho_inf``             0.8                    generalised-α spectral radius
-    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values, SPEC §1.3)
+    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values)
     ``max_cutbacks``        8                      step halvings before a step counts as failed
     ``failure_penalty``     100.0                  reward_failure on a numerical failure
     ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)

@@ -98,7 +98,7 @@ class MusclePairEnv(FEMEnv):
     ``sigma_max``           (the law's)            peak active stress σmax (Pa, > 0)
     ``lc``                  (the law's)            DLM characteristic length (m)
     ``mu``                  (the law's)            DLM damping coefficient µ (s)
-    ``td``                  (the law's)            DLM reflex delay (s; SPEC: 0.01–0.025; needs dt <= td; see below)
+    ``td``                  (the law's)            DLM reflex delay (s; the λ model's 0.01–0.025; needs dt <= td; see below)
     ``target_range``        (-0.01, 0.01)          target displacement range (m), sampled uniformly at reset
     ``lambda_range``        (0.6·L0, 1.1·L0)       action box of each λ (m), "lambda" mode
     ``R_range``             (-0.2·L0, 0.2·L0)      action box of R (m), "rc" mode

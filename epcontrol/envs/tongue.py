@@ -1,4 +1,4 @@
-"""``epcontrol/Tongue-v0``: shape the 3-D tongue (SPEC P7) to a vowel's landmark positions.
+"""``epcontrol/Tongue-v0``: shape the 3-D tongue (P7, docs/protocols/tongue.md) to a vowel's landmark positions.
 
 The body is :class:`~epcontrol.models.tongue.TongueModel` (the ICP / ArtiSynth tongue; data
 package found like the protocol's: ``data_dir`` argument, ``$EPCONTROL_TONGUE_DIR``,
@@ -83,7 +83,7 @@ class TongueEnv(FEMEnv):
     ``effort_weight``       0.01                 w_eff
     ``gravity``             False                dead load ρg
     ``dt``, ``frame_skip``  0.01, 1              solver step (s; the source's 10 ms), steps per control step
-    ``alpha``, ``beta``     40.0, 0.03           Rayleigh damping (tongue, SPEC §1.3)
+    ``alpha``, ``beta``     40.0, 0.03           Rayleigh damping (the tongue's)
     ``rho_inf``             0.8                  generalised-α spectral radius
     ``max_cutbacks``        6                    step halvings before a step counts as failed
     ``failure_penalty``     100.0                reward_failure

@@ -1,4 +1,4 @@
-"""Implicit dynamics of a :class:`~epcontrol.fem.body.Body` with muscles (SPEC P6).
+"""Implicit dynamics of a :class:`~epcontrol.fem.body.Body` with muscles (docs/theory.md, dynamics).
 
 Equation of motion on the free DOFs (SI: N, m, s, kg):
 
@@ -6,7 +6,7 @@ Equation of motion on the free DOFs (SI: N, m, s, kg):
 
 M is the consistent mass matrix (density ρ, kg/m³); Rayleigh damping with α (1/s) on the
 mass and β (s) on K0, the *passive* tissue's tangent in the reference configuration (not
-the current tangent, which would include the reflex stiffness; SPEC P6).
+the current tangent, which would include the reflex stiffness).
 
 **Scheme: generalised-α** (Chung & Hulbert 1993), force-averaged form,
 
@@ -104,8 +104,8 @@ class DynamicsOptions:
     """Time-integration settings (SI).
 
     ``dt``: nominal step (s); ``rho_inf``: generalised-α high-frequency spectral radius;
-    ``alpha`` (1/s), ``beta`` (s): Rayleigh coefficients (defaults: the tongue values of
-    SPEC §1.3, α = 40 /s, β = 0.03 s); ``history_dt``: grid of the delay lines (s, default
+    ``alpha`` (1/s), ``beta`` (s): Rayleigh coefficients (defaults: the tongue values,
+    α = 40 /s, β = 0.03 s); ``history_dt``: grid of the delay lines (s, default
     ``dt``); ``max_cutbacks``: halvings of a failing step before giving up.
     """
 

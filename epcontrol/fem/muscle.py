@@ -1,18 +1,18 @@
 """Muscle groups: a named cell set with a fibre field, a rest length, a law kind and a command.
 
 * ``kind="dlm"``: the command is λ (m); the active law sees the actual threshold
-  λ* = λ − ρ + ε (SPEC §1.1, :func:`epcontrol.muscles.lambda_model.threshold`).
+  λ* = λ − ρ + ε (docs/theory.md, :func:`epcontrol.muscles.lambda_model.threshold`).
 * ``kind="hill"``: the command is the activation α ∈ [0, 1] in statics; in dynamics it is
-  the neural excitation u ∈ [0, 1] and α follows the activation dynamics (SPEC §1.4), unless
+  the neural excitation u ∈ [0, 1] and α follows the activation dynamics (docs/theory.md, the Hill-type muscle), unless
   ``activation_dynamics=False``: then the command is α itself in dynamics too.
 
-``td`` is the muscle's reflex delay (s; SPEC §1.1): the DLM reads SR(t − td) and
+``td`` is the muscle's reflex delay (s; docs/theory.md): the DLM reads SR(t − td) and
 dSR/dt(t − td) in dynamics (:mod:`epcontrol.fem.dynamics`); statics ignore it.
 ``tau_act``, ``tau_deact``: a Hill muscle's activation time constants (s) of
 dα/dt = (u − α)/τ(u, α) (:func:`epcontrol.laws.activation_step`), from
 :class:`~epcontrol.muscles.HillParameters`.
 
-The law kind was called ``model`` before issue 19 (``MusclePair(model="hill")``): the bodies
+The law kind was called ``model`` in earlier releases (``MusclePair(model="hill")``): the bodies
 take ``kind=`` now (their ``law=`` is the parameter set, e.g. ``MuscleLaw``) and still accept
 ``model=`` with a :class:`DeprecationWarning` (:func:`law_kind`).
 """
@@ -29,7 +29,7 @@ from ..muscles import DLMParameters, HillParameters, parameter_field
 from .body import Region
 
 KINDS = ("dlm", "hill")
-MODELS = KINDS  # the name before issue 19
+MODELS = KINDS  # the earlier name (deprecated)
 
 
 def law_kind(kind: str | None, model: str | None, *, owner: str) -> str:
@@ -75,7 +75,7 @@ class Muscle:
 
     @property
     def model(self) -> str:
-        """The law kind under its name before issue 19 (read-only; use :attr:`kind`)."""
+        """The law kind under its earlier name (deprecated, read-only; use :attr:`kind`)."""
         warnings.warn("Muscle.model is now Muscle.kind", DeprecationWarning, stacklevel=2)
         return self.kind
 

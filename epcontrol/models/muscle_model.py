@@ -8,7 +8,7 @@ Frame: fibres and bars along x.  The pair's agonist occupies x ∈ [−L0, 0], t
 antagonist x ∈ [0, L0]; the junction is the plane x = 0, so a displacement towards the
 agonist is negative (l_ag = L0 + x, l_ant = L0 − x).
 
-End conditions (SPEC §3): ``"axial"`` -- the end face's axial displacement fixed, lateral
+End conditions: ``"axial"`` -- the end face's axial displacement fixed, lateral
 motion free, rigid-body modes removed by a minimal set (uniaxial stress: the lumped theory
 holds at any mesh); ``"clamped"`` -- every component of the end face fixed (mesh-dependent,
 converges under refinement).
@@ -16,7 +16,7 @@ converges under refinement).
 Passive tissue (``passive=True``): Mooney–Rivlin matrix (face values c10 = 2500 Pa,
 c20 = 1175 Pa, K = bulk_ratio·c10), Blemker passive fibre (σmax of the muscle) and
 Criscione shear (G1 = G2 = 500 Pa).  Without it, a matrix of vanishing stiffness
-(c10 = 1 Pa, K = 1 kPa) carries the cross-fibre directions (SPEC §3).
+(c10 = 1 Pa, K = 1 kPa) carries the cross-fibre directions.
 """
 
 from __future__ import annotations

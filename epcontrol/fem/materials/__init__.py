@@ -1,4 +1,4 @@
-"""Constitutive laws (SPEC §1.2–1.4), one per module.  Each returns S and ℂ at (cells × quadrature points)."""
+"""Constitutive laws (docs/theory.md), one per module.  Each returns S and ℂ at (cells × quadrature points)."""
 
 from .base import Material, Volumetric, check_range, stress_and_tangent
 from .blemker_fibre import BlemkerFibre

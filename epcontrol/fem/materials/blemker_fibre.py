@@ -1,4 +1,4 @@
-"""Blemker et al. (2005)'s passive fibre stress (SPEC §1.3).
+"""Blemker et al. (2005)'s passive fibre stress (docs/theory.md, tissue laws).
 
 :class:`BlemkerFibre`: λ̃f·dW/dλ̃f = σmax·f_pas(λ̃f)·λ̃f/λofl, on the isochoric fibre
 stretch λ̃f = √Ĩ4; f_pas is :func:`epcontrol.muscles.hill.passive_force_length`.

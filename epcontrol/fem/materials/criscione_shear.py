@@ -1,4 +1,4 @@
-"""Criscione's along- and cross-fibre shear terms, as Blemker et al. (2005) use them (SPEC §1.3).
+"""Criscione's along- and cross-fibre shear terms, as Blemker et al. (2005) use them (docs/theory.md, tissue laws).
 
 :class:`CriscioneShear`: W = G1·B1² + G2·B2² with Criscione's invariants
     B1² = Ĩ5/Ĩ4² − 1                               (along-fibre shear)

@@ -1,4 +1,4 @@
-"""The Distributed λ Model's active fibre stress (SPEC §1.2).
+"""The Distributed λ Model's active fibre stress (docs/theory.md, the DLM).
 
 :class:`DLMActive`, nominal fibre stress per reference area
 

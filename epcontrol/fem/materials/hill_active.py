@@ -1,4 +1,4 @@
-"""Blemker's Hill-type active fibre stress (SPEC §1.4).
+"""Blemker's Hill-type active fibre stress (docs/theory.md, the Hill-type muscle).
 
 :class:`HillActive`:  λ̃f·dW/dλ̃f = σmax·α·f_act(λ̃f/λofl)·λ̃f/λofl (× FV of the
 current stretch rate when ``fv`` is given), state ``activation`` α ∈ [0, 1] and the same

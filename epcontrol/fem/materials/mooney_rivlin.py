@@ -1,4 +1,4 @@
-"""Five-parameter uncoupled Mooney–Rivlin matrix (SPEC §1.3).
+"""Five-parameter uncoupled Mooney–Rivlin matrix (docs/theory.md, tissue laws).
 
     W = c10(Ĩ1−3) + c01(Ĩ2−3) + c20(Ĩ1−3)² + c11(Ĩ1−3)(Ĩ2−3) + c02(Ĩ2−3)²  +  U(J)
 
