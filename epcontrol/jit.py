@@ -38,6 +38,10 @@ from numba.core.dispatcher import Dispatcher
 
 #: files (relative to the package) whose functions another module compiles with :func:`njit`
 COMPILED_ELSEWHERE = ("fem/tensor.py",)
+#: files whose module-level values the compiled kernels freeze when they are compiled (the
+#: materials' parameter packings, read by ``fem/kernels.py`` as constants): hashed into the key too
+FROZEN_INTO_COMPILED = tuple(f"fem/materials/{m}.py" for m in (
+    "base", "blemker_fibre", "criscione_shear", "dlm_active", "gaussian_fibre", "hill_active", "mooney_rivlin"))
 
 PACKAGE = Path(__file__).resolve().parent
 #: the line that makes a module a compiled source
@@ -52,13 +56,13 @@ _NOTICE_SHOWN = False
 @functools.cache
 def sources() -> tuple[str, ...]:
     """The compiled sources (relative to the package, sorted): this file, every module that
-    imports :func:`njit` from it, and :data:`COMPILED_ELSEWHERE`."""
+    imports :func:`njit` from it, :data:`COMPILED_ELSEWHERE` and :data:`FROZEN_INTO_COMPILED`."""
     found = set()
     for path in PACKAGE.rglob("*.py"):
         text = path.read_bytes()
         if b"jit import njit" in text and _IMPORT.search(text):  # (the substring test is the fast one)
             found.add(path.relative_to(PACKAGE).as_posix())
-    return tuple(sorted(found | {"jit.py", *COMPILED_ELSEWHERE}))
+    return tuple(sorted(found | {"jit.py", *COMPILED_ELSEWHERE, *FROZEN_INTO_COMPILED}))
 
 
 @functools.cache

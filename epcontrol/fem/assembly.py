@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 from ..errors import InvertedElementError, MeshError
 from . import elements as el
-from . import kernels
+from . import kernel_assembler
 from .region_state import region_state_for_block  # noqa: F401  (also public here)
 from .contact import ItemBlock, add_items
 from .kinematics import (Kinematics, VoigtKinematics, cofactor3_cf, det3_cf, voigt_full,
@@ -449,12 +449,12 @@ class Assembler:
 
     @property
     def compiled_path(self):
-        """The :class:`~epcontrol.fem.kernels.KernelAssembler` used for this body, or None."""
+        """The :class:`~epcontrol.fem.kernel_assembler.KernelAssembler` used for this body, or None."""
         use = COMPILED if self.compiled is None else self.compiled
         if not use:
             return None
         if self._compiled is None:
-            self._compiled = kernels.KernelAssembler(self.body, self.pattern)
+            self._compiled = kernel_assembler.KernelAssembler(self.body, self.pattern)
         return self._compiled if self._compiled.supported() else None
 
     def internal_forces(self, u, *, tangent=True, passive_only=False):

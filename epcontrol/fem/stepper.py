@@ -331,7 +331,7 @@ def fast_advance(dyn, t_end, commands, forces, jump=False) -> bool:
         return False
     dyn.dofs.maps()
     if st is None:
-        from .kernels import announce_compile
+        from .kernel_assembler import announce_compile
 
         announce_compile((fast_step.interval,))
     if st is None or st.key != _key(dyn):

@@ -48,7 +48,7 @@ def test_disable_jit_runs_the_same_code():
 
 
 def test_cold_cache_announces_compilation_once(tmp_path):
-    code = "from epcontrol.fem import kernels; kernels.announce_compile(); kernels.announce_compile()"
+    code = "from epcontrol.fem import kernel_assembler as k; k.announce_compile(); k.announce_compile()"
     cold = _run(code, NUMBA_CACHE_DIR=str(tmp_path))
     assert cold.stderr.count("compiling FE kernels") == 1
     _run(TINY)  # compiles into (or loads from) the normal cache
@@ -227,7 +227,12 @@ def test_every_compiled_source_is_in_the_cache_key():
             direct.append(rel)
     assert not direct  # a numba decorator outside epcontrol.jit would bypass the keyed cache
     assert {"laws.py", "fem/kernels.py", "fem/fast_step.py"} <= users
-    assert users | {"jit.py", "fem/tensor.py"} == set(jit.sources())
+    assert users | {"jit.py", *jit.COMPILED_ELSEWHERE, *jit.FROZEN_INTO_COMPILED} == set(jit.sources())
+    # the materials' packings are frozen into the compiled kernels: a changed packing is a new key
+    assert all((pkg / f).is_file() for f in jit.FROZEN_INTO_COMPILED)
+    packings = {p.relative_to(pkg).as_posix() for p in (pkg / "fem" / "materials").glob("*.py")
+                if "Packing(" in p.read_text()}
+    assert packings <= set(jit.FROZEN_INTO_COMPILED)
 
 
 def test_the_decorator_refuses_a_source_outside_the_key():

@@ -102,10 +102,10 @@ def test_parallel_element_matrices_equal_serial_bit_for_bit(monkeypatch, tangent
     """The threaded kernel (cells in parallel, scattered serially) gives the serial result exactly,
     over several chunks of cells, and reports the same inverted cells."""
     from epcontrol.errors import InvertedElementError
-    from epcontrol.fem import kernels
+    from epcontrol.fem import kernel_assembler
 
-    monkeypatch.setattr(kernels, "PARALLEL_MIN_CELLS", 1)
-    monkeypatch.setattr(kernels, "PARALLEL_CHUNK", 7)
+    monkeypatch.setattr(kernel_assembler, "PARALLEL_MIN_CELLS", 1)
+    monkeypatch.setattr(kernel_assembler, "PARALLEL_CHUNK", 7)
     b = two_bundle_body()
     ka = b.assembler.compiled_path
     u = np.random.default_rng(7).normal(scale=3e-4, size=b.n_dof)

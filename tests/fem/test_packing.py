@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epcontrol.fem import kernels
+from epcontrol.fem import kernel_assembler, kernels
 from epcontrol.fem import mesh as fem_mesh
 from epcontrol.fem.assembly import Assembler
 from epcontrol.fem.body import Body
@@ -34,7 +34,7 @@ LAWS = {
 @pytest.mark.parametrize("name", list(LAWS))
 def test_the_kernel_row_is_the_declared_packing(name):
     mat, _ = LAWS[name]
-    code, row, _, _ = kernels.material_row(mat)
+    code, row, _, _ = kernel_assembler.material_row(mat)
     P = type(mat).packing
     assert row.shape == (kernels.N_PAR,)
     np.testing.assert_array_equal(row[:P.size], P.values(mat))
@@ -47,12 +47,12 @@ def test_the_kernel_row_is_the_declared_packing(name):
 
 
 def test_the_encoded_entries():
-    iso = kernels.material_row(LAWS["dlm"][0])[1]
-    full = kernels.material_row(LAWS["dlm_delayed"][0])[1]
+    iso = kernel_assembler.material_row(LAWS["dlm"][0])[1]
+    full = kernel_assembler.material_row(LAWS["dlm_delayed"][0])[1]
     s = DLMActive.packing.slot("stretch")
     assert (iso[s], full[s]) == (1.0, 0.0)
-    off = kernels.material_row(LAWS["hill"][0])[1]
-    on = kernels.material_row(LAWS["hill_fv"][0])[1]
+    off = kernel_assembler.material_row(LAWS["hill"][0])[1]
+    on = kernel_assembler.material_row(LAWS["hill_fv"][0])[1]
     P = HillActive.packing
     assert (on[P.slot("use_fv")], off[P.slot("use_fv")]) == (1.0, 0.0)
     np.testing.assert_array_equal(off[P.slot("fv"):P.slot("fv") + 5], (1.0, 0.0, 0.0, 0.0, 0.0))
@@ -69,10 +69,10 @@ def test_the_compiled_kernels_read_the_declared_positions():
 def test_a_stale_compiled_layout_is_refused(monkeypatch):
     """A packing that moved since the kernels were compiled is caught, not read at the old places."""
     kernels.compiled_layout()  # compiled (or loaded) with today's positions
-    monkeypatch.setattr(kernels, "_layout_checked", [])
+    monkeypatch.setattr(kernel_assembler, "_layout_checked", [])
     monkeypatch.setattr(kernels, "DLM_MU", kernels.DLM_MU + 1)  # as if the DLM's packing had moved µ
     with pytest.raises(RuntimeError, match="packings"):
-        kernels.material_row(LAWS["dlm"][0])
+        kernel_assembler.material_row(LAWS["dlm"][0])
 
 
 def test_packing_declaration_errors():
