@@ -21,6 +21,13 @@ Semantics are those of :class:`gymnasium.vector.SyncVectorEnv` (gymnasium 1.x):
 * a numerical failure ends only that env's episode (``truncated[i]``, its reason in
   ``info["failure"][i]`` and ``info["failure_type"][i]``, masks ``_failure`` / ``_failure_type``).
 
+The batch of actions is checked by the envs before any env steps (an error names the env:
+``actions[1][0]``).  A call stopped half-way -- a KeyboardInterrupt at any moment, or an env
+raising while the others stepped -- leaves the envs possibly at different steps: the vector env
+is then *broken* and every call but ``reset()`` (of all envs: it first waits for the env steps
+still running in the workers) and ``close()`` raises :class:`BrokenVectorEnvError`.  A call that
+returned, or an interrupt between calls, leaves it consistent.
+
 The work of the envs is independent, so env i's trajectory is that of the single env with the
 same seed and actions, whatever ``num_threads``.
 """
@@ -38,8 +45,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
-from ..checks import check_int
-from ..errors import InputError
+from ..checks import check_bool, check_int
+from ..errors import EpcontrolError, InputError
 from .base import EpisodeHorizon
 
 
@@ -70,56 +77,110 @@ def default_threads() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
+class BrokenVectorEnvError(EpcontrolError, RuntimeError):
+    """A vector env call stopped half-way (a KeyboardInterrupt, or an env raised while the
+    others stepped): its envs may stand at different steps, so every call but ``reset()`` (of
+    all envs) and ``close()`` raises this."""
+
+
+class _Call:
+    """One :meth:`_Workers.map` call as its helper threads see it: ``open`` until the caller
+    closes it, ``active`` helpers inside it.  The state is in the object, not in tokens to
+    consume, so a wait cut short by a KeyboardInterrupt loses nothing: :meth:`close` again."""
+
+    __slots__ = ("lock", "idle", "open", "active")
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.idle = threading.Condition(self.lock)
+        self.open = True
+        self.active = 0
+
+    def enter(self) -> bool:
+        """A helper starts its share of the call (False: the call is closed, skip it)."""
+        with self.lock:
+            if self.open:
+                self.active += 1
+            return self.open
+
+    def leave(self) -> None:
+        with self.lock:
+            self.active -= 1
+            if self.active == 0:
+                self.idle.notify_all()
+
+    def close(self) -> None:
+        """No helper enters after this; wait until those inside have left (idempotent)."""
+        with self.lock:
+            self.open = False
+            while self.active:
+                self.idle.wait()
+
+
 class _Workers:
     """``num_threads − 1`` persistent worker threads plus the caller's: :meth:`map` runs
     ``fn(0) … fn(n − 1)`` on all of them, each thread taking the next index from a shared
-    counter (no per-item dispatch, the caller works too, uneven items balance out)."""
+    counter (no per-item dispatch, the caller works too, uneven items balance out).
+
+    A call cut short in the caller (KeyboardInterrupt) is closed: no helper takes another item,
+    and the next :meth:`map` (or :meth:`settle`, :meth:`shutdown`) first waits for the items
+    still running, so two threads never run items of different calls at once."""
 
     def __init__(self, num_threads: int):
         self._tasks = [queue.SimpleQueue() for _ in range(num_threads - 1)]
-        self._done: queue.SimpleQueue = queue.SimpleQueue()
+        self._call: _Call | None = None
         self._threads = [threading.Thread(target=self._serve, args=(q,), daemon=True,
                                           name=f"epcontrol-env-{k + 1}") for k, q in enumerate(self._tasks)]
         for t in self._threads:
             t.start()
 
-    def _serve(self, tasks):
-        while True:
-            job = tasks.get()
-            if job is None:
-                return
-            try:
-                job()
-            finally:
-                self._done.put(None)
+    @staticmethod
+    def _serve(tasks):
+        while (job := tasks.get()) is not None:
+            call, work = job
+            if call.enter():
+                try:
+                    work()
+                finally:
+                    call.leave()
+
+    def settle(self) -> None:
+        """Wait for the items of an interrupted call that are still running (no-op otherwise)."""
+        if self._call is not None:
+            self._call.close()
+            self._call = None
 
     def map(self, fn, n: int) -> list:
         """``[fn(i) for i in range(n)]`` (in order); every call runs, then the exception of the
         lowest index that raised is raised."""
+        self.settle()
         results: list = [None] * n
         errors: list = []
         counter = itertools.count()  # next() is atomic under the GIL
+        call = _Call()
 
-        def work():
-            while (i := next(counter)) < n:
+        def work(caller: bool = False):
+            while call.open and (i := next(counter)) < n:
                 try:
                     results[i] = fn(i)
                 except BaseException as e:  # noqa: BLE001 - re-raised below
                     errors.append((i, e))
+                    if not isinstance(e, Exception):  # KeyboardInterrupt, SystemExit: stop the call
+                        call.open = False
+                        if caller:
+                            raise
 
-        helpers = self._tasks[:n - 1]
-        for q in helpers:
-            q.put(work)
-        try:
-            work()
-        finally:
-            for _ in helpers:
-                self._done.get()
+        self._call = call
+        for q in self._tasks[:n - 1]:
+            q.put((call, work))
+        work(caller=True)  # a KeyboardInterrupt here leaves the call to settle()
+        self.settle()  # every index is taken: wait for the helpers still inside
         if errors:
             raise min(errors, key=lambda x: x[0])[1]
         return results
 
     def shutdown(self):
+        self.settle()
         for q in self._tasks:
             q.put(None)
         for t in self._threads:
@@ -147,8 +208,9 @@ class ThreadVectorEnv(VectorEnv):
         threads = _count("num_threads", num_threads, allow_none=True)
         self.num_threads = min(default_threads() if threads is None else threads, self.num_envs)
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
-        self.copy = bool(copy)
+        self.copy = check_bool("copy", copy)
         self._pool = None
+        self._broken: str | None = None  # why the envs may differ; None: consistent
 
         def make():  # EpisodeHorizon: the env places its task (load pulses) within max_episode_steps
             return EpisodeHorizon(gym.make(env_id, **env_kwargs))
@@ -208,7 +270,27 @@ class ThreadVectorEnv(VectorEnv):
             raise InputError(f"seed list needs num_envs = {self.num_envs} entries", key="seed", value=seed)
         return seeds
 
+    # --- consistency ------------------------------------------------------------------------
+    def _check_usable(self) -> None:
+        if self._broken is not None:
+            raise BrokenVectorEnvError(f"{self!r}: {self._broken}, so its envs may stand at different steps; "
+                                       "call reset() (all envs) or make a new vector env")
+
+    def _guarded(self, what: str, run):
+        """``run()`` with the env marked broken until it returns (set first: an interrupt at
+        any point leaves the mark, never a half-updated env that looks consistent)."""
+        self._broken = f"{what} did not finish"
+        try:
+            out = run()
+        except BaseException as e:
+            self._broken = f"{what} was stopped by {type(e).__name__}: {e}".rstrip(": ")
+            raise
+        self._broken = None
+        return out
+
     def reset(self, *, seed=None, options: dict | None = None):
+        """Reset (all envs, or those of ``options["reset_mask"]``); a broken env (see
+        :class:`BrokenVectorEnvError`) takes only a reset of all envs, which makes it whole."""
         seeds = self._seeds(seed)
         options = dict(options) if options else {}
         mask = options.pop("reset_mask", None)
@@ -218,7 +300,13 @@ class ThreadVectorEnv(VectorEnv):
                   and mask.any()):
             raise InputError("options['reset_mask'] must be a bool array of shape (num_envs,) with a True",
                              key="options.reset_mask", value=mask)
-        env_options = options or None
+        if not mask.all():
+            self._check_usable()
+        if self._pool is not None:
+            self._pool.settle()  # an interrupted call's last env steps end before the envs reset
+        return self._guarded("reset()", lambda: self._reset(seeds, mask, options or None))
+
+    def _reset(self, seeds, mask, env_options):
         idx = np.nonzero(mask)[0].tolist()
         results = self._map(lambda i: self.envs[i].reset(seed=seeds[i], options=env_options), idx)
         for i, (obs, _) in zip(idx, results):
@@ -234,18 +322,40 @@ class ThreadVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and self._autoreset_envs[i]:
             obs, info = env.reset()
             return obs, 0.0, False, False, info, None
-        if self.autoreset_mode == AutoresetMode.DISABLED and self._autoreset_envs[i]:
-            raise RuntimeError(f"env {i} ended its episode and autoreset is disabled: reset it first "
-                               "(options={'reset_mask': ...})")
         obs, reward, terminated, truncated, info = env.step(action)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and (terminated or truncated):
             return obs, reward, terminated, truncated, info, env.reset()
         return obs, reward, terminated, truncated, info, None
 
+    def _check_actions(self, actions: list) -> None:
+        """Every action that will be stepped, checked by its env before any env steps (an error
+        names the env); autoreset envs ignore theirs.  Raises for an ended episode without
+        autoreset."""
+        ends = self._autoreset_envs
+        if self.autoreset_mode == AutoresetMode.DISABLED and ends.any():
+            i = int(np.nonzero(ends)[0][0])
+            raise RuntimeError(f"env {i} ended its episode and autoreset is disabled: reset it first "
+                               "(options={'reset_mask': ...})")
+        for i, a in enumerate(actions):
+            check = getattr(self.envs[i].unwrapped, "check_action", None)
+            if check is None or (ends[i] and self.autoreset_mode == AutoresetMode.NEXT_STEP):
+                continue
+            try:
+                check(a)
+            except InputError as e:
+                key = str(e.key or "action")
+                raise InputError(f"env {i}: {e.message}", key=f"actions[{i}]" + key.removeprefix("action"),
+                                 value=e.value, allowed=e.allowed) from None
+
     def step(self, actions):
+        self._check_usable()
         actions = list(iterate(self.action_space, actions))
         if len(actions) != self.num_envs:
             raise InputError(f"actions need num_envs = {self.num_envs} rows", key="actions", value=len(actions))
+        self._check_actions(actions)
+        return self._guarded("step()", lambda: self._step(actions))
+
+    def _step(self, actions: list):
         results = self._map(lambda i: self._step_one(i, actions[i]), range(self.num_envs))
         env_infos = []
         for i, (obs, reward, terminated, truncated, info, reset_pair) in enumerate(results):
@@ -308,6 +418,7 @@ class ThreadVectorEnv(VectorEnv):
 
     def call(self, name: str, *args, **kwargs) -> tuple:
         """Call (or read) ``name`` on every env's unwrapped-through-wrappers object."""
+        self._check_usable()
         out = []
         for env in self.envs:
             f = env.get_wrapper_attr(name)
@@ -315,22 +426,24 @@ class ThreadVectorEnv(VectorEnv):
         return tuple(out)
 
     def get_attr(self, name: str) -> tuple:
+        self._check_usable()
         return tuple(env.get_wrapper_attr(name) for env in self.envs)
 
     def set_attr(self, name: str, values) -> None:
         if not isinstance(values, (list, tuple)):
             values = [values] * self.num_envs
+        self._check_usable()
         if len(values) != self.num_envs:
             raise InputError(f"set_attr needs num_envs = {self.num_envs} values", key=name, value=len(values))
         for env, v in zip(self.envs, values):
             env.set_wrapper_attr(name, v)
 
     def close_extras(self, **kwargs):
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown()  # after the last env step still running, before the envs close
+            self._pool = None
         for env in getattr(self, "envs", []):
             env.close()
-        if getattr(self, "_pool", None) is not None:
-            self._pool.shutdown()
-            self._pool = None
 
     def __repr__(self) -> str:
         return f"ThreadVectorEnv({self.env_id}, num_envs={self.num_envs}, num_threads={self.num_threads})"
@@ -348,4 +461,4 @@ def vector_entry_point(env_id: str):
 make_pair_vector = vector_entry_point("epcontrol/MusclePair-v0")
 make_lips_vector = vector_entry_point("epcontrol/LipProtrusion-v0")
 
-__all__ = ["ThreadVectorEnv", "default_threads", "make_lips_vector", "make_pair_vector", "vector_entry_point"]
+__all__ = ["BrokenVectorEnvError", "ThreadVectorEnv", "default_threads", "make_lips_vector", "make_pair_vector", "vector_entry_point"]

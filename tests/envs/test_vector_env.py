@@ -266,3 +266,24 @@ def test_the_worker_pool_runs_every_item_in_order_and_raises_the_first_error():
     finally:
         pool.shutdown()
     assert len(threads) == 2 and not any(t.is_alive() for t in threads)  # the caller is the third
+
+
+def test_a_bad_action_for_one_env_names_it_and_no_env_steps():
+    """The batch is checked before any env steps: a NaN in env 1's action is one InputError
+    naming env 1, and envs 0 and 2 stay where they were (their clocks equal)."""
+    envs = native(3)
+    try:
+        envs.reset(seed=0)
+        envs.step(np.zeros((3, 2)))
+        bad = np.zeros((3, 2))
+        bad[1, 0] = np.nan
+        with pytest.raises(InputError, match=r"key 'actions\[1\]\[0\]': env 1: action component 0 \(R\)") as e:
+            envs.step(bad)
+        assert "\n" not in str(e.value)
+        with pytest.raises(InputError, match=r"actions\[2\]': env 2: action has the wrong shape"):
+            envs.unwrapped._check_actions([np.zeros(2), np.zeros(2), np.zeros(3)])
+        assert envs.get_attr("time") == (0.01, 0.01, 0.01)
+        obs, *_ = envs.step(np.zeros((3, 2)))  # still consistent: it steps on
+        assert envs.get_attr("time") == (0.02, 0.02, 0.02)
+    finally:
+        envs.close()
