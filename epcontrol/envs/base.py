@@ -14,7 +14,10 @@
   :class:`~epcontrol.errors.InputError` (a ``ValueError``) naming the index; components out of
   the box are clipped and counted in ``info["action_clipped"]`` (this step) and
   ``info["action_clipped_total"]`` (this episode).  ``normalize_actions=True`` exposes the box
-  as [−1, 1]ⁿ instead (affine map onto the SI box);
+  as [−1, 1]ⁿ instead (affine map onto the SI box, :meth:`FEMEnv.to_physical`; each env's
+  docstring tables both forms).  Default False: the SI boxes of the shipped results, scripts
+  and policies.  gymnasium's ``check_env`` is then silent but for its advisory that a box in
+  metres is not [−1, 1]; with ``normalize_actions=True`` it is silent;
 * **numerical failure**: a :class:`~epcontrol.errors.NumericalError` of the integrator (after
   its cut-backs) or a non-finite observation ends the episode with ``truncated=True``,
   ``info["failure"]`` (the message) and ``info["failure_type"]``; the observation is that of
@@ -63,6 +66,17 @@ from ..fem.solvers import TANGENT_REUSE, NewtonOptions
 #: control steps per episode when the env was not made by ``gymnasium.make`` with a limit
 DEFAULT_HORIZON = 100
 
+#: the shared arguments' ranges.  ``dt`` ∈ [1 µs, 0.1 s]: 1 µs is 10⁴× below the models' fastest
+#: time constants (DLM µ, activation ~10 ms) and keeps the mass term 1/(β_N·dt²) ~ 10¹² /s² far from
+#: overflow (dt = 1e-300 divided by zero); 0.1 s spans the muscles' dynamics (µ, td <= 25 ms) 4×.
+#: ``frame_skip`` <= 1000 and the control period frame_skip·dt <= 1 s: the episodes last 0.5–1 s
+#: (a longer hold is no control loop) and at ~1 ms to ~1 s per solver step 1000 take minutes.
+#: ``alpha`` <= 10⁴ /s, ``beta`` <= 1 s (C = α·M + β·K0; the tissues: 19–40 /s, 0.03–0.055 s): a
+#: damping time 1/α below 0.1 ms or β above an episode is no soft tissue.  ``max_cutbacks`` <= 30:
+#: 2⁻³⁰ ≈ 10⁻⁹ of a step, where round-off, not the step size, limits Newton.
+DT_RANGE, MAX_FRAME_SKIP, MAX_CONTROL_DT = (1.0e-6, 0.1), 1000, 1.0
+MAX_ALPHA, MAX_BETA, MAX_CUTBACKS = 1.0e4, 1.0, 30
+
 
 def _real_array(value, key: str) -> np.ndarray:
     """``value`` as a float64 array; complex, text or object input, and integers beyond the
@@ -100,8 +114,8 @@ def tell_horizon(env) -> None:
     within the episode.  gymnasium passes ``max_episode_steps`` only to the wrapper, and refuses
     registered wrappers beside a vector entry point; so the native vector env,
     :class:`~epcontrol.envs.rollout.TrajectoryLogger` (and so :func:`epcontrol.rollout`) and
-    :class:`EpisodeHorizon` call this.  A bare ``gym.make`` env keeps the registered horizon
-    (or ``env.unwrapped.horizon = N``)."""
+    :class:`EpisodeHorizon` call this.  A bare ``gym.make(id, max_episode_steps=N)`` env is not
+    told: it keeps the registered horizon (see :attr:`FEMEnv.horizon`)."""
     e = env
     while isinstance(e, gym.Wrapper):
         if isinstance(e, gym.wrappers.TimeLimit):
@@ -130,6 +144,10 @@ class FEMEnv(gym.Env):
     failure; ``normalize_actions``: expose the action box as [−1, 1]ⁿ; ``render_mode``:
     None or "rgb_array"; ``tangent_reuse``: the Newton option of the dynamics ("off",
     "krylov", "modified"; acts on bodies above the dense limit of 150 free DOFs).
+
+    Ranges (checked at construction, reasons at :data:`DT_RANGE` and below): ``dt`` 1e-6 … 0.1 s;
+    ``frame_skip`` int 1 … 1000 with frame_skip·dt <= 1 s; ``rho_inf`` 0 … 1; ``alpha`` 0 … 1e4
+    1/s; ``beta`` 0 … 1 s; ``max_cutbacks`` int 0 … 30; ``failure_penalty`` finite >= 0.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -140,9 +158,10 @@ class FEMEnv(gym.Env):
                  beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
                  normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off",
                  predictor: str = "velocity"):
-        dt = check_number("dt", dt, gt=0.0, unit="s")
-        frame_skip = check_int("frame_skip", frame_skip, ge=1)
-        failure_penalty = check_number("failure_penalty", failure_penalty, ge=0.0)
+        dt, frame_skip, rho_inf, alpha, beta, max_cutbacks, failure_penalty, normalize_actions = \
+            self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
+                                 max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
+                                 normalize_actions=normalize_actions)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise InputError("unknown render mode", key="render_mode", value=render_mode,
                              allowed=", ".join(["None"] + list(self.metadata["render_modes"])))
@@ -155,7 +174,7 @@ class FEMEnv(gym.Env):
                                                 max_cutbacks=max_cutbacks, predictor=predictor,
                                                 newton=NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse))
         self.failure_penalty = float(failure_penalty)
-        self.normalize_actions = check_bool("normalize_actions", normalize_actions)
+        self.normalize_actions = normalize_actions
         self.metadata = dict(self.metadata, render_fps=1.0 / self.control_dt)
 
         # spaces (SI box; optionally exposed as [-1, 1]^n)
@@ -179,12 +198,29 @@ class FEMEnv(gym.Env):
 
         # the model and its relaxed static state, solved once
         self.model = self.build_model()
-        self.model.equilibrate(self.relaxed_commands())
+        self._solve_relaxed()
         self._relaxed = self._snapshot()
         self.dynamics: Dynamics | None = None
         self._figure = None
         self._episode_started = False
         self._restore_relaxed()
+
+    @staticmethod
+    def check_arguments(*, dt, frame_skip, rho_inf, alpha, beta, max_cutbacks, failure_penalty,
+                        normalize_actions) -> tuple:
+        """The shared arguments checked against their ranges (:data:`DT_RANGE`, ...), in this
+        order; a task whose model is costly to build calls it first."""
+        dt = check_number("dt", dt, ge=DT_RANGE[0], le=DT_RANGE[1], unit="s")
+        frame_skip = check_int("frame_skip", frame_skip, ge=1, le=MAX_FRAME_SKIP)
+        if frame_skip * dt > MAX_CONTROL_DT * (1.0 + 1e-12):
+            raise InputError("the control period frame_skip·dt is too long", key="frame_skip",
+                             value=f"{frame_skip} x {dt:g} s", allowed=f"frame_skip·dt <= {MAX_CONTROL_DT:g} s")
+        return (dt, frame_skip, check_number("rho_inf", rho_inf, ge=0.0, le=1.0),
+                check_number("alpha", alpha, ge=0.0, le=MAX_ALPHA, unit="1/s"),
+                check_number("beta", beta, ge=0.0, le=MAX_BETA, unit="s"),
+                check_int("max_cutbacks", max_cutbacks, ge=0, le=MAX_CUTBACKS),
+                check_number("failure_penalty", failure_penalty, ge=0.0),
+                check_bool("normalize_actions", normalize_actions))
 
     # --- hooks (task subclasses) --------------------------------------------------------
     def build_model(self):  # pragma: no cover - abstract
@@ -238,15 +274,22 @@ class FEMEnv(gym.Env):
 
     @property
     def horizon(self) -> int:
-        """Episode length in control steps: the ``TimeLimit`` of ``gymnasium.make`` (its
-        ``max_episode_steps``, told by :class:`EpisodeHorizon`), else the registered value, else
-        :data:`DEFAULT_HORIZON`; settable."""
+        """Episode length in control steps, within which the task places its events (load
+        pulses): the value told (``env.unwrapped.horizon = N``, or :func:`tell_horizon`), else the
+        registered ``max_episode_steps`` of the env's id, else :data:`DEFAULT_HORIZON`; settable.
+        ``gymnasium.make(id, max_episode_steps=N)`` alone does **not** tell the env N (gymnasium
+        gives N to its ``TimeLimit`` only; the env's own ``spec`` has no limit): tell it with
+        ``EpisodeHorizon(gymnasium.make(id, max_episode_steps=N))`` or ``env.unwrapped.horizon =
+        N``; the vector env, :class:`~epcontrol.envs.rollout.TrajectoryLogger` and ``rollout`` do."""
         told = getattr(self, "_horizon", None)
         if told is not None:
             return told
         spec = self.spec
         if spec is not None and spec.max_episode_steps is not None:
             return int(spec.max_episode_steps)
+        registered = gym.registry.get(spec.id) if spec is not None else None
+        if registered is not None and registered.max_episode_steps is not None:
+            return int(registered.max_episode_steps)
         return DEFAULT_HORIZON
 
     @horizon.setter
@@ -277,6 +320,16 @@ class FEMEnv(gym.Env):
                              allowed=", ".join(self.observation_names)) from None
 
     # --- state ------------------------------------------------------------------------
+    def _solve_relaxed(self) -> None:
+        """The relaxed static state from rest: the relaxed commands and the model's dead loads
+        (e.g. the tongue's ρg) ramped together from zero.  A model holds its dead loads in its
+        body's forces from construction, and ``equilibrate`` ramps only from the current loads:
+        unramped, the whole weight falls on the first load step and no cut-back can lighten it."""
+        body = self.model.body
+        dead = body.forces.copy()
+        body.forces[...] = 0.0
+        self.model.equilibrate(self.relaxed_commands(), forces=dead)
+
     def _snapshot(self):
         return self.model.state()
 

@@ -64,6 +64,9 @@ GEOMETRIES = ("coarse", "protocol")
 #: (the lips move a few mm; their elements invert long before 2 cm)
 POSITION_MARGIN = 0.02
 VELOCITY_LIMIT = 10.0
+#: contact_penalty ∈ (0, 10⁴]: k = penalty·E·A/h, 10⁴ a contact 10⁴× stiffer than the tissue
+#: under it (the default 100), beyond which the contact rows' conditioning costs Newton its digits
+MAX_CONTACT_PENALTY = 1.0e4
 AXES = ("x", "y", "z")
 
 
@@ -71,7 +74,17 @@ class LipProtrusionEnv(FEMEnv):
     """Lips driven by the OOP: reach and hold a target protrusion (SI units).
 
     Action (``Box``, names in ``action_names``): ``lambda_OOP`` (m, DLM) or ``excitation_OOP``
-    (1, Hill).  Observation (flat ``Box``, names in ``observation_names``): the positions
+    (1, Hill), in both forms (``normalize_actions=True``: x ∈ [−1, 1] stands for
+    a = lo + (x + 1)/2·(hi − lo)):
+
+    ==========  ===================  ===========================  ============  =========
+    model       component            SI box (default)             relaxed (SI)  relaxed x
+    ==========  ===================  ===========================  ============  =========
+    "dlm"       ``lambda_OOP`` (m)   [0.6·l0, l0]                 l0            1
+    "hill"      ``excitation_OOP``   [0, 1]                       0             −1
+    ==========  ===================  ===========================  ============  =========
+
+    Observation (flat ``Box``, names in ``observation_names``): the positions
     ``<landmark>_x|y|z`` (m, face frame) and velocities ``<landmark>_vx|vy|vz`` (m/s) of the
     landmarks lip_corner, upper_lip, lower_lip; ``protrusion`` p (m); ``target`` p* (m); the
     current command (the clipped last action, SI); and for Hill ``activation_OOP``.
@@ -85,21 +98,23 @@ class LipProtrusionEnv(FEMEnv):
     ``data_dir``            None                   a Badin face data folder (then ``geometry`` must stay default)
     ``hold_lips``           "x"                    "x" (lips' inner surface slides on the teeth) | "free"
     ``contact``             "penalty"              "penalty" (upper–lower lip contact) | "none"
-    ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h)
-    ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, SPEC P5)
-    ``lc``                  None                   DLM characteristic length (m; None: l0/4)
-    ``mu``                  0.01                   DLM damping coefficient µ (s)
+    ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h; 0 < · <= 1e4)
+    ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, > 0; SPEC P5)
+    ``lc``                  None                   DLM characteristic length (m, > 0; None: l0/4)
+    ``mu``                  0.01                   DLM damping coefficient µ (s, >= 0)
     ``lambda_range``        (0.6·l0, l0)           action box of λ (m), DLM
     ``target_range``        (2e-4, 2e-3)           target protrusion range (m), sampled uniformly at reset;
                                                    reachable by both models on both lips (see below)
-    ``position_weight``     1000.0                 w_pos (1/m)
-    ``effort_weight``       0.01                   w_eff (1)
-    ``dt``                  0.005                  solver time step (s)
-    ``frame_skip``          2                      solver steps per control step (control period 10 ms)
-    ``rho_inf``             0.8                    generalised-α spectral radius
-    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values, SPEC §1.3)
-    ``max_cutbacks``        8                      step halvings before a step counts as failed
-    ``failure_penalty``     100.0                  reward_failure on a numerical failure
+    ``position_weight``     1000.0                 w_pos (1/m, >= 0)
+    ``effort_weight``       0.01                   w_eff (1, >= 0)
+    ``dt``                  0.005                  solver time step (s; 1e-6 … 0.1)
+    ``frame_skip``          2                      solver steps per control step (control period 10 ms;
+                                                   int 1 … 1000, frame_skip·dt <= 1 s)
+    ``rho_inf``             0.8                    generalised-α spectral radius (0 … 1)
+    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values, SPEC §1.3;
+                                                   0 … 1e4 /s, 0 … 1 s)
+    ``max_cutbacks``        8                      step halvings before a step counts as failed (int 0 … 30)
+    ``failure_penalty``     100.0                  reward_failure on a numerical failure (>= 0)
     ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)
     ``render_mode``         None                   None | "rgb_array" | "human" (see :mod:`.render`)
     ``tangent_reuse``       "krylov"               keep the factorised effective matrix across Newton
@@ -113,9 +128,10 @@ class LipProtrusionEnv(FEMEnv):
     slab is softer: 2 layers, the OOP in the deep one).  The default targets, up to 2 mm, are
     reachable by both models on both; on the Badin face set ``target_range`` to what it reaches.
 
-    The horizon is ``gymnasium.make(..., max_episode_steps=N)`` (registered default 50 control
-    steps = 0.5 s: the lips settle within ~0.3 s of a command step).  ``reset(options=...)``
-    accepts ``{"target": p}`` (m, inside ``target_range``).
+    The horizon is the registered 50 control steps (0.5 s: the lips settle within ~0.3 s of a
+    command step); ``gymnasium.make(..., max_episode_steps=N)`` alone does not tell the env N
+    (:attr:`~epcontrol.envs.base.FEMEnv.horizon` says how to); this task places nothing in time.
+    ``reset(options=...)`` accepts ``{"target": p}`` (m, inside ``target_range``).
     """
 
     def __init__(self, muscle_model: str = "dlm", *, geometry="coarse", data_dir=None, hold_lips: str = "x",
@@ -134,7 +150,10 @@ class LipProtrusionEnv(FEMEnv):
             raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
         self.muscle_model = muscle_model
         self.hold_lips, self.contact = hold_lips, contact
-        self.contact_penalty = check_number("contact_penalty", contact_penalty, gt=0.0)
+        self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
+                             max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
+                             normalize_actions=normalize_actions)  # before the geometry is built
+        self.contact_penalty = check_number("contact_penalty", contact_penalty, gt=0.0, le=MAX_CONTACT_PENALTY)
         self.sigma_max = check_number("sigma_max", sigma_max, gt=0.0)
         self.lc = None if lc is None else check_number("lc", lc, gt=0.0)
         self.mu = check_number("mu", mu, ge=0.0)

@@ -37,6 +37,13 @@ ACTION_NAMES = {"lambda": ["lambda_agonist", "lambda_antagonist"], "rc": ["R", "
 
 #: the pair env's muscle law: MuscleLaw's defaults but µ = 0.01 s
 DEFAULT_LAW = MuscleLaw(mu=0.01)
+#: argument ranges: ``L0`` 1 mm … 1 m (the length of a human muscle) and ``width`` 0.1 mm … L0;
+#: at most MAX_CELLS hexahedra, 2·n_length·refinement·(n_width·refinement)² (~6·10⁴ DOFs, 2500×
+#: the default 8-cell mesh: one sparse factorisation per Newton iteration of that is a meshing
+#: study, not an env step);
+#: at most MAX_LOAD_PULSES pulses per episode (10 per control step over the registered 100 steps:
+#: the load schedule holds each one and the step scans them; 10⁷ took 76 s and 2.6 GB per reset)
+L0_RANGE, MIN_WIDTH, MAX_CELLS, MAX_LOAD_PULSES = (1.0e-3, 1.0), 1.0e-4, 20_000, 1000
 #: solver step (s) and steps per 10 ms control step with a reflex delay td > 0: with td = 10 ms,
 #: 1 ms stays within 1 % of a 4× finer step, 2 ms does not (benchmarks/dt_study.py)
 DELAYED_DT, DELAYED_FRAME_SKIP = 0.001, 10
@@ -70,6 +77,18 @@ class MusclePairEnv(FEMEnv):
     λ_ant = L0 − C − R) or "activation" (Hill muscles, action = the neural excitations
     [u_ag, u_ant] ∈ [0, 1]; the activations follow first-order dynamics).
 
+    Actions, in both forms (``normalize_actions=True``: each component x ∈ [−1, 1] stands for
+    a = lo + (x + 1)/2·(hi − lo) of its SI box, :meth:`~epcontrol.envs.base.FEMEnv.to_physical`):
+
+    ==============  ====================  ==========================  ==================  =========
+    mode            components            SI box (default ranges)     relaxed (SI)        relaxed x
+    ==============  ====================  ==========================  ==================  =========
+    "lambda"        λ_ag, λ_ant (m)       [0.6·L0, 1.1·L0] each       L0, L0              0.6, 0.6
+    "rc"            R, C (m)              [−0.2·L0, 0.2·L0],          0, 0                0, −0.5
+                                          [−0.1·L0, 0.3·L0]
+    "activation"    u_ag, u_ant (1)       [0, 1] each                 0, 0                −1, −1
+    ==============  ====================  ==========================  ==================  =========
+
     Observation (flat ``Box``, names in ``observation_names``): ``displacement`` (m) and
     ``velocity`` (m/s) of the junction (mean over its nodes, along x); ``stretch_agonist``,
     ``stretch_antagonist`` (volume-mean fibre stretch, 1); ``force_agonist``,
@@ -81,11 +100,12 @@ class MusclePairEnv(FEMEnv):
     argument                default                meaning
     ======================  =====================  ==========================================================
     ``action_mode``         "lambda"               "lambda" | "rc" | "activation" (see above)
-    ``L0``                  0.1                    rest length of each muscle (m)
-    ``width``               0.01                   side of the square section (m)
-    ``n_length``            4                      cells along each muscle (mesh resolution)
-    ``n_width``             1                      cells across the section
-    ``refinement``          1                      multiplies both cell counts
+    ``L0``                  0.1                    rest length of each muscle (m; 1e-3 … 1)
+    ``width``               0.01                   side of the square section (m; 1e-4 … L0)
+    ``n_length``            4                      cells along each muscle (mesh resolution; int >= 1)
+    ``n_width``             1                      cells across the section (int >= 1)
+    ``refinement``          1                      multiplies both cell counts (int >= 1; in all at most
+                                                   :data:`MAX_CELLS` = 20 000 cells)
     ``ends``                "clamped"              "clamped" | "axial" end faces
     ``passive``             True                   passive tissue (Mooney–Rivlin, Blemker fibre, shear) on/off
     ``tissue``              ``PassiveTissue()``    the passive tissue's parameters (:class:`~epcontrol.models.PassiveTissue`)
@@ -101,10 +121,11 @@ class MusclePairEnv(FEMEnv):
     ``R_range``             (-0.2·L0, 0.2·L0)      action box of R (m), "rc" mode
     ``C_range``             (-0.1·L0, 0.3·L0)      action box of C (m), "rc" mode
     ``load_pulses``         0                      random dead-load pulses on the junction per episode
-    ``load_amplitude``      1.0                    pulse force drawn from [−a, a] (N, along x)
-    ``load_duration``       0.1                    pulse duration (s); starts uniform over the horizon
-    ``position_weight``     100.0                  w_pos (1/m)
-    ``effort_weight``       0.01                   w_eff (1)
+                                                   (int, 0 … 1000)
+    ``load_amplitude``      1.0                    pulse force drawn from [−a, a] (N, along x; >= 0)
+    ``load_duration``       0.1                    pulse duration (s, > 0); starts uniform over the horizon
+    ``position_weight``     100.0                  w_pos (1/m, >= 0)
+    ``effort_weight``       0.01                   w_eff (1, >= 0)
     ``**options``                                  the rest goes to :class:`~epcontrol.envs.base.FEMEnv`
                                                    with its defaults: ``dt`` 0.002 s (solver step;
                                                    0.001 s with td > 0), ``frame_skip`` 5 (10 with
@@ -114,7 +135,8 @@ class MusclePairEnv(FEMEnv):
                                                    ``failure_penalty`` 100, ``normalize_actions``
                                                    False, ``render_mode`` None | "rgb_array" |
                                                    "human" (:mod:`.render`), ``tangent_reuse`` "off",
-                                                   ``predictor`` "velocity" (first Newton guess)
+                                                   ``predictor`` "velocity" (first Newton guess);
+                                                   their ranges: :class:`~epcontrol.envs.base.FEMEnv`
     ======================  =====================  ==========================================================
 
     ``sigma_max``, ``lc``, ``mu``, ``td`` are shorthands: each replaces that field of the
@@ -133,10 +155,12 @@ class MusclePairEnv(FEMEnv):
     ("activation") have no reflex.
 
     The horizon is the registered 100 control steps (1 s), or the N of
-    ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it
-    (:func:`~epcontrol.envs.base.tell_horizon`: the vector env, ``TrajectoryLogger`` and
-    ``rollout`` do; a bare env: ``env.unwrapped.horizon = N``); load pulses are placed within it.  ``reset(options=...)`` accepts
-    ``{"target": x}`` (m, inside ``target_range``) and ``{"loads": [(t_start, duration,
+    ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it: a bare ``gym.make``
+    does not tell it (gymnasium gives N to its ``TimeLimit`` only), so wrap it,
+    ``EpisodeHorizon(gym.make(..., max_episode_steps=N))``, or set ``env.unwrapped.horizon = N``
+    (the vector env, ``TrajectoryLogger`` and ``rollout`` do it themselves:
+    :attr:`~epcontrol.envs.base.FEMEnv.horizon`); load pulses are placed within it.
+    ``reset(options=...)`` accepts ``{"target": x}`` (m, inside ``target_range``) and ``{"loads": [(t_start, duration,
     force), ...]}`` (s, s, N) to replace the sampled ones.
     """
 
@@ -156,11 +180,16 @@ class MusclePairEnv(FEMEnv):
             raise InputError("unknown end condition", key="ends", value=ends, allowed=", ".join(ENDS))
         n_length, n_width, refinement = (check_int(k, v, ge=1) for k, v in
                                          (("n_length", n_length), ("n_width", n_width), ("refinement", refinement)))
-        load_pulses = check_int("load_pulses", load_pulses, ge=0)
+        cells = 2 * n_length * refinement * (n_width * refinement) ** 2
+        if cells > MAX_CELLS:
+            raise InputError("the mesh has too many cells, 2·n_length·refinement·(n_width·refinement)²",
+                             key="n_length", value=f"{cells} (n_length={n_length}, n_width={n_width}, "
+                             f"refinement={refinement})", allowed=f"<= {MAX_CELLS}")
+        load_pulses = check_int("load_pulses", load_pulses, ge=0, le=MAX_LOAD_PULSES)
         self.action_mode = action_mode
         self.muscle_model = "hill" if action_mode == "activation" else "dlm"
-        self.L0 = check_number("L0", L0, gt=0.0)
-        self.width = check_number("width", width, gt=0.0)
+        self.L0 = check_number("L0", L0, ge=L0_RANGE[0], le=L0_RANGE[1], unit="m")
+        self.width = check_number("width", width, ge=MIN_WIDTH, le=self.L0, unit="m")
         self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
         self.passive = check_bool("passive", passive)
         self.tissue = _parameter_set("tissue", PassiveTissue() if tissue is None else tissue, PassiveTissue)
@@ -263,6 +292,9 @@ class MusclePairEnv(FEMEnv):
             if given is not None and not isinstance(given, (list, tuple)):
                 raise InputError("loads is a list of (t_start, duration, force) in s, s, N", key="options.loads",
                                  value=repr(given)[:60], allowed="e.g. [(0.2, 0.1, 1.0)] or []")
+            if given is not None and len(given) > MAX_LOAD_PULSES:
+                raise InputError("too many loads", key="options.loads", value=len(given),
+                                 allowed=f"at most {MAX_LOAD_PULSES} (as load_pulses)")
             for i, p in enumerate(given or []):
                 try:
                     t0, d, f = (float(v) for v in p)

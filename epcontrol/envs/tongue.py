@@ -35,9 +35,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..checks import check_interval, check_number
+from ..checks import check_bool, check_choice, check_interval, check_number
 from ..errors import InputError
-from ..models.tongue import LANDMARKS, TongueGeometry, TongueModel, TongueTissue, load_tongue
+from ..models.tongue import LANDMARKS, SIDES, TongueGeometry, TongueModel, TongueTissue, load_tongue
 from .base import FEMEnv
 
 MUSCLE_MODELS = ("dlm", "hill")
@@ -47,20 +47,24 @@ AXES = ("x", "y", "z")
 _TARGET_CACHE: dict = {}
 
 
-def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0) -> dict:
+def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0, gravity: bool = False) -> dict:
     """vowel -> (5, 3) landmark positions (m) of the Hill static equilibria for the protocol's
-    default excitations (:data:`epcontrol.protocols.tongue_vowels.DEFAULT_HILL`); cached."""
+    default excitations (:data:`epcontrol.protocols.tongue_vowels.DEFAULT_HILL`), under gravity
+    if ``gravity`` (ramped from zero with the excitations); cached."""
     from ..fem.solvers import NewtonOptions
     from ..protocols.tongue_vowels import DEFAULT_HILL
 
-    key = (str(geometry.data_dir), geometry.symmetric, bulk_ratio)
+    gravity = check_bool("gravity", gravity)
+    key = (str(geometry.data_dir), geometry.symmetric, bulk_ratio, gravity)
     if key not in _TARGET_CACHE:
-        m = TongueModel(geometry, kind="hill", tissue=TongueTissue(bulk_ratio=bulk_ratio),
+        m = TongueModel(geometry, kind="hill", tissue=TongueTissue(bulk_ratio=bulk_ratio), gravity=gravity,
                         options=NewtonOptions(rtol=1e-8, utol=1e-8))
+        dead = m.body.forces.copy()
         out = {}
         for v, exc in DEFAULT_HILL.items():
             m.reset()
-            m.equilibrate(exc, n_steps=4)
+            m.body.forces[...] = 0.0
+            m.equilibrate(exc, forces=dead, n_steps=4)
             out[v] = m.landmark_positions().copy()
         _TARGET_CACHE[key] = out
     return {k: v.copy() for k, v in _TARGET_CACHE[key].items()}
@@ -68,6 +72,16 @@ def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0) -> di
 
 class TongueEnv(FEMEnv):
     """The tongue driven by its 11 muscle groups: reach a vowel's landmark positions.
+
+    Actions, one per group (or bundle), in both forms (``normalize_actions=True``: x ∈ [−1, 1]
+    stands for a = lo + (x + 1)/2·(hi − lo)):
+
+    ==========  ======================  ==================================  ============  =========
+    model       components              SI box (default)                    relaxed (SI)  relaxed x
+    ==========  ======================  ==================================  ============  =========
+    "dlm"       ``lambda_<group>`` (m)  [0.8·l0, 1.2·l0] (``lambda_box``)   l0            0
+    "hill"      ``excitation_<group>``  [0, 0.2] (``excitation_max``)       0             −1
+    ==========  ======================  ==================================  ============  =========
 
     ======================  ===================  ==============================================================
     argument                default              meaning
@@ -78,15 +92,17 @@ class TongueEnv(FEMEnv):
     ``sides``               "together"           "together" (11 groups) | "separate" (21 bundles)
     ``targets``             None                 dict name -> (5, 3) landmark positions (m); None: /i/ /a/ /u/
     ``lambda_box``          (0.8, 1.2)           DLM action box as λ/l0
-    ``excitation_max``      0.2                  Hill action box [0, excitation_max]
-    ``position_weight``     1000.0               w_pos (1/m)
-    ``effort_weight``       0.01                 w_eff
-    ``gravity``             False                dead load ρg
-    ``dt``, ``frame_skip``  0.01, 1              solver step (s; the source's 10 ms), steps per control step
-    ``alpha``, ``beta``     40.0, 0.03           Rayleigh damping (tongue, SPEC §1.3)
-    ``rho_inf``             0.8                  generalised-α spectral radius
-    ``max_cutbacks``        6                    step halvings before a step counts as failed
-    ``failure_penalty``     100.0                reward_failure
+    ``excitation_max``      0.2                  Hill action box [0, excitation_max] (0 < · <= 1)
+    ``position_weight``     1000.0               w_pos (1/m, >= 0)
+    ``effort_weight``       0.01                 w_eff (>= 0)
+    ``gravity``             False                dead load ρg (True | False); the relaxed state and the
+                                                 default targets are then the equilibria under it
+    ``dt``, ``frame_skip``  0.01, 1              solver step (s; the source's 10 ms; 1e-6 … 0.1), steps per
+                                                 control step (int 1 … 1000, frame_skip·dt <= 1 s)
+    ``alpha``, ``beta``     40.0, 0.03           Rayleigh damping (tongue, SPEC §1.3; 0 … 1e4 /s, 0 … 1 s)
+    ``rho_inf``             0.8                  generalised-α spectral radius (0 … 1)
+    ``max_cutbacks``        6                    step halvings before a step counts as failed (int 0 … 30)
+    ``failure_penalty``     100.0                reward_failure (>= 0)
     ``normalize_actions``   False                expose the action box as [−1, 1]
     ``render_mode``         None                 None | "rgb_array"
     ``tangent_reuse``       "krylov"             Newton factorisation reuse in the dynamics
@@ -104,9 +120,13 @@ class TongueEnv(FEMEnv):
         if muscle_model not in MUSCLE_MODELS:
             raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
                              allowed=", ".join(MUSCLE_MODELS))
+        self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
+                             max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
+                             normalize_actions=normalize_actions)  # before the tongue is loaded
         self.muscle_model = muscle_model
+        self.sides = check_choice("sides", sides, SIDES)
+        self.gravity = check_bool("gravity", gravity)
         self.geometry = geometry if geometry is not None else load_tongue(data_dir, key="data_dir")
-        self.sides, self.gravity = sides, bool(gravity)
         self.lambda_box = check_interval("lambda_box", lambda_box)
         if not (0.0 < self.lambda_box[0] < 1.0 < self.lambda_box[1]):
             raise InputError("lambda_box must hold the rest ratio 1", key="lambda_box", value=self.lambda_box,
@@ -156,7 +176,7 @@ class TongueEnv(FEMEnv):
     @property
     def targets(self) -> dict:
         if self._targets_given is None:
-            self._targets_given = self._check_targets(vowel_targets(self.geometry))
+            self._targets_given = self._check_targets(vowel_targets(self.geometry, gravity=self.gravity))
         return self._targets_given
 
     # --- model ---------------------------------------------------------------------------

@@ -50,10 +50,15 @@ from ..errors import EpcontrolError, InputError
 from .base import EpisodeHorizon
 
 
+#: at most 1024 envs (and threads): each env holds its own FE model and solver workspace (MBs
+#: each), and a thread per env beyond the cores only adds switching
+MAX_ENVS = 1024
+
+
 def _count(name: str, value, *, allow_none: bool = False) -> int | None:
     if value is None and allow_none:
         return None
-    return check_int(name, value, ge=1)
+    return check_int(name, value, ge=1, le=MAX_ENVS)
 
 
 def _autoreset_mode(mode) -> AutoresetMode:
@@ -191,8 +196,8 @@ class _Workers:
 class ThreadVectorEnv(VectorEnv):
     """N envs ``gymnasium.make(env_id, **env_kwargs)`` stepped in a thread pool (see the module).
 
-    ``num_envs`` (int > 0), ``num_threads`` (int > 0; None: one per core, never more than
-    ``num_envs``), ``autoreset_mode`` ("next_step", "same_step", "disabled"), ``copy``: return
+    ``num_envs`` (int, 1 … 1024), ``num_threads`` (int, 1 … 1024; None: one per core, never more
+    than ``num_envs``), ``autoreset_mode`` ("next_step", "same_step", "disabled"), ``copy``: return
     copies of the batched observation (as SyncVectorEnv); other keyword arguments
     (``max_episode_steps``, ``render_mode``, the env's own arguments) go to ``gymnasium.make``.
     """

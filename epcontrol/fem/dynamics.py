@@ -123,7 +123,10 @@ class DynamicsOptions:
             raise InputError("unknown dynamics option predictor", key="predictor", value=self.predictor,
                              allowed="constant, velocity")
         validate(self)  # dt, rho_inf, alpha, beta, history_dt: the bounds of their fields
-        check_int("max_cutbacks", self.max_cutbacks, ge=0)
+        # dt >= 1e-9 s: the mass term 1/(β_N·dt²) stays finite (dt = 1e-300 divided by zero);
+        # max_cutbacks <= 30: 2⁻³⁰ ≈ 1e-9 of a step, below which halving cannot help
+        check_number("dt", self.dt, ge=1e-9, unit="s", owner="DynamicsOptions")
+        check_int("max_cutbacks", self.max_cutbacks, ge=0, le=30, owner="DynamicsOptions")
 
     @property
     def coefficients(self):

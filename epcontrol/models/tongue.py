@@ -71,6 +71,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import check_bool
 from ..data import require_data_dir
 from ..errors import InputError, MeshError
 from ..fem.body import Body
@@ -424,6 +425,7 @@ class TongueModel(MuscleModel):
                  contact: str = "none", contact_penalty: float = 100.0, contact_search: float = 5e-3,
                  options: NewtonOptions | None = None, model: str | None = None):
         kind = law_kind(kind, model, owner="TongueModel")
+        gravity = check_bool("gravity", gravity, owner="TongueModel")
         if sides not in SIDES:
             raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
         if contact not in CONTACT:
@@ -460,7 +462,7 @@ class TongueModel(MuscleModel):
                 m.command = gp.l0 if kind == "dlm" else 0.0
                 muscles[name] = m
         body.fix(g.fixed, (0, 1, 2))
-        self.gravity = bool(gravity)
+        self.gravity = gravity
         if gravity:
             body.add_nodal_force(np.arange(g.mesh.n_nodes), nodal_masses(body)[:, None] * GRAVITY)
         super().__init__(body, muscles, options)

@@ -52,6 +52,17 @@ def test_registered_with_its_horizon():
         assert register_envs() == []
 
 
+def test_a_made_env_knows_its_registered_horizon_and_is_told_an_override():
+    """gymnasium gives the env no time limit in its own spec: the registered 50 comes from the
+    registry (it was DEFAULT_HORIZON = 100); an override needs EpisodeHorizon (documented)."""
+    from epcontrol.envs.base import EpisodeHorizon
+
+    assert gym.make(ENV_ID).unwrapped.horizon == 50
+    assert gym.make(ENV_ID, max_episode_steps=-1).unwrapped.horizon == 50  # no TimeLimit at all
+    assert gym.make(ENV_ID, max_episode_steps=2).unwrapped.horizon == 50  # not told
+    assert EpisodeHorizon(gym.make(ENV_ID, max_episode_steps=2)).unwrapped.horizon == 2
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_check_env_passes_with_only_the_advisory_warning(model):
     env = make(model)

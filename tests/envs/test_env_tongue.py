@@ -111,3 +111,30 @@ def test_failure_truncates(geometry):
     obs, r, term, trunc, info = env.step(env.action_space.low)
     assert trunc and not term and "failure" in info and info["reward_failure"] == -100.0
     assert env.observation_space.contains(obs)
+
+
+def test_gravity_env_starts_at_the_static_equilibrium_under_its_weight(geometry):
+    """gravity=True: the relaxed state is solved with ρg ramped from zero (unramped, the first load
+    step carried the whole weight and failed); the tongue sags and a relaxed step stays put."""
+    flat = make(geometry).unwrapped
+    env = make(geometry, gravity=True).unwrapped
+    assert env.gravity is True and env.model.gravity is True
+    obs, _ = env.reset(options={"target": "up"})
+    obs_flat, _ = flat.reset(options={"target": "up"})
+    z = [env.observation_index(f"{n}_z") for n in ("tip", "blade", "dorsum", "back")]
+    sag = obs_flat[z] - obs[z]
+    assert sag.min() > 1e-4 and sag.max() < 0.01  # every landmark lower, by 0.1 mm to 1 cm
+    assert np.abs(env.model.body.forces).sum() > 0.0  # the full dead load, not a fraction
+    obs2, r, term, trunc, info = env.step(env.relaxed_action())
+    assert not trunc and np.abs(obs2[15:30]).max() < 1e-6  # at rest: the state is an equilibrium
+
+
+@pytest.mark.parametrize("value", ["no", "false", "True", 1, 0, None])
+def test_gravity_must_be_a_bool(geometry, value):
+    from epcontrol.models.tongue import TongueModel
+
+    with pytest.raises(InputError, match="gravity") as e:
+        make(geometry, gravity=value)
+    assert "\n" not in str(e.value) and "True, False" in str(e.value)
+    with pytest.raises(InputError, match="TongueModel.gravity"):
+        TongueModel(geometry, kind="dlm", gravity=value)

@@ -383,3 +383,16 @@ def test_law_and_tissue_are_parameter_sets_and_the_flat_keywords_their_shorthand
     with pytest.raises(InputError, match="key 'tissue': must be a PassiveTissue"):
         MusclePairEnv("lambda", tissue={"c10": 1.0})
     assert MusclePairEnv("activation", td=0.02, **FAST).law.td == 0.0  # Hill muscles: no reflex
+
+
+@pytest.mark.parametrize("mode, x", [("lambda", [0.6, 0.6]), ("rc", [0.0, -0.5]), ("activation", [-1.0, -1.0])])
+def test_both_action_forms_are_the_documented_ones_and_check_env_is_silent_normalised(mode, x):
+    """The docstring's table: the relaxed action in [−1, 1] form, and check_env without a word."""
+    env = make(mode, normalize_actions=True)
+    u = env.unwrapped
+    np.testing.assert_allclose(u.from_physical(u.relaxed_action()), x, atol=1e-12)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (2,), np.float64)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(u, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
