@@ -64,9 +64,9 @@ GEOMETRIES = ("coarse", "protocol")
 #: (the lips move a few mm; their elements invert long before 2 cm)
 POSITION_MARGIN = 0.02
 VELOCITY_LIMIT = 10.0
-#: contact_penalty ∈ (0, 10⁴]: k = penalty·E·A/h, 10⁴ a contact 10⁴× stiffer than the tissue
-#: under it (the default 100), beyond which the contact rows' conditioning costs Newton its digits
-MAX_CONTACT_PENALTY = 1.0e4
+#: contact_penalty ∈ (0, 10⁵]: k = penalty·E·A/h, 10³× the default 100 (the tongue contact's bound
+#: too), beyond which the contact rows' conditioning costs Newton its digits
+MAX_CONTACT_PENALTY = 1.0e5
 AXES = ("x", "y", "z")
 
 
@@ -98,7 +98,7 @@ class LipProtrusionEnv(FEMEnv):
     ``data_dir``            None                   a Badin face data folder (then ``geometry`` must stay default)
     ``hold_lips``           "x"                    "x" (lips' inner surface slides on the teeth) | "free"
     ``contact``             "penalty"              "penalty" (upper–lower lip contact) | "none"
-    ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h; 0 < · <= 1e4)
+    ``contact_penalty``     100.0                  contact stiffness factor (k = penalty·E·A/h; 0 < · <= 1e5)
     ``sigma_max``           1e5                    OOP peak active stress σmax (Pa, > 0; SPEC P5)
     ``lc``                  None                   DLM characteristic length (m, > 0; None: l0/4)
     ``mu``                  0.01                   DLM damping coefficient µ (s, >= 0)

@@ -71,7 +71,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checks import check_bool
+from ..checks import check_bool, check_number
 from ..data import require_data_dir
 from ..errors import InputError, MeshError
 from ..fem.body import Body
@@ -174,6 +174,7 @@ def _mirror_maps(mesh):
 
 def load_tongue(data_dir=None, *, symmetric: bool = False, key: str = "model.data_dir", file=None) -> TongueGeometry:
     """Read the tongue package (``data_dir`` as the config gives it; None: env var / checkout)."""
+    symmetric = check_bool("symmetric", symmetric)
     d = require_data_dir("tongue", data_dir, key=key, file=file)
     mesh = read_ansys(_need(d, "mesh/tongue.node"), _need(d, "mesh/tongue.elem"))
     if mesh.n_cells != 740 or mesh.n_nodes != 946 or len(mesh.blocks) != 1:
@@ -426,6 +427,11 @@ class TongueModel(MuscleModel):
                  options: NewtonOptions | None = None, model: str | None = None):
         kind = law_kind(kind, model, owner="TongueModel")
         gravity = check_bool("gravity", gravity, owner="TongueModel")
+        # palate contact: k = penalty·E·A/h, penalty <= 10⁵ (the tongue_vcv config's bound: beyond,
+        # the contact rows' conditioning costs Newton its digits); pairs searched within 0 < search
+        # <= 5 cm (the tongue's size: a farther palate point is no contact)
+        check_number("contact_penalty", contact_penalty, gt=0.0, le=1.0e5, owner="TongueModel")
+        check_number("contact_search", contact_search, gt=0.0, le=0.05, unit="m", owner="TongueModel")
         if sides not in SIDES:
             raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
         if contact not in CONTACT:

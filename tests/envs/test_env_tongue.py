@@ -138,3 +138,13 @@ def test_gravity_must_be_a_bool(geometry, value):
     assert "\n" not in str(e.value) and "True, False" in str(e.value)
     with pytest.raises(InputError, match="TongueModel.gravity"):
         TongueModel(geometry, kind="dlm", gravity=value)
+
+
+def test_tongue_model_and_loader_arguments_are_checked(geometry):
+    from epcontrol.models.tongue import TongueModel, load_tongue
+
+    with pytest.raises(InputError, match="key 'symmetric'"):
+        load_tongue(TONGUE, symmetric="no")  # was bool("no") = True
+    for kw, key in ((dict(contact_penalty=1e300), "contact_penalty"), (dict(contact_search=1.0), "contact_search")):
+        with pytest.raises(InputError, match=f"TongueModel.{key}"):
+            TongueModel(geometry, kind="dlm", contact="palate", **kw)
