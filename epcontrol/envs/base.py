@@ -279,8 +279,8 @@ class FEMEnv(gym.Env):
         registered ``max_episode_steps`` of the env's id, else :data:`DEFAULT_HORIZON`; settable.
         ``gymnasium.make(id, max_episode_steps=N)`` alone does **not** tell the env N (gymnasium
         gives N to its ``TimeLimit`` only; the env's own ``spec`` has no limit): tell it with
-        ``EpisodeHorizon(gymnasium.make(id, max_episode_steps=N))`` or ``env.unwrapped.horizon =
-        N``; the vector env, :class:`~epcontrol.envs.rollout.TrajectoryLogger` and ``rollout`` do."""
+        ``epcontrol.envs.base.EpisodeHorizon(gymnasium.make(id, max_episode_steps=N))`` or
+        ``env.unwrapped.horizon = N``; the vector env, ``TrajectoryLogger`` and ``rollout`` do."""
         told = getattr(self, "_horizon", None)
         if told is not None:
             return told

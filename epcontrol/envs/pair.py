@@ -157,7 +157,7 @@ class MusclePairEnv(FEMEnv):
     The horizon is the registered 100 control steps (1 s), or the N of
     ``gymnasium.make(..., max_episode_steps=N)`` once the env is told it: a bare ``gym.make``
     does not tell it (gymnasium gives N to its ``TimeLimit`` only), so wrap it,
-    ``EpisodeHorizon(gym.make(..., max_episode_steps=N))``, or set ``env.unwrapped.horizon = N``
+    ``epcontrol.envs.base.EpisodeHorizon(gym.make(..., max_episode_steps=N))``, or set ``env.unwrapped.horizon = N``
     (the vector env, ``TrajectoryLogger`` and ``rollout`` do it themselves:
     :attr:`~epcontrol.envs.base.FEMEnv.horizon`); load pulses are placed within it.
     ``reset(options=...)`` accepts ``{"target": x}`` (m, inside ``target_range``) and ``{"loads": [(t_start, duration,
