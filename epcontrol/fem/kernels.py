@@ -23,6 +23,9 @@ Material table: one row per region of the body, ``code`` (see :data:`CODES`), pa
 (0: none, 1: SR_d and rate_d given, 2: SR_d given, rate_d = the current rate), SR_d, rate_d.
 
 The table is laid out and filled by :mod:`~epcontrol.fem.kernel_assembler`.
+
+Size: one compiled call chain (point laws, cell kinematics and response, element, block) over one
+table layout; split, each part would re-declare the layout it reads.
 """
 
 from __future__ import annotations
