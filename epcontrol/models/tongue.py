@@ -70,6 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checks import check_bool, check_number
 from ..data import require_data_dir
 from ..data_files import Column, read_csv, read_ids
 from ..data_files import read_obj as read_obj_file
@@ -200,6 +201,7 @@ def load_tongue(data_dir=None, *, symmetric: bool = False, key: str = "model.dat
     Every file is read by :mod:`epcontrol.data_files` and checked (ids the mesh has, unit fibre
     directions, finite positive forces and rest lengths): a defect is one :class:`MeshError`
     line naming the file and its line."""
+    symmetric = check_bool("symmetric", symmetric)
     d = require_data_dir("tongue", data_dir, key=key, file=file)
     mesh = read_ansys(_need(d, "mesh/tongue.node"), _need(d, "mesh/tongue.elem"))
     if mesh.n_cells != 740 or mesh.n_nodes != 946 or len(mesh.blocks) != 1:
@@ -444,6 +446,12 @@ class TongueModel(MuscleModel):
                  contact: str = "none", contact_penalty: float = 100.0, contact_search: float = 5e-3,
                  options: NewtonOptions | None = None, model: str | None = None):
         kind = law_kind(kind, model, owner="TongueModel")
+        gravity = check_bool("gravity", gravity, owner="TongueModel")
+        # palate contact: k = penalty·E·A/h, penalty <= 10⁵ (the tongue_vcv config's bound: beyond,
+        # the contact rows' conditioning costs Newton its digits); pairs searched within 0 < search
+        # <= 5 cm (the tongue's size: a farther palate point is no contact)
+        check_number("contact_penalty", contact_penalty, gt=0.0, le=1.0e5, owner="TongueModel")
+        check_number("contact_search", contact_search, gt=0.0, le=0.05, unit="m", owner="TongueModel")
         if sides not in SIDES:
             raise InputError("unknown sides", key="sides", value=sides, allowed=", ".join(SIDES))
         if contact not in CONTACT:
@@ -481,7 +489,7 @@ class TongueModel(MuscleModel):
                 m.command = gp.l0 if kind == "dlm" else 0.0
                 muscles[name] = m
         body.fix(g.fixed, (0, 1, 2))
-        self.gravity = bool(gravity)
+        self.gravity = gravity
         if gravity:
             body.add_nodal_force(np.arange(g.mesh.n_nodes), nodal_masses(body)[:, None] * GRAVITY)
         super().__init__(body, muscles, options)
