@@ -65,7 +65,10 @@ def _progress(args, message) -> None:
 # run
 # --------------------------------------------------------------------------------------
 def _print_outcome(outcome) -> None:
+    """The outcome's tables (an empty one is left out) and its summary, on stdout."""
     for name, table in (outcome.tables or {}).items():
+        if getattr(table, "empty", False):
+            continue
         print(f"\n== {name} ==")
         try:
             print(table.to_string(index=False))
@@ -75,6 +78,11 @@ def _print_outcome(outcome) -> None:
         print()
         print(outcome.summary)
     sys.stdout.flush()
+
+
+def _print_results_line(folder, *, partial: bool = False) -> None:
+    """The last line of a run's or a sweep's stdout: where its results are."""
+    print(f"{'partial results' if partial else 'results'}: {folder}", flush=True)
 
 
 def _where(writer, out_dir) -> Path:
@@ -136,10 +144,12 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     except NumericalError as e:
         _progress(args, f"{cfg.name}: numerical failure after {time.perf_counter() - t0:.1f} s")
         _err(f"{cfg.name}: {e} (partial results written to {_where(writer, out_dir)})")
+        _print_results_line(_where(writer, out_dir), partial=True)
         return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"epcontrol: interrupted: {cfg.name} (partial results written to {_where(writer, out_dir)})",
               file=sys.stderr)
+        _print_results_line(_where(writer, out_dir), partial=True)
         return EXIT_INTERRUPTED
     except InputError as e:
         _err(e)
@@ -152,6 +162,7 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     _print_outcome(outcome)
     state = "finished" if outcome.ok else "FAILED"
     _progress(args, f"{cfg.name}: {state} in {elapsed:.1f} s -> {out_dir}")
+    _print_results_line(_where(writer, out_dir))
     return EXIT_OK if outcome.ok else EXIT_FAILED
 
 
@@ -264,6 +275,8 @@ def _cmd_run(args) -> int:
             if rc == EXIT_INTERRUPTED:
                 return rc
             code = max(code, rc)
+        if len(jobs) > 1:  # the default job: one folder per config under the base folder
+            _print_results_line(f"{base} ({', '.join(c.name for c, _ in jobs)}: one folder each)")
         return code
     finally:
         for lock in locks:
@@ -398,8 +411,15 @@ def cmd_mesh(args) -> int:
     import io
 
     captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):  # meshio's readers print (gmsh: a blank line)
-        m = mesh_io.read(path, allow_coincident=not args.strict)
+    try:
+        with contextlib.redirect_stdout(captured):  # meshio's readers print (gmsh: a blank line)
+            m = mesh_io.read(path, allow_coincident=not args.strict)
+    except MeshError as e:
+        if args.strict and e.allowed and "allow_coincident" in e.allowed:  # the hint in CLI terms
+            raise MeshError(e.message, file=e.file, key=e.key, value=e.value,
+                            allowed=e.allowed.split(":")[0] + ": merge them, or run without --strict to read "
+                            "them as a slit") from None
+        raise
     for line in captured.getvalue().splitlines():
         if line.strip():
             print(f"epcontrol: warning: meshio: {line.strip()}", file=sys.stderr)
@@ -556,6 +576,7 @@ def cmd_sweep(args) -> int:
     elif report.exit_code == EXIT_FAILED:
         _err(f"sweep {sweep.name}: every point failed (see {report.out_dir / 'status.csv'})")
     sys.stderr.flush()
+    _print_results_line(report.out_dir, partial=bool(report.interrupted))
     return report.exit_code
 
 

@@ -111,6 +111,44 @@ def test_default_out_dir_and_set(tmp_path, capsys, monkeypatch):
     assert capsys.readouterr().err == ""  # --quiet
 
 
+def last_line(text: str) -> str:
+    return [ln for ln in text.splitlines() if ln.strip()][-1]
+
+
+def test_stdout_ends_with_the_results_folder(tmp_path, capsys):
+    """A user who reads only stdout (or a script taking its last line) learns where the results are,
+    also after a failed check or a numerical failure (partial results)."""
+    out = tmp_path / "out"
+    assert main(["run", str(make_config(tmp_path, n=2)), "--out", str(out), "-q"]) == 0
+    assert last_line(capsys.readouterr().out) == f"results: {out}"
+    out = tmp_path / "failed"
+    assert main(["run", str(make_config(tmp_path, mode="fail")), "--out", str(out), "-q"]) == 1
+    assert last_line(capsys.readouterr().out) == f"results: {out}"
+    out = tmp_path / "numerical"
+    assert main(["run", str(make_config(tmp_path, mode="numerical")), "--out", str(out), "-q"]) == 1
+    assert last_line(capsys.readouterr().out) == f"partial results: {out}"
+
+
+def test_default_job_stdout_ends_with_its_folders(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    a, b = make_config(tmp_path, name="job_a", n=1), make_config(tmp_path, name="job_b", n=2)
+    monkeypatch.setattr(protocols, "DEFAULT_JOB", (str(a), str(b)))
+    assert main(["run", "-q"]) == 0
+    out = capsys.readouterr().out
+    assert f"results: {Path('results') / 'job_a'}" in out.splitlines()
+    assert last_line(out) == "results: results (job_a, job_b: one folder each)"
+
+
+def test_an_empty_table_is_not_printed(capsys):
+    from epcontrol.cli import _print_outcome
+
+    _print_outcome(protocols.RunOutcome(tables={"pulse": pd.DataFrame([]), "demo": pd.DataFrame({"i": [1]})},
+                                        summary="done"))
+    out = capsys.readouterr().out
+    assert "Empty DataFrame" not in out and "== pulse ==" not in out
+    assert "== demo ==" in out and last_line(out) == "done"
+
+
 def test_exit_2_on_invalid_config(tmp_path, capsys):
     cfg = make_config(tmp_path, scale=-1.0)
     out = tmp_path / "out"
@@ -360,6 +398,8 @@ def test_mesh_reads_back_what_epcontrol_writes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert_one_line_error(err)
     assert "coincide" in err
+    # the hint names what a CLI user can do, not the Python argument
+    assert "allow_coincident" not in err and "without --strict" in err
 
 
 def test_mesh_of_a_folder_with_a_node_elem_pair_and_no_blank_line(tmp_path, capsys):
