@@ -383,7 +383,11 @@ def run(config, writer) -> RunOutcome:
     _figure(df, params, writer)
     checked = df[df.tolerance.notna()]
     failed = checked[~(checked.rel_error <= checked.tolerance)]
-    summary = (f"verification: {len(checked) - len(failed)}/{len(checked)} cases within tolerance"
+    informative = df[df.tolerance.isna()]
+    summary = (f"verification: {len(checked) - len(failed)}/{len(checked)} checked rows within tolerance"
+               + (f", {len(informative)} informative row(s) without a tolerance "
+                  f"({', '.join(dict.fromkeys(informative.case))})" if len(informative) else "")
+               + f"; {len(df)} rows from {len(CASES)} cases"
                + (f"; FAILED: {', '.join(f'{c}[{p}]' for c, p in zip(failed.case, failed.parameter))}"
                   if len(failed) else ""))
     return RunOutcome(ok=len(failed) == 0, tables={"verification": df}, summary=summary)

@@ -3,7 +3,9 @@ a broken tangent is caught, and bad input exits with code 2 and a one-line messa
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import subprocess
 import sys
 
@@ -22,9 +24,23 @@ FAST = ["--set", "locking.coarse=8", "--set", "locking.fine=16"]
 @pytest.fixture(scope="module")
 def verification_csv(tmp_path_factory):
     out = tmp_path_factory.mktemp("verif") / "verification"
-    code = cli.main(["run", "verification", "--out", str(out), "-q", *FAST])
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code = cli.main(["run", "verification", "--out", str(out), "-q", *FAST])
     assert code == 0
+    (out.parent / "stdout.log").write_text(stdout.getvalue())  # beside the results, for the summary test
     return pd.read_csv(out / "verification.csv"), out
+
+
+def test_summary_counts_the_rows_it_prints(verification_csv):
+    """The summary's numbers add up to the printed table: checked rows + informative rows = all rows."""
+    df, out = verification_csv
+    text = (out.parent / "stdout.log").read_text()
+    table = text.split("== verification ==")[1].strip().split("\n\n")[0].splitlines()
+    assert len(table) - 1 == len(df)  # header + one line per row
+    checked, informative = int(df.tolerance.notna().sum()), int(df.tolerance.isna().sum())
+    assert f"verification: {checked}/{checked} checked rows within tolerance, {informative} informative row(s) " \
+           f"without a tolerance (locking_displacement); {len(df)} rows from {len(V.CASES)} cases" in text
 
 
 def test_every_case_within_tolerance(verification_csv):
