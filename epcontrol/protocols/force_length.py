@@ -52,7 +52,7 @@ Summary (``force_length_summary.csv`` and the printed table), per λ:
   fails (exit code 1) if it exceeds ``tolerance`` (0.5 %) for any λ.
 * ``threshold_shift_mm``: the shift of the effective threshold λ*_eff − λ of the total DLM,
   with λ*_eff = l_dlm_total − lc·ln(1 + F/Fmax) at the lowest swept force (where the curve
-  leaves its threshold), in mm.  SPEC P1 expects > 0 (λ* rises: the compressed tissue pushes
+  leaves its threshold), in mm.  Expected: > 0 (λ* rises: the compressed tissue pushes
   back) for λ below the rest length and < 0, growing, above it.
 * ``mean_shift_mm``: the mean over the sweep of (l_dlm_total − l_ic) at equal force.
   ``shift_below_rest_mm`` /
@@ -218,9 +218,9 @@ def summarise(df: pd.DataFrame, p: ForceLengthParams) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
 
 
-def _spec_check(summary: pd.DataFrame, l0: float) -> str:
-    """SPEC P1's shift expectation, λ by λ: > 0 for λ < l0, < 0 for λ > l0, |shift| growing
-    with |λ − l0| on each side (informative; it does not fail the run)."""
+def _shift_check(summary: pd.DataFrame, l0: float) -> str:
+    """The expected threshold shift, λ by λ: > 0 for λ < l0 (the compressed tissue pushes back),
+    < 0 for λ > l0, |shift| growing with |λ − l0| on each side (informative; it does not fail the run)."""
     s = summary.dropna(subset=["threshold_shift_mm"])
     bad = [f"{lam:g} m ({sh:+.4g} mm)" for lam, sh in zip(s["lambda"], s.threshold_shift_mm)
            if (lam < l0 and not sh > 0) or (lam > l0 and not sh < 0)]
@@ -230,7 +230,8 @@ def _spec_check(summary: pd.DataFrame, l0: float) -> str:
         mag = side.threshold_shift_mm.abs().to_numpy()
         if len(mag) > 1 and not np.all(np.diff(mag) > 0):
             bad.append(f"|shift| not growing with |λ − l0| on the {name} side")
-    return "as SPEC P1 expects" if not bad else "differs from SPEC P1 for: " + "; ".join(bad)
+    expected = "> 0 below the rest length, < 0 above it, growing with |λ − l0|"
+    return f"as expected ({expected})" if not bad else f"not as expected ({expected}) for: " + "; ".join(bad)
 
 
 # --- figures ----------------------------------------------------------------------------
@@ -326,7 +327,7 @@ def run(config, writer) -> RunOutcome:
     text = (f"force_length: dlm_active vs IC max relative length error {worst:.3g} "
             f"({'within' if ok else 'EXCEEDS'} {p.tolerance:g} for "
             f"{int(summary.within_tolerance.sum())}/{len(summary)} λ); "
-            f"threshold shift of dlm_total (mm, λ in mm) {shifts}: {_spec_check(summary, p.length)}")
+            f"threshold shift of dlm_total (mm, λ in mm) {shifts}: {_shift_check(summary, p.length)}")
     return RunOutcome(ok=ok, tables={"force_length (per λ)": summary}, summary=text)
 
 

@@ -136,6 +136,16 @@ def test_threshold_shift_positive_at_lambda_0_09(run_default):
     assert _shifts(summary)[0.09] > 0
 
 
+def test_shift_check_says_what_it_checks_in_plain_words():
+    """The summary's shift verdict states the expectation itself, naming no document."""
+    ok = pd.DataFrame({"lambda": [0.08, 0.09, 0.11, 0.12], "threshold_shift_mm": [0.5, 0.2, -0.1, -0.3]})
+    text = FL._shift_check(ok, 0.1)
+    assert text.startswith("as expected (> 0 below the rest length, < 0 above it") and "SPEC" not in text
+    bad = ok.assign(threshold_shift_mm=[0.5, 0.2, 0.1, -0.3])
+    text = FL._shift_check(bad, 0.1)
+    assert text.startswith("not as expected") and "0.11 m (+0.1 mm)" in text and "SPEC" not in text
+
+
 def test_bad_lambda_exits_2(tmp_path, capsys):
     code = cli.main(["run", "force_length", "--out", str(tmp_path / "bad"), "-q", "--set", "lambdas=[-0.1]"])
     assert code == 2
