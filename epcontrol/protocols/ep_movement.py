@@ -265,10 +265,13 @@ def _figures(writer, df, holds):
     conds = list(dict.fromkeys(df.condition))
     col = _condition_colours(conds)
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    commands = []  # a condition with the same commands as an earlier one (td = 0) would hide its lines
     for cond, d in df.groupby("condition", sort=False):
         name = "Hill (activations, PD on position)" if cond == "hill" else f"DLM, {cond}"
         axes[0].plot(d.time, d.displacement * 1e3, color=col[cond], label=name)
-        if d.lambda_agonist.notna().any():
+        key = (tuple(d.time), tuple(d.lambda_agonist), tuple(d.lambda_antagonist))
+        if d.lambda_agonist.notna().any() and key not in commands:
+            commands.append(key)
             axes[1].plot(d.time, d.lambda_agonist * 1e3, color=col[cond])
             axes[1].plot(d.time, d.lambda_antagonist * 1e3, "--", color=col[cond])
         axes[2].plot(d.time, d.force_agonist, color=col[cond])
@@ -377,7 +380,8 @@ def run_ep_movement(config, writer) -> RunOutcome:
     if delay_pair:
         a, b = (df[df.condition == c] for c in delay_pair)
         lines.append(_overshoot_text(a, b, sequences[0][1], first_x_eq[1]))
-    return RunOutcome(ok=ok, tables={"holds": hdf, "pulse": pd.DataFrame(pulses)}, summary="\n".join(lines))
+    tables = {"holds": hdf, **({"pulse": pd.DataFrame(pulses)} if pulses else {})}  # no load pulse: no table
+    return RunOutcome(ok=ok, tables=tables, summary="\n".join(lines))
 
 
 def overshoot(df_condition, seq: EPSequence, x_eq: list, target: int = 1) -> float:

@@ -72,6 +72,20 @@ def test_rc_script_config_and_bad_scripts(tmp_path, capsys):
     assert "mine.csv:3" in err and "hold" in err and len(err.strip().splitlines()) == 1
 
 
+def test_rc_script_prints_no_empty_pulse_table_and_names_its_folder(tmp_path, capsys):
+    """Without a load pulse there is no pulse table to print; stdout ends with the results folder."""
+    script = tmp_path / "short.csv"
+    script.write_text("shift,hold,R,C\n0,0.05,0.0,0.01\n0.05,0.25,-0.002,0.01\n")
+    out = tmp_path / "o"
+    code = main(["run", "rc_script", "--out", str(out), "-q", "--set", f'script="{script}"',
+                 *sum((["--set", s] for s in ("model.n_length=4", "model.n_width=1", "dynamics.dt=0.0025")), [])])
+    stdout = capsys.readouterr().out
+    assert code == 0
+    assert "Empty DataFrame" not in stdout and "== pulse ==" not in stdout and "== holds ==" in stdout
+    assert stdout.strip().splitlines()[-1] == f"results: {out}"
+    assert not (out / "pulse.csv").exists()
+
+
 def test_a_failed_run_still_writes_the_trajectory(tmp_path, capsys):
     out = tmp_path / "fail"
     code = main(["run", "ep_movement", "--out", str(out), *sum((["--set", s] for s in SMALL), []),
