@@ -11,7 +11,8 @@ units on every axis, legends outside the data, text readable at the saved size.
 
 from __future__ import annotations
 
-__all__ = ["COLOURS", "LABELS", "colour", "label", "legend_outside", "pyplot"]
+__all__ = ["COLOURS", "LABELS", "colour", "figure_legend", "label", "legend_outside", "model_style", "plot_reach",
+           "pyplot"]
 
 #: the same colour for the same model or part in every figure (colour-blind safe, Okabe–Ito)
 COLOURS = {
@@ -64,6 +65,12 @@ def colour(key: str, default: str | None = None) -> str:
     return COLOURS.get(key, default or "#555555")
 
 
+def model_style(model: str) -> dict:
+    """Line colour and style of a muscle model in figures that set DLM against Hill: Hill solid,
+    DLM dashed, each in its colour of :data:`COLOURS`."""
+    return dict(color=colour(model), ls="-" if model == "hill" else "--")
+
+
 def label(key: str) -> str:
     return LABELS.get(key, key.replace("_", " "))
 
@@ -77,3 +84,42 @@ def legend_outside(ax, where: str = "right", **kw):
         ncol = kw.pop("ncol", min(len(handles), 2))
         return ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol, **kw)
     return ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, **kw)
+
+
+def figure_legend(fig, handles, labels, where: str = "below", ncol: int | None = None, **kw):
+    """One legend for the whole figure, below (``"below"``) or right of (``"right"``) every panel,
+    and the panels laid out (``tight_layout``) in the room left: never over the data."""
+    if not handles:
+        fig.tight_layout()
+        return None
+    if where == "below":
+        leg = fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 0.0),
+                         ncol=ncol or min(len(handles), 3), **kw)
+    else:
+        leg = fig.legend(handles, labels, loc="center right", bbox_to_anchor=(1.0, 0.5), ncol=ncol or 1, **kw)
+    fig.canvas.draw()
+    box = leg.get_window_extent().transformed(fig.transFigure.inverted())
+    if where == "below":
+        fig.tight_layout(rect=(0.0, box.height + 0.01, 1.0, 1.0))
+    else:
+        fig.tight_layout(rect=(0.0, 0.0, 1.0 - box.width - 0.01, 1.0))
+    return leg
+
+
+def plot_reach(df, ax=None, *, name: str = "junction", model: str = "dlm", target: bool = True):
+    """A reach of the pair env (a rollout table: ``time`` s, ``displacement`` and ``target`` m):
+    the junction displacement and its target in mm against time in s; returns the axes.
+
+        df = epcontrol.rollout(env, controller, seed=0)
+        plot_reach(df).figure.savefig("reach.png")
+    """
+    if ax is None:
+        plt = pyplot()
+        _, ax = plt.subplots(figsize=(7.0, 3.6))
+    ax.plot(df["time"], df["displacement"] * 1e3, color=colour(model), label=name)
+    if target and "target" in df:
+        ax.plot(df["time"], df["target"] * 1e3, ":", color=colour("reference"), label="target")
+    ax.set(xlabel="time (s)", ylabel="junction displacement (mm)")
+    legend_outside(ax)
+    ax.figure.tight_layout()
+    return ax

@@ -242,7 +242,7 @@ def write_tables(out: Path, sweep: Sweep, records: dict, *, log=None, final=True
 def write_figure(out: Path, sweep: Sweep, df, *, log=None) -> Path | None:
     from .plot import plot_sweep
 
-    title = sweep.name + (f": {sweep.description}" if sweep.description else "")
+    title = sweep.description or sweep.name  # the description names the sweep; the name only without one
     if len(title) > 110:
         title = title[:107] + "..."
     fig, missing = plot_sweep(df, sweep.keys, sweep.plot, title=title)

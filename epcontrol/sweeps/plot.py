@@ -91,13 +91,19 @@ def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str =
         ticks = cats
 
     plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
     n = len(ys)
-    ncols = 1 if n == 1 else 2
+    ncols = n if n <= 3 else 2  # up to three panels side by side: no empty quadrant
     nrows = (n + ncols - 1) // ncols
-    fig, axes = plt.subplots(nrows, ncols, figsize=(7.0 * ncols, 3.8 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 3.6 * nrows + 1.0), squeeze=False)
     groups = list(done.groupby(group_keys, sort=True)) if group_keys else [((), done)]
     colors = plt.rcParams["axes.prop_cycle"].by_key().get("color", ["C0"])
+    if len(group_keys) == 1 and len(groups) > 1 and pd.api.types.is_numeric_dtype(done[group_keys[0]]) \
+            and not pd.api.types.is_bool_dtype(done[group_keys[0]]):  # ordered values: a sequential map,
+        colors = [tuple(c) for c in plt.cm.viridis(np.linspace(0.0, 0.85, len(groups)))]  # not model colours
     failed = df[df["state"] == "failed"]
+    legend = {}  # one legend for the figure: the groups, the reference style, failed points
     for i, y in enumerate(ys):
         ax = axes[i // ncols][i % ncols]
         for j, (gval, g) in enumerate(groups):
@@ -105,25 +111,33 @@ def plot_sweep(df: pd.DataFrame, keys, spec: dict | None = None, *, title: str =
             g = g.assign(_x=xpos(g[x])).sort_values("_x")
             label = ", ".join(f"{axis_label(k, labels)} = {_fmt(v)}" for k, v in zip(group_keys, gval)) or None
             c = colors[j % len(colors)]
-            ax.plot(g["_x"], pd.to_numeric(g[y], errors="coerce"), "o-", color=c, label=label, ms=4)
-            if y in refs:
-                ax.plot(g["_x"], pd.to_numeric(g[refs[y]], errors="coerce"), "--", color=c, lw=1.0)
+            h, = ax.plot(g["_x"], pd.to_numeric(g[y], errors="coerce"), "o-", color=c, label=label, ms=4)
+            if label:
+                legend.setdefault(label, h)
+            if y in refs:  # on top, dashed with open markers: seen where it lies on the result
+                ax.plot(g["_x"], pd.to_numeric(g[refs[y]], errors="coerce"), "--", color=c, lw=1.2,
+                        marker="s", ms=8, mfc="none", zorder=3)
         if y in refs:
-            ax.plot([], [], "--", color="0.3", lw=1.0, label=f"dashed: {axis_label(refs[y], labels)}")
+            h, = ax.plot([], [], "--", color="0.3", lw=1.2, marker="s", ms=8, mfc="none")
+            legend.setdefault(f"dashed, open squares: {axis_label(refs[y], labels)} (panel {i + 1})", h)
         if not failed.empty:
-            ax.plot(xpos(failed[x]), np.full(len(failed), 0.03), "x", color="red", ms=7,
-                    transform=ax.get_xaxis_transform(), clip_on=False, label="failed point")
+            h, = ax.plot(xpos(failed[x]), np.full(len(failed), 0.03), "x", color="red", ms=7,
+                         transform=ax.get_xaxis_transform(), clip_on=False)
+            legend.setdefault("failed point", h)
         ax.set(xlabel=axis_label(x, labels), ylabel=axis_label(y, labels))
+        if n > 1:
+            ax.set_title(f"({i + 1})", loc="left")
         if ticks is not None:
             ax.set_xticks(range(len(ticks)), ticks)
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(5))  # tick labels that never run together
         ax.grid(alpha=0.3)
-        if (i == 0 and (len(groups) > 1 or not failed.empty)) or y in refs:
-            handles, names = ax.get_legend_handles_labels()
-            if len(names) <= 16:
-                ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     for k in range(n, nrows * ncols):
         axes[k // ncols][k % ncols].set_visible(False)
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
+    from ..plotting import figure_legend
+
+    shown = legend if len(legend) <= 20 else {}  # more groups than a legend can hold: colours only
+    figure_legend(fig, list(shown.values()), list(shown.keys()), where="below", ncol=2)
     return fig, missing

@@ -368,6 +368,16 @@ def test_outputs_failures_and_resume(tmp_path, capsys):
     assert len(pd.read_csv(out / "sweep.csv")) == 10
 
 
+def test_stdout_ends_with_the_results_folder(tmp_path, capsys):
+    """Also with -q and after failed points: stdout's last line says where the tables are."""
+    f = demo_sweep(tmp_path, "[set]\nfail_above = 1.5\n[grid]\nx = [1.0, 2.0]\n")
+    out = tmp_path / "out"
+    assert run_cli(f, "--out", out, "--executor", "serial", "-q") == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1] == f"results: {out}"
+    assert run_cli(f, "--out", out, "--executor", "serial") == 0  # resumed, with the table printed
+    assert capsys.readouterr().out.strip().splitlines()[-1] == f"results: {out}"
+
+
 def test_every_point_failed_exit_1(tmp_path, capsys):
     f = demo_sweep(tmp_path, "[set]\nfail_above = 0.0\n[grid]\nx = [1.0, 2.0]\n")
     assert run_cli(f, "--out", tmp_path / "o", "--executor", "serial", "-q") == 1
