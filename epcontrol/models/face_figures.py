@@ -24,9 +24,9 @@ def _plt():
 
 
 def _style(model: str) -> dict:
-    from ..plotting import colour
+    from ..plotting import model_style
 
-    return dict(color=colour(model), ls="-" if model == "hill" else "--")
+    return model_style(model)
 
 
 _STYLE = {m: _style(m) for m in MODELS}
@@ -46,6 +46,8 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
     plt = _plt()
     from matplotlib.collections import LineCollection
 
+    from ..plotting import figure_legend
+
     P = g.mesh.points
     tol = 1e-4 * g.mesh.size
     lm = g.landmarks
@@ -55,11 +57,9 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
     mid = (np.abs(P[:, 1]) <= tol) & near
     skin = (g.layer == g.layer.max()) & near
     views = ((mid, (0, 2), "sagittal section (y = 0)"), (skin, (1, 2), "frontal view (skin)"))
-    spans = []
-    for mask, (a, b), _ in views:  # panel widths in proportion to the data (equal aspect)
-        Q = np.concatenate([P[mask]] + [(P + mag * u)[mask] for u in finals.values()])
-        spans.append(max(np.ptp(Q[:, a]), 1e-9) / max(np.ptp(Q[:, b]), 1e-9))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={"width_ratios": spans})
+    # equal aspect by data limits: the narrow sagittal section gets a readable panel, its x range widened
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.6), gridspec_kw={"width_ratios": [1.0, 1.5]})
+    marks = {"hill": dict(marker="o", ms=7, mfc="none", mew=1.3), "dlm": dict(marker="o", ms=3.5)}
     for ax, (mask, (a, b), title) in zip(axes, views):
         e = _edges_where(g, mask)
         ax.add_collection(LineCollection(P[e][:, :, [a, b]] * 1e3, colors="0.7", lw=0.6, label="rest"))
@@ -68,25 +68,31 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
             st = _STYLE[name]
             ax.add_collection(LineCollection(X[e][:, :, [a, b]] * 1e3, colors=st["color"], linestyles=st["ls"],
                                              lw=0.8, label=f"{_NAMES.get(name, name)}, final"))
-            for k in LANDMARKS:
-                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, "o", color=st["color"], ms=4)
+            for k in LANDMARKS:  # Hill open and larger, DLM filled: both seen where they coincide
+                ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, ls="none", color=st["color"],
+                        **marks.get(name, marks["dlm"]))
         for k in LANDMARKS:
             ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=4)
-            if a == 1:  # name the landmarks once, in the frontal view
-                ax.annotate(k.replace("_", " "), (P[lm[k], a] * 1e3, P[lm[k], b] * 1e3), xytext=(4, 4),
-                            textcoords="offset points", fontsize=8)
+            if a == 1:  # name the landmarks once, in the frontal view, away from the mouth and its markers
+                d = P[lm[k], [a, b]] - centre[[a, b]]
+                d = d / max(np.linalg.norm(d), 1e-12)
+                ax.annotate(k.replace("_", " "), (P[lm[k], a] * 1e3, P[lm[k], b] * 1e3),
+                            xytext=(28 * d[0], 28 * d[1]), textcoords="offset points", fontsize=8,
+                            ha="center" if abs(d[0]) < 0.5 else ("left" if d[0] > 0 else "right"),
+                            va="center" if abs(d[1]) < 0.5 else ("bottom" if d[1] > 0 else "top"),
+                            bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85),
+                            arrowprops=dict(arrowstyle="-", color="0.3", lw=0.6))
         ax.autoscale()
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")
         ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
     axes[0].plot([], [], "ko", ms=4, ls="none", label="landmarks at rest")
     for name in finals:
-        axes[0].plot([], [], "o", color=_STYLE[name]["color"], ms=4, ls="none",
+        axes[0].plot([], [], ls="none", color=_STYLE[name]["color"], **marks.get(name, marks["dlm"]),
                      label=f"landmarks, {_NAMES.get(name, name)} final")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
     fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g}); "
                  "landmarks: lip corner, upper lip, lower lip")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    figure_legend(fig, handles, labels, where="below", ncol=3)
     writer.save_figure(f"shapes_level_{level_tag(level)}.png", fig)
 
 
@@ -106,7 +112,7 @@ def fig_time(writer, df: pd.DataFrame, levels):
         axes[0, j].set(title=node.replace("_", " "), ylabel="von Mises stress (Pa)")
         axes[1, j].set(xlabel="time (s)", ylabel="von Mises strain (–)")
     axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.suptitle("von Mises stress and strain at the landmarks (quasi-static time course)")
+    fig.suptitle("von Mises stress and strain at the landmarks over time")
     fig.tight_layout()
     writer.save_figure("stress_strain_time.png", fig)
 
@@ -138,6 +144,9 @@ def fig_stress_strain(writer, df: pd.DataFrame, levels):
             axes[i, j].set(title=f"{node.replace('_', ' ')}, level {level:g}", xlabel="von Mises strain (–)",
                            ylabel="von Mises stress (Pa)")
         axes[i, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
-    fig.suptitle("stress against strain at the landmarks: DLM vs Hill (low and high level)")
+    which = (f"level {shown[0]:g}" if len(shown) == 1 else
+             f"levels {shown[0]:g} and {shown[1]:g}" if len(levels) == 2 else
+             f"the lowest and highest of {len(levels)} levels, {shown[0]:g} and {shown[1]:g}")
+    fig.suptitle(f"stress against strain at the landmarks: DLM vs Hill ({which})")
     fig.tight_layout()
     writer.save_figure("stress_vs_strain.png", fig)

@@ -116,6 +116,31 @@ def _plt():
     return pyplot()
 
 
+def equilibrium_figure(df: pd.DataFrame, x_th: float, p: PairEquilibriumParams):
+    """Junction displacement (mm) against the element count, and |x − theory| / |theory| (%) on a
+    log scale, where the end conditions without passive tissue (within 0.1 % of the theory) part."""
+    plt = _plt()
+    from ..plotting import colour, figure_legend
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4.4))
+    # the theory under the results (a wide light band), clamped filled, axial open and larger
+    ax.axhline(x_th * 1e3, color=colour("theory"), lw=4.0, alpha=0.18, zorder=1,
+               label="theory, no passive tissue (x = R)")
+    styles = {"clamped": dict(ls="-", marker="o", ms=5), "axial": dict(ls="--", marker="s", ms=9, mfc="none")}
+    for (ends, passive), d in df.groupby(["ends", "passive"]):
+        kw = dict(styles.get(ends, {}), color=colour("with_passive" if passive else "no_passive"), zorder=3,
+                  label=f"{ends} ends, {'with' if passive else 'no'} passive tissue")
+        ax.plot(d.n_elements, d.displacement * 1e3, **kw)
+        ax2.plot(d.n_elements, (d.displacement - x_th).abs() / abs(x_th) * 100, **kw)
+    ax.set(xscale="log", xlabel="elements (count)", ylabel="junction displacement x (mm)",
+           title=f"λ_ag = {p.lambda_agonist * 1e3:g} mm, λ_ant = {p.lambda_antagonist * 1e3:g} mm")
+    ax2.set(xscale="log", yscale="log", xlabel="elements (count)", ylabel="|x − theory| / |theory| (%)",
+            title="deviation from the theory (log scale)")
+    handles, labels = ax.get_legend_handles_labels()
+    figure_legend(fig, handles, labels, where="below", ncol=3)
+    return fig
+
+
 def run_pair_equilibrium(config, writer) -> RunOutcome:
     p: PairEquilibriumParams = config.params
     rows = []
@@ -136,26 +161,7 @@ def run_pair_equilibrium(config, writer) -> RunOutcome:
         writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
     df = pd.DataFrame(rows, columns=EQ_COLUMNS)
     df_show = df.assign(rel_dev=(df.displacement - x_th) / abs(x_th))
-    plt = _plt()
-    from ..plotting import colour
-
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10, 4))
-    styles = {"clamped": dict(ls="-", marker="o", ms=7), "axial": dict(ls="--", marker="s", ms=9, mfc="none")}
-    for (ends, passive), d in df.groupby(["ends", "passive"]):
-        kw = dict(styles.get(ends, {}), color=colour("with_passive" if passive else "no_passive"),
-                  label=f"{ends} ends, {'with' if passive else 'no'} passive tissue")
-        ax.plot(d.n_elements, d.displacement * 1e3, **kw)
-        ax2.plot(d.n_elements, (d.displacement - x_th) / abs(x_th) * 100, **kw)
-    ax.axhline(x_th * 1e3, color=colour("theory"), lw=0.8, ls=":", label="theory, no passive tissue (x = R)")
-    ax2.axhline(0.0, color=colour("theory"), lw=0.8, ls=":")
-    ax.set(xscale="log", xlabel="elements (count)", ylabel="junction displacement x (mm)",
-           title=f"λ_ag = {p.lambda_agonist * 1e3:g} mm, λ_ant = {p.lambda_antagonist * 1e3:g} mm")
-    ax2.set(xscale="log", xlabel="elements (count)", ylabel="(x − theory) / |theory| (%)",
-            title="deviation from the theory")
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, bbox_to_anchor=(0.5, 0.0))
-    fig.tight_layout(rect=(0, 0.12, 1, 1))
-    writer.save_figure("equilibrium.png", fig)
+    writer.save_figure("equilibrium.png", equilibrium_figure(df, x_th, p))
     summary = (f"pair equilibrium: theory (no passive tissue) x = {x_th * 1e3:.4f} mm, "
                f"force = {f_th:.4f} N; rel_dev = (x - theory)/|theory|")
     return RunOutcome(ok=True, tables={"equilibrium": df_show}, summary=summary)

@@ -64,13 +64,14 @@ from ..errors import ConfigError, NumericalError
 from ..fem.solvers import NewtonOptions
 from ..models.tongue import TongueTissue
 from .. import progress
+from ..plotting import model_style
 from . import Protocol, RunOutcome, register
 
 VOWELS = ("i", "a", "u")
 LANDMARK_COLUMNS = ["model", "vowel", "time", "node", "dx", "dy", "dz", "von_mises_stress", "von_mises_strain"]
 CONTOUR_COLUMNS = ["model", "vowel", "time", "index", "node", "x", "y", "z"]
 MODELS = ("hill", "dlm")
-STYLE = {"hill": dict(color="tab:red", ls="-"), "dlm": dict(color="tab:blue", ls="--")}
+STYLE = {m: model_style(m) for m in MODELS}  # the package's colour of each model
 DEFAULT_HILL = {"i": {"GGP": 0.05, "MH": 0.05, "TRANS": 0.03},
                 "a": {"HG": 0.02, "GGA": 0.03},
                 "u": {"STY": 0.06, "TRANS": 0.03, "HG": 0.005}}

@@ -353,10 +353,10 @@ def _figure(df, params, writer):
     if len(lk):
         ref = lk.reference.iloc[0]
         names = {"locking": "mean dilatation (Q1P0)", "locking_displacement": "plain displacement (locks)"}
-        for i, (case, marker) in enumerate((("locking", "o"), ("locking_displacement", "s"))):
+        # element formulations, not muscle models: colours other than DLM's and Hill's
+        for case, marker, c in (("locking", "o", CYCLE[2]), ("locking_displacement", "s", CYCLE[3])):
             d = lk[lk.case == case]
-            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker + "-", color=CYCLE[i],
-                    label=names[case])
+            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker + "-", color=c, label=names[case])
         a2.axhline(ref * 1e3, color=colour("reference"), lw=0.9, ls="--",
                    label=f"reference: mean dilatation, {params.locking.fine} × {params.locking.fine} cells")
         a2.set(xlabel="cells per edge (count)", ylabel="tip deflection (mm)",
