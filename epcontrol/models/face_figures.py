@@ -71,8 +71,8 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
             for k in LANDMARKS:  # Hill open and larger, DLM filled: both seen where they coincide
                 ax.plot(X[lm[k], a] * 1e3, X[lm[k], b] * 1e3, ls="none", color=st["color"],
                         **marks.get(name, marks["dlm"]))
-        for k in LANDMARKS:
-            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "ko", ms=4)
+        for k in LANDMARKS:  # rest: a cross on top, seen where the finals lie on it (the frontal view)
+            ax.plot(P[lm[k], a] * 1e3, P[lm[k], b] * 1e3, "k+", ms=8, mew=1.2, zorder=4)
             if a == 1:  # name the landmarks once, in the frontal view, away from the mouth and its markers
                 d = P[lm[k], [a, b]] - centre[[a, b]]
                 d = d / max(np.linalg.norm(d), 1e-12)
@@ -85,7 +85,7 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
         ax.autoscale()
         ax.set_aspect("equal", adjustable="datalim")
         ax.set(xlabel=("x (mm, posterior →)" if a == 0 else "y (mm)"), ylabel="z (mm)", title=title)
-    axes[0].plot([], [], "ko", ms=4, ls="none", label="landmarks at rest")
+    axes[0].plot([], [], "k+", ms=8, mew=1.2, ls="none", label="landmarks at rest")
     for name in finals:
         axes[0].plot([], [], ls="none", color=_STYLE[name]["color"], **marks.get(name, marks["dlm"]),
                      label=f"landmarks, {_NAMES.get(name, name)} final")
