@@ -3,11 +3,14 @@
     python examples/random_agent.py [--env pair|lips] [--steps N] [--mode lambda|rc|activation]
                                     [--model dlm|hill] [--out traj.csv]
 
+The table goes to ``results/random_agent.csv`` unless ``--out`` names another file.
+
 ``--mode`` is the pair's action mode; ``--model`` the lips' OOP muscle model (DLM: action λ in m,
 Hill: excitation).
 """
 
 import argparse
+from pathlib import Path
 
 import gymnasium as gym
 
@@ -24,7 +27,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=50)
     ap.add_argument("--mode", default="lambda", choices=["lambda", "rc", "activation"], help="pair: action mode")
     ap.add_argument("--model", default="dlm", choices=["dlm", "hill"], help="lips: OOP muscle model")
-    ap.add_argument("--out", default="random_agent.csv")
+    ap.add_argument("--out", default=str(Path("results") / "random_agent.csv"), help="table file (.csv, .parquet)")
     args = ap.parse_args(argv)
 
     if args.env == "pair":
@@ -41,6 +44,7 @@ def main(argv=None):
                 print(f"episode ended by a numerical failure: {info['failure']}")
             env.reset()
     df = env.to_dataframe()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     env.save(args.out)
     print(df[[c for c in COLUMNS[args.env] if c in df.columns]].tail())
     n_steps = int((df["step"] > 0).sum()) if "step" in df.columns else args.steps

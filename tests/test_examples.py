@@ -35,6 +35,27 @@ def test_pair_controllers_example_plots_both_controllers(tmp_path):
     assert (tmp_path / "f.png").stat().st_size > 0
 
 
+@pytest.mark.parametrize("name, written", [("pair_controllers", "pair_controllers.png"),
+                                           ("random_agent", "random_agent.csv")])
+def test_examples_write_under_results_by_default(tmp_path, monkeypatch, name, written):
+    """Run from a checkout's root, an example leaves nothing beside the sources: its output goes
+    under results/."""
+    monkeypatch.chdir(tmp_path)
+    _load(name).main(["--steps", "2"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+    assert (tmp_path / "results" / written).stat().st_size > 0
+
+
+def test_plot_reach_has_units_on_both_axes():
+    from epcontrol.plotting import plot_reach
+
+    df = pd.DataFrame({"time": [0.0, 0.01, 0.02], "displacement": [0.0, -0.001, -0.002], "target": [-0.002] * 3})
+    ax = plot_reach(df)
+    assert ax.get_xlabel() == "time (s)" and ax.get_ylabel() == "junction displacement (mm)"
+    assert list(ax.lines[0].get_ydata()) == [0.0, -1.0, -2.0]  # plotted in mm
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["junction", "target"]
+
+
 def test_train_ppo_smoke_writes_curve_policy_and_table(tmp_path):
     """A few hundred env steps of PPO on the native vector env (the full run is an experiment)."""
     pytest.importorskip("stable_baselines3")
