@@ -596,7 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(pair_equilibrium at refinements 1 and 2, isometric, isotonic) into "
                                    "results/<name>/, replacing only what an earlier default run wrote. "
                                    "Progress on stderr (a bar on a terminal, one line per stage otherwise; "
-                                   "-q: none). Exit codes: 0 ok, 1 numerical failure or failed check "
+                                   "-q: none); tables and summary on stdout, whose last line names the results "
+                                   "folder ('results: DIR'). Exit codes: 0 ok, 1 numerical failure or failed check "
                                    "(partial results kept), 2 invalid input, 130 interrupted.")
     p.add_argument("config", nargs="?", metavar="CONFIG",
                    help="a .toml file or the name of a shipped config (see `epcontrol list`); omitted: the "
