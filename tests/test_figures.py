@@ -183,6 +183,8 @@ def test_face_stress_strain_title_names_the_levels_that_ran(levels, says):
     fig_time(w, df, levels)
     for name in ("stress_strain_time.png", "displacement_time.png"):
         assert_readable(w.saved[name], name)
+        top = [ln.get_alpha() for ln in w.saved[name].axes[0].lines if f"level {max(levels):g}" in ln.get_label()]
+        assert top and all(a in (None, 1.0) for a in top)  # the highest (or only) level in full colour
     for fig in w.saved.values():
         pyplot().close(fig)
 

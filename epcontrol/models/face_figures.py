@@ -99,7 +99,8 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
 def fig_time(writer, df: pd.DataFrame, levels):
     plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
-    shades = dict(zip(levels, np.linspace(0.45, 1.0, len(levels))))
+    # lower levels fainter; one level in the models' full colours
+    shades = dict(zip(levels, np.linspace(0.45, 1.0, len(levels)) if len(levels) > 1 else [1.0]))
     for j, node in enumerate(LANDMARKS):
         for level in levels:
             for m in MODELS:
