@@ -249,3 +249,40 @@ def test_ep_movement_trajectory_draws_shared_commands_once():
     assert_readable(fig, "trajectory.png")
     assert len([ln for ln in fig.axes[1].lines if len(ln.get_xdata())]) == 4  # two command pairs, not three
     pyplot().close(fig)
+
+
+def test_force_length_figures_are_readable():
+    from epcontrol.config import load_config
+    from epcontrol.protocols import force_length as FL
+
+    p = load_config("force_length", ()).params
+    F = np.linspace(0.5, 20.0, 8)
+    rows = []
+    for lam in p.lambdas:
+        for case in ("ic", "dlm_active", "dlm_total", *FL.PASSIVE_CASES):
+            L = FL.ic_length(p, F, lam) + (0.001 if case == "dlm_total" else 0.0)
+            rows += [dict(zip(FL.COLUMNS, (lam, case, float(x), float(f)))) for x, f in zip(L, F)]
+    w = Figures()
+    FL._figures(pd.DataFrame(rows, columns=FL.COLUMNS), p, w)
+    assert len(w.saved) == 4
+    for name, fig in w.saved.items():
+        assert_readable(fig, name)
+        pyplot().close(fig)
+
+
+def test_verification_figure_is_readable():
+    from epcontrol.protocols import verification as V
+
+    params = V.VerificationParams()
+    p = params.dlm_bar_ic
+    ref = 0.09 + 0.025 * np.log1p(np.asarray(p.forces) / 20.0)
+    rows = [("dlm_bar_ic", f, r, r, 0.0, 1e-3) for f, r in zip(p.forces, ref)]
+    rows += [("locking", 16, 9.9e-4, 1.01e-3, 0.02, 0.05), ("locking_displacement", 16, 2.9e-4, 1.01e-3, 0.7, np.nan),
+             ("locking_displacement", 64, 4.4e-4, 1.01e-3, 0.56, np.nan)]
+    w = Figures()
+    V._figure(pd.DataFrame(rows, columns=V.COLUMNS), params, w)
+    fig = w.saved["verification.png"]
+    assert_readable(fig, "verification.png")
+    cook = fig.axes[1]  # element formulations, not muscle models: not in DLM's or Hill's colour
+    assert not {ln.get_color() for ln in cook.lines} & {colour("dlm"), colour("hill")}
+    pyplot().close(fig)
