@@ -353,10 +353,10 @@ def _figure(df, params, writer):
     if len(lk):
         ref = lk.reference.iloc[0]
         names = {"locking": "mean dilatation (Q1P0)", "locking_displacement": "plain displacement (locks)"}
-        for i, (case, marker) in enumerate((("locking", "o"), ("locking_displacement", "s"))):
+        # element formulations, not muscle models: colours other than DLM's and Hill's
+        for case, marker, c in (("locking", "o", CYCLE[2]), ("locking_displacement", "s", CYCLE[3])):
             d = lk[lk.case == case]
-            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker + "-", color=CYCLE[i],
-                    label=names[case])
+            a2.plot(d.parameter.astype(float), d.computed * 1e3, marker + "-", color=c, label=names[case])
         a2.axhline(ref * 1e3, color=colour("reference"), lw=0.9, ls="--",
                    label=f"reference: mean dilatation, {params.locking.fine} × {params.locking.fine} cells")
         a2.set(xlabel="cells per edge (count)", ylabel="tip deflection (mm)",
@@ -383,7 +383,11 @@ def run(config, writer) -> RunOutcome:
     _figure(df, params, writer)
     checked = df[df.tolerance.notna()]
     failed = checked[~(checked.rel_error <= checked.tolerance)]
-    summary = (f"verification: {len(checked) - len(failed)}/{len(checked)} cases within tolerance"
+    informative = df[df.tolerance.isna()]
+    summary = (f"verification: {len(checked) - len(failed)}/{len(checked)} checked rows within tolerance"
+               + (f", {len(informative)} informative row(s) without a tolerance "
+                  f"({', '.join(dict.fromkeys(informative.case))})" if len(informative) else "")
+               + f"; {len(df)} rows from {len(CASES)} cases"
                + (f"; FAILED: {', '.join(f'{c}[{p}]' for c, p in zip(failed.case, failed.parameter))}"
                   if len(failed) else ""))
     return RunOutcome(ok=len(failed) == 0, tables={"verification": df}, summary=summary)
