@@ -158,7 +158,7 @@ def pytest_section(log) -> str:
         for name in ("test_reliability.py", "fem/test_properties.py", "test_fuzz.py", "test_output_safety.py",
                      "test_adversarial_inputs.py", "test_signals.py", "test_data_files.py",
                      "protocols/test_tongue_data_files.py", "protocols/test_badin_data_files.py",
-                     "sweeps/test_sweep_reliability.py"):
+                     "sweeps/test_sweep_reliability.py", "envs/test_vector_interrupts.py", "envs/test_env_ranges.py"):
             xml = Path(tmp) / f"{name.replace('/', '_')}.xml"
             log(f"pytest tests/{name}")
             t0 = time.perf_counter()
@@ -367,6 +367,24 @@ FOUND_DATA = [
     ("a sweep over a corrupted data folder", "each point failed at run time, exit 1, an output folder made",
      "the protocols' checks run for every distinct point before the folder (also `--dry-run`): exit 2 naming "
      "the point and the file", "test_sweep_reliability::test_a_sweep_checks_its_points_before_the_output_folder"),
+    ("a Ctrl-C while the vector env's caller waits for its workers (and a storm of 200 random interrupts, N = 2, 4)",
+     "a completion token lost: later `step`s returned before the workers finished (TypeError), two threads "
+     "stepped one env, the env clocks drifted apart",
+     "each call keeps its own completion state; after an interrupt the vector env is exactly consistent or "
+     "raises `BrokenVectorEnvError` (asking for `reset()`) at every call: 0 silent mismatches",
+     "test_vector_interrupts (all)"),
+    ("a NaN action for one env of a vector env", "the error named `action[0]`, not the env, and the other envs "
+     "had stepped", "the whole batch is checked before any env steps; the error names the env",
+     "test_vector_interrupts::test_a_bad_action_for_one_env_names_it_and_no_env_steps"),
+    ("`Tongue-v0` with `gravity=True`; `gravity=\"no\"`", "the initial static solve failed (InvertedElementError "
+     "after 10 cut-backs); a string taken as True", "the relaxed solve ramps ρg from zero with the commands; "
+     "booleans must be booleans", "test_env_tongue (gravity), test_env_ranges"),
+    ("env arguments without an upper bound (`load_pulses` 10⁹, `max_cutbacks` 2³¹, `frame_skip` 10¹², `dt` 1e-300)",
+     "a hang, MemoryError, a step that never returns, ZeroDivisionError", "every env argument has a checked, "
+     "documented range (one-line error)", "test_env_ranges (all)"),
+    ("a read-only install with no writable cache (package and HOME unwritable)", "`epcontrol list` printed a "
+     "traceback (`cannot cache function`), `run` exited 1, `gym.make` raised", "compiled code is built in memory "
+     "and one stderr line says so", "test_jit::test_read_only_install_compiles_in_memory_and_says_so_once"),
 ]
 
 
