@@ -1,11 +1,15 @@
-"""The fast dynamics path (issue 7) gives the trajectories of the plain full-Newton path.
+"""The compiled dynamics path (``epcontrol.fem.fast_step``) gives the trajectories of the numpy path.
 
-The reference below is the integrator's Newton loop as it was before the speed work: a fresh
-tangent every iteration, the sparse direct solve of ``solvers.linear_solve``, a det F check of
-every trial increment.  The fast path (dense solve of the free block, cached mesh-only index
-maps, inversion detected by the evaluation itself, the faster assembly) must reproduce its
-env rollouts to the Newton tolerance.  Commands are kept moderate: large random jumps (and
-the Hill muscles already at small ones) make the pair amplify round-off, so that even the
+The reference is the package's own Python integrator (:class:`Dynamics` with
+``epcontrol.fem.dynamics.FAST = False``): Newton on the effective tangent through
+:mod:`epcontrol.fem.newton`, the dense LAPACK solve of the free block (or, with ``DENSE_MAX = 0``,
+the sparse direct solve of ``linear.linear_solve``).  The fast path (the whole interval in one
+compiled call) must reproduce its env rollouts to the Newton tolerance.  Every rollout asserts
+which path it took: the reference counts its Python Newton solves (one per accepted step, and the
+compiled stepper was never built); the fast rollout took no Python step.  A reference whose
+restart after a command jump keeps the pre-jump acceleration a₀ is detected
+(:func:`test_a_restart_keeping_a0_is_detected`).  Commands are kept moderate: large random jumps
+(and the Hill muscles already at small ones) make the pair amplify round-off, so that even the
 reference disagrees with itself under another LU ordering (measured, see the Hill test).
 Speed is measured in benchmarks/, never here.
 """
@@ -17,106 +21,79 @@ import pytest
 import epcontrol  # noqa: F401  (registers the envs)
 from epcontrol.errors import InputError, InvertedElementError
 from epcontrol.fem import dynamics as dyn_mod
+from epcontrol.fem import fast_step
 from epcontrol.fem.dynamics import Dynamics, DynamicsOptions, with_options
-from epcontrol.fem.linear import linear_solve, submatrix
-from epcontrol.fem.newton import StepFailed
 
 ENV_ID = "epcontrol/MusclePair-v0"
 MODES = ["lambda", "rc", "activation"]
 N_STEPS = 50
 
 
-class ReferenceDynamics(Dynamics):
-    """Dynamics with the plain full-Newton step (the pre-issue-7 algorithm)."""
+class CountingDynamics(Dynamics):
+    """Dynamics counting the steps its Python Newton solve (``_newton``) took."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.python_newton_calls = 0
 
     def _newton(self, dt, am, af, gam, bet):
-        body, opt = self.body, self.options.newton
-        ff, _ = self.dofs.maps()
-        free, pres = self.dofs.free, self.dofs.pres
-        u0, v0, a0 = body.u.ravel().copy(), self._v, self._a
-        fext = body.forces.ravel()
-        hist = am * (self.M @ a0) + af * (self.C @ v0 + self._fint - self._fext)
-        u = u0.copy()
-        u[pres] = body.bc_value[pres]
-        c_a, c_v = 1.0 / (bet * dt * dt), gam / (bet * dt)
-        kd = ((1.0 - af) * c_v) * self._Cd + ((1.0 - am) * c_a) * self._Md
-        ffloor = opt.atol * body.force_scale()
-        uscale_min = max(np.abs(body.mesh.points).max(), 1e-12) * 1e-3
-        inc, prev = np.inf, None
-        for it in range(1, opt.max_iter + 1):
-            a = c_a * (u - u0 - dt * v0) - (0.5 / bet - 1.0) * a0
-            v = v0 + dt * ((1.0 - gam) * a0 + gam * a)
-            try:
-                fint, K = body.internal_forces(u, tangent=True)
-            except InvertedElementError as e:
-                raise StepFailed("inverted element", e.cells) from None
-            inert, damp = (1.0 - am) * (self.M @ a), (1.0 - af) * (self.C @ v)
-            R = inert + damp + (1.0 - af) * (fint - fext) + hist
-            rn = np.linalg.norm(R[free])
-            if not np.isfinite(rn):
-                raise StepFailed("non-finite residual")
-            scale = max(np.linalg.norm(inert[free]), np.linalg.norm(damp[free]), np.linalg.norm(fint[free]),
-                        np.linalg.norm(fext[free]), np.linalg.norm(hist[free]), ffloor / opt.rtol)
-            uscale = max(np.linalg.norm(u - u0), np.linalg.norm(u), uscale_min)
-            if rn <= opt.rtol * scale and (it == 1 or inc <= opt.utol * uscale):
-                return u, v, a, fint, it - 1
-            if prev is not None and rn > 0.5 * prev and rn <= opt.stagnation_rtol * scale \
-                    and inc <= opt.stagnation_rtol * uscale:
-                return u, v, a, fint, it - 1
-            prev = rn
-            Kff = submatrix(self._pattern.matrix((1.0 - af) * K.data + kd), ff)
-            du = np.zeros_like(u)
-            try:
-                du[free] = linear_solve(Kff, -R[free], opt.permc_spec)
-            except RuntimeError as e:
-                raise StepFailed(f"singular tangent ({e})") from None
-            s = 1.0
-            for _ in range(opt.max_line_search):
-                if all(np.all(np.linalg.det(F) > 0.0) for F in body.deformation_gradient(u + s * du)):
-                    break
-                s *= 0.5
-            u = u + s * du
-            inc = s * np.linalg.norm(du[free])
-        raise StepFailed(f"no convergence in {opt.max_iter} iterations")
+        self.python_newton_calls += 1
+        return super()._newton(dt, am, af, gam, bet)
+
+
+class KeepA0TimeStep(dyn_mod._TimeStep):
+    """A broken restart: the implicit Euler step after a command jump keeps the pre-jump a₀."""
+
+    def __init__(self, dyn, dt, am, af, gam, bet):
+        super().__init__(dyn, dt, am, af, gam, bet)
+        self.a0 = dyn._a
+        self.hist = am * (dyn.M @ self.a0) + af * (dyn.C @ self.v0 + dyn._fint - dyn._fext)
 
 
 #: half-width of the random commands around the relaxed one, as a fraction of the action box
 AMPLITUDE = {"lambda": 0.1, "rc": 0.1, "activation": 0.03}
 
 
-def rollout(mode, integrator=Dynamics, n_steps=N_STEPS, **options):
+def rollout(mode, fast=True, n_steps=N_STEPS, **options):
     """``n_steps`` control steps of the default env from a fixed seed: (observations, displacements,
     Newton iterations, cut-backs), with seeded random commands within ±AMPLITUDE of the action
-    box around the relaxed command."""
+    box around the relaxed command; ``fast``: the compiled path (else ``dynamics.FAST = False``).
+    Asserts that the rollout took the path asked for."""
     from epcontrol.envs import base
 
     env = gym.make(ENV_ID, action_mode=mode).unwrapped
     env.dynamics_options = with_options(env.dynamics_options, **options)
+    saved = dyn_mod.FAST
     try:  # the env builds its integrator at reset
-        base.Dynamics = integrator
+        base.Dynamics, dyn_mod.FAST = CountingDynamics, fast
         obs, _ = env.reset(seed=7)
+        rng = np.random.default_rng(7)
+        lo, hi = env.action_space.low, env.action_space.high
+        mid = np.clip(env.relaxed_action(), lo, hi)
+        O, U, its, cuts = [obs], [], 0, 0
+        for _ in range(n_steps):
+            a = np.clip(mid + AMPLITUDE[mode] * (hi - lo) * rng.uniform(-1.0, 1.0, size=lo.shape), lo, hi)
+            obs, _, term, _, info = env.step(a)
+            assert not term, info.get("failure")
+            O.append(obs)
+            U.append(env.model.body.u.copy())
+            its += info["newton_iterations"]
+            cuts += info["cutbacks"]
     finally:
-        base.Dynamics = Dynamics
-    assert type(env.dynamics) is integrator
-    rng = np.random.default_rng(7)
-    lo, hi = env.action_space.low, env.action_space.high
-    mid = np.clip(env.relaxed_action(), lo, hi)
-    O, U, its, cuts = [obs], [], 0, 0
-    for _ in range(n_steps):
-        a = np.clip(mid + AMPLITUDE[mode] * (hi - lo) * rng.uniform(-1.0, 1.0, size=lo.shape), lo, hi)
-        obs, _, term, _, info = env.step(a)
-        assert not term, info.get("failure")
-        O.append(obs)
-        U.append(env.model.body.u.copy())
-        its += info["newton_iterations"]
-        cuts += info["cutbacks"]
+        base.Dynamics, dyn_mod.FAST = Dynamics, saved
+    dyn = env.dynamics
+    assert type(dyn) is CountingDynamics and dyn.n_steps >= n_steps
+    if fast:  # every step compiled: no Python Newton solve
+        assert isinstance(getattr(dyn, "_fast", None), fast_step.FastStepper) and dyn.python_newton_calls == 0
+    else:  # every step through the Python Newton solve; the compiled stepper never built
+        assert getattr(dyn, "_fast", None) is None and dyn.python_newton_calls >= dyn.n_steps
     return np.array(O), np.array(U), its, cuts
 
 
 @pytest.fixture(scope="module")
 def references():
-    """Reference rollouts: 50 control steps in the DLM modes, 20 with the Hill muscles (see below)."""
-    return {m: rollout(m, ReferenceDynamics, n_steps=20 if m == "activation" else N_STEPS) for m in MODES}
+    """Numpy-path rollouts: 50 control steps in the DLM modes, 20 with the Hill muscles (see below)."""
+    return {m: rollout(m, fast=False, n_steps=20 if m == "activation" else N_STEPS) for m in MODES}
 
 
 def _deviation(ref, new):
@@ -135,7 +112,7 @@ def _assert_same(ref, new, rel=1e-8):
 
 
 @pytest.mark.parametrize("mode", ["lambda", "rc"])
-def test_default_fast_path_reproduces_the_full_newton_rollout(references, mode):
+def test_default_fast_path_reproduces_the_numpy_rollout(references, mode):
     new = rollout(mode)
     _assert_same(references[mode], new)
     assert new[2] == references[mode][2]  # the same Newton iterations, step by step summed
@@ -148,19 +125,35 @@ def test_hill_rollout_agrees_early_on(references):
 
 @pytest.mark.slow
 def test_hill_rollout_agrees_within_the_round_off_spread_of_the_reference():
-    """The Hill pair amplifies round-off (measured: ~30× per 2 ms step at times): the reference
-    itself, with only another column ordering of its sparse LU, drifts by up to ~1e-2 over 50
-    control steps.  The fast path must stay within that spread."""
+    """The Hill pair amplifies round-off (measured: ~30× per 2 ms step at times): the numpy
+    path itself, through the sparse LU with only another column ordering, drifts by up to ~1e-2
+    over 50 control steps.  The fast path must stay within that spread."""
     from epcontrol.fem.solvers import NewtonOptions
 
-    ref = rollout("activation", ReferenceDynamics)
-    other = rollout("activation", ReferenceDynamics, newton=NewtonOptions(max_iter=25, permc_spec="COLAMD"))
+    ref = rollout("activation", fast=False)
+    saved = dyn_mod.DENSE_MAX
+    try:
+        dyn_mod.DENSE_MAX = 0  # the sparse LU, whose column ordering can be chosen
+        other = rollout("activation", fast=False, newton=NewtonOptions(max_iter=25, permc_spec="COLAMD"))
+    finally:
+        dyn_mod.DENSE_MAX = saved
     assert _deviation(ref, rollout("activation")) <= 10.0 * _deviation(ref, other) + 1e-8
 
 
 def test_sparse_path_matches_the_reference(monkeypatch, references):
     monkeypatch.setattr(dyn_mod, "DENSE_MAX", 0)  # every system through linear_solve / SuperLU
-    _assert_same(references["rc"], rollout("rc", n_steps=10))
+    _assert_same(references["rc"], rollout("rc", fast=False, n_steps=10))
+
+
+def test_a_restart_keeping_a0_is_detected(monkeypatch, references):
+    """The comparison has teeth: the numpy path with the restart after a command jump broken (the
+    implicit Euler step keeping the pre-jump acceleration a₀) leaves the tolerance by orders of
+    magnitude within 10 control steps."""
+    monkeypatch.setattr(dyn_mod, "_TimeStep", KeepA0TimeStep)
+    broken = rollout("rc", fast=False, n_steps=10)
+    assert _deviation(references["rc"], broken) > 1e-4
+    with pytest.raises(AssertionError):
+        _assert_same(references["rc"], broken)
 
 
 def test_an_inverting_trial_step_is_halved_not_failed():

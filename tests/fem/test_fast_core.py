@@ -15,7 +15,7 @@ from epcontrol.fem import mesh as fem_mesh
 from epcontrol.fem.assembly import Assembler, ReferenceAssembler
 from epcontrol.fem.body import Body
 from epcontrol.fem.kinematics import VOIGT, Kinematics, VoigtKinematics, voigt_to_tensor
-from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, HillActive,
+from epcontrol.fem.materials import (BlemkerFibre, CriscioneShear, DLMActive, GaussianFibre, HillActive,
                                      MooneyRivlin, stress_and_tangent)
 from epcontrol.fem.materials.base import stress_and_voigt_tangent
 from epcontrol.fem.solvers import linear_solve
@@ -32,6 +32,7 @@ LAWS = {
     "dlm_delayed": (DLMActive(sigma_max=2e5, mu=0.02), {"threshold": 0.095, "stretch_rate": 0.3,
                                                          "delayed_stretch": 1.08, "delayed_stretch_rate": 0.1}),
     "hill": (HillActive(sigma_max=3e5), {"activation": 0.6}),
+    "gaussian_fibre": (GaussianFibre(fmax=2e4, eps_opt=0.1, s=0.3), {"activation": 0.6}),
 }
 
 
@@ -117,15 +118,25 @@ def build(mesh, formulation, layout):
     return body
 
 
-@pytest.mark.parametrize("chunk", [4096, 9])
+@pytest.mark.parametrize("path, chunk", [("numpy", 4096), ("numpy", 9), ("compiled", 4096)])
 @pytest.mark.parametrize("layout", ["all_laws", "partial"])
 @pytest.mark.parametrize("formulation", ["mean_dilatation", "displacement"])
 @pytest.mark.parametrize("mesh_name", list(MESHES))
-def test_assembler_matches_reference(mesh_name, formulation, layout, chunk, monkeypatch):
+def test_assembler_matches_reference(mesh_name, formulation, layout, path, chunk, monkeypatch):
+    """Both paths of the Assembler (the chunked numpy one, chunks of ``chunk`` points, and the
+    compiled kernels), each asserted to be the one that ran."""
     monkeypatch.setattr(assembly, "CHUNK_POINTS", chunk)
     mesh = MESHES[mesh_name]()
     body = build(mesh, formulation, layout)
-    fast, ref = Assembler(body), ReferenceAssembler(body)
+    fast, ref = Assembler(body, compiled=path == "compiled"), ReferenceAssembler(body)
+    assert (fast.compiled_path is not None) == (path == "compiled")
+    numpy_calls = {"n": 0}
+    numpy_forces = fast.numpy_internal_forces
+
+    def counted(*a, **k):
+        numpy_calls["n"] += 1
+        return numpy_forces(*a, **k)
+    fast.numpy_internal_forces = counted
     if chunk < 16:
         assert any(len(k.chunks) > 1 for k in fast.kernels)  # chunks smaller than a block
     rng = np.random.default_rng(7)
@@ -142,6 +153,7 @@ def test_assembler_matches_reference(mesh_name, formulation, layout, chunk, monk
             np.testing.assert_allclose(f, f0, rtol=0, atol=1e-12 * np.abs(f0).max())
             K, K0 = K.toarray(), K0.toarray()
             np.testing.assert_allclose(K, K0, rtol=0, atol=1e-12 * np.abs(K0).max())
+    assert numpy_calls["n"] == (8 if path == "numpy" else 0)  # 2 states x 2 passive_only x 2 calls
     for bi in range(len(body.geometry)):
         r, r0 = fast.block_response(bi, u), ref.block_response(bi, u)
         for key in ("F", "J", "S", "CC", "pressure", "kappa"):
