@@ -2,7 +2,7 @@
 
 The same env, same actions: trajectories (observation, displacement, velocity, muscle
 state) equal to 1e-9 over the first control steps, for each action mode and with a reflex
-delay; reruns bit-identical.
+delay; reruns bit-identical.  Each run asserts the path it took (:func:`assert_path`).
 """
 
 from __future__ import annotations
@@ -27,6 +27,17 @@ def numpy_path():
         assembly.COMPILED, dynamics.FAST = old
 
 
+def assert_path(dyn):
+    """The integrator ``dyn`` ran the path the flags ask for: the compiled interval (its
+    :class:`~epcontrol.fem.fast_step.FastStepper` built, every step counted by it), or the
+    Python integrator on the numpy assembly (no stepper built, no compiled kernels)."""
+    assert dyn.n_steps > 0
+    if dynamics.FAST:
+        assert isinstance(getattr(dyn, "_fast", None), fast_step.FastStepper)
+    else:
+        assert getattr(dyn, "_fast", None) is None and dyn.body.assembler.compiled_path is None
+
+
 def rollout(n_steps, seed=3, frac=(0.2, 0.8), **kw):
     env = gym.make("epcontrol/MusclePair-v0", **kw)
     obs, _ = env.reset(seed=seed)
@@ -41,6 +52,7 @@ def rollout(n_steps, seed=3, frac=(0.2, 0.8), **kw):
         dyn = env.unwrapped.dynamics
         traj.append((obs, dyn.body.u.ravel().copy(), dyn.v.ravel().copy(), np.array([r])))
         infos.append((info["substeps"], info["newton_iterations"], info["cutbacks"], trunc))
+    assert_path(env.unwrapped.dynamics)
     env.close()
     return traj, infos
 
@@ -77,21 +89,28 @@ def test_rerun_bit_identical():
 
 
 def _pushed_pair(predictor):
-    """100 N on the junction from rest, Δt = 12.5 ms: (displacement, retries, cut-backs, steps)."""
+    """100 N on the junction from rest, Δt = 12.5 ms: (displacement, retries, cut-backs, steps).
+    The load is a (constant) LoadSchedule, which the compiled interval takes (a plain array is
+    integrated by the Python path only)."""
     from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
     from epcontrol.models import MuscleLaw, MusclePair
 
     pair = MusclePair(n_length=4, n_width=2, passive=False, law=MuscleLaw(mu=0.01, td=0.0))
     pair.equilibrate({"agonist": 0.09, "antagonist": 0.09}, n_steps=1)
     dyn = Dynamics(pair, options=DynamicsOptions(dt=0.0125, predictor=predictor))
-    dyn.advance(0.2, forces=pair.body.forces + pair.junction_load_forces(100.0))
+    load = pair.body.forces + pair.junction_load_forces(100.0)
+    dyn.advance(0.2, forces=fast_step.LoadSchedule(load, np.zeros_like(load), []))
+    assert_path(dyn)
     return pair.displacement(), dyn.retries, dyn.cutbacks, dyn.n_steps
 
 
-def test_failed_velocity_guess_is_retried_from_rest_before_halving():
+def test_failed_velocity_guess_is_retried_from_rest_before_halving(monkeypatch):
     """The pushed junction stops against the antagonist: a velocity guess u₀ + Δt·v₀ then
     overshoots and its Newton fails; the step is tried again from u₀ and converges, so no step is
-    halved, in both paths alike, and the motion is the constant predictor's (the same equations)."""
+    halved, in both paths alike, and the motion is the constant predictor's (the same equations).
+    The pair's 189 free DOFs are above the default dense limit, where the compiled interval
+    hands the body to the Python path: the limit is raised so that the compiled one runs."""
+    monkeypatch.setattr(dynamics, "DENSE_MAX", 200)
     x, retries, cuts, n = _pushed_pair("velocity")
     with numpy_path():
         x_ref, retries_ref, cuts_ref, n_ref = _pushed_pair("velocity")
