@@ -1,13 +1,16 @@
-"""Protocol ``tongue_vcv`` (issue 21.4): timed λ scripts per muscle group, constant-rate shifts, the
-loop's area and direction, a very short /aka/ run, palate contact.
+"""Protocol ``tongue_vcv``: timed λ scripts per muscle group, constant-rate shifts, the loop's area
+and direction (on circles and on the real tongue: a short /aka/ that must draw a forward loop), a
+very short /aka/ run, palate contact.
 
 The study itself (4-9 cases of 0.5 s) is a documented experiment (README, "Tongue sequences").
-The short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11).
+The very short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11); the short /aka/
+17 s of CPU (5.5 min wall at load 13).
 """
 
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from epcontrol.controllers.sequence import ScriptError, TimedScript
@@ -153,6 +156,27 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
     assert {"direction", "area_mm2", "closure_reached", "min_gap_m", "shift", "coactivation"} <= set(loops.columns)
     assert (out / "dorsum_paths.png").is_file() and (out / "targets.csv").is_file()
     assert (loops.max_penetration_m <= 5e-4).all() and (path.max_penetration <= 5e-4).all()
+
+
+@needs_data
+def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
+    """A short /aka/ on the real tongue (one case: /a/, a 50 ms shift to the closure k at 20 ms, back
+    at 120 ms, 50 ms final hold; 22 steps with palate contact): the dorsum's path is a forward
+    (counter-clockwise seen from the left) loop of some ten mm², as the default study's."""
+    f = tmp_path / "aka.toml"
+    f.write_text("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.02\ntarget = 'k'\n"
+                 "[[target]]\ntime = 0.12\ntarget = 'a'\n")
+    rc, err, out = _run(tmp_path, capsys, f"script='{f}'", "shifts=[0.05]", "coactivation=[0.0]", "final_hold=0.05")
+    assert rc == 0, err
+    loops = pd.read_csv(out / "loops.csv").set_index("node")
+    d = loops.loc["dorsum"]
+    assert d.direction == "counter-clockwise" and bool(d.forward)
+    assert d.area_mm2 > 5.0  # measured 14.1 mm² with the shipped calibration
+    path = pd.read_csv(out / "dorsum_path.csv")
+    dorsum = path[path.node == "dorsum"]
+    assert len(dorsum) == 23 and np.allclose(dorsum.time.iloc[-1], 0.22)
+    m = loop_metrics(dorsum.dx.to_numpy() * 1e3, dorsum.dz.to_numpy() * 1e3)  # the table is the path's
+    assert m["area"] == pytest.approx(d.area_mm2, rel=1e-12)
 
 
 @needs_data
