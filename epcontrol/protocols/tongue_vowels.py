@@ -12,17 +12,29 @@ Per vowel v (``vowels``):
    (generalised-α, ``dt``, Rayleigh α = 40 /s, β = 0.03 s, 1040 kg/m³) from rest to ``duration``.
    The equilibrium is the static solution from that end state with α = u (``equilibrium.csv``;
    if that solve fails, from rest in 8 load steps).
-2. **Calibration** (statics): the 11 group thresholds, as ratios λ/l0 inside ``lambda_box``, are
-   fitted by bounded least squares (scipy ``least_squares``, finite-difference Jacobian) so that
-   the DLM's equilibrium puts the five landmarks (tip, blade, dorsum, back, root) where the Hill
-   equilibrium has them; it stops when the largest landmark distance is below
-   ``calibration_tol`` (0.5 mm; the search stops at 0.8 of it).  It starts from the DLM's
-   equilibrium for the seed (a dynamic run from rest, then a static solve) and continues each
-   static solve from the last one (first trust region: λ/l0 steps of 0.02).  Seed: for a group with excitation u, λ/l0 = (mean fibre stretch
+2. **Calibration** (statics): the 11 group thresholds, as ratios ρ_g = λ_g/l0_g inside
+   ``lambda_box``, minimise
+
+       Φ(ρ) = Σ_k |x_k(ρ) − x̂_k|² + w² Σ_g (ρ_g − 1)²        (m²)
+
+   over the five landmarks k (tip, blade, dorsum, back, root; x_k the DLM's equilibrium, x̂_k the
+   Hill one) by bounded least squares (scipy ``least_squares``, finite-difference Jacobian) run
+   to convergence.  The landmarks alone do not fix ρ: a group that is silent at the equilibrium
+   has no gradient, and others trade off along flat valleys, so that fits to the same landmark
+   distance can differ by ~0.2 in λ/l0.  The penalty towards the rest ratio, weight
+   w = ``calibration_regularisation`` (default 0.5 mm: a λ/l0 offset of 0.1 weighs as much as a
+   landmark miss of 0.05 mm), pins those directions (a silent group is drawn towards the rest ratio) and
+   makes the fit reproducible: it no longer stops at the first point within the tolerance, so a
+   rerun from the same seed gives the same λ whatever the dynamic runs before it.  It is not a
+   global minimum: the landmark map is only piecewise smooth (cells switch at their threshold),
+   and from other seeds (``dlm_start``) the fit can stop at another point.  The run is accepted
+   when the largest landmark distance is below ``calibration_tol`` (0.5 mm).  It starts
+   from the DLM's equilibrium for the seed (a dynamic run from rest, then a static solve) and
+   continues each static solve from the last one (first trust region: λ/l0 steps of 0.02).
+   Seed: for a group with excitation u, λ/l0 = (mean fibre stretch
    at the Hill equilibrium) − (lc/l0)·ln(1 + u) (the IC's force of u·σmax at that stretch); for an
    inactive group, the upper quartile of its stretch there (a quarter of its cells just above
-   threshold: a silent group's λ has no gradient, and with all groups silent but the excited ones
-   the fit stalled at 1.0 mm on /i/).  ``dlm_start`` overrides seeds.
+   threshold).  ``dlm_start`` overrides seeds.
 3. **DLM**: λ ramps from l0 to the calibrated value over ``ramp_time`` and holds; the same
    dynamics and the same static end solve.
 
@@ -120,7 +132,10 @@ class TongueVowelsParams:
     dt: float = field(default=0.01, metadata={"gt": 0.0, "le": 0.02, "unit": "s"})
     damping_alpha: float = field(default=40.0, metadata={"ge": 0.0, "le": 1e3, "unit": "1/s"})
     damping_beta: float = field(default=0.03, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
-    calibration_tol: float = field(default=5e-4, metadata={"gt": 0.0, "le": 0.01, "unit": "m"})
+    calibration_tol: float = field(default=5e-4, metadata={"gt": 0.0, "le": 0.01, "unit": "m",
+                                                           "doc": "largest landmark distance accepted"})
+    calibration_regularisation: float = field(default=5e-4, metadata={
+        "ge": 0.0, "le": 0.01, "unit": "m", "doc": "weight w of the penalty w²·Σ(λ/l0 − 1)² of the fit"})
     calibration_max_evals: int = field(default=300, metadata={"ge": 1, "le": 5000})
     strain_measure: str = field(default="hencky", metadata={"doc": "hencky or green_lagrange"})
     write_vtu: bool = True
@@ -267,9 +282,11 @@ def seed_lambdas(dlm, hill_u: np.ndarray, excitations: dict, p: TongueVowelsPara
 
 
 def calibrate(dlm, start: dict, target: np.ndarray, *, p: TongueVowelsParams, log=None):
-    """Bounded least squares on λ/l0 of every group (module docstring), by continuation from the
-    DLM's current equilibrium for the commands ``start`` (m); returns (λ per group (m), largest
-    landmark distance (m), static solves)."""
+    """Minimise Φ(ρ) = Σ_k |x_k − x̂_k|² + w²·Σ_g (ρ_g − 1)² over ρ = λ/l0 (module docstring,
+    w = ``p.calibration_regularisation`` in m) to convergence, by continuation from the DLM's
+    current equilibrium for the commands ``start`` (m); the Jacobian of the landmarks by forward
+    differences of λ/l0 steps of :data:`FD_STEP`.  Returns (λ per group (m), largest landmark
+    distance (m), static solves)."""
     from scipy.optimize import least_squares
 
     names = list(dlm.muscles)
@@ -278,38 +295,59 @@ def calibrate(dlm, start: dict, target: np.ndarray, *, p: TongueVowelsParams, lo
     r0 = np.array([start[n] for n in names]) / l0
     #: variables z = (λ/l0 − r0)/STEP: scipy's first trust radius (|z| <= 1) is then a λ/l0 step of STEP
     step = 0.02
-    x0 = np.zeros(len(names))
+    w = p.calibration_regularisation * 1e3  # mm: the residuals are in mm
     zlo, zhi = (lo - r0) / step, (hi - r0) / step
-    best = {"x": r0.copy(), "err": math.inf, "n": 0}
-    last = {"u": dlm.body.u.copy(), "cmd": dict(start)}  # continuation: the last solved state
+    seen = {}  # z -> (residual (mm), largest landmark distance (m))
+    last = {"u": dlm.body.u.copy(), "cmd": dict(start), "n": 0, "capped": True}  # continuation: the last solved state
 
-    def residual(z):
-        best["n"] += 1
+    def solve(z):
+        key = z.tobytes()
+        if key in seen:
+            return seen[key]
+        if last["capped"] and last["n"] >= p.calibration_max_evals:
+            raise _Done
+        last["n"] += 1
         x = r0 + step * z
         cmd = dict(zip(names, x * l0))
         dlm.body.u[...] = last["u"]
         dlm.set_commands(last["cmd"])
         try:
             pos = equilibrium(dlm, cmd)
-        except NumericalError:
-            return np.full(target.size, 1e3)  # mm: a failed solve is far from the target
-        last.update(u=dlm.body.u.copy(), cmd=cmd)
-        r = (pos - target) * 1e3  # mm
-        err = float(np.linalg.norm(pos - target, axis=1).max())
-        if err < best["err"]:
-            best.update(x=x.copy(), err=err)
+            last.update(u=dlm.body.u.copy(), cmd=cmd)
+            out = ((pos - target) * 1e3).ravel(), float(np.linalg.norm(pos - target, axis=1).max())
+        except NumericalError:  # a failed solve is far from the target
+            out = np.full(target.size, 1e3), math.inf
+        seen[key] = out
         if log:
-            log(f"    evaluation {best['n']}: largest landmark distance {err * 1e3:.3f} mm")
-        if err <= 0.8 * p.calibration_tol or best["n"] >= p.calibration_max_evals:
-            raise _Done
-        return r.ravel()
+            log(f"    evaluation {last['n']}: largest landmark distance {out[1] * 1e3:.3f} mm")
+        return out
 
+    def residual(z):
+        return np.concatenate([solve(z)[0], w * (r0 + step * z - 1.0)])
+
+    def jacobian(z):
+        r = solve(z)[0]
+        J = np.zeros((r.size + len(z), len(z)))
+        h = FD_STEP / step
+        for j in range(len(z)):
+            zj = z.copy()
+            zj[j] = z[j] + h if z[j] + h <= zhi[j] else z[j] - h  # inside the box
+            J[:r.size, j] = (solve(zj)[0] - r) / (zj[j] - z[j])
+        J[r.size:, :] = w * step * np.eye(len(z))
+        return J
+
+    z = np.zeros(len(names))
     try:
-        least_squares(residual, x0, bounds=(zlo, zhi), diff_step=0.05, xtol=1e-10, ftol=1e-12, gtol=1e-12,
-                      max_nfev=p.calibration_max_evals)
-    except _Done:
-        pass
-    return dict(zip(names, best["x"] * l0)), best["err"], best["n"]
+        z = least_squares(residual, z, jac=jacobian, bounds=(zlo, zhi), xtol=1e-8, ftol=1e-12, gtol=1e-10,
+                          max_nfev=p.calibration_max_evals).x
+    except _Done:  # out of solves: the best point so far
+        z = np.frombuffer(min(seen, key=lambda k: float(residual(np.frombuffer(k)) @ residual(np.frombuffer(k)))))
+    last["capped"] = False
+    return dict(zip(names, (r0 + step * z) * l0)), solve(z)[1], last["n"]
+
+
+#: forward-difference step of λ/l0 for the calibration's Jacobian
+FD_STEP = 1e-3
 
 
 # ====================================================================== figure

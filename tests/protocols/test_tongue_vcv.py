@@ -4,7 +4,7 @@ very short /aka/ run, palate contact.
 
 The study itself (4-9 cases of 0.5 s) is a documented experiment (README, "Tongue sequences").
 The very short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11); the short /aka/
-17 s of CPU (5.5 min wall at load 13).
+18 s of CPU (100 s wall at load 7).
 """
 
 import math
@@ -162,7 +162,7 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
 def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
     """A short /aka/ on the real tongue (one case: /a/, a 50 ms shift to the closure k at 20 ms, back
     at 120 ms, 50 ms final hold; 22 steps with palate contact): the dorsum's path is a forward
-    (counter-clockwise seen from the left) loop of some ten mm², as the default study's."""
+    (counter-clockwise seen from the left) loop of tens of mm², as in the default study."""
     f = tmp_path / "aka.toml"
     f.write_text("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.02\ntarget = 'k'\n"
                  "[[target]]\ntime = 0.12\ntarget = 'a'\n")
@@ -171,7 +171,7 @@ def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
     loops = pd.read_csv(out / "loops.csv").set_index("node")
     d = loops.loc["dorsum"]
     assert d.direction == "counter-clockwise" and bool(d.forward)
-    assert d.area_mm2 > 5.0  # measured 14.1 mm² with the shipped calibration
+    assert d.area_mm2 > 5.0  # measured +28.3 mm² (18 s of CPU)
     path = pd.read_csv(out / "dorsum_path.csv")
     dorsum = path[path.node == "dorsum"]
     assert len(dorsum) == 23 and np.allclose(dorsum.time.iloc[-1], 0.22)
