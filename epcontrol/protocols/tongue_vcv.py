@@ -14,7 +14,7 @@ velum, the case of Perrier et al. (2003), whose 2-D λ tongue drew a forward loo
 
 **Vowel λ** (``calibration``): the per-group λ that ``tongue_vowels`` calibrated (its
 ``calibration.csv``; the shipped ``tongue_vowel_lambdas.csv`` is that file of the default run,
-0.09-0.18 mm from the Hill landmarks at equilibrium), or with ``calibrate = true`` computed here by the
+0.13-0.19 mm from the Hill landmarks at equilibrium), or with ``calibrate = true`` computed here by the
 ``tongue_vowels`` code (Hill dynamics, seed, least squares: ~6 min per vowel).
 
 **Closure target** ``k`` (a documented rule, no search at run time): λ_k = λ of ``closure_from``

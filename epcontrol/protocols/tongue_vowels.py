@@ -22,13 +22,13 @@ Per vowel v (``vowels``):
    to convergence.  The landmarks alone do not fix ρ: a group that is silent at the equilibrium
    has no gradient, and others trade off along flat valleys, so that fits to the same landmark
    distance can differ by ~0.2 in λ/l0.  The penalty towards the rest ratio, weight
-   w = ``calibration_regularisation`` (default 0.5 mm: a λ/l0 offset of 0.1 weighs as much as a
-   landmark miss of 0.05 mm), pins those directions (a silent group is drawn towards the rest ratio) and
-   makes the fit reproducible: it no longer stops at the first point within the tolerance, so a
-   rerun from the same seed gives the same λ whatever the dynamic runs before it.  It is not a
-   global minimum: the landmark map is only piecewise smooth (cells switch at their threshold),
-   and from other seeds (``dlm_start``) the fit can stop at another point.  The run is accepted
-   when the largest landmark distance is below ``calibration_tol`` (0.5 mm).  It starts
+   w = ``calibration_regularisation`` (default 2 mm: a λ/l0 offset of 0.1 weighs as much as a
+   landmark miss of 0.2 mm), pins those directions (a silent group is drawn towards the rest
+   ratio) and makes the minimum unique in practice: on /a/, the fit from the default seed and
+   one with the seeds of GH (1.17), GGM, TRANS and IL (1.0) overridden end within 5·10⁻⁴ of l0
+   of each other (with w = 0.5 mm, 0.08 apart: the landmark map is only piecewise smooth, cells
+   switch at their threshold).  The run is accepted when the largest landmark distance is below
+   ``calibration_tol`` (0.5 mm).  It starts
    from the DLM's equilibrium for the seed (a dynamic run from rest, then a static solve) and
    continues each static solve from the last one (first trust region: λ/l0 steps of 0.02).
    Seed: for a group with excitation u, λ/l0 = (mean fibre stretch
@@ -134,7 +134,7 @@ class TongueVowelsParams:
     damping_beta: float = field(default=0.03, metadata={"ge": 0.0, "le": 1.0, "unit": "s"})
     calibration_tol: float = field(default=5e-4, metadata={"gt": 0.0, "le": 0.01, "unit": "m",
                                                            "doc": "largest landmark distance accepted"})
-    calibration_regularisation: float = field(default=5e-4, metadata={
+    calibration_regularisation: float = field(default=2e-3, metadata={
         "ge": 0.0, "le": 0.01, "unit": "m", "doc": "weight w of the penalty w²·Σ(λ/l0 − 1)² of the fit"})
     calibration_max_evals: int = field(default=300, metadata={"ge": 1, "le": 5000})
     strain_measure: str = field(default="hencky", metadata={"doc": "hencky or green_lagrange"})

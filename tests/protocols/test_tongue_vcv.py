@@ -4,7 +4,7 @@ very short /aka/ run, palate contact.
 
 The study itself (4-9 cases of 0.5 s) is a documented experiment (README, "Tongue sequences").
 The very short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11); the short /aka/
-18 s of CPU (100 s wall at load 7).
+19 s of CPU (40 s wall at load 3).
 """
 
 import math
@@ -171,7 +171,7 @@ def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
     loops = pd.read_csv(out / "loops.csv").set_index("node")
     d = loops.loc["dorsum"]
     assert d.direction == "counter-clockwise" and bool(d.forward)
-    assert d.area_mm2 > 5.0  # measured +28.3 mm² (18 s of CPU)
+    assert d.area_mm2 > 5.0  # measured +25.3 mm² (19 s of CPU)
     path = pd.read_csv(out / "dorsum_path.csv")
     dorsum = path[path.node == "dorsum"]
     assert len(dorsum) == 23 and np.allclose(dorsum.time.iloc[-1], 0.22)

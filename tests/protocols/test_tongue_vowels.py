@@ -3,8 +3,8 @@ calibration puts the DLM's landmarks on the Hill ones; the regularised fit repro
 
 The full protocol (three vowels, ~30-40 min on 2 shared cores) is a documented experiment: its
 measured results are in the README ("The tongue (SPEC P7)").  On the real data: /a/ by two static
-solves from rest against the shipped λ (CI-sized); a short run (/a/, 0.1 s of dynamics, the fit
-to convergence) that must give the shipped λ again, marked slow.
+solves from rest against the shipped λ (CI-sized); a short run (/a/, 0.1 s of dynamics, other
+seeds, the fit to convergence) that must give the shipped λ again, marked slow.
 """
 
 from types import SimpleNamespace
@@ -123,14 +123,15 @@ def test_shipped_calibration_puts_the_dlm_landmarks_on_the_hill_ones():
 
 @needs_data
 @pytest.mark.slow
-def test_short_run_reproduces_the_shipped_calibration(tmp_path, capsys):
-    """/a/ with 0.1 s of dynamics (so the fit starts from another state than the default run's):
-    the regularised fit, run to convergence, gives the shipped λ again within 1e-3 of l0, and the
-    run is within calibration_tol at equilibrium (exit 0)."""
+def test_short_run_from_other_seeds_reproduces_the_shipped_calibration(tmp_path, capsys):
+    """/a/ with 0.1 s of dynamics and four groups' seeds overridden (so the fit starts from another
+    point and state than the default run's): the regularised fit, run to convergence, gives the
+    shipped λ again within 1e-3 of l0, and the run is within calibration_tol at equilibrium (exit 0)."""
     from epcontrol.data import example_file
 
     rc, err, out = _run(tmp_path, capsys, "vowels=['a']", "duration=0.1", "output_dt=0.05", "ramp_time=0.05",
-                        "write_vtu=true")
+                        "write_vtu=true", "dlm_start.GH=1.17", "dlm_start.GGM=1.0", "dlm_start.TRANS=1.0",
+                        "dlm_start.IL=1.0")
     assert rc == 0, err
     summary = pd.read_csv(out / "summary.csv")
     assert summary.equilibrium_distance_m.iloc[0] <= 5e-4 and bool(summary.within_tol.iloc[0])
