@@ -190,11 +190,6 @@ def voigt_full(A6):
     return A6[_FULL_TO_VOIGT]
 
 
-def voigt_outer(a, b):
-    """(a ⊗ b) (6, 6, *batch) of Voigt vectors (6, *batch)."""
-    return a[:, None] * b[None, :]
-
-
 def voigt_odot(A, B):
     """(A ⊙ B) in Voigt form, (A ⊙ B)_IJKL = (A_IK B_JL + A_IL B_JK)/2, for full (3, 3, *batch)
     (or constant (3, 3)) tensors A, B."""

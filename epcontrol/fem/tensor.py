@@ -39,11 +39,6 @@ def dot(A, B):
     return A @ B
 
 
-def ddot(A, B):
-    """Double contraction A : B = A_ij B_ij  -> (...)."""
-    return np.einsum("...ij,...ij->...", A, B)
-
-
 def det(A):
     return np.linalg.det(A)
 
@@ -73,16 +68,6 @@ def vouter(a, b):
 def sym_odot(A, B):
     """(A ⊙ B)_IJKL = (A_IK B_JL + A_IL B_JK) / 2  (derivative of A·X·B w.r.t. symmetric X)."""
     return 0.5 * (np.einsum("...ik,...jl->...ijkl", A, B) + np.einsum("...il,...jk->...ijkl", A, B))
-
-
-def ddot42(C, A):
-    """C : A = C_IJKL A_KL -> (..., 3, 3)."""
-    return np.einsum("...ijkl,...kl->...ij", C, A)
-
-
-def identity_like(A):
-    """Identity broadcast to the batch shape of A (..., 3, 3)."""
-    return np.broadcast_to(EYE, A.shape).copy()
 
 
 def random_rotation(rng):

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from .. import laws
 from ..checks import check_fields, check_range, validate
 from .lambda_model import check_fv
@@ -66,10 +64,6 @@ def active_force_length_slope(r):
     return laws.apply("f_act_slope", r)
 
 
-def _linear_part(lofl, llin, p1, p2):
-    return laws.f_pas_linear(float(lofl), float(llin), float(p1), float(p2))
-
-
 def passive_force_length(stretch, lofl=LOFL, llin=LLIN, p1=P1, p2=P2):
     """Blemker's passive fibre curve f_pas(λ) (dimensionless)."""
     return laws.apply("f_pas", stretch, lofl, llin, p1, p2)
@@ -78,16 +72,6 @@ def passive_force_length(stretch, lofl=LOFL, llin=LLIN, p1=P1, p2=P2):
 def passive_force_length_slope(stretch, lofl=LOFL, llin=LLIN, p1=P1, p2=P2):
     """d f_pas / dλ."""
     return laws.apply("f_pas_slope", stretch, lofl, llin, p1, p2)
-
-
-def passive_force_length_integral(stretch, lofl=LOFL, llin=LLIN, p1=P1, p2=P2):
-    """∫_λofl^λ f_pas dλ' (closed form; W of the passive fibre is σmax/λofl times this)."""
-    return laws.apply("f_pas_energy", stretch, lofl, llin, p1, p2)
-
-
-def activation_time_constant(u, a, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
-    """τ (s) of the activation dynamics: τact(0.5 + 1.5α) if u > α, else τdeact/(0.5 + 1.5α)."""
-    return laws.apply("activation_tau", u, a, tau_act, tau_deact)
 
 
 def activation_dynamics(u, a, tau_act=TAU_ACT, tau_deact=TAU_DEACT):
