@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers.sequence import rc_to_lambda
+from .commands import rc_to_lambda
 from .errors import ConvergenceError, InputError, NumericalError
 from .fem import elements as el
 from .fem.region_state import region_state_for_block

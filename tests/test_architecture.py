@@ -1,4 +1,5 @@
-"""The package's shape: no import circle (module-level or deferred imports inside functions), no
+"""The package's shape: no import circle (module-level or deferred imports inside functions), the
+subpackages importing only along the allowed-dependency table (also in ``docs/modules.md``), no
 module over 500 lines without its reason stated at its top, and the module map in
 ``docs/modules.md`` matching the tree."""
 
@@ -94,6 +95,99 @@ def test_no_import_circle_in_the_package():
     mods = _modules()
     graph = {m: _imports(m, p, mods) for m, p in mods.items()}
     assert _cycles(graph) == []
+
+
+#: the top-level modules by group; a subpackage is its own group, ``epcontrol/__init__.py`` is "package"
+TOP_LEVEL = {
+    "base": ("_signals", "checks", "commands", "data", "data_files", "errors", "jit", "laws", "plotting",
+             "progress", "results", "roots", "schema", "script_files", "toml_io"),
+    "analysis": ("analysis",),
+    "config": ("config",),
+    "data_sets": ("data_derive", "data_derive_badin", "data_fetch"),
+    "cli": ("cli", "run_times"),
+}
+
+#: group -> the other groups its modules may import (anywhere, function-local imports included)
+ALLOWED = {
+    "base": set(),
+    "muscles": {"base"},
+    "fem": {"base", "muscles"},
+    "models": {"base", "fem", "muscles"},
+    "analysis": {"base", "fem", "muscles"},
+    "controllers": {"base", "analysis"},
+    "envs": {"base", "fem", "muscles", "models", "controllers"},
+    "protocols": {"base", "fem", "muscles", "models", "analysis", "controllers"},
+    "config": {"base", "protocols"},
+    "sweeps": {"base", "config", "protocols"},
+    "data_sets": {"base", "fem", "models"},
+    "cli": {"base", "fem", "muscles", "models", "analysis", "controllers", "envs", "protocols", "config",
+            "sweeps", "data_sets"},
+    "package": {"base", "envs"},
+}
+
+#: single module imports outside the table, each with its reason (delete the entry with the import)
+KNOWN_EXCEPTIONS = {
+    # the tongue env takes the Hill law's default from the vowel protocol; to be moved below both
+    ("epcontrol.envs.tongue", "epcontrol.protocols.tongue_vowels"),
+}
+
+#: what the table must keep, whatever else changes in it
+FORBIDDEN = {
+    "fem": {"models", "envs", "protocols", "cli", "sweeps", "controllers", "analysis"},
+    "models": {"envs", "protocols", "cli", "sweeps", "controllers"},
+    "envs": {"protocols", "sweeps", "cli"},
+    "controllers": {"envs", "protocols", "sweeps", "cli"},
+    "muscles": {"fem", "models", "envs", "protocols", "cli"},
+    "base": set(ALLOWED) - {"base"},
+}
+
+
+def _group(module: str) -> str:
+    parts = module.split(".")
+    if len(parts) == 1:
+        return "package"
+    if (PKG / parts[1]).is_dir():
+        return parts[1]
+    for group, names in TOP_LEVEL.items():
+        if parts[1] in names:
+            return group
+    raise AssertionError(f"top-level module {module} is in no group of TOP_LEVEL: add it (and to docs/modules.md)")
+
+
+def _forbidden_edges(graph: dict[str, set[str]], group, allowed, exceptions) -> list[str]:
+    """``a -> b`` for every import of ``graph`` whose groups the ``allowed`` table does not permit."""
+    return sorted(f"{a} -> {b} ({group(a)} -> {group(b)})" for a, targets in graph.items() for b in targets
+                  if group(a) != group(b) and group(b) not in allowed[group(a)] and (a, b) not in exceptions)
+
+
+def test_the_dependency_checker_finds_a_forbidden_edge_and_only_those():
+    graph = {"p.fem.a": {"p.models.b", "p.errors"}, "p.models.b": {"p.fem.a"}, "p.errors": set()}
+    group = {"p.fem.a": "fem", "p.models.b": "models", "p.errors": "base"}.get
+    allowed = {"fem": {"base"}, "models": {"fem", "base"}, "base": set()}
+    assert _forbidden_edges(graph, group, allowed, set()) == ["p.fem.a -> p.models.b (fem -> models)"]
+    assert _forbidden_edges(graph, group, allowed, {("p.fem.a", "p.models.b")}) == []
+
+
+def test_the_dependency_table_is_layered_and_keeps_its_rules():
+    assert set(ALLOWED) == set(TOP_LEVEL) | {d.name for d in PKG.iterdir() if (d / "__init__.py").is_file()} | {"package"}
+    assert _cycles({g: set(a) for g, a in ALLOWED.items()}) == []
+    assert {g: sorted(ALLOWED[g] & bad) for g, bad in FORBIDDEN.items()} == {g: [] for g in FORBIDDEN}
+
+
+def test_subpackages_import_only_along_the_dependency_table():
+    mods = _modules()
+    graph = {m: _imports(m, p, mods) for m, p in mods.items()}
+    assert _forbidden_edges(graph, _group, ALLOWED, KNOWN_EXCEPTIONS) == []
+
+
+def test_the_dependency_table_in_the_docs_is_this_one():
+    text = (ROOT / "docs" / "modules.md").read_text(encoding="utf-8")
+    rows = re.findall(r"^\| \*\*(\w+)\*\* \| ([^|]*) \| ([^|]*) \|$", text, re.M)
+    docs = {g: {w.strip("` ") for w in may.split(",") if w.strip("` —")} for g, _, may in rows}
+    assert docs == ALLOWED
+    members = {g: {w.strip("` ").removeprefix("epcontrol/").removesuffix(".py") for w in mem.split(",")}
+               for g, mem, _ in rows if g in TOP_LEVEL}
+    assert members == {g: set(names) for g, names in TOP_LEVEL.items()}
 
 
 def test_long_modules_say_why_at_their_top():

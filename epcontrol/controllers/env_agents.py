@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..analysis import commands_for
 from ..checks import check_number
 from ..errors import InputError
 from .ep import HillActivationController
@@ -81,8 +82,6 @@ class EPEnvController(_EnvAgent):
         """The SI action whose static equilibrium puts the junction at ``target`` (m); cached."""
         key = float(target)
         if key not in self._cache:
-            from ..analysis import commands_for
-
             sol = commands_for(self.model, key, C=self.C, weights="equal")
             if self.env.action_mode == "lambda":
                 a = [sol.commands["agonist"], sol.commands["antagonist"]]
@@ -131,8 +130,6 @@ class HillEnvController(_EnvAgent):
         """Activations {muscle: a} at mean ``cocontraction`` whose static equilibrium is x (m); cached."""
         key = float(x)
         if key not in self._cache:
-            from ..analysis import commands_for
-
             base = {m: self.cocontraction for m in PAIR}
             sol = commands_for(self.model, key, along=[{"agonist": 1.0, "antagonist": -1.0}], base=base,
                                weights="equal")

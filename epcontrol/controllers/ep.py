@@ -20,9 +20,11 @@ import math
 
 import numpy as np
 
+from ..analysis import commands_for
 from ..checks import check_number
+from ..commands import lambda_to_rc, rc_to_lambda
 from ..errors import InputError
-from .sequence import EPSequence, ScriptError, lambda_to_rc, rc_to_lambda
+from .sequence import EPSequence, ScriptError
 
 PAIR = ("agonist", "antagonist")
 
@@ -139,8 +141,6 @@ class HillActivationController:
         "antagonist", kind="hill"): for every target x, the activations a_ag = a_c + d,
         a_ant = a_c − d (mean ``cocontraction`` a_c) whose static equilibrium puts ``point`` at x.
         The model is left at the equilibrium of the first target."""
-        from ..analysis import commands_for
-
         cocontraction = check_number("cocontraction", cocontraction, gt=0.0, lt=1.0)
         for m in PAIR:
             if m not in model.muscles or model.muscles[m].kind != "hill":

@@ -6,7 +6,7 @@ agonist–antagonist pair, a λ per muscle (m), or -- for the Hill baseline -- a
 reached by moving at constant rate from the previous one over its ``shift`` (s), then held
 for its ``hold`` (s).  Before t = 0 the command is target 0, after the end the last target.
 R, C and λ are linear in each other (λ_ag = L0 − C + R, λ_ant = L0 − C − R), so a constant-
-rate shift of (R, C) is a constant-rate shift of λ.
+rate shift of (R, C) is a constant-rate shift of λ (:mod:`epcontrol.commands`).
 
 Files ("R/C command sequence scripts"), SI units (m, s):
 
@@ -34,24 +34,20 @@ an :class:`EPSequence` of kind "lambda", so the shifts are this module's.
 
 Files are UTF-8 (a byte-order mark is accepted).  Bounds: at most :data:`MAX_TARGETS`
 targets, each ``shift`` / ``hold`` at most :data:`MAX_SEGMENT` s, the whole sequence at most
-:data:`MAX_DURATION` s of simulated time.
-
-Size: EP sequences, their TOML and CSV scripts and the timed scripts over named groups share the
-readers and the line-numbered errors.
+:data:`MAX_DURATION` s of simulated time.  The files are read by :mod:`epcontrol.script_files`.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
-import tomllib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from .. import commands
+from ..script_files import ScriptError, error_on_line, find_script, read_script_csv, read_script_toml
 
 KINDS = ("rc", "lambda", "position")
 #: at most this many targets (rows) in a sequence
@@ -60,10 +56,6 @@ MAX_TARGETS = 1000
 MAX_SEGMENT = 100.0
 #: longest sequence, s of simulated time
 MAX_DURATION = 1000.0
-
-
-class ScriptError(InputError):
-    """An invalid EP sequence / command script (exit code 2)."""
 
 
 @dataclass(frozen=True)
@@ -78,20 +70,6 @@ class Target:
 def _short(v) -> str:
     text = str(v) if not isinstance(v, int) or abs(v) < 10**60 else f"an integer of {len(str(abs(v)))} digits"
     return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _read_text(p: Path) -> str:
-    """The UTF-8 text of a script (a byte-order mark dropped); a bad byte names the line."""
-    try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise ScriptError(f"cannot read EP script ({e.strerror or e})", file=str(p)) from None
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        line = data[:e.start].count(b"\n") + 1
-        raise ScriptError(f"line {line}: not UTF-8 text (byte 0x{data[e.start]:02x}); save the script as UTF-8",
-                          file=f"{p}:{line}") from None
 
 
 def _number(v, *, file, key) -> float:
@@ -218,7 +196,7 @@ class EPSequence:
         """Read a TOML (``.toml``) or CSV (``.csv``) script; see the module docstring.  A bare
         file name that is not in the current folder may name a script shipped with the package
         (``EPSequence.load("rc_sequence.csv")``, :func:`epcontrol.data.example_file`)."""
-        p = _script_path(path)
+        p = find_script(path)
         if p.suffix.lower() == ".toml":
             return cls.from_toml(p, L0=L0)
         if p.suffix.lower() == ".csv":
@@ -228,7 +206,7 @@ class EPSequence:
     @classmethod
     def from_toml(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
-        data = _toml_table(p)
+        data = read_script_toml(p)
         unknown = sorted(set(data) - {"target", "L0", "kind", "description"})
         if unknown:
             raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
@@ -241,11 +219,11 @@ class EPSequence:
     @classmethod
     def from_csv(cls, path, *, L0: float | None = None) -> "EPSequence":
         p = Path(path)
-        targets = _csv_table(p)
+        targets = read_script_csv(p, MAX_TARGETS)
         try:
             return cls([t for _, t in targets], L0=L0, source=p)
         except ScriptError as e:
-            raise _on_line(e, targets, p) from None
+            raise error_on_line(e, targets, p) from None
 
     # --- checks and evaluation -------------------------------------------------------------
     def check_lengths(self, L0: float):
@@ -318,89 +296,6 @@ class EPSequence:
 
     def __repr__(self):
         return f"EPSequence(kind={self.kind!r}, targets={len(self)}, duration={self.duration:g} s)"
-
-
-def _script_path(path) -> Path:
-    """``path``, or a script shipped in epcontrol/experiments of that bare name."""
-    p = Path(path)
-    if not p.is_file() and len(p.parts) == 1:
-        from ..data import example_file
-
-        try:
-            p = example_file(p.name)
-        except InputError:
-            pass
-    if not p.is_file():
-        raise ScriptError("EP script not found (neither a file nor a script shipped in "
-                          "epcontrol/experiments)", file=str(p), value=str(p))
-    return p
-
-
-def _on_line(e: "ScriptError", rows: list, p: Path) -> "ScriptError":
-    """The error of a CSV script's target named by its line and column instead of its index."""
-    idx = _target_index(e.key)
-    if idx is None or idx >= len(rows):
-        return e
-    n = rows[idx][0]
-    col = e.key.split(".", 1)[1].replace("lambda.", "lambda_") if "." in e.key else None
-    return ScriptError(f"line {n}: {e.message}", file=f"{p}:{n}", key=col, value=e.value, allowed=e.allowed)
-
-
-def _toml_table(p: Path) -> dict:
-    """The parsed TOML of a script; a syntax error or an unparsable value names the line."""
-    text = _read_text(p)
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScriptError(f"not valid TOML ({' '.join(str(e).split())})", file=str(p)) from None
-    except (ValueError, RecursionError, MemoryError) as e:  # a 5 000-digit integer, arrays nested 500 deep
-        from ..toml_io import MAX_NESTING, locate_unparsable
-
-        line, key = locate_unparsable(text)
-        what = ("arrays or tables nested too deeply" if isinstance(e, RecursionError)
-                else "an integer of more than 4300 digits" if "digits" in str(e) else " ".join(str(e).split())[:100])
-        raise ScriptError(f"line {line}: {what}", file=f"{p}:{line}", key=key,
-                          allowed=f"integers of at most 4300 digits, nesting at most {MAX_NESTING} deep") from None
-
-
-def _csv_table(p: Path, text_columns=(), *, blank_ok: bool = False) -> list:
-    """[(line number, {column: float, or str for ``text_columns``})] of a CSV script ('#' comments,
-    one header row); ``blank_ok``: an empty cell is left out of its row."""
-    text = _read_text(p)
-    # '#' starts a comment, on its own line or after a row (no cell holds a '#')
-    lines = [(n, line.split("#", 1)[0]) for n, line in enumerate(text.splitlines(), start=1)]
-    lines = [(n, line) for n, line in lines if line.strip()]
-    if len(lines) > MAX_TARGETS + 1:
-        raise ScriptError(f"too many rows ({len(lines) - 1})", file=str(p), value=len(lines) - 1,
-                          allowed=f"at most {MAX_TARGETS} target rows")
-    if not lines:
-        raise ScriptError("empty EP script", file=str(p))
-    rows = list(csv.reader(io.StringIO("\n".join(line for _, line in lines))))
-    header = [h.strip() for h in rows[0]]
-    if len(set(header)) != len(header):
-        raise ScriptError("duplicate column in EP script header", file=f"{p}:{lines[0][0]}", value=header)
-    targets = []
-    for (n, _), row in zip(lines[1:], rows[1:]):
-        if len(row) != len(header):
-            raise ScriptError(f"line {n} has {len(row)} fields, the header has {len(header)}",
-                              file=f"{p}:{n}", value=row)
-        t = {}
-        for h, cell in zip(header, row):
-            if h in text_columns:
-                if cell.strip():
-                    t[h] = cell.strip()
-                continue
-            if blank_ok and not cell.strip():
-                continue
-            try:
-                t[h] = float(cell)
-            except ValueError:
-                raise ScriptError(f"line {n}, column {h!r}: not a number", file=f"{p}:{n}", key=h,
-                                  value=cell.strip()) from None
-        targets.append((n, t))
-    if not targets:
-        raise ScriptError("an EP script needs at least one target row", file=str(p))
-    return targets
 
 
 class TimedScript:
@@ -495,10 +390,10 @@ class TimedScript:
     @classmethod
     def load(cls, path, **kw) -> "TimedScript":
         """Read a TOML (``[[target]]`` tables) or CSV timed script (see the class docstring)."""
-        p = _script_path(path)
+        p = find_script(path)
         suffix = p.suffix.lower()
         if suffix == ".toml":
-            data = _toml_table(p)
+            data = read_script_toml(p)
             unknown = sorted(set(data) - {"target", "description"})
             if unknown:
                 raise ScriptError("unknown key in EP script", file=str(p), key=unknown[0], value=data[unknown[0]],
@@ -508,11 +403,11 @@ class TimedScript:
                                   value=data.get("target"))
             return cls(data["target"], source=p, **kw)
         if suffix == ".csv":
-            rows = _csv_table(p, text_columns=("target",), blank_ok=True)
+            rows = read_script_csv(p, MAX_TARGETS, text_columns=("target",), blank_ok=True)
             try:
                 return cls([t for _, t in rows], source=p, **kw)
             except ScriptError as e:
-                raise _on_line(e, rows, p) from None
+                raise error_on_line(e, rows, p) from None
         raise ScriptError("unknown EP script format", file=str(p), value=p.suffix, allowed=".toml, .csv")
 
     def values(self, offsets: dict | None = None, *, what: str = "offsets") -> list:
@@ -555,20 +450,10 @@ class TimedScript:
         return len(self.times)
 
 
-def _target_index(key):
-    if not key or not key.startswith("target["):
-        return None
-    try:
-        return int(key[len("target["):key.index("]")])
-    except ValueError:
-        return None
-
-
-def rc_to_lambda(R: float, C: float, L0: float) -> dict:
-    """λ_ag = L0 − C + R, λ_ant = L0 − C − R (m)."""
-    return {"agonist": L0 - C + R, "antagonist": L0 - C - R}
-
-
-def lambda_to_rc(lambda_agonist: float, lambda_antagonist: float, L0: float) -> tuple[float, float]:
-    """R = (λ_ag − λ_ant)/2, C = L0 − (λ_ag + λ_ant)/2 (m)."""
-    return 0.5 * (lambda_agonist - lambda_antagonist), L0 - 0.5 * (lambda_agonist + lambda_antagonist)
+def __getattr__(name):
+    """The R/C ↔ λ conversions under their earlier home (deprecated: :mod:`epcontrol.commands`)."""
+    if name in commands.__all__:
+        warnings.warn(f"epcontrol.controllers.sequence.{name} is now epcontrol.commands.{name}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(commands, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

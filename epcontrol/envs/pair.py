@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..controllers.sequence import rc_to_lambda
+from ..commands import rc_to_lambda
 from ..checks import check_bool, check_int, check_interval, check_number, is_finite_number
 from ..errors import InputError
 from ..fem.dense import mean_at

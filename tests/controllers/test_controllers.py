@@ -21,6 +21,18 @@ def test_rc_conversion_matches_the_spec_example():
     assert lam["agonist"] == pytest.approx(0.08) and lam["antagonist"] == pytest.approx(0.09)
 
 
+def test_the_conversions_old_home_is_a_deprecated_alias_of_epcontrol_commands():
+    from epcontrol import commands, controllers
+    from epcontrol.controllers import sequence
+
+    assert controllers.rc_to_lambda is commands.rc_to_lambda and controllers.lambda_to_rc is commands.lambda_to_rc
+    for name in ("rc_to_lambda", "lambda_to_rc"):
+        with pytest.warns(DeprecationWarning, match=f"epcontrol.commands.{name}"):
+            assert getattr(sequence, name) is getattr(commands, name)
+    with pytest.raises(AttributeError):
+        sequence.no_such_name
+
+
 def test_sequence_moves_at_constant_rate_and_holds():
     seq = EPSequence(RC_TARGETS, L0=0.1)
     assert seq.duration == pytest.approx(1.0)
