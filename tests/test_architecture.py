@@ -208,3 +208,11 @@ def test_the_module_map_matches_the_tree():
     tree = {p.relative_to(ROOT).as_posix() for p in PKG.rglob("*.py")}
     assert sorted(tree - listed) == [], "modules missing from docs/modules.md"
     assert sorted(listed - tree) == [], "docs/modules.md lists modules that do not exist"
+
+
+def test_the_test_folders_are_the_subpackages():
+    """The tests are arranged by subpackage (docs/modules.md, "Tests"): each folder of tests/ is
+    named after one."""
+    subpackages = {d.name for d in PKG.iterdir() if (d / "__init__.py").is_file()}
+    folders = {d.name for d in (ROOT / "tests").iterdir() if d.is_dir() and not d.name.startswith(("_", "."))}
+    assert sorted(folders - subpackages) == []

@@ -8,12 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from epcontrol.data import find_data_dir
 from epcontrol.fem import mesh as meshes
 from epcontrol.fem.body import Body
 from epcontrol.fem.materials import BlemkerFibre, DLMActive, HillActive, MooneyRivlin
-
-TONGUE = find_data_dir("tongue")
 
 
 def _close(body, u):
@@ -77,13 +74,11 @@ def test_two_fibre_fields_tangent_is_the_derivative_of_the_residual():
     assert np.abs(Kdu - fd).max() <= 1e-6 * np.abs(Kdu).max()
 
 
-@pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
-                    reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) is not available")
 @pytest.mark.parametrize("model", ["dlm", "hill"])
-def test_tongue_on_the_compiled_path(model):
+def test_tongue_on_the_compiled_path(tongue_dir, model):
     from epcontrol.models.tongue import TongueModel, load_tongue
 
-    t = TongueModel(load_tongue(TONGUE), kind=model)
+    t = TongueModel(load_tongue(tongue_dir), kind=model)
     b = t.body
     assert any(r.fibres_qp is not None for r in b.regions)
     rng = np.random.default_rng(6)

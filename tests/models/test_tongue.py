@@ -11,7 +11,6 @@ import csv
 import numpy as np
 import pytest
 
-from epcontrol.data import find_data_dir
 from epcontrol.errors import InputError
 from epcontrol.fem import mesh as meshes
 from epcontrol.fem.assembly import ReferenceAssembler
@@ -20,10 +19,6 @@ from epcontrol.fem.dynamics import Dynamics, DynamicsOptions
 from epcontrol.fem.materials import HillActive, MooneyRivlin
 from epcontrol.fem.solvers import NewtonOptions
 
-TONGUE = find_data_dir("tongue")
-needs_data = pytest.mark.skipif(TONGUE is None or not (TONGUE / "mesh").is_dir(),
-                                reason="the tongue data package (../shared/data/tongue or $EPCONTROL_TONGUE_DIR) "
-                                       "is not available")
 R = np.array([1.0, -1.0, 1.0])
 
 
@@ -59,25 +54,24 @@ def test_missing_folder_is_one_line_input_error(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def geometry():
+def geometry(tongue_dir):
     from epcontrol.models.tongue import load_tongue
 
-    return load_tongue(TONGUE)
+    return load_tongue(tongue_dir)
 
 
 @pytest.fixture(scope="module")
-def sym_geometry():
+def sym_geometry(tongue_dir):
     from epcontrol.models.tongue import load_tongue
 
-    return load_tongue(TONGUE, symmetric=True)
+    return load_tongue(tongue_dir, symmetric=True)
 
 
-def _summary():
-    lines = [ln for ln in (TONGUE / "muscles" / "summary.csv").read_text().splitlines() if not ln.startswith("#")]
+def _summary(folder):
+    lines = [ln for ln in (folder / "muscles" / "summary.csv").read_text().splitlines() if not ln.startswith("#")]
     return {r["muscle"]: r for r in csv.DictReader(lines)}
 
 
-@needs_data
 def test_counts_fixed_nodes_landmarks(geometry):
     from epcontrol.models.tongue import GROUPS, LANDMARKS, TongueModel
 
@@ -97,11 +91,10 @@ def test_counts_fixed_nodes_landmarks(geometry):
     assert len(ms.muscles) == 21 and ms.group_of("GGP_L") == "GGP"
 
 
-@needs_data
 def test_volumes_and_forces_equal_summary(geometry):
     from epcontrol.models.tongue import group_parameters
 
-    s = _summary()
+    s = _summary(geometry.data_dir)
     for name, b in geometry.bundles.items():
         r = s[name]
         assert len(b.cells) == int(r["n_elements"])
@@ -115,7 +108,6 @@ def test_volumes_and_forces_equal_summary(geometry):
         assert p.lc == pytest.approx(p.l0 / 4)
 
 
-@needs_data
 def test_mirror_maps(geometry):
     g = geometry
     X = g.mesh.points
@@ -128,7 +120,6 @@ def test_mirror_maps(geometry):
             assert set(g.cell_mirror[b.cells]) == set(b.cells)
 
 
-@needs_data
 def test_dlm_at_rest_length_stays_at_rest(geometry):
     """λ = l0 on every group (the GGP command set explicitly), no load: no force, no motion
     (to round-off: |F a0| of a normalised a0 is 1 within 1e-16, the IC's force then ~1e-15 N)."""
@@ -143,7 +134,6 @@ def test_dlm_at_rest_length_stays_at_rest(geometry):
     assert np.abs(m.body.u).max() < 1e-12 and np.abs(dyn.v).max() < 1e-10
 
 
-@needs_data
 def test_contracting_group_shortens_its_own_fibres(geometry):
     from epcontrol.models.tongue import TongueModel
 
@@ -157,7 +147,6 @@ def test_contracting_group_shortens_its_own_fibres(geometry):
     assert m.landmark_displacements()["root"][0] < 0
 
 
-@needs_data
 def test_symmetric_command_gives_symmetric_answer(sym_geometry):
     from epcontrol.models.tongue import TongueModel
 
@@ -169,7 +158,6 @@ def test_symmetric_command_gives_symmetric_answer(sym_geometry):
     assert np.abs(u[g.mirror] * R - u).max() <= 1e-9 * np.abs(u).max()
 
 
-@needs_data
 def test_bad_commands_are_one_line_errors(geometry):
     from epcontrol.models.tongue import TongueModel
 
@@ -181,7 +169,6 @@ def test_bad_commands_are_one_line_errors(geometry):
     m.check_commands({"GGP": m.l0("GGP")})
 
 
-@needs_data
 def test_palate_contact_orientation_rest_and_derivatives(geometry):
     """Palate normals made consistent and towards the tongue; the rest state is contact-free;
     forces = dE/du and tangent = df/du (central differences) with the tongue pushed 8 mm up."""

@@ -9,18 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from epcontrol.data import find_data_dir
-from tongue_cli import run_protocol  # tests/protocols/tongue_cli.py
 
-BADIN = find_data_dir("badinface")
-pytestmark = pytest.mark.skipif(BADIN is None or not (BADIN / "mesh").is_dir(),
-                                reason="the Badin face data (../shared/data/badinface or $EPCONTROL_BADIN_DIR) "
-                                       "is not available")
-
-
-def _copy(tmp_path: Path) -> Path:
+@pytest.fixture
+def data_copy(badin_dir, tmp_path) -> Path:
+    """A writable copy of the badinface data in the test's temporary folder."""
     d = tmp_path / "badinface"
-    shutil.copytree(BADIN, d)
+    shutil.copytree(badin_dir, d)
     for p in d.rglob("*"):
         p.chmod(0o755 if p.is_dir() else 0o644)
     return d
@@ -38,10 +32,10 @@ def _set_line(path: Path, k: int, raw: bytes) -> int:
     ("oop/7M_elements.txt", 5, b"22x7\n", "not an integer id (got '22x7')"),
     ("mesh/badinface_oop_csa_midsagittal.node", 7, b"8 0.1 nan\n", "expected 4 or 7 whitespace-separated numbers"),
 ])
-def test_a_corrupted_badin_file_is_refused_before_the_output_folder(tmp_path, capsys, rel, k, raw, fragment):
-    d = _copy(tmp_path)
+def test_a_corrupted_badin_file_is_refused_before_the_output_folder(run_protocol, data_copy, rel, k, raw, fragment):
+    d = data_copy
     line = _set_line(d / rel, k, raw)
-    rc, err, out = run_protocol("lip_protrusion_badin", tmp_path, capsys, f'model.data_dir="{d}"')
+    rc, err, out = run_protocol("lip_protrusion_badin", f'model.data_dir="{d}"')
     assert rc == 2, err
     assert len(err) == 1 and err[0].startswith("epcontrol: error: "), err
     assert str(d / rel) in err[0] and re.search(rf"\bline {line}\b", err[0]) and fragment in err[0], err

@@ -12,14 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from tongue_cli import TONGUE, needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
-pytestmark = needs_data
-
-
-def _copy(tmp_path: Path) -> Path:
+@pytest.fixture
+def data_copy(tongue_dir, tmp_path) -> Path:
+    """A writable copy of the tongue data in the test's temporary folder."""
     d = tmp_path / "tongue"
-    shutil.copytree(TONGUE, d)
+    shutil.copytree(tongue_dir, d)
     for p in d.rglob("*"):
         p.chmod(0o755 if p.is_dir() else 0o644)
     return d
@@ -151,10 +149,10 @@ def _assert_refused(rc, err, out, d, rel, line, fragment):
 
 
 @pytest.mark.parametrize("corrupt", CASES, ids=[c.__name__.strip("_") for c in CASES])
-def test_a_corrupted_tongue_file_is_refused_before_the_output_folder(tmp_path, capsys, corrupt):
-    d = _copy(tmp_path)
+def test_a_corrupted_tongue_file_is_refused_before_the_output_folder(run_protocol, data_copy, corrupt):
+    d = data_copy
     rel, line, fragment = corrupt(d)
-    rc, err, out = run_protocol("tongue_vowels", tmp_path, capsys, f'model.data_dir="{d}"')
+    rc, err, out = run_protocol("tongue_vowels", f'model.data_dir="{d}"')
     _assert_refused(rc, err, out, d, rel, line, fragment)
 
 
@@ -204,24 +202,24 @@ PALATE = [_empty_palate, _garbage_palate, _face_beyond, _face_zero, _nan_vertex]
 
 
 @pytest.mark.parametrize("corrupt", PALATE, ids=[c.__name__.strip("_") for c in PALATE])
-def test_a_corrupted_palate_is_refused_before_the_output_folder(tmp_path, capsys, corrupt):
-    d = _copy(tmp_path)
+def test_a_corrupted_palate_is_refused_before_the_output_folder(run_protocol, data_copy, corrupt):
+    d = data_copy
     rel, line, fragment = corrupt(d)
-    rc, err, out = run_protocol("tongue_vcv", tmp_path, capsys, f'model.data_dir="{d}"')
+    rc, err, out = run_protocol("tongue_vcv", f'model.data_dir="{d}"')
     _assert_refused(rc, err, out, d, rel, line, fragment)
 
 
-def test_the_corrected_rerun_then_passes_the_checks(tmp_path, capsys):
+def test_the_corrected_rerun_then_passes_the_checks(run_protocol, data_copy):
     """After a refusal nothing blocks the re-run: the same --out passes the checks once the file is
     repaired (a dry check: preflight and the output target, no run)."""
     from epcontrol import protocols
     from epcontrol.config import load_config
     from epcontrol.results import ResultWriter
 
-    d = _copy(tmp_path)
+    d = data_copy
     good = (d / "muscles" / "summary.csv").read_bytes()
     rel, line, fragment = _nan_max_force(d)
-    rc, err, out = run_protocol("tongue_vowels", tmp_path, capsys, f'model.data_dir="{d}"')
+    rc, err, out = run_protocol("tongue_vowels", f'model.data_dir="{d}"')
     _assert_refused(rc, err, out, d, rel, line, fragment)
     (d / "muscles" / "summary.csv").write_bytes(good)
     cfg = load_config("tongue_vowels", (f'model.data_dir="{d}"',))

@@ -12,7 +12,6 @@ import pytest
 
 from epcontrol.controllers.sequence import ScriptError, TimedScript
 from epcontrol.protocols.tongue_vcv import loop_metrics
-from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
 
 BOX = {"GGP": (0.024, 0.072), "STY": (0.0225, 0.0676)}
@@ -101,29 +100,25 @@ def test_open_path_is_closed_by_its_chord():
 
 
 # ---------------------------------------------------------------- the protocol
-def _run(tmp_path, capsys, *sets):
-    return run_protocol("tongue_vcv", tmp_path, capsys, *sets)
-
-
-def test_missing_data_folder(tmp_path, capsys):
-    rc, err, out = _run(tmp_path, capsys, f"model.data_dir='{tmp_path / 'nowhere'}'")
+def test_missing_data_folder(run_protocol, tmp_path):
+    rc, err, out = run_protocol("tongue_vcv", f"model.data_dir='{tmp_path / 'nowhere'}'")
     assert rc == 2 and len(err) == 1 and "model.data_dir" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("script, needle", [
     ("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.1\nlambda = { GGX = 0.04 }\n", "GGX"),
     ("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.1\nlambda = { STY = 0.5 }\n", "outside its box"),
     ("[[target]]\ntime = 0.2\ntarget = 'a'\n[[target]]\ntime = 0.1\ntarget = 'k'\n", "must increase"),
 ])
-def test_bad_script_is_one_line_exit_2(tmp_path, capsys, script, needle):
+def test_bad_script_is_one_line_exit_2(run_protocol, tmp_path, script, needle):
     f = tmp_path / "bad.toml"
     f.write_text(script)
-    rc, err, out = _run(tmp_path, capsys, f"script='{f}'")
+    rc, err, out = run_protocol("tongue_vcv", f"script='{f}'")
     assert rc == 2 and len(err) == 1 and needle in err[0] and "bad.toml" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("sets, needle", [
     (("closure_drop.GGX=0.1",), "unknown tongue muscle group"),
     (("antagonists=[['GGP', 'XX']]",), "unknown tongue muscle group"),
@@ -131,19 +126,20 @@ def test_bad_script_is_one_line_exit_2(tmp_path, capsys, script, needle):
     (("closure_drop.STY=0.35", "coactivation=[0.1]"), "coactivation[0]"),
     (("shifts=[0.3]",), "shift"),
 ])
-def test_bad_config_is_one_line_exit_2(tmp_path, capsys, sets, needle):
-    rc, err, out = _run(tmp_path, capsys, *sets)
+def test_bad_config_is_one_line_exit_2(run_protocol, sets, needle):
+    rc, err, out = run_protocol("tongue_vcv", *sets)
     assert rc == 2 and len(err) == 1 and needle in err[0] and not out.exists()
 
 
-@needs_data
-def test_very_short_run_writes_its_files(tmp_path, capsys):
+@pytest.mark.usefixtures("tongue_dir")
+def test_very_short_run_writes_its_files(run_protocol, tmp_path):
     import pandas as pd
 
     f = tmp_path / "aka.toml"
     f.write_text("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.01\ntarget = 'k'\n"
                  "[[target]]\ntime = 0.02\ntarget = 'a'\n")
-    rc, err, out = _run(tmp_path, capsys, f"script='{f}'", "shifts=[0.01]", "coactivation=[0.0]", "final_hold=0.0")
+    rc, err, out = run_protocol("tongue_vcv", f"script='{f}'", "shifts=[0.01]", "coactivation=[0.0]",
+                                "final_hold=0.0")
     assert rc == 0, err
     path = pd.read_csv(out / "dorsum_path.csv")
     assert list(path.columns[:9]) == ["model", "case", "shift", "coactivation", "time", "node", "dx", "dy", "dz"]
@@ -155,7 +151,7 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
     assert (loops.max_penetration_m <= 5e-4).all() and (path.max_penetration <= 5e-4).all()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.slow  # 170 s at load 11: six static solves of the whole tongue
 def test_contact_keeps_the_dorsum_out_of_the_palate():
     """An upward load on the midsagittal blade-back nodes: without contact they pass the palate

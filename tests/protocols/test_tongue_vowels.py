@@ -7,19 +7,13 @@ no calibration target) is marked slow.
 
 import pytest
 
-from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
-
-def _run(tmp_path, capsys, *sets):
-    return run_protocol("tongue_vowels", tmp_path, capsys, *sets)
-
-
-def test_missing_data_folder(tmp_path, capsys):
-    rc, err, out = _run(tmp_path, capsys, f"model.data_dir='{tmp_path / 'nowhere'}'")
+def test_missing_data_folder(run_protocol, tmp_path):
+    rc, err, out = run_protocol("tongue_vowels", f"model.data_dir='{tmp_path / 'nowhere'}'")
     assert rc == 2 and len(err) == 1 and "model.data_dir" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("sets, needle", [
     (("hill_i.GGX=0.1",), "unknown tongue muscle group"),
     (("hill_a.HG=1.5",), "out of its box"),
@@ -27,18 +21,18 @@ def test_missing_data_folder(tmp_path, capsys):
     (("lambda_box=[1.1, 1.5]",), "lambda_box"),
     (("vowels=['o']",), "unknown vowel"),
 ])
-def test_bad_input_is_one_line_exit_2(tmp_path, capsys, sets, needle):
-    rc, err, out = _run(tmp_path, capsys, *sets)
+def test_bad_input_is_one_line_exit_2(run_protocol, sets, needle):
+    rc, err, out = run_protocol("tongue_vowels", *sets)
     assert rc == 2 and len(err) == 1 and needle in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.slow
-def test_short_run_writes_the_outputs(tmp_path, capsys):
+def test_short_run_writes_the_outputs(run_protocol):
     import pandas as pd
 
-    rc, err, out = _run(tmp_path, capsys, "vowels=['a']", "duration=0.1", "output_dt=0.05", "ramp_time=0.05",
-                        "calibration_tol=0.01", "write_vtu=true")
+    rc, err, out = run_protocol("tongue_vowels", "vowels=['a']", "duration=0.1", "output_dt=0.05", "ramp_time=0.05",
+                                 "calibration_tol=0.01", "write_vtu=true")
     assert rc in (0, 1)
     lm = pd.read_csv(out / "landmarks.csv")
     assert list(lm.columns[:7]) == ["model", "vowel", "time", "node", "dx", "dy", "dz"]
