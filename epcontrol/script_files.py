@@ -15,6 +15,7 @@ import re
 import tomllib
 from pathlib import Path
 
+from .data import example_file
 from .data_files import data_lines, read_text
 from .errors import InputError
 from .toml_io import MAX_NESTING, locate_unparsable
@@ -32,8 +33,6 @@ def find_script(path) -> Path:
     """``path``, or a script shipped in epcontrol/experiments of that bare name."""
     p = Path(path)
     if not p.is_file() and len(p.parts) == 1:
-        from .data import example_file
-
         try:
             p = example_file(p.name)
         except InputError:
