@@ -1,21 +1,17 @@
-"""Protocol ``tongue_vcv``: timed λ scripts per muscle group, constant-rate shifts, the loop's area
-and direction (on circles and on the real tongue: a short /aka/ that must draw a forward loop), a
-very short /aka/ run, palate contact.
+"""Protocol ``tongue_vcv``: timed λ scripts per muscle group, constant-rate shifts, the
+loop's area and direction, a very short /aka/ run, palate contact.
 
 The study itself (4-9 cases of 0.5 s) is a documented experiment (docs/protocols/tongue.md).
-The very short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11); the short /aka/
-19 s of CPU (40 s wall at load 3).
+The short CLI run takes 14 s of CPU (36 s wall at load 6, 110 s at load 11).
 """
 
 import math
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from epcontrol.controllers.sequence import ScriptError, TimedScript
 from epcontrol.protocols.tongue_vcv import loop_metrics
-from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
 
 BOX = {"GGP": (0.024, 0.072), "STY": (0.0225, 0.0676)}
@@ -104,29 +100,25 @@ def test_open_path_is_closed_by_its_chord():
 
 
 # ---------------------------------------------------------------- the protocol
-def _run(tmp_path, capsys, *sets):
-    return run_protocol("tongue_vcv", tmp_path, capsys, *sets)
-
-
-def test_missing_data_folder(tmp_path, capsys):
-    rc, err, out = _run(tmp_path, capsys, f"model.data_dir='{tmp_path / 'nowhere'}'")
+def test_missing_data_folder(run_protocol, tmp_path):
+    rc, err, out = run_protocol("tongue_vcv", f"model.data_dir='{tmp_path / 'nowhere'}'")
     assert rc == 2 and len(err) == 1 and "model.data_dir" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("script, needle", [
     ("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.1\nlambda = { GGX = 0.04 }\n", "GGX"),
     ("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.1\nlambda = { STY = 0.5 }\n", "outside its box"),
     ("[[target]]\ntime = 0.2\ntarget = 'a'\n[[target]]\ntime = 0.1\ntarget = 'k'\n", "must increase"),
 ])
-def test_bad_script_is_one_line_exit_2(tmp_path, capsys, script, needle):
+def test_bad_script_is_one_line_exit_2(run_protocol, tmp_path, script, needle):
     f = tmp_path / "bad.toml"
     f.write_text(script)
-    rc, err, out = _run(tmp_path, capsys, f"script='{f}'")
+    rc, err, out = run_protocol("tongue_vcv", f"script='{f}'")
     assert rc == 2 and len(err) == 1 and needle in err[0] and "bad.toml" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("sets, needle", [
     (("closure_drop.GGX=0.1",), "unknown tongue muscle group"),
     (("antagonists=[['GGP', 'XX']]",), "unknown tongue muscle group"),
@@ -134,19 +126,20 @@ def test_bad_script_is_one_line_exit_2(tmp_path, capsys, script, needle):
     (("closure_drop.STY=0.35", "coactivation=[0.1]"), "coactivation[0]"),
     (("shifts=[0.3]",), "shift"),
 ])
-def test_bad_config_is_one_line_exit_2(tmp_path, capsys, sets, needle):
-    rc, err, out = _run(tmp_path, capsys, *sets)
+def test_bad_config_is_one_line_exit_2(run_protocol, sets, needle):
+    rc, err, out = run_protocol("tongue_vcv", *sets)
     assert rc == 2 and len(err) == 1 and needle in err[0] and not out.exists()
 
 
-@needs_data
-def test_very_short_run_writes_its_files(tmp_path, capsys):
+@pytest.mark.usefixtures("tongue_dir")
+def test_very_short_run_writes_its_files(run_protocol, tmp_path):
     import pandas as pd
 
     f = tmp_path / "aka.toml"
     f.write_text("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.01\ntarget = 'k'\n"
                  "[[target]]\ntime = 0.02\ntarget = 'a'\n")
-    rc, err, out = _run(tmp_path, capsys, f"script='{f}'", "shifts=[0.01]", "coactivation=[0.0]", "final_hold=0.0")
+    rc, err, out = run_protocol("tongue_vcv", f"script='{f}'", "shifts=[0.01]", "coactivation=[0.0]",
+                                "final_hold=0.0")
     assert rc == 0, err
     path = pd.read_csv(out / "dorsum_path.csv")
     assert list(path.columns[:9]) == ["model", "case", "shift", "coactivation", "time", "node", "dx", "dy", "dz"]
@@ -158,15 +151,18 @@ def test_very_short_run_writes_its_files(tmp_path, capsys):
     assert (loops.max_penetration_m <= 5e-4).all() and (path.max_penetration <= 5e-4).all()
 
 
-@needs_data
-def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
+@pytest.mark.usefixtures("tongue_dir")
+def test_short_aka_draws_a_forward_loop_on_the_tongue(run_protocol, tmp_path):
     """A short /aka/ on the real tongue (one case: /a/, a 50 ms shift to the closure k at 20 ms, back
     at 120 ms, 50 ms final hold; 22 steps with palate contact): the dorsum's path is a forward
     (counter-clockwise seen from the left) loop of tens of mm², as in the default study."""
+    import pandas as pd
+
     f = tmp_path / "aka.toml"
     f.write_text("[[target]]\ntime = 0.0\ntarget = 'a'\n[[target]]\ntime = 0.02\ntarget = 'k'\n"
                  "[[target]]\ntime = 0.12\ntarget = 'a'\n")
-    rc, err, out = _run(tmp_path, capsys, f"script='{f}'", "shifts=[0.05]", "coactivation=[0.0]", "final_hold=0.05")
+    rc, err, out = run_protocol("tongue_vcv", f"script='{f}'", "shifts=[0.05]", "coactivation=[0.0]",
+                                "final_hold=0.05")
     assert rc == 0, err
     loops = pd.read_csv(out / "loops.csv").set_index("node")
     d = loops.loc["dorsum"]
@@ -179,7 +175,7 @@ def test_short_aka_draws_a_forward_loop_on_the_tongue(tmp_path, capsys):
     assert m["area"] == pytest.approx(d.area_mm2, rel=1e-12)
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.slow  # 170 s at load 11: six static solves of the whole tongue
 def test_contact_keeps_the_dorsum_out_of_the_palate():
     """An upward load on the midsagittal blade-back nodes: without contact they pass the palate

@@ -13,19 +13,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tongue_cli import needs_data, run_protocol  # tests/protocols/tongue_cli.py
 
 
-def _run(tmp_path, capsys, *sets):
-    return run_protocol("tongue_vowels", tmp_path, capsys, *sets)
+@pytest.fixture
+def _run(run_protocol):
+    """``epcontrol run tongue_vowels --set ...`` quietly into the test's folder (``run_protocol``)."""
+    return lambda *sets: run_protocol("tongue_vowels", *sets)
 
 
-def test_missing_data_folder(tmp_path, capsys):
-    rc, err, out = _run(tmp_path, capsys, f"model.data_dir='{tmp_path / 'nowhere'}'")
+def test_missing_data_folder(_run, tmp_path):
+    rc, err, out = _run(f"model.data_dir='{tmp_path / 'nowhere'}'")
     assert rc == 2 and len(err) == 1 and "model.data_dir" in err[0] and not out.exists()
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.parametrize("sets, needle", [
     (("hill_i.GGX=0.1",), "unknown tongue muscle group"),
     (("hill_a.HG=1.5",), "out of its box"),
@@ -33,8 +34,8 @@ def test_missing_data_folder(tmp_path, capsys):
     (("lambda_box=[1.1, 1.5]",), "lambda_box"),
     (("vowels=['o']",), "unknown vowel"),
 ])
-def test_bad_input_is_one_line_exit_2(tmp_path, capsys, sets, needle):
-    rc, err, out = _run(tmp_path, capsys, *sets)
+def test_bad_input_is_one_line_exit_2(_run, tmp_path, sets, needle):
+    rc, err, out = _run(*sets)
     assert rc == 2 and len(err) == 1 and needle in err[0] and not out.exists()
 
 
@@ -99,7 +100,7 @@ def test_regularised_fit_is_the_ridge_solution_from_any_start():
     assert err <= 1e-3  # the penalty costs little landmark distance
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 def test_shipped_calibration_puts_the_dlm_landmarks_on_the_hill_ones():
     """/a/: the Hill equilibrium for its excitations and the DLM one for the shipped λ
     (tongue_vowel_lambdas.csv), both static solves from rest by the protocol's own steps, put the
@@ -121,15 +122,15 @@ def test_shipped_calibration_puts_the_dlm_landmarks_on_the_hill_ones():
     assert np.linalg.norm(pos - target, axis=1).max() <= p.calibration_tol
 
 
-@needs_data
+@pytest.mark.usefixtures("tongue_dir")
 @pytest.mark.slow
-def test_short_run_from_other_seeds_reproduces_the_shipped_calibration(tmp_path, capsys):
+def test_short_run_from_other_seeds_reproduces_the_shipped_calibration(_run, tmp_path):
     """/a/ with 0.1 s of dynamics and four groups' seeds overridden (so the fit starts from another
     point and state than the default run's): the regularised fit, run to convergence, gives the
     shipped λ again within 1e-3 of l0, and the run is within calibration_tol at equilibrium (exit 0)."""
     from epcontrol.data import example_file
 
-    rc, err, out = _run(tmp_path, capsys, "vowels=['a']", "duration=0.1", "output_dt=0.05", "ramp_time=0.05",
+    rc, err, out = _run("vowels=['a']", "duration=0.1", "output_dt=0.05", "ramp_time=0.05",
                         "write_vtu=true", "dlm_start.GH=1.17", "dlm_start.GGM=1.0", "dlm_start.TRANS=1.0",
                         "dlm_start.IL=1.0")
     assert rc == 0, err
