@@ -15,7 +15,7 @@ velum, the case of Perrier et al. (2003), whose 2-D λ tongue drew a forward loo
 **Vowel λ** (``calibration``): the per-group λ that ``tongue_vowels`` calibrated (its
 ``calibration.csv``; the shipped ``tongue_vowel_lambdas.csv`` is that file of the default run,
 0.13-0.19 mm from the Hill landmarks at equilibrium), or with ``calibrate = true`` computed here by the
-``tongue_vowels`` code (Hill dynamics, seed, least squares: ~6 min per vowel).
+``tongue_vowels`` code (Hill dynamics, seed, regularised least squares: 2-4 min per vowel on 2 cores).
 
 **Closure target** ``k`` (a documented rule, no search at run time): λ_k = λ of ``closure_from``
 (/u/, the high-back vowel) with λ/l0 lowered by ``closure_drop`` in the groups that raise the
@@ -124,7 +124,7 @@ class TongueVCVParams:
         "exists": True, "doc": "calibration.csv of tongue_vowels (vowel, group, dlm_lambda); "
                                "default: the shipped tongue_vowel_lambdas.csv"})
     calibrate: bool = field(default=False, metadata={"doc": "compute the vowels' λ with the tongue_vowels code "
-                                                            "(~6 min per vowel) instead of reading calibration"})
+                                                            "(2-4 min per vowel) instead of reading calibration"})
     closure_from: str = field(default="u", metadata={"doc": "vowel whose λ the closure target starts from"})
     closure_drop: dict[str, float] = field(default_factory=lambda: {"STY": 0.35, "GGP": 0.4, "MH": 0.1, "TRANS": 0.5},
                                            metadata={"doc": "λ/l0 lowered per group for the closure target k"})
