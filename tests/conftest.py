@@ -25,3 +25,19 @@ def tongue_dir():
 def badin_dir():
     """The Badin face data's folder (the test is skipped without it)."""
     return _data_dir("badinface")
+
+
+@pytest.fixture
+def copy_data(tmp_path):
+    """``copy_data(folder)``: a writable copy of a (read-only) data folder in the test's temporary
+    folder, under the same name."""
+    import shutil
+
+    def copy(src):
+        d = tmp_path / src.name
+        shutil.copytree(src, d)
+        for p in d.rglob("*"):
+            p.chmod(0o755 if p.is_dir() else 0o644)
+        return d
+
+    return copy

@@ -4,20 +4,15 @@ folder exists, with exit 2 and one line naming the file and its line (the checke
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 import pytest
 
 
 @pytest.fixture
-def data_copy(badin_dir, tmp_path) -> Path:
+def data_copy(badin_dir, copy_data) -> Path:
     """A writable copy of the badinface data in the test's temporary folder."""
-    d = tmp_path / "badinface"
-    shutil.copytree(badin_dir, d)
-    for p in d.rglob("*"):
-        p.chmod(0o755 if p.is_dir() else 0o644)
-    return d
+    return copy_data(badin_dir)
 
 
 def _set_line(path: Path, k: int, raw: bytes) -> int:

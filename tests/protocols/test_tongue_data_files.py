@@ -7,20 +7,15 @@ of ``tongue_vowels`` (the palate cases: ``tongue_vcv``, the protocol that reads 
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 import pytest
 
 
 @pytest.fixture
-def data_copy(tongue_dir, tmp_path) -> Path:
+def data_copy(tongue_dir, copy_data) -> Path:
     """A writable copy of the tongue data in the test's temporary folder."""
-    d = tmp_path / "tongue"
-    shutil.copytree(tongue_dir, d)
-    for p in d.rglob("*"):
-        p.chmod(0o755 if p.is_dir() else 0o644)
-    return d
+    return copy_data(tongue_dir)
 
 
 def _lines(path: Path) -> list[str]:
