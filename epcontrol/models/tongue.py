@@ -90,6 +90,12 @@ LANDMARKS = ("tip", "blade", "dorsum", "back", "root")
 SIDES = ("together", "separate")
 CONTACT = ("none", "palate")
 MODELS = ("dlm", "hill")
+#: the vowels' Hill excitations {vowel: {group: excitation u ∈ [0, 1]}}: the static shapes of /i/
+#: (genioglossus posterior, mylohyoid, transversus), /a/ (hyoglossus, genioglossus anterior) and
+#: /u/ (styloglossus, transversus, hyoglossus) of the vowel protocol and the env's default targets
+DEFAULT_HILL = {"i": {"GGP": 0.05, "MH": 0.05, "TRANS": 0.03},
+                "a": {"HG": 0.02, "GGA": 0.03},
+                "u": {"STY": 0.06, "TRANS": 0.03, "HG": 0.005}}
 GRAVITY = np.array([0.0, 0.0, -9.8])  # m/s², the ArtiSynth MechModel default
 MIRROR_TOL = 1e-5  # m: a node's mirror partner must lie this close (the data's largest: 4.2 µm)
 _R = np.array([1.0, -1.0, 1.0])
@@ -608,6 +614,6 @@ def tongue_model(data_dir=None, *, geometry: TongueGeometry | None = None, symme
     return TongueModel(g, **kw)
 
 
-__all__ = ["GROUPS", "LANDMARKS", "Bundle", "GroupParameters", "PalateContact", "TongueGeometry", "TongueLaw",
-           "TongueModel", "orient_triangles", "read_obj",
+__all__ = ["DEFAULT_HILL", "GROUPS", "LANDMARKS", "Bundle", "GroupParameters", "PalateContact", "TongueGeometry",
+           "TongueLaw", "TongueModel", "orient_triangles", "read_obj",
            "TongueTissue", "group_parameters", "load_tongue", "nodal_masses", "tongue_model"]

@@ -62,7 +62,7 @@ import pandas as pd
 
 from ..errors import ConfigError, NumericalError
 from ..fem.solvers import NewtonOptions
-from ..models.tongue import TongueTissue
+from ..models.tongue import DEFAULT_HILL, TongueTissue
 from .. import progress
 from ..plotting import model_style
 from . import Protocol, RunOutcome, register
@@ -72,9 +72,6 @@ LANDMARK_COLUMNS = ["model", "vowel", "time", "node", "dx", "dy", "dz", "von_mis
 CONTOUR_COLUMNS = ["model", "vowel", "time", "index", "node", "x", "y", "z"]
 MODELS = ("hill", "dlm")
 STYLE = {m: model_style(m) for m in MODELS}  # the package's colour of each model
-DEFAULT_HILL = {"i": {"GGP": 0.05, "MH": 0.05, "TRANS": 0.03},
-                "a": {"HG": 0.02, "GGA": 0.03},
-                "u": {"STY": 0.06, "TRANS": 0.03, "HG": 0.005}}
 
 
 @dataclass(frozen=True)
