@@ -316,6 +316,15 @@ class Dynamics:
         state changed since or the interval ran in numpy."""
         return stepper.observed(self)
 
+    def mean_stretches(self) -> dict:
+        """{muscle: volume-mean fibre stretch Σ_q SR·dV / Σ_q dV (1)} of the current state: the last
+        compiled interval's values while they are current (the same sums, bit for bit), else each
+        muscle state's :meth:`~epcontrol.fem.muscle_state.MuscleState.mean_stretch`."""
+        done = self.observed()
+        if done is not None and done.stretches_current(self):
+            return {n: done.stretches[n] for n in self.states}
+        return {n: s.mean_stretch() for n, s in self.states.items()}
+
     # --- stepping ---------------------------------------------------------------------
     def advance(self, t_end: float, *, commands=None, forces=None,
                 callback: Callable[["Dynamics"], None] | None = None, jump: bool = False):
