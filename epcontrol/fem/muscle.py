@@ -14,7 +14,7 @@ dα/dt = (u − α)/τ(u, α) (:func:`epcontrol.laws.activation_step`), from
 
 The law kind was called ``model`` in earlier releases (``MusclePair(model="hill")``): the bodies
 take ``kind=`` now (their ``law=`` is the parameter set, e.g. ``MuscleLaw``) and still accept
-``model=`` with a :class:`DeprecationWarning` (:func:`law_kind`).
+``model=`` with a :class:`DeprecationWarning` (:func:`law_kind`); the envs' ``muscle_model=`` likewise.
 """
 
 from __future__ import annotations
@@ -32,15 +32,16 @@ KINDS = ("dlm", "hill")
 MODELS = KINDS  # the earlier name (deprecated)
 
 
-def law_kind(kind: str | None, model: str | None, *, owner: str) -> str:
-    """The law kind ("dlm" | "hill") from ``kind=`` or the old keyword ``model=`` (a
-    :class:`DeprecationWarning`); both given is an :class:`InputError`; neither: "dlm"."""
+def law_kind(kind: str | None, model: str | None, *, owner: str, old: str = "model") -> str:
+    """The law kind ("dlm" | "hill") from ``kind=`` or its old keyword (``model=`` on the bodies,
+    ``muscle_model=`` on the envs: ``old``; a :class:`DeprecationWarning`); both given is an
+    :class:`InputError`; neither: "dlm"."""
     if model is not None:
         if kind is not None:
-            raise InputError(f"{owner}: give kind= only (model= is its old name)", key="model", value=model,
+            raise InputError(f"{owner}: give kind= only ({old}= is its old name)", key=old, value=model,
                              allowed=f"kind={model!r}")
-        warnings.warn(f"{owner}(model=...) is now {owner}(kind=...)", DeprecationWarning, stacklevel=3)
-    name, value = ("model", model) if model is not None else ("kind", "dlm" if kind is None else kind)
+        warnings.warn(f"{owner}({old}=...) is now {owner}(kind=...)", DeprecationWarning, stacklevel=3)
+    name, value = (old, model) if model is not None else ("kind", "dlm" if kind is None else kind)
     if not (isinstance(value, str) and value in KINDS):  # named as the caller gave it
         raise InputError(f"{owner}: unknown law kind", key=name, value=value, allowed=", ".join(KINDS))
     return value
