@@ -52,30 +52,23 @@ hook                       returns
 from __future__ import annotations
 
 import operator
+import warnings
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ..checks import check_bool, check_int, check_number
+from ..checks import check_int, is_finite_number
 from ..errors import InputError, NumericalError
 from ..fem.dynamics import Dynamics, DynamicsOptions
-from ..fem.solvers import TANGENT_REUSE, NewtonOptions
+from ..fem.solvers import NewtonOptions
+from .options import (DT_RANGE, MAX_ALPHA, MAX_BETA, MAX_CONTROL_DT, MAX_CUTBACKS,  # noqa: F401  (their old home)
+                      MAX_FRAME_SKIP, check_numbers, check_solver, solver_table)
 
 #: control steps per episode when the env was not made by ``gymnasium.make`` with a limit
 DEFAULT_HORIZON = 100
 
-#: the shared arguments' ranges.  ``dt`` ∈ [1 µs, 0.1 s]: 1 µs is 10⁴× below the models' fastest
-#: time constants (DLM µ, activation ~10 ms) and keeps the mass term 1/(β_N·dt²) ~ 10¹² /s² far from
-#: overflow (dt = 1e-300 divided by zero); 0.1 s spans the muscles' dynamics (µ, td <= 25 ms) 4×.
-#: ``frame_skip`` <= 1000 and the control period frame_skip·dt <= 1 s: the episodes last 0.5–1 s
-#: (a longer hold is no control loop) and at ~1 ms to ~1 s per solver step 1000 take minutes.
-#: ``alpha`` <= 10⁴ /s, ``beta`` <= 1 s (C = α·M + β·K0; the tissues: 19–40 /s, 0.03–0.055 s): a
-#: damping time 1/α below 0.1 ms or β above an episode is no soft tissue.  ``max_cutbacks`` <= 30:
-#: 2⁻³⁰ ≈ 10⁻⁹ of a step, where round-off, not the step size, limits Newton.
-DT_RANGE, MAX_FRAME_SKIP, MAX_CONTROL_DT = (1.0e-6, 0.1), 1000, 1.0
-MAX_ALPHA, MAX_BETA, MAX_CUTBACKS = 1.0e4, 1.0, 30
 
 
 def _real_array(value, key: str) -> np.ndarray:
@@ -137,44 +130,37 @@ class EpisodeHorizon(gym.Wrapper, gym.utils.RecordConstructorArgs):
 class FEMEnv(gym.Env):
     """Base env over an FE muscle model (see the module docstring for the contract).
 
-    ``dt`` (s): solver step; ``frame_skip``: solver steps per control step; ``rho_inf``,
-    ``alpha`` (1/s), ``beta`` (s), ``max_cutbacks``, ``predictor`` (the first Newton guess,
-    "velocity": u_n + Δt·v_n, or "constant": u_n): :class:`DynamicsOptions`;
-    ``failure_penalty``: subtracted from the reward of a step that ends in a numerical
-    failure; ``normalize_actions``: expose the action box as [−1, 1]ⁿ; ``render_mode``:
-    None or "rgb_array"; ``tangent_reuse``: the Newton option of the dynamics ("off",
-    "krylov", "modified"; acts on bodies above the dense limit of 150 free DOFs).
-
-    Ranges (checked at construction, reasons at :data:`DT_RANGE` and below): ``dt`` 1e-6 … 0.1 s;
-    ``frame_skip`` int 1 … 1000 with frame_skip·dt <= 1 s; ``rho_inf`` 0 … 1; ``alpha`` 0 … 1e4
-    1/s; ``beta`` 0 … 1 s; ``max_cutbacks`` int 0 … 30; ``failure_penalty`` finite >= 0.
+    The solver options (:mod:`.options`: ``dt`` (s), ``frame_skip``, ``rho_inf``, ``alpha``
+    (1/s), ``beta`` (s), ``max_cutbacks``, ``failure_penalty``, ``normalize_actions``,
+    ``render_mode``, ``tangent_reuse``, ``predictor``) are keyword arguments of every env, passed
+    once to this constructor over the env's class-level :attr:`SOLVER_DEFAULTS`; a task's own
+    docstring ends with the table of its defaults (:func:`~epcontrol.envs.options.solver_table`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
     action_names: list = []
     observation_names: list = []
+    #: the solver options' defaults; a task overrides some (``dict(FEMEnv.SOLVER_DEFAULTS, dt=...)``)
+    SOLVER_DEFAULTS: dict = {"dt": 0.002, "frame_skip": 5, "rho_inf": 0.8, "alpha": 40.0, "beta": 0.03,
+                             "max_cutbacks": 8, "failure_penalty": 100.0, "normalize_actions": False,
+                             "render_mode": None, "tangent_reuse": "off", "predictor": "velocity"}
 
-    def __init__(self, *, dt: float = 0.002, frame_skip: int = 5, rho_inf: float = 0.8, alpha: float = 40.0,
-                 beta: float = 0.03, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "off",
-                 predictor: str = "velocity"):
-        dt, frame_skip, rho_inf, alpha, beta, max_cutbacks, failure_penalty, normalize_actions = \
-            self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                                 max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                                 normalize_actions=normalize_actions)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise InputError("unknown render mode", key="render_mode", value=render_mode,
-                             allowed=", ".join(["None"] + list(self.metadata["render_modes"])))
-        self.render_mode = render_mode
-        self.frame_skip = int(frame_skip)
-        if tangent_reuse not in TANGENT_REUSE:
-            raise InputError("unknown tangent_reuse", key="tangent_reuse", value=tangent_reuse,
-                             allowed=", ".join(TANGENT_REUSE))
-        self.dynamics_options = DynamicsOptions(dt=float(dt), rho_inf=rho_inf, alpha=alpha, beta=beta,
-                                                max_cutbacks=max_cutbacks, predictor=predictor,
-                                                newton=NewtonOptions(max_iter=25, tangent_reuse=tangent_reuse))
-        self.failure_penalty = float(failure_penalty)
-        self.normalize_actions = normalize_actions
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.__dict__.get("__doc__"):  # a task's own docstring ends with the table of its solver defaults
+            table = solver_table(cls.SOLVER_DEFAULTS).replace("\n", "\n    ")
+            cls.__doc__ = (cls.__doc__.rstrip() + "\n\n    Solver options (keywords of :class:`~epcontrol.envs.base.FEMEnv`, "
+                           "ranges there), this env's\n    ``SOLVER_DEFAULTS``:\n\n    " + table + "\n    ")
+
+    def __init__(self, **solver):
+        o = self.solver_options(solver)
+        self.render_mode = o["render_mode"]
+        self.frame_skip = o["frame_skip"]
+        self.dynamics_options = DynamicsOptions(dt=o["dt"], rho_inf=o["rho_inf"], alpha=o["alpha"], beta=o["beta"],
+                                                max_cutbacks=o["max_cutbacks"], predictor=o["predictor"],
+                                                newton=NewtonOptions(max_iter=25, tangent_reuse=o["tangent_reuse"]))
+        self.failure_penalty = o["failure_penalty"]
+        self.normalize_actions = o["normalize_actions"]
         self.metadata = dict(self.metadata, render_fps=1.0 / self.control_dt)
 
         # spaces (SI box; optionally exposed as [-1, 1]^n)
@@ -206,21 +192,18 @@ class FEMEnv(gym.Env):
         self._restore_relaxed()
 
     @staticmethod
-    def check_arguments(*, dt, frame_skip, rho_inf, alpha, beta, max_cutbacks, failure_penalty,
-                        normalize_actions) -> tuple:
-        """The shared arguments checked against their ranges (:data:`DT_RANGE`, ...), in this
-        order; a task whose model is costly to build calls it first."""
-        dt = check_number("dt", dt, ge=DT_RANGE[0], le=DT_RANGE[1], unit="s")
-        frame_skip = check_int("frame_skip", frame_skip, ge=1, le=MAX_FRAME_SKIP)
-        if frame_skip * dt > MAX_CONTROL_DT * (1.0 + 1e-12):
-            raise InputError("the control period frame_skip·dt is too long", key="frame_skip",
-                             value=f"{frame_skip} x {dt:g} s", allowed=f"frame_skip·dt <= {MAX_CONTROL_DT:g} s")
-        return (dt, frame_skip, check_number("rho_inf", rho_inf, ge=0.0, le=1.0),
-                check_number("alpha", alpha, ge=0.0, le=MAX_ALPHA, unit="1/s"),
-                check_number("beta", beta, ge=0.0, le=MAX_BETA, unit="s"),
-                check_int("max_cutbacks", max_cutbacks, ge=0, le=MAX_CUTBACKS),
-                check_number("failure_penalty", failure_penalty, ge=0.0),
-                check_bool("normalize_actions", normalize_actions))
+    def check_arguments(**numbers) -> tuple:
+        """Deprecated name of :func:`epcontrol.envs.options.check_numbers`."""
+        warnings.warn("FEMEnv.check_arguments is now epcontrol.envs.options.check_numbers", DeprecationWarning,
+                      stacklevel=2)
+        return check_numbers(**numbers)
+
+    @classmethod
+    def solver_options(cls, solver: dict) -> dict:
+        """The env's :attr:`SOLVER_DEFAULTS` updated by ``solver``, checked
+        (:func:`~epcontrol.envs.options.check_solver`); a task whose model is costly to build
+        calls it first."""
+        return check_solver(cls.SOLVER_DEFAULTS, solver, owner=cls.__name__, render_modes=cls.metadata["render_modes"])
 
     # --- hooks (task subclasses) --------------------------------------------------------
     def build_model(self):  # pragma: no cover - abstract
@@ -357,6 +340,25 @@ class FEMEnv(gym.Env):
         info = {"time": self.time, "observation_clipped": n_obs_clip}
         info.update(self.reset_info())
         return obs.copy(), info
+
+    def sample_target(self, options: dict | None = None) -> float:
+        """The episode's scalar target (m): ``options["target"]`` when given (a finite number in
+        ``target_range``, else an :class:`InputError`), else x* ~ U(target_range) drawn with
+        ``self.np_random``."""
+        lo, hi = self.target_range
+        if options and "target" in options:
+            x = options["target"]
+            if not (isinstance(x, (int, float)) and not isinstance(x, bool) and is_finite_number(x) and lo <= x <= hi):
+                raise InputError("the target must lie in target_range (m)", key="options.target", value=x,
+                                 allowed=f"[{lo:g}, {hi:g}]")
+            return float(x)
+        return float(self.np_random.uniform(lo, hi))
+
+    @property
+    def muscle_model(self) -> str:
+        """Deprecated name of :attr:`kind`, the muscles' law kind ("dlm" | "hill")."""
+        warnings.warn(f"{type(self).__name__}.muscle_model is now .kind", DeprecationWarning, stacklevel=2)
+        return self.kind
 
     def relaxed_action(self) -> np.ndarray:
         """The SI action that reproduces the relaxed commands (the command observed at reset)."""

@@ -7,7 +7,7 @@ or the Badin face (``data_dir=``), in the implicit dynamics of :mod:`epcontrol.f
 with the face's Rayleigh damping (α = 19 /s, β = 0.055 s) and upper–lower lip
 penalty contact.  Frame: x posterior (anterior = −x), z up, y = 0 midsagittal.
 
-One muscle, ``"OOP"``: with ``muscle_model="dlm"`` the action is its threshold λ (m, in
+One muscle, ``"OOP"``: with ``kind="dlm"`` the action is its threshold λ (m, in
 ``lambda_range``, default [0.6·l0, l0], l0 = the rest length of the OOP fibre loop: λ = l0
 is relaxed, smaller λ contracts); with ``"hill"`` it is the neural excitation u ∈ [0, 1],
 which the activation follows with first-order dynamics.  Each episode starts relaxed (at
@@ -34,8 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checks import check_interval, check_number, is_finite_number
+from ..checks import check_interval, check_number
 from ..errors import InputError
+from ..fem.muscle import KINDS, law_kind
 from ..models.face import (
     CONTACT,
     HOLD_LIPS,
@@ -50,7 +51,7 @@ from ..models.face import (
 from ..models.lips import LipGeometry, lip_geometry
 from .base import FEMEnv
 
-MUSCLE_MODELS = ("dlm", "hill")
+MUSCLE_MODELS = KINDS  # the law kinds ("dlm" | "hill")
 
 #: the env's default lips: the protocol's slab (LipGeometry defaults) at 6 rings × 16 cells
 #: round × 2 layers (336 nodes, 200 cells, 16 OOP cells) instead of 8 × 32 × 3 (1152 nodes):
@@ -92,7 +93,8 @@ class LipProtrusionEnv(FEMEnv):
     ======================  =====================  ==========================================================
     argument                default                meaning
     ======================  =====================  ==========================================================
-    ``muscle_model``        "dlm"                  "dlm" (action λ, m) | "hill" (action = excitation in [0, 1])
+    ``kind``                "dlm"                  "dlm" (action λ, m) | "hill" (action = excitation in [0, 1]);
+                                                   ``muscle_model=`` is its deprecated old name
     ``geometry``            "coarse"               "coarse" (:data:`COARSE_GEOMETRY`) | "protocol" (the
                                                    protocol's LipGeometry()) | a LipGeometry | a FaceGeometry
     ``data_dir``            None                   a Badin face data folder (then ``geometry`` must stay default)
@@ -107,20 +109,7 @@ class LipProtrusionEnv(FEMEnv):
                                                    reachable by both models on both lips (see below)
     ``position_weight``     1000.0                 w_pos (1/m, >= 0)
     ``effort_weight``       0.01                   w_eff (1, >= 0)
-    ``dt``                  0.005                  solver time step (s; 1e-6 … 0.1)
-    ``frame_skip``          2                      solver steps per control step (control period 10 ms;
-                                                   int 1 … 1000, frame_skip·dt <= 1 s)
-    ``rho_inf``             0.8                    generalised-α spectral radius (0 … 1)
-    ``alpha``, ``beta``     19.0, 0.055            Rayleigh damping (1/s on M, s on K0; face values;
-                                                   0 … 1e4 /s, 0 … 1 s)
-    ``max_cutbacks``        8                      step halvings before a step counts as failed (int 0 … 30)
-    ``failure_penalty``     100.0                  reward_failure on a numerical failure (>= 0)
-    ``normalize_actions``   False                  expose the action box as [−1, 1] (affine map)
-    ``render_mode``         None                   None | "rgb_array" | "human" (see :mod:`.render`)
-    ``tangent_reuse``       "krylov"               keep the factorised effective matrix across Newton
-                                                   iterations and steps (GMRES on the current one;
-                                                   :mod:`epcontrol.fem.dynamics`); "off": refactorise
-    ``predictor``           "velocity"             first Newton guess u_n + Δt·v_n ("constant": u_n)
+    ``**solver``                                   the solver options (table below: this env's defaults)
     ======================  =====================  ==========================================================
 
     Reachable protrusion (static equilibrium of the strongest command, measured): coarse lips
@@ -134,25 +123,20 @@ class LipProtrusionEnv(FEMEnv):
     ``reset(options=...)`` accepts ``{"target": p}`` (m, inside ``target_range``).
     """
 
-    def __init__(self, muscle_model: str = "dlm", *, geometry="coarse", data_dir=None, hold_lips: str = "x",
+    SOLVER_DEFAULTS = dict(FEMEnv.SOLVER_DEFAULTS, dt=0.005, frame_skip=2, alpha=19.0, beta=0.055,
+                           tangent_reuse="krylov")
+
+    def __init__(self, kind: str | None = None, *, geometry="coarse", data_dir=None, hold_lips: str = "x",
                  contact: str = "penalty", contact_penalty: float = 100.0, sigma_max: float = OOPLaw.sigma_max,
                  lc=OOPLaw.lc, mu: float = OOPLaw.mu, lambda_range=None, target_range=(2e-4, 2e-3), position_weight: float = 1000.0,
-                 effort_weight: float = 0.01, dt: float = 0.005, frame_skip: int = 2, rho_inf: float = 0.8,
-                 alpha: float = 19.0, beta: float = 0.055, max_cutbacks: int = 8, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov",
-                 predictor: str = "velocity"):
-        if muscle_model not in MUSCLE_MODELS:
-            raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
-                             allowed=", ".join(MUSCLE_MODELS))
+                 effort_weight: float = 0.01, muscle_model: str | None = None, **solver):
+        self.kind = kind = law_kind(kind, muscle_model, owner="LipProtrusionEnv", old="muscle_model")
         if hold_lips not in HOLD_LIPS:
             raise InputError("unknown hold_lips", key="hold_lips", value=hold_lips, allowed=", ".join(HOLD_LIPS))
         if contact not in CONTACT:
             raise InputError("unknown contact", key="contact", value=contact, allowed=", ".join(CONTACT))
-        self.muscle_model = muscle_model
         self.hold_lips, self.contact = hold_lips, contact
-        self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                             max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                             normalize_actions=normalize_actions)  # before the geometry is built
+        self.solver_options(solver)  # checked before the geometry is built
         self.contact_penalty = check_number("contact_penalty", contact_penalty, gt=0.0, le=MAX_CONTACT_PENALTY)
         self.sigma_max = check_number("sigma_max", sigma_max, gt=0.0)
         self.lc = None if lc is None else check_number("lc", lc, gt=0.0)
@@ -173,20 +157,17 @@ class LipProtrusionEnv(FEMEnv):
                              value=self.target_range, allowed=f"0 <= low < high < {POSITION_MARGIN:g} m")
         self.position_weight = check_number("position_weight", position_weight, ge=0.0)
         self.effort_weight = check_number("effort_weight", effort_weight, ge=0.0)
-        self.action_names = ["lambda_OOP" if muscle_model == "dlm" else "excitation_OOP"]
+        self.action_names = ["lambda_OOP" if kind == "dlm" else "excitation_OOP"]
         names = [f"{n}_{a}" for n in LANDMARKS for a in AXES] + [f"{n}_v{a}" for n in LANDMARKS for a in AXES]
         names += ["protrusion", "target"] + self.action_names
-        if muscle_model == "hill":
+        if kind == "hill":
             names.append("activation_OOP")
         self.observation_names = names
         lm = self.face_geometry.landmarks
         self._landmark_nodes = np.array([lm[n] for n in LANDMARKS], dtype=np.int64)
         self._rest_positions = self.face_geometry.mesh.points[self._landmark_nodes].ravel()
         self.target = 0.0
-        super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                         max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                         normalize_actions=normalize_actions, render_mode=render_mode,
-                         tangent_reuse=tangent_reuse, predictor=predictor)
+        super().__init__(**solver)
 
     @staticmethod
     def _face_geometry(geometry, data_dir) -> FaceGeometry:
@@ -212,18 +193,18 @@ class LipProtrusionEnv(FEMEnv):
     def build_model(self) -> FaceModel:
         """A fresh face model with this env's parameters (relaxed, at rest)."""
         law = OOPLaw(sigma_max=self.sigma_max, lc=self.lc, mu=self.mu)
-        return FaceModel(self.face_geometry, kind=self.muscle_model, tissue=FaceTissue(), law=law,
+        return FaceModel(self.face_geometry, kind=self.kind, tissue=FaceTissue(), law=law,
                          hold_lips=self.hold_lips, contact=self.contact, contact_penalty=self.contact_penalty)
 
     def relaxed_commands(self) -> dict:
-        return {OOP: self.l0 if self.muscle_model == "dlm" else 0.0}
+        return {OOP: self.l0 if self.kind == "dlm" else 0.0}
 
     def relaxed_action(self) -> np.ndarray:
-        return np.array([self.l0 if self.muscle_model == "dlm" else 0.0])
+        return np.array([self.l0 if self.kind == "dlm" else 0.0])
 
     # --- spaces ----------------------------------------------------------------------------
     def action_bounds(self):
-        lo, hi = self.lambda_range if self.muscle_model == "dlm" else (0.0, 1.0)
+        lo, hi = self.lambda_range if self.kind == "dlm" else (0.0, 1.0)
         return np.array([lo]), np.array([hi])
 
     def observation_bounds(self):
@@ -233,7 +214,7 @@ class LipProtrusionEnv(FEMEnv):
         low = list(rest - POSITION_MARGIN) + [-VELOCITY_LIMIT] * n + [-POSITION_MARGIN, self.target_range[0]]
         high = list(rest + POSITION_MARGIN) + [VELOCITY_LIMIT] * n + [POSITION_MARGIN, self.target_range[1]]
         low, high = low + list(alow), high + list(ahigh)
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             low.append(0.0)
             high.append(1.0)
         return np.array(low), np.array(high)
@@ -246,15 +227,7 @@ class LipProtrusionEnv(FEMEnv):
         unknown = set(options) - {"target"}
         if unknown:
             raise InputError("unknown reset option", key="options", value=sorted(unknown), allowed="target")
-        lo, hi = self.target_range
-        if "target" in options:
-            p = options["target"]
-            if not (isinstance(p, (int, float)) and not isinstance(p, bool) and is_finite_number(p) and lo <= p <= hi):
-                raise InputError("the target must lie in target_range (m)", key="options.target", value=p,
-                                 allowed=f"[{lo:g}, {hi:g}]")
-            self.target = float(p)
-        else:
-            self.target = float(self.np_random.uniform(lo, hi))
+        self.target = self.sample_target(options)
 
     # --- observation and reward -------------------------------------------------------------
     def protrusion(self) -> float:
@@ -266,14 +239,14 @@ class LipProtrusionEnv(FEMEnv):
         x = (self.model.body.mesh.points[nodes] + self.model.body.u[nodes]).ravel()
         v = self.dynamics.v[nodes].ravel()
         obs = list(x) + list(v) + [self.protrusion(), self.target] + [float(c) for c in self._command]
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             obs.append(self.dynamics.states[OOP].activation)
         return np.array(obs, dtype=np.float64)
 
     def effort(self, action: np.ndarray) -> float:
         """e ∈ [0, 1]: ((l0 − λ)/(l0 − λ_min))² clipped at 0 for λ > l0 (DLM) or u² (Hill)."""
         a = float(action[0])
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             return a * a
         return max(self.l0 - a, 0.0) ** 2 / (self.l0 - self.lambda_range[0]) ** 2
 

@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from ..controllers.sequence import rc_to_lambda
-from ..checks import check_bool, check_int, check_interval, check_number, is_finite_number
+from ..checks import check_bool, check_int, check_interval, check_number
 from ..errors import InputError
 from ..fem.dense import mean_at
 from ..fem.loads import LoadSchedule
@@ -129,17 +129,9 @@ class MusclePairEnv(FEMEnv):
     ``load_duration``       0.1                    pulse duration (s, > 0); starts uniform over the horizon
     ``position_weight``     100.0                  w_pos (1/m, >= 0)
     ``effort_weight``       0.01                   w_eff (1, >= 0)
-    ``**options``                                  the rest goes to :class:`~epcontrol.envs.base.FEMEnv`
-                                                   with its defaults: ``dt`` 0.002 s (solver step;
-                                                   0.001 s with td > 0), ``frame_skip`` 5 (10 with
-                                                   td > 0; control period 10 ms), ``alpha``,
-                                                   ``beta`` 40 /s, 0.03 s (Rayleigh damping),
-                                                   ``rho_inf`` 0.8, ``max_cutbacks`` 8,
-                                                   ``failure_penalty`` 100, ``normalize_actions``
-                                                   False, ``render_mode`` None | "rgb_array" |
-                                                   "human" (:mod:`.render`), ``tangent_reuse`` "off",
-                                                   ``predictor`` "velocity" (first Newton guess);
-                                                   their ranges: :class:`~epcontrol.envs.base.FEMEnv`
+    ``**solver``                                   the solver options (table below: the defaults; with
+                                                   td > 0 and neither dt nor frame_skip given: dt 0.001 s,
+                                                   frame_skip 10, the same 10 ms control period)
     ======================  =====================  ==========================================================
 
     ``sigma_max``, ``lc``, ``mu``, ``td`` are shorthands: each replaces that field of the
@@ -184,7 +176,7 @@ class MusclePairEnv(FEMEnv):
                  target_range=(-0.01, 0.01), lambda_range=None,
                  R_range=None, C_range=None, load_pulses: int = 0, load_amplitude: float = 1.0,
                  load_duration: float = 0.1, position_weight: float = 100.0, effort_weight: float = 0.01,
-                 **options):
+                 **solver):
         if action_mode not in ACTION_MODES:
             raise InputError("unknown action mode", key="action_mode", value=action_mode,
                              allowed=", ".join(ACTION_MODES))
@@ -202,14 +194,14 @@ class MusclePairEnv(FEMEnv):
                              f"refinement={refinement})", allowed=f"<= {MAX_CELLS}")
         load_pulses = check_int("load_pulses", load_pulses, ge=0, le=MAX_LOAD_PULSES)
         self.action_mode = action_mode
-        self.muscle_model = "hill" if action_mode == "activation" else "dlm"
+        self.kind = "hill" if action_mode == "activation" else "dlm"
         self.L0 = check_number("L0", L0, ge=L0_RANGE[0], le=L0_RANGE[1], unit="m")
         self.width = check_number("width", width, ge=MIN_WIDTH, le=self.L0, unit="m")
         self.n_length, self.n_width, self.refinement, self.ends = n_length, n_width, refinement, ends
         self.passive = check_bool("passive", passive)
         self.tissue = _parameter_set("tissue", PassiveTissue() if tissue is None else tissue, PassiveTissue)
         self.law = _muscle_law(law, sigma_max=sigma_max, lc=lc, mu=mu, td=td)
-        if self.muscle_model == "hill":  # the Hill muscles have no reflex
+        if self.kind == "hill":  # the Hill muscles have no reflex
             self.law = dataclasses.replace(self.law, td=0.0)
         self.sigma_max = check_number("sigma_max", self.law.sigma_max, gt=0.0)
         self.lc, self.mu, self.td = self.law.lc, self.law.mu, self.law.td  # the law's, for reading
@@ -232,14 +224,14 @@ class MusclePairEnv(FEMEnv):
         self.action_names = list(ACTION_NAMES[action_mode])
         names = ["displacement", "velocity", "stretch_agonist", "stretch_antagonist", "force_agonist",
                  "force_antagonist", "target"] + self.action_names
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             names += ["activation_agonist", "activation_antagonist"]
         self.observation_names = names
         self.target = 0.0
         self.loads: list = []
-        if self.td > 0.0 and "dt" not in options and "frame_skip" not in options:
-            options.update(dt=DELAYED_DT, frame_skip=DELAYED_FRAME_SKIP)  # the dt study's step with a delay
-        super().__init__(**options)
+        if self.td > 0.0 and "dt" not in solver and "frame_skip" not in solver:
+            solver.update(dt=DELAYED_DT, frame_skip=DELAYED_FRAME_SKIP)  # the dt study's step with a delay
+        super().__init__(**solver)
         self._load_unit = self.model.junction_load_forces(1.0)
 
     # --- model ---------------------------------------------------------------------------
@@ -247,11 +239,11 @@ class MusclePairEnv(FEMEnv):
         """A fresh pair with this env's parameters (relaxed, at rest)."""
         return MusclePair(L0=self.L0, width=self.width, n_length=self.n_length, n_width=self.n_width,
                           refinement=self.refinement, ends=self.ends, lateral=self.lateral, passive=self.passive,
-                          kind=self.muscle_model,
+                          kind=self.kind,
                           law=self.law, tissue=self.tissue)
 
     def relaxed_commands(self) -> dict:
-        c = self.L0 if self.muscle_model == "dlm" else 0.0
+        c = self.L0 if self.kind == "dlm" else 0.0
         return {m: c for m in MUSCLES}
 
     def relaxed_action(self) -> np.ndarray:
@@ -278,7 +270,7 @@ class MusclePairEnv(FEMEnv):
         alow, ahigh = self.action_bounds()
         low = [-L, -vmax, 0.0, 0.0, -fmax, -fmax, self.target_range[0]] + list(alow)
         high = [L, vmax, 3.0, 3.0, fmax, fmax, self.target_range[1]] + list(ahigh)
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             low += [0.0, 0.0]
             high += [1.0, 1.0]
         return np.array(low), np.array(high)
@@ -293,15 +285,7 @@ class MusclePairEnv(FEMEnv):
         unknown = set(options) - {"target", "loads"}
         if unknown:
             raise InputError("unknown reset option", key="options", value=sorted(unknown), allowed="target, loads")
-        lo, hi = self.target_range
-        if "target" in options:
-            x = options["target"]
-            if not (isinstance(x, (int, float)) and not isinstance(x, bool) and is_finite_number(x) and lo <= x <= hi):
-                raise InputError("the target must lie in target_range (m)", key="options.target", value=x,
-                                 allowed=f"[{lo:g}, {hi:g}]")
-            self.target = float(x)
-        else:
-            self.target = float(self.np_random.uniform(lo, hi))
+        self.target = self.sample_target(options)
         if "loads" in options:
             loads = []
             given = options["loads"]
@@ -350,16 +334,11 @@ class MusclePairEnv(FEMEnv):
 
     def observe(self) -> np.ndarray:
         pair, dyn = self.model, self.dynamics
-        done = dyn.observed()  # what the last compiled interval computed of this state, while current
-        if done is not None and done.stretches_current(dyn):
-            f = pair.forces_from_integrals(done.sections)
-            stretch = [done.stretches[m] for m in MUSCLES]
-        else:
-            f = pair.muscle_forces(dynamics=dyn)
-            stretch = [dyn.states[m].mean_stretch() for m in MUSCLES]
+        f, s = pair.muscle_forces(dynamics=dyn), dyn.mean_stretches()
+        stretch = [s[m] for m in MUSCLES]
         obs = [pair.displacement(), self.junction_velocity(), *stretch,
                f["agonist"], f["antagonist"], self.target, *self._command.tolist()]
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             obs += [dyn.states[m].activation for m in MUSCLES]
         return np.array(obs, dtype=np.float64)
 

@@ -7,13 +7,13 @@ implicit dynamics with the tongue's Rayleigh damping (α = 40 /s, β = 0.03 s). 
 posterior, z up, y = 0 midsagittal; SI units.
 
 Action (one per muscle group, :data:`~epcontrol.models.tongue.GROUPS`, or per bundle with
-``sides="separate"``): ``muscle_model="dlm"``: ``lambda_<group>`` (m) in [lo·l0, hi·l0]
+``sides="separate"``): ``kind="dlm"``: ``lambda_<group>`` (m) in [lo·l0, hi·l0]
 (``lambda_box``, default (0.8, 1.2); λ = l0 relaxed); ``"hill"``: ``excitation_<group>`` in
 [0, ``excitation_max``] (default 0.2: this tongue is soft, 0.05 of one group moves it ~5 mm).
 
 Task: reach a target set of landmark positions (tip, blade, dorsum, back, root).  ``targets``:
 a dict name -> (5, 3) positions (m); default: the Hill static equilibria of the
-``tongue_vowels`` protocol's excitations for /i/, /a/, /u/ (solved once per process and data
+vowels' excitations (:data:`~epcontrol.models.tongue.DEFAULT_HILL`) for /i/, /a/, /u/ (solved once per process and data
 folder, a few seconds each, when first needed).  ``reset`` samples a target name uniformly, or
 takes ``options={"target": name}``.  ``target_range`` = (−0.02, 0.02) m: every target
 component lies within 2 cm of the landmark's rest position (the observation bound).
@@ -37,10 +37,11 @@ import numpy as np
 
 from ..checks import check_bool, check_choice, check_interval, check_number
 from ..errors import InputError
-from ..models.tongue import LANDMARKS, SIDES, TongueGeometry, TongueModel, TongueTissue, load_tongue
+from ..fem.muscle import KINDS, law_kind
+from ..models.tongue import DEFAULT_HILL, LANDMARKS, SIDES, TongueGeometry, TongueModel, TongueTissue, load_tongue
 from .base import FEMEnv
 
-MUSCLE_MODELS = ("dlm", "hill")
+MUSCLE_MODELS = KINDS  # the law kinds ("dlm" | "hill")
 POSITION_MARGIN = 0.02
 VELOCITY_LIMIT = 10.0
 AXES = ("x", "y", "z")
@@ -49,10 +50,9 @@ _TARGET_CACHE: dict = {}
 
 def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0, gravity: bool = False) -> dict:
     """vowel -> (5, 3) landmark positions (m) of the Hill static equilibria for the protocol's
-    default excitations (:data:`epcontrol.protocols.tongue_vowels.DEFAULT_HILL`), under gravity
+    default excitations (:data:`epcontrol.models.tongue.DEFAULT_HILL`), under gravity
     if ``gravity`` (ramped from zero with the excitations); cached."""
     from ..fem.solvers import NewtonOptions
-    from ..protocols.tongue_vowels import DEFAULT_HILL
 
     gravity = check_bool("gravity", gravity)
     key = (str(geometry.data_dir), geometry.symmetric, bulk_ratio, gravity)
@@ -86,7 +86,8 @@ class TongueEnv(FEMEnv):
     ======================  ===================  ==============================================================
     argument                default              meaning
     ======================  ===================  ==============================================================
-    ``muscle_model``        "dlm"                "dlm" (actions λ, m) | "hill" (excitations)
+    ``kind``                "dlm"                "dlm" (actions λ, m) | "hill" (excitations); ``muscle_model=``
+                                                 is its deprecated old name
     ``data_dir``            None                 the tongue data folder (default: env var / ../shared)
     ``geometry``            None                 an already loaded TongueGeometry (instead of data_dir)
     ``sides``               "together"           "together" (11 groups) | "separate" (21 bundles)
@@ -97,33 +98,18 @@ class TongueEnv(FEMEnv):
     ``effort_weight``       0.01                 w_eff (>= 0)
     ``gravity``             False                dead load ρg (True | False); the relaxed state and the
                                                  default targets are then the equilibria under it
-    ``dt``, ``frame_skip``  0.01, 1              solver step (s; the source's 10 ms; 1e-6 … 0.1), steps per
-                                                 control step (int 1 … 1000, frame_skip·dt <= 1 s)
-    ``alpha``, ``beta``     40.0, 0.03           Rayleigh damping (the tongue's; 0 … 1e4 /s, 0 … 1 s)
-    ``rho_inf``             0.8                  generalised-α spectral radius (0 … 1)
-    ``max_cutbacks``        6                    step halvings before a step counts as failed (int 0 … 30)
-    ``failure_penalty``     100.0                reward_failure (>= 0)
-    ``normalize_actions``   False                expose the action box as [−1, 1]
-    ``render_mode``         None                 None | "rgb_array" | "human" (see :mod:`.render`)
-    ``tangent_reuse``       "krylov"             Newton factorisation reuse in the dynamics
-    ``predictor``           "velocity"           first Newton guess u_n + Δt·v_n ("constant": u_n)
+    ``**solver``                                 the solver options (table below: this env's defaults)
     ======================  ===================  ==============================================================
     """
 
-    def __init__(self, muscle_model: str = "dlm", *, data_dir=None, geometry: TongueGeometry | None = None,
+    SOLVER_DEFAULTS = dict(FEMEnv.SOLVER_DEFAULTS, dt=0.01, frame_skip=1, max_cutbacks=6, tangent_reuse="krylov")
+
+    def __init__(self, kind: str | None = None, *, data_dir=None, geometry: TongueGeometry | None = None,
                  sides: str = "together", targets: dict | None = None, lambda_box=(0.8, 1.2),
                  excitation_max: float = 0.2, position_weight: float = 1000.0, effort_weight: float = 0.01,
-                 gravity: bool = False, dt: float = 0.01, frame_skip: int = 1, rho_inf: float = 0.8,
-                 alpha: float = 40.0, beta: float = 0.03, max_cutbacks: int = 6, failure_penalty: float = 100.0,
-                 normalize_actions: bool = False, render_mode: str | None = None, tangent_reuse: str = "krylov",
-                 predictor: str = "velocity"):
-        if muscle_model not in MUSCLE_MODELS:
-            raise InputError("unknown muscle model", key="muscle_model", value=muscle_model,
-                             allowed=", ".join(MUSCLE_MODELS))
-        self.check_arguments(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                             max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                             normalize_actions=normalize_actions)  # before the tongue is loaded
-        self.muscle_model = muscle_model
+                 gravity: bool = False, muscle_model: str | None = None, **solver):
+        self.kind = kind = law_kind(kind, muscle_model, owner="TongueEnv", old="muscle_model")
+        self.solver_options(solver)  # checked before the tongue is loaded
         self.sides = check_choice("sides", sides, SIDES)
         self.gravity = check_bool("gravity", gravity)
         self.geometry = geometry if geometry is not None else load_tongue(data_dir, key="data_dir")
@@ -139,22 +125,19 @@ class TongueEnv(FEMEnv):
         self._rest = g.mesh.points[self._nodes].copy()
         self.target_range = (-POSITION_MARGIN, POSITION_MARGIN)
         self._targets_given = None if targets is None else self._check_targets(targets)
-        probe = TongueModel(g, kind=muscle_model, sides=sides)
+        probe = TongueModel(g, kind=kind, sides=sides)
         self.group_names = list(probe.muscles)
         self._l0 = np.array([probe.l0(n) for n in self.group_names])
-        prefix = "lambda" if muscle_model == "dlm" else "excitation"
+        prefix = "lambda" if kind == "dlm" else "excitation"
         self.action_names = [f"{prefix}_{n}" for n in self.group_names]
         names = [f"{n}_{a}" for n in LANDMARKS for a in AXES] + [f"{n}_v{a}" for n in LANDMARKS for a in AXES]
         names += [f"target_{n}_{a}" for n in LANDMARKS for a in AXES] + self.action_names
-        if muscle_model == "hill":
+        if kind == "hill":
             names += [f"activation_{n}" for n in self.group_names]
         self.observation_names = names
         self.target_name = None
         self.target = self._rest.copy()
-        super().__init__(dt=dt, frame_skip=frame_skip, rho_inf=rho_inf, alpha=alpha, beta=beta,
-                         max_cutbacks=max_cutbacks, failure_penalty=failure_penalty,
-                         normalize_actions=normalize_actions, render_mode=render_mode, tangent_reuse=tangent_reuse,
-                         predictor=predictor)
+        super().__init__(**solver)
 
     def _check_targets(self, targets) -> dict:
         if not isinstance(targets, dict) or not targets:
@@ -181,16 +164,16 @@ class TongueEnv(FEMEnv):
 
     # --- model ---------------------------------------------------------------------------
     def build_model(self) -> TongueModel:
-        return TongueModel(self.geometry, kind=self.muscle_model, sides=self.sides, gravity=self.gravity)
+        return TongueModel(self.geometry, kind=self.kind, sides=self.sides, gravity=self.gravity)
 
     def relaxed_commands(self) -> dict:
         return dict(zip(self.group_names, self.relaxed_action()))
 
     def relaxed_action(self) -> np.ndarray:
-        return self._l0.copy() if self.muscle_model == "dlm" else np.zeros(len(self.group_names))
+        return self._l0.copy() if self.kind == "dlm" else np.zeros(len(self.group_names))
 
     def action_bounds(self):
-        if self.muscle_model == "dlm":
+        if self.kind == "dlm":
             return self.lambda_box[0] * self._l0, self.lambda_box[1] * self._l0
         n = len(self.group_names)
         return np.zeros(n), np.full(n, self.excitation_max)
@@ -201,7 +184,7 @@ class TongueEnv(FEMEnv):
         alow, ahigh = self.action_bounds()
         low = np.concatenate([rest - POSITION_MARGIN, np.full(n, -VELOCITY_LIMIT), rest - POSITION_MARGIN, alow])
         high = np.concatenate([rest + POSITION_MARGIN, np.full(n, VELOCITY_LIMIT), rest + POSITION_MARGIN, ahigh])
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             low = np.concatenate([low, np.zeros(len(self.group_names))])
             high = np.concatenate([high, np.ones(len(self.group_names))])
         return low, high
@@ -228,7 +211,7 @@ class TongueEnv(FEMEnv):
         x = (self.model.body.mesh.points[self._nodes] + self.model.body.u[self._nodes]).ravel()
         v = self.dynamics.v[self._nodes].ravel()
         parts = [x, v, self.target.ravel(), np.asarray(self._command, dtype=float)]
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             parts.append(np.array([self.dynamics.states[n].activation for n in self.group_names]))
         return np.concatenate(parts)
 
@@ -238,7 +221,7 @@ class TongueEnv(FEMEnv):
 
     def effort(self, action) -> float:
         a = np.asarray(action, dtype=float)
-        if self.muscle_model == "hill":
+        if self.kind == "hill":
             return float(np.mean((a / self.excitation_max) ** 2))
         span = self._l0 * (1.0 - self.lambda_box[0])
         return float(np.mean(np.maximum(self._l0 - a, 0.0) ** 2 / span**2))
