@@ -28,12 +28,12 @@ MODELS = ["dlm", "hill"]
 
 
 def make(model="dlm", **kw):
-    return gym.make(ENV_ID, muscle_model=model, **kw)
+    return gym.make(ENV_ID, kind=model, **kw)
 
 
 def strong(env):
     """The strongest command of the box: λ = 0.6·l0 (DLM) or full excitation (Hill)."""
-    return np.array([env.unwrapped.action_space.low[0] if env.unwrapped.muscle_model == "dlm" else 1.0])
+    return np.array([env.unwrapped.action_space.low[0] if env.unwrapped.kind == "dlm" else 1.0])
 
 
 def landmark_block(u, obs, kind=""):
@@ -254,7 +254,7 @@ def test_render_rgb_array():
 # --- arguments ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("kwargs, key", [
-    ({"muscle_model": "torque"}, "muscle_model"),
+    ({"kind": "torque"}, "kind"),
     ({"geometry": "fine"}, "geometry"),
     ({"geometry": 3}, "geometry"),
     ({"data_dir": "/nonexistent/badinface"}, "data_dir"),

@@ -38,7 +38,7 @@ def targets(geometry):
 
 
 def make(geometry, model="dlm", **kw):
-    return gym.make(ENV_ID, muscle_model=model, geometry=geometry, targets=targets(geometry), **kw)
+    return gym.make(ENV_ID, kind=model, geometry=geometry, targets=targets(geometry), **kw)
 
 
 def test_registered():
