@@ -149,8 +149,8 @@ class FEMEnv(gym.Env):
         super().__init_subclass__(**kwargs)
         if cls.__dict__.get("__doc__"):  # a task's own docstring ends with the table of its solver defaults
             table = solver_table(cls.SOLVER_DEFAULTS).replace("\n", "\n    ")
-            cls.__doc__ = (cls.__doc__.rstrip() + "\n\n    Solver options (keywords of :class:`~epcontrol.envs.base.FEMEnv`, "
-                           "ranges there), this env's\n    ``SOLVER_DEFAULTS``:\n\n    " + table + "\n    ")
+            cls.__doc__ = (cls.__doc__.rstrip() + "\n\n    Solver options (keywords of :class:`FEMEnv`, ranges "
+                           "there), this env's ``SOLVER_DEFAULTS``:\n\n    " + table + "\n    ")
 
     def __init__(self, **solver):
         o = self.solver_options(solver)

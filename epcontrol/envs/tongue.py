@@ -12,9 +12,9 @@ Action (one per muscle group, :data:`~epcontrol.models.tongue.GROUPS`, or per bu
 [0, ``excitation_max``] (default 0.2: this tongue is soft, 0.05 of one group moves it ~5 mm).
 
 Task: reach a target set of landmark positions (tip, blade, dorsum, back, root).  ``targets``:
-a dict name -> (5, 3) positions (m); default: the Hill static equilibria of the
-vowels' excitations (:data:`~epcontrol.models.tongue.DEFAULT_HILL`) for /i/, /a/, /u/ (solved once per process and data
-folder, a few seconds each, when first needed).  ``reset`` samples a target name uniformly, or
+a dict name -> (5, 3) positions (m); default: the Hill static equilibria of the vowels'
+excitations (:data:`~epcontrol.models.tongue.DEFAULT_HILL`) for /i/, /a/, /u/ (solved once per
+process and data folder, a few seconds each, when first needed).  ``reset`` samples a target name uniformly, or
 takes ``options={"target": name}``.  ``target_range`` = (−0.02, 0.02) m: every target
 component lies within 2 cm of the landmark's rest position (the observation bound).
 
@@ -49,8 +49,8 @@ _TARGET_CACHE: dict = {}
 
 
 def vowel_targets(geometry: TongueGeometry, *, bulk_ratio: float = 1000.0, gravity: bool = False) -> dict:
-    """vowel -> (5, 3) landmark positions (m) of the Hill static equilibria for the protocol's
-    default excitations (:data:`epcontrol.models.tongue.DEFAULT_HILL`), under gravity
+    """vowel -> (5, 3) landmark positions (m) of the Hill static equilibria for the vowels'
+    excitations (:data:`epcontrol.models.tongue.DEFAULT_HILL`), under gravity
     if ``gravity`` (ramped from zero with the excitations); cached."""
     from ..fem.solvers import NewtonOptions
 

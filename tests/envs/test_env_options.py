@@ -58,6 +58,19 @@ def test_the_built_env_steps_with_its_class_defaults(env_id, cls):
     assert (e2.dynamics_options.alpha, e2.frame_skip, e2.solver_dt) == (5.0, 3, d["dt"])
 
 
+def test_check_arguments_is_a_deprecated_alias_of_check_numbers():
+    from epcontrol.envs.options import check_numbers
+
+    kw = dict(dt=0.001, frame_skip=3, rho_inf=0.5, alpha=1.0, beta=0.01, max_cutbacks=2, failure_penalty=1.0,
+              normalize_actions=True)
+    with pytest.warns(DeprecationWarning, match="check_numbers"):
+        assert FEMEnv.check_arguments(**kw) == check_numbers(**kw) == tuple(kw.values())
+    assert check_numbers(**dict(kw, frame_skip=1000))[1] == 1000  # 1000 x 1 ms: the 1 s limit itself
+    with pytest.raises(InputError) as e:
+        check_numbers(**dict(kw, dt=0.002, frame_skip=501))  # a 1.002 s hold
+    assert e.value.key == "frame_skip"
+
+
 @pytest.mark.parametrize("env_id", [PAIR, LIPS])
 def test_an_unknown_keyword_is_an_input_error_naming_it(env_id):
     with pytest.raises(InputError) as e:
