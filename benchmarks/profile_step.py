@@ -135,7 +135,7 @@ def lips_case(model, steps):
 
     import epcontrol  # noqa: F401  (registers the envs)
 
-    env = gym.make("epcontrol/LipProtrusion-v0", muscle_model=model)
+    env = gym.make("epcontrol/LipProtrusion-v0", kind=model)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     sp = env.action_space

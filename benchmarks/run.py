@@ -411,11 +411,11 @@ def case_lips_step(quick):
         for _ in range(rounds):
             try:
                 _numpy_path(True)
-                peer, penv, cpu_peer = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, muscle_model=model)
+                peer, penv, cpu_peer = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, kind=model)
                 penv.close()
             finally:
                 _numpy_path(False)
-            rate, env, cpu = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, muscle_model=model)
+            rate, env, cpu = _env_rate(None, n_steps, budget, LIPS_ID, cpu=True, kind=model)
             env.close()
             rates.append(rate)
             peers.append(peer)
@@ -426,7 +426,7 @@ def case_lips_step(quick):
                 f"(load {os.getloadavg()[0]:.2f})")
         med = lambda v: float(np.median(v))  # noqa: E731
         r = record("lips_step", 1, "steps_per_s", med(rates), "epcontrol numpy path",
-                   med(peers), note=f"muscle_model={model}; coarse lips, control step 10 ms = 2 "
+                   med(peers), note=f"kind={model}; coarse lips, control step 10 ms = 2 "
                    f"implicit steps, tangent_reuse krylov; compiled kernels vs the numpy path, medians of "
                    f"{rounds} alternating rounds (ratio: median of the per-round ratios); steps per CPU "
                    f"second {med(cpus):.1f} compiled, {med(cpu_peers):.1f} numpy path")

@@ -54,7 +54,8 @@ def _floor(body):
 def shaping(m, model):
     """The /i/ shaping commands (a callable of t) of a TongueModel ``m``: the Hill excitations of
     ``tongue_vowels``, or GGP, MH, TRANS at λ = 0.97·l0 (DLM), ramped over 0.1 s."""
-    from epcontrol.protocols.tongue_vowels import DEFAULT_HILL, ramp_commands
+    from epcontrol.models.tongue import DEFAULT_HILL
+    from epcontrol.protocols.tongue_vowels import ramp_commands
 
     if model == "hill":
         end = {n: 0.0 for n in m.muscles} | DEFAULT_HILL["i"]

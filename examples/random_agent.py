@@ -33,7 +33,7 @@ def main(argv=None):
     if args.env == "pair":
         inner = gym.make("epcontrol/MusclePair-v0", action_mode=args.mode)
     else:
-        inner = gym.make("epcontrol/LipProtrusion-v0", muscle_model=args.model)
+        inner = gym.make("epcontrol/LipProtrusion-v0", kind=args.model)
     env = TrajectoryLogger(inner)
     env.action_space.seed(0)
     env.reset(seed=0)
