@@ -126,10 +126,7 @@ ALLOWED = {
 }
 
 #: single module imports outside the table, each with its reason (delete the entry with the import)
-KNOWN_EXCEPTIONS = {
-    # the tongue env takes the Hill law's default from the vowel protocol; to be moved below both
-    ("epcontrol.envs.tongue", "epcontrol.protocols.tongue_vowels"),
-}
+KNOWN_EXCEPTIONS: set = set()
 
 #: what the table must keep, whatever else changes in it
 FORBIDDEN = {
