@@ -1,10 +1,16 @@
-"""epcontrol: Feldman's Equilibrium Point Hypothesis on 3-D finite-element soft bodies."""
+"""epcontrol: Feldman's Equilibrium Point Hypothesis on 3-D finite-element soft bodies.
+
+The import is light and has no process-wide effect beyond the gymnasium env ids: it installs no
+signal handler and reads no command line (the ``epcontrol`` command does that, in
+:mod:`epcontrol.cli.main`).  The envs (``epcontrol/MusclePair-v0``, ...) are registered now if
+gymnasium is loaded, else as soon as it is imported, so gymnasium (and numpy) load only when used.
+"""
 
 __version__ = "0.1.0"
 
 
 def _register_envs():
-    """Register the gymnasium envs (``epcontrol/MusclePair-v0``, ...); never breaks the import."""
+    """Register the gymnasium envs; never breaks the import (or gymnasium's)."""
     try:
         from .envs import register_envs
 
@@ -17,32 +23,44 @@ def _register_envs():
         warnings.warn(f"epcontrol: could not register the gymnasium envs ({e})", RuntimeWarning, stacklevel=2)
 
 
-def _cli_process() -> bool:
-    """True in the ``epcontrol`` command (console script or ``python -m epcontrol.cli``)."""
-    import os
+class _AfterGymnasium:
+    """A one-shot import finder: lets gymnasium import as usual, then registers the envs."""
+
+    name = "gymnasium"
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname != self.name:
+            return None
+        import importlib.util
+        import sys
+
+        try:
+            sys.meta_path.remove(self)
+        except ValueError:
+            return None
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        exec_module = spec.loader.exec_module
+
+        def exec_and_register(module):
+            exec_module(module)
+            _register_envs()
+
+        spec.loader.exec_module = exec_and_register
+        return spec
+
+
+def _register_when_gymnasium_loads():
     import sys
 
-    if "multiprocessing" in sys.modules and sys.modules["multiprocessing"].parent_process() is not None:
-        return False  # a worker process (spawned with the command's argv): signals as usual
-    argv0 = sys.argv[0] if sys.argv else ""
-    orig = list(getattr(sys, "orig_argv", []))
-    as_module = any(a == "-m" and b in ("epcontrol.cli", "epcontrol") for a, b in zip(orig, orig[1:]))
-    return as_module or os.path.basename(argv0) in ("epcontrol", "epcontrol.exe", "epcontrol-script.py")
+    if "gymnasium" in sys.modules:
+        _register_envs()
+    elif not any(isinstance(f, _AfterGymnasium) for f in sys.meta_path):
+        sys.meta_path.insert(0, _AfterGymnasium())
 
 
-try:
-    if _cli_process():  # signals are held until epcontrol.cli has imported (no import cut half-way)
-        from ._signals import hold
-
-        hold()
-    _register_envs()
-except KeyboardInterrupt:  # Ctrl-C while `epcontrol ...` starts: no traceback
-    if not _cli_process():
-        raise
-    import sys
-
-    print("epcontrol: interrupted", file=sys.stderr)
-    raise SystemExit(130) from None
+_register_when_gymnasium_loads()
 
 
 def __getattr__(name):

@@ -1,6 +1,6 @@
-"""Signals while the command line starts: held back until the imports are done.
+"""The command line's signal handling: held back while it starts, SIGTERM / SIGHUP as Ctrl-C.
 
-A Ctrl-C (or SIGTERM / SIGHUP) that lands inside an extension module's import can leave that
+Only the ``epcontrol`` command uses this module (``import epcontrol`` installs no handler).  A Ctrl-C (or SIGTERM / SIGHUP) that lands inside an extension module's import can leave that
 module half-initialised ("cannot load module more than once per process") or be turned into
 an ``ImportError``.  :class:`deferred_interrupts` records such a signal and raises one clean
 ``KeyboardInterrupt`` when the block ends.
@@ -48,21 +48,31 @@ class deferred_interrupts:
         return False
 
 
-_held: deferred_interrupts | None = None
+class sigterm_as_interrupt:
+    """SIGTERM (a batch system ending the job) and SIGHUP (the terminal closed) take the Ctrl-C
+    path: partial results are committed, exit code 130."""
 
+    SIGNALS = ("SIGTERM", "SIGHUP")
 
-def hold() -> None:
-    """Start holding the signals (the package's import in the ``epcontrol`` command); ended by
-    :func:`release` once the command line module is imported."""
-    global _held
-    if _held is None:
-        _held = deferred_interrupts()
-        _held.__enter__()
+    def __enter__(self):
+        self._old = {}
+        if threading.current_thread() is threading.main_thread():
+            def handler(signum, frame):
+                raise KeyboardInterrupt
+            for name in self.SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is None:
+                    continue
+                try:
+                    self._old[sig] = signal.signal(sig, handler)
+                except (ValueError, OSError):
+                    pass
+        return self
 
-
-def release() -> None:
-    """Stop holding; a signal held meanwhile is raised now as ``KeyboardInterrupt``."""
-    global _held
-    held, _held = _held, None
-    if held is not None:
-        held.__exit__(None, None, None)
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            try:
+                signal.signal(sig, old)
+            except (ValueError, OSError, TypeError):
+                pass
+        return False

@@ -373,30 +373,20 @@ def test_every_subcommand_help_has_a_description():
         assert p.description and len(p.description) > 40, name
 
 
-class _Block:
-    def __init__(self, cell_type, n):
-        self.cell_type, self.cells = cell_type, [[0] * 8] * n
+def _two_cell_mesh():
+    """A real Mesh the fake reader hands out: 2 hex8 cells of 1 cm^3, one node and one cell set."""
+    from epcontrol.fem.mesh import Mesh, box
 
-
-class _FakeMesh:
-    n_nodes, n_cells = 12, 3
-    nodes = points = [[0.0, 0.0, 0.0], [0.01, 0.02, 0.1]]
-    size = 0.1
-    blocks = [_Block("hexahedron", 2), _Block("wedge", 1)]
-    node_sets = {"fixed": [0, 1]}
-    cell_sets = {"agonist": [0], "antagonist": [1, 2]}
-
-    def cell_volumes(self):
-        return [1e-6, 1e-6, 5e-7]
-
-    def min_corner_jacobians(self):
-        return [0.5, 0.25, 0.75]
+    b = box(lengths=(0.02, 0.01, 0.01), shape=(2, 1, 1))
+    return Mesh(b.points, b.blocks, node_sets={"fixed": [0, 1]}, cell_sets={"agonist": [0]})
 
 
 def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
+    """`epcontrol mesh` prints the mesh's own report, then what it wrote."""
     written = []
+    m = _two_cell_mesh()
     fake = types.ModuleType("epcontrol.fem.mesh_io")
-    fake.read = lambda path, **kw: _FakeMesh()
+    fake.read = lambda path, **kw: m
     fake.write_vtu = lambda path, mesh: written.append(Path(path))
     import epcontrol.fem
 
@@ -406,8 +396,8 @@ def test_mesh_summary_with_fake_reader(tmp_path, capsys, monkeypatch):
     src.write_text("fake")
     assert main(["mesh", str(src), "--vtu", str(tmp_path / "m.vtu")]) == 0
     out = capsys.readouterr().out
-    assert "nodes: 12" in out and "hexahedron: 2" in out and "wedge: 1" in out
-    assert "total volume: 2.5e-06" in out and "smallest corner Jacobian: 0.25 (cell 1)" in out
+    assert out == m.report(src) + f"\n  written: {tmp_path / 'm.vtu'}\n"
+    assert "nodes: 12" in out and "hex8: 2" in out and "total volume: 2e-06 m^3" in out
     assert "agonist (1)" in out and "fixed (2)" in out
     assert written == [tmp_path / "m.vtu"]
 

@@ -409,16 +409,54 @@ class Mesh:
                     value=self.node_ids[b.cells[a]].tolist(), allowed="each cell once")
         return self
 
-    def _check_duplicate_nodes(self, tol):
+    def coincident_pairs(self, tol: float | None = None) -> np.ndarray:
+        """Node index pairs ``(i, j)``, ``i < j``, closer than ``tol`` (m; default 1e-9 × the
+        bounding-box diagonal), shape (n_pairs, 2), sorted: a slit or duplicate nodes."""
         if self.n_nodes < 2:
-            return
+            return np.zeros((0, 2), dtype=np.int64)
         if tol is None:
             tol = 1e-9 * self.size
         from scipy.spatial import cKDTree
 
         pairs = cKDTree(self.points).query_pairs(max(float(tol), 0.0), output_type="ndarray")
+        return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))] if len(pairs) else pairs.reshape(0, 2)
+
+    def report(self, name=None) -> str:
+        """The summary ``epcontrol mesh`` prints: nodes, cells per type, bounding box (m), total
+        volume (m^3), smallest corner Jacobian, non-positive Jacobians and coincident node pairs
+        (as warnings), node and cell sets.  ``name`` heads it (default: ``source``)."""
+        fmt = lambda v: "(" + ", ".join(f"{x:.6g}" for x in v) + ")"  # noqa: E731
+        lines = [f"mesh: {name if name is not None else self.source}", f"  nodes: {self.n_nodes}",
+                 f"  cells: {self.n_cells}"]
+        lines += [f"    {ctype}: {n}" for ctype, n in self.cell_counts.items()]
+        if self.n_nodes:
+            lo, hi = self.bounding_box()
+            lines.append(f"  bounding box: {fmt(lo)} .. {fmt(hi)} m (size {fmt(hi - lo)})")
+        lines.append(f"  total volume: {np.asarray(self.cell_volumes(), dtype=float).sum():.6g} m^3")
+        jac = np.asarray(self.min_corner_jacobians(), dtype=float)
+        if jac.size:
+            worst = int(np.argmin(jac))
+            lines.append(f"  smallest corner Jacobian: {jac[worst]:.6g} (cell {worst})")
+            bad = int(np.count_nonzero(jac <= 0))
+            if bad:
+                lines.append(f"  WARNING: {bad} cell(s) with a non-positive corner Jacobian (inverted/degenerate)")
+        coincident = len(self.coincident_pairs())
+        if coincident:
+            lines.append(f"  WARNING: {coincident} pair(s) of coincident nodes: the mesh is cut there (a slit, "
+                         "e.g. closed lips; merge them if it is not meant to be; --strict refuses them)")
+
+        def sets(table):
+            return ", ".join(f"{k} ({len(v)})" for k, v in table.items()) if table else "(none)"
+
+        lines += [f"  node sets: {sets(self.node_sets)}", f"  cell sets: {sets(self.cell_sets)}"]
+        return "\n".join(lines)
+
+    def _check_duplicate_nodes(self, tol):
+        if tol is None:
+            tol = 1e-9 * self.size
+        pairs = self.coincident_pairs(tol)
         if len(pairs):
-            i, j = (int(v) for v in pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))][0])
+            i, j = (int(v) for v in pairs[0])
             raise MeshError(
                 f"nodes {int(self.node_ids[i])} and {int(self.node_ids[j])} coincide (duplicate node, "
                 f"{len(pairs)} such pair(s)): the mesh is cut there", file=self.source,
