@@ -24,27 +24,31 @@ def _register_envs():
 
 
 class _AfterGymnasium:
-    """A one-shot import finder: lets gymnasium import as usual, then registers the envs."""
+    """An import finder: gymnasium is found and loaded as usual (by the finders after this one),
+    then the envs are registered and this finder leaves ``sys.meta_path``."""
 
     name = "gymnasium"
 
     def find_spec(self, fullname, path=None, target=None):
         if fullname != self.name:
             return None
-        import importlib.util
         import sys
 
-        try:
-            sys.meta_path.remove(self)
-        except ValueError:
+        for finder in [f for f in sys.meta_path if f is not self]:
+            find = getattr(finder, "find_spec", None)
+            spec = find(fullname, path, target) if find is not None else None
+            if spec is not None:
+                break
+        else:
             return None
-        spec = importlib.util.find_spec(fullname)
-        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+        if spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return spec
         exec_module = spec.loader.exec_module
 
         def exec_and_register(module):
             exec_module(module)
+            if self in sys.meta_path:
+                sys.meta_path.remove(self)
             _register_envs()
 
         spec.loader.exec_module = exec_and_register

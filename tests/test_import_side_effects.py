@@ -34,7 +34,8 @@ def test_importing_the_command_line_module_restores_the_handlers():
 
 
 def test_import_epcontrol_loads_no_gymnasium_and_registers_the_envs_when_it_loads():
-    out = _python("import sys, epcontrol; print('gymnasium' in sys.modules, 'numpy' in sys.modules); "
+    out = _python("import sys, importlib.util, epcontrol; print('gymnasium' in sys.modules, 'numpy' in sys.modules); "
+                  "importlib.util.find_spec('gymnasium'); "  # a look-up alone neither loads nor unhooks
                   "import gymnasium; print(all(i in gymnasium.registry for i in epcontrol.envs.ENV_IDS))")
     assert out.splitlines() == ["False False", "True"]
     # gymnasium imported first: registered at once
