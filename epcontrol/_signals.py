@@ -1,9 +1,11 @@
-"""The command line's signal handling: held back while it starts, SIGTERM / SIGHUP as Ctrl-C.
+"""The command line's signals: held back while it starts, SIGTERM / SIGHUP as Ctrl-C.
 
-Only the ``epcontrol`` command uses this module (``import epcontrol`` installs no handler).  A Ctrl-C (or SIGTERM / SIGHUP) that lands inside an extension module's import can leave that
+Only the ``epcontrol`` command uses this module (``import epcontrol`` installs no handler).  A
+Ctrl-C (or SIGTERM / SIGHUP) that lands inside an extension module's import can leave that
 module half-initialised ("cannot load module more than once per process") or be turned into
 an ``ImportError``.  :class:`deferred_interrupts` records such a signal and raises one clean
-``KeyboardInterrupt`` when the block ends.
+``KeyboardInterrupt`` when the block ends; :class:`sigterm_as_interrupt` turns SIGTERM and
+SIGHUP into ``KeyboardInterrupt`` while a command runs.
 """
 
 from __future__ import annotations
