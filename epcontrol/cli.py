@@ -552,7 +552,7 @@ def cmd_sweep(args) -> int:
 
     report = run_sweep(sweep, args.out, executor=args.executor, scheduler=args.scheduler,
                        workers=args.workers, retry_failed=args.retry_failed, plot=not args.no_plot,
-                       progress=not args.quiet, log=log)
+                       progress=not args.quiet, log=log, figures=args.figures)
     c = report.counts
     if not args.quiet and c.get("done"):
         import pandas as pd
@@ -701,6 +701,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", metavar="KEY=VALUE", default=[],
                    help="override a key of the base config at every point (repeatable)")
     p.add_argument("--no-plot", action="store_true", help="do not write sweep.png")
+    p.add_argument("--figures", action="store_true", help="points also write their figures")
     p.add_argument("--dry-run", action="store_true", help="validate and list the points; run nothing")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=cmd_sweep)

@@ -1,12 +1,19 @@
 """Protocol registry.
 
 A protocol is a named experiment: a config dataclass (validated by :mod:`epcontrol.config`)
-and a ``run(config, writer) -> RunOutcome`` function that writes its results through a
+and a pure ``compute(config) -> Result`` (its tables, verdict and summary; see
+:mod:`epcontrol.protocols.base`) with an optional ``figures(tables, config) -> {name: Figure}``.
+:func:`execute` is the one runner: it writes the tables, the figures (unless turned off, as
+sweep points do by default), ``status.txt`` and the verdict through a
 :class:`~epcontrol.results.ResultWriter`.  Protocol modules register themselves on import::
 
-    from epcontrol.protocols import Protocol, RunOutcome, register
+    from epcontrol.protocols import Protocol, Result, register
 
-    register(Protocol("my_protocol", MyParams, run_my_protocol, "what it does"))
+    register(Protocol("my_protocol", MyParams, description="what it does",
+                      compute=compute, figures=figures))
+
+Transitional: a protocol given only ``run(config, writer) -> RunOutcome`` (it writes its own
+files, figures included) still runs; ``figures=False`` cannot turn its figures off.
 
 Built-in protocol modules are listed in :data:`BUILTIN_MODULES`; extra (user) protocol
 modules can be named in the environment variable ``EPCONTROL_PROTOCOLS`` (comma separated;
@@ -17,6 +24,7 @@ them, or calls the function) ``NAME`` found in it).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import importlib.util
 import os
@@ -26,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import ConfigError
 from ..schema import RESERVED_KEYS, check_schema
+from .base import Result, keep_partial, write_result
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -39,8 +48,11 @@ __all__ = [
     "ENV_VAR",
     "Protocol",
     "REGISTRY",
+    "Result",
     "RunOutcome",
+    "execute",
     "get",
+    "keep_partial",
     "load_builtin",
     "preflight",
     "register",
@@ -52,12 +64,25 @@ __all__ = [
 class Protocol:
     name: str
     config_class: type
-    run: Callable[["ExperimentConfig", "ResultWriter"], "RunOutcome"]
+    #: ``run(config, writer) -> RunOutcome``: for a protocol with ``compute``, set here to
+    #: :func:`~epcontrol.protocols.base.write_result` (tables and figures); given alone, the
+    #: transitional form of a protocol that writes its own files
+    run: Callable[["ExperimentConfig", "ResultWriter"], "RunOutcome"] | None = None
     description: str = ""
     #: optional ``check(config)``: validates what the config class cannot (data folders, mesh
     #: files, ...) by raising :class:`~epcontrol.errors.InputError`; called before the output
     #: folder exists
     check: Callable[["ExperimentConfig"], None] | None = None
+    #: ``compute(config) -> Result``: the experiment itself, no files
+    compute: Callable[["ExperimentConfig"], Result] | None = None
+    #: optional ``figures(tables, config) -> {file name: Figure}`` from ``compute``'s tables
+    figures: Callable[[dict, "ExperimentConfig"], dict] | None = None
+
+    def __post_init__(self):
+        if self.compute is not None:
+            if self.run is not None:
+                raise TypeError(f"protocol {self.name!r}: give compute (and figures) or run, not both")
+            object.__setattr__(self, "run", functools.partial(write_result, self))
 
 
 @dataclass
@@ -68,6 +93,20 @@ class RunOutcome:
 
 
 REGISTRY: dict[str, Protocol] = {}
+
+
+def execute(protocol: Protocol, config, writer, *, figures: bool = True) -> RunOutcome:
+    """Run ``config`` with ``protocol`` into the open ``writer``: its tables, its figures
+    (``figures=False``: none, for a protocol with ``compute``), then ``status.txt`` with the
+    verdict (``ok`` or ``failed``) and the summary.  Returns the :class:`RunOutcome`."""
+    if protocol.compute is not None:
+        outcome = write_result(protocol, config, writer, figures=figures)
+    else:
+        outcome = protocol.run(config, writer)
+    if outcome is None:
+        outcome = RunOutcome()
+    writer.commit("ok" if outcome.ok else "failed", message=outcome.summary)
+    return outcome
 
 #: Modules imported by :func:`load_builtin` (missing ones are skipped).
 BUILTIN_MODULES: list[str] = ["epcontrol.protocols.verification", "epcontrol.protocols.pair",
@@ -104,8 +143,10 @@ def register(protocol: Protocol) -> Protocol:
         raise TypeError(f"register() expects a Protocol, got {type(protocol).__name__}")
     if not protocol.name or not isinstance(protocol.name, str):
         raise TypeError("a protocol needs a non-empty name")
-    if not callable(protocol.run):
-        raise TypeError(f"protocol {protocol.name!r}: run is not callable")
+    if not callable(protocol.run) or (protocol.compute is not None and not callable(protocol.compute)):
+        raise TypeError(f"protocol {protocol.name!r}: needs a callable compute(config) or run(config, writer)")
+    if protocol.figures is not None and not callable(protocol.figures):
+        raise TypeError(f"protocol {protocol.name!r}: figures is not callable")
     check_schema(protocol.config_class)
     clash = sorted(RESERVED_KEYS & {f.name for f in dataclasses.fields(protocol.config_class)})
     if clash:

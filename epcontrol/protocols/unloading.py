@@ -41,7 +41,7 @@ from ..fem.solvers import NewtonOptions
 from ..models.bar import FibreBar
 from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 from . import force_length as P1
 
 COLUMNS = ["lambda", "load_before", "load_after", "length", "force"]
@@ -95,7 +95,7 @@ def held_force(bar: FibreBar) -> float:
     return -bar.body.reaction("xmin", 0)
 
 
-def unload(p: UnloadingParams, lam: float, rows: list, flush=None) -> FibreBar:
+def unload(p: UnloadingParams, lam: float, rows: list) -> FibreBar:
     """Hold ``p.load`` at λ, then remove each fraction from the held state; appends rows."""
     bar = build_bar(p)
     F0 = float(p.load)
@@ -117,8 +117,6 @@ def unload(p: UnloadingParams, lam: float, rows: list, flush=None) -> FibreBar:
         F1 = round(F0 * (1.0 - frac), 12)
         bar.equilibrate(forces=bar.load_forces(F1), n_steps=1)
         rows.append(dict(zip(COLUMNS, (float(lam), F0, F1, bar.length, held_force(bar)))))
-        if flush is not None:
-            flush()
     return bar
 
 
@@ -157,10 +155,13 @@ def compare(df: pd.DataFrame, p: UnloadingParams) -> pd.DataFrame:
     return pd.DataFrame(out, columns=COMPARISON_COLUMNS)
 
 
-def _figure(df: pd.DataFrame, comp: pd.DataFrame, p: UnloadingParams, writer):
+def figures(tables: dict, config) -> dict:
+    """``unloading.png``: the (length, force) points per λ beside the lumped IC (and P1's curve)."""
     from ..plotting import pyplot
 
     plt = pyplot()
+    p: UnloadingParams = config.params
+    df, comp = tables["unloading.csv"], tables["unloading_comparison.csv"]
 
     fig, ax = plt.subplots(figsize=(6.5, 4.8))
     lams = list(dict.fromkeys(df["lambda"]))
@@ -186,26 +187,17 @@ def _figure(df: pd.DataFrame, comp: pd.DataFrame, p: UnloadingParams, writer):
     ax.set_ylim(bottom=0.0)
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
-    writer.save_figure("unloading.png", fig)
+    return {"unloading.png": fig}
 
 
-def run(config, writer) -> RunOutcome:
+def compute(config) -> Result:
     p: UnloadingParams = config.params
     rows: list[dict] = []
-
-    def flush():
-        writer.write_csv("unloading.csv", pd.DataFrame(rows, columns=COLUMNS))
-
-    try:
+    with keep_partial(lambda: {"unloading.csv": pd.DataFrame(rows, columns=COLUMNS)}):
         for lam in dict.fromkeys(float(x) for x in p.lambdas):
-            unload(p, lam, rows, flush)
-            flush()
-    finally:
-        flush()
+            unload(p, lam, rows)
     df = pd.DataFrame(rows, columns=COLUMNS)
     comp = compare(df, p)
-    writer.write_csv("unloading_comparison.csv", comp)
-    _figure(df, comp, p, writer)
     worst_static = float(comp.rel_dev_static.abs().max())
     ok = worst_static <= p.tolerance
     dev = comp.groupby("lambda").rel_dev_ic.agg(["min", "max"])
@@ -213,8 +205,10 @@ def run(config, writer) -> RunOutcome:
     summary = (f"unloading ({'with' if p.passive else 'no'} passive tissue): points vs P1 static curve max "
                f"|rel dev| {worst_static:.2e} ({'within' if ok else 'EXCEEDS'} {p.tolerance:g}); "
                f"vs lumped IC (λ mm: rel dev of the length) {shifts}")
-    return RunOutcome(ok=ok, tables={"unloading": comp}, summary=summary)
+    return Result(tables={"unloading.csv": df, "unloading_comparison.csv": comp}, ok=ok, summary=summary,
+                  shown={"unloading": comp})
 
 
-PROTOCOL = register(Protocol("unloading", UnloadingParams, run,
-                             "Feldman's unloading experiment on a DLM bar: points on the 3-D muscle's IC"))
+PROTOCOL = register(Protocol("unloading", UnloadingParams,
+                             description="Feldman's unloading experiment on a DLM bar: points on the 3-D muscle's IC",
+                             compute=compute, figures=figures))

@@ -303,13 +303,14 @@ def preflight(sweep: Sweep) -> None:
 
 def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: str | None = None,
               workers: int | None = None, retry_failed: bool = False, plot: bool = True,
-              progress: bool = True, log=None) -> SweepReport:
+              progress: bool = True, log=None, figures: bool = False) -> SweepReport:
     """Run (or resume) ``sweep`` into ``out_dir`` (default ``results/<sweep name>``).
 
     ``executor``: ``auto`` (dask if installed, else a process pool), ``dask``, ``processes``
     or ``serial``; ``scheduler``: address of an existing dask scheduler (else a LocalCluster
-    of ``workers`` processes).  Returns a :class:`SweepReport` (``exit_code``: 0 completed,
-    also with failed points; 1 every point failed; 130 interrupted -- tables written anyway).
+    of ``workers`` processes); ``figures``: each point also writes its protocol's figures.
+    Returns a :class:`SweepReport` (``exit_code``: 0 completed, also with failed points; 1
+    every point failed; 130 interrupted -- tables written anyway).
     """
     log = log or (lambda msg: print(f"[epcontrol] {msg}", file=sys.stderr, flush=True))
     check_executor(executor, scheduler)
@@ -338,7 +339,7 @@ def run_sweep(sweep: Sweep, out_dir=None, *, executor: str = "auto", scheduler: 
             + f", {len(to_run)} to run, {reused} already in {out}")
         report = SweepReport(out_dir=out, n_points=len(sweep.points), n_unique=n_unique, counts={},
                              ran=0, reused=reused)
-        tasks = [make_task(sweep, first_point[h]) for h in to_run]
+        tasks = [dict(make_task(sweep, first_point[h]), figures=figures) for h in to_run]
         bar = None
         last_write = [time.monotonic()]
 

@@ -2,8 +2,9 @@
 
 :func:`run_point` takes a plain task dict (the point's hash and resolved config as a nested
 dict), re-validates the config, runs the protocol with a :class:`~epcontrol.results.ResultWriter`
-into a local temporary folder and returns everything as plain data: the state, the error, the
-summary of the outputs and the bytes of every result file.  The coordinating process writes
+into a local temporary folder (no figures unless the task's ``figures`` is true) and returns
+everything as plain data: the state, the error, the summary of the outputs and the bytes of
+every result file.  The coordinating process writes
 the files into ``<out>/points/<hash>/`` -- so workers need no shared file system with it.
 
 It never raises for a failure of the run itself (bad parameter, Newton failure, a bug in a
@@ -185,10 +186,7 @@ def run_point(task: dict) -> dict:
                 writer = ResultWriter(scratch / "run")
                 with writer:
                     write_resolved(cfg, writer.path("config.toml"))
-                    outcome = protocol.run(cfg, writer)
-                    if outcome is None:
-                        outcome = protocols.RunOutcome()
-                    writer.commit("ok" if outcome.ok else "failed", message=outcome.summary)
+                    outcome = protocols.execute(protocol, cfg, writer, figures=bool(task.get("figures", False)))
                 result["status"] = writer.status
                 result["message"] = _one_line(outcome.summary or "")
                 if outcome.ok:
