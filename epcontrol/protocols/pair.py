@@ -25,7 +25,7 @@ from .. import progress
 from ..errors import ConfigError
 from ..models import MuscleLaw, MusclePair, PassiveTissue, pair_theory
 from ..muscles import lambda_model
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 
 
 @dataclass(frozen=True)
@@ -141,13 +141,18 @@ def equilibrium_figure(df: pd.DataFrame, x_th: float, p: PairEquilibriumParams):
     return fig
 
 
-def run_pair_equilibrium(config, writer) -> RunOutcome:
+def theory(p: PairEquilibriumParams) -> tuple[float, float]:
+    """The lumped pair without passive tissue: junction displacement x = R (m), force (N)."""
+    return pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.law.lc,
+                       fmax=p.model.fmax)
+
+
+def compute_pair_equilibrium(config) -> Result:
     p: PairEquilibriumParams = config.params
     rows = []
-    x_th, f_th = pair_theory(p.lambda_agonist, p.lambda_antagonist, L0=p.model.L0, lc=p.model.law.lc,
-                             fmax=p.model.fmax)
+    x_th, f_th = theory(p)
     cases = [(ends, passive, r) for ends in p.ends for passive in p.passive for r in sorted(set(p.refinements))]
-    try:
+    with keep_partial(lambda: {"equilibrium.csv": pd.DataFrame(rows, columns=EQ_COLUMNS)}):
         with progress.stage("cases", total=len(cases), unit="case") as bar:
             for ends, passive, r in cases:
                 pair = p.model.build(ends=ends, passive=passive, refinement=r)
@@ -155,24 +160,31 @@ def run_pair_equilibrium(config, writer) -> RunOutcome:
                                  n_steps=p.model.load_steps)
                 rows.append(dict(ends=ends, passive=passive, refinement=r, n_elements=pair.n_elements,
                                  displacement=pair.displacement(), force=pair.force()))
-                writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
                 bar.update(note=f"{ends}, passive={passive}, refinement {r} ({pair.n_elements} elements)")
-    finally:
-        writer.write_csv("equilibrium.csv", pd.DataFrame(rows, columns=EQ_COLUMNS))
     df = pd.DataFrame(rows, columns=EQ_COLUMNS)
     df_show = df.assign(rel_dev=(df.displacement - x_th) / abs(x_th))
-    writer.save_figure("equilibrium.png", equilibrium_figure(df, x_th, p))
     summary = (f"pair equilibrium: theory (no passive tissue) x = {x_th * 1e3:.4f} mm, "
                f"force = {f_th:.4f} N; rel_dev = (x - theory)/|theory|")
-    return RunOutcome(ok=True, tables={"equilibrium": df_show}, summary=summary)
+    return Result(tables={"equilibrium.csv": df}, summary=summary, shown={"equilibrium": df_show})
 
 
-def _run_steps(config, writer, mode: str) -> RunOutcome:
+def figures_pair_equilibrium(tables: dict, config) -> dict:
+    """``equilibrium.png`` (see :func:`equilibrium_figure`)."""
+    p: PairEquilibriumParams = config.params
+    return {"equilibrium.png": equilibrium_figure(tables["equilibrium.csv"], theory(p)[0], p)}
+
+
+def ic_force(df: pd.DataFrame, m: PairModelParams) -> pd.Series:
+    """The lumped IC at the FE lengths: the agonist's active force (N) at l_ag = L0 + x."""
+    return lambda_model.invariant_characteristic(m.L0 + df.displacement, df.lambda_agonist, lc=m.law.lc, fmax=m.fmax)
+
+
+def _compute_steps(config, mode: str) -> Result:
     p: PairStepsParams = config.params
     pair = p.model.build(ends=p.ends, passive=p.passive, refinement=p.refinement)
     rows = []
     sign_ant = -1.0 if mode == "isometric" else 1.0
-    try:
+    with keep_partial(lambda: {"results.csv": pd.DataFrame(rows, columns=STEP_COLUMNS)}):
         with progress.stage("steps", total=p.n_steps + 1, unit="step") as bar:
             for k in range(p.n_steps + 1):
                 lag = p.lambda_agonist - k * p.step
@@ -180,16 +192,11 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
                 pair.equilibrate({"agonist": lag, "antagonist": lant}, n_steps=p.model.load_steps if k == 0 else 1)
                 rows.append(dict(step=k, lambda_agonist=lag, lambda_antagonist=lant,
                                  displacement=pair.displacement(), force=pair.force()))
-                writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
                 bar.update()
-    finally:
-        writer.write_csv("results.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
     df = pd.DataFrame(rows, columns=STEP_COLUMNS)
     x0, xn = df.displacement.iloc[0], df.displacement.iloc[-1]
     f0, fn = df.force.iloc[0], df.force.iloc[-1]
-    m = p.model
-    # the lumped IC at the FE lengths: active force of the agonist, l_ag = L0 + x
-    ic = lambda_model.invariant_characteristic(m.L0 + df.displacement, df.lambda_agonist, lc=m.law.lc, fmax=m.fmax)
+    ic = ic_force(df, p.model)
     comp = {
         "displacement_variation": float((df.displacement.max() - df.displacement.min()) / abs(x0)),
         "displacement_ratio_end_start": float(xn / x0),
@@ -198,7 +205,24 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
         "force_variation": float((df.force.max() - df.force.min()) / abs(f0)),
         "theory_displacement_shift_per_step": float(-p.step if mode == "isotonic" else 0.0),
     }
-    writer.write_csv("comparison.csv", pd.DataFrame([comp]))
+    if mode == "isometric":
+        summary = (f"isometric: displacement varies by {comp['displacement_variation'] * 100:.2f} % of its value; "
+                   f"force x{comp['force_ratio_end_start']:.3f} over {p.n_steps} steps "
+                   f"(lumped IC predicts x{comp['ic_force_ratio_end_start']:.3f})")
+    else:
+        summary = (f"isotonic: displacement x{comp['displacement_ratio_end_start']:.3f} over {p.n_steps} steps "
+                   f"(theory: {x0 * 1e3:.3f} -> {(x0 - p.n_steps * p.step) * 1e3:.3f} mm); force varies by "
+                   f"{comp['force_variation'] * 100:.2f} %")
+    return Result(tables={"results.csv": df, "comparison.csv": pd.DataFrame([comp])}, summary=summary,
+                  shown={mode: df})
+
+
+def _steps_figures(tables: dict, config, mode: str) -> dict:
+    """``<mode>.png``: junction displacement and force per step, the force beside the lumped IC."""
+    p: PairStepsParams = config.params
+    df = tables["results.csv"]
+    ic = ic_force(df, p.model)
+    fn = df.force.iloc[-1]
     plt = _plt()
     from ..plotting import colour, legend_outside
 
@@ -212,27 +236,29 @@ def _run_steps(config, writer, mode: str) -> RunOutcome:
     a2.set(xlabel="step (count)", ylabel="junction force (N)")
     legend_outside(a2, "below")
     fig.tight_layout()
-    writer.save_figure(f"{mode}.png", fig)
-    if mode == "isometric":
-        summary = (f"isometric: displacement varies by {comp['displacement_variation'] * 100:.2f} % of its value; "
-                   f"force x{comp['force_ratio_end_start']:.3f} over {p.n_steps} steps "
-                   f"(lumped IC predicts x{comp['ic_force_ratio_end_start']:.3f})")
-    else:
-        summary = (f"isotonic: displacement x{comp['displacement_ratio_end_start']:.3f} over {p.n_steps} steps "
-                   f"(theory: {x0 * 1e3:.3f} -> {(x0 - p.n_steps * p.step) * 1e3:.3f} mm); force varies by "
-                   f"{comp['force_variation'] * 100:.2f} %")
-    return RunOutcome(ok=True, tables={mode: df}, summary=summary)
+    return {f"{mode}.png": fig}
 
 
-def run_isometric(config, writer):
-    return _run_steps(config, writer, "isometric")
+def compute_isometric(config) -> Result:
+    return _compute_steps(config, "isometric")
 
 
-def run_isotonic(config, writer):
-    return _run_steps(config, writer, "isotonic")
+def compute_isotonic(config) -> Result:
+    return _compute_steps(config, "isotonic")
 
 
-register(Protocol("pair_equilibrium", PairEquilibriumParams, run_pair_equilibrium,
-                  "P2: agonist-antagonist equilibrium vs theory, both end conditions, refinement"))
-register(Protocol("isometric", IsometricParams, run_isometric, "P3: isometric co-activation (both λ down)"))
-register(Protocol("isotonic", PairStepsParams, run_isotonic, "P4: isotonic reciprocal shift (R changes)"))
+def figures_isometric(tables: dict, config) -> dict:
+    return _steps_figures(tables, config, "isometric")
+
+
+def figures_isotonic(tables: dict, config) -> dict:
+    return _steps_figures(tables, config, "isotonic")
+
+
+register(Protocol("pair_equilibrium", PairEquilibriumParams,
+                  description="P2: agonist-antagonist equilibrium vs theory, both end conditions, refinement",
+                  compute=compute_pair_equilibrium, figures=figures_pair_equilibrium))
+register(Protocol("isometric", IsometricParams, description="P3: isometric co-activation (both λ down)",
+                  compute=compute_isometric, figures=figures_isometric))
+register(Protocol("isotonic", PairStepsParams, description="P4: isotonic reciprocal shift (R changes)",
+                  compute=compute_isotonic, figures=figures_isotonic))
