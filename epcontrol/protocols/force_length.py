@@ -78,7 +78,7 @@ from ..models.bar import FibreBar
 from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
 from ..errors import ConfigError
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 
 COLUMNS = ["lambda", "case", "length", "force"]
 CASES = ("ic", "dlm_active", "passive_fibre", "passive_matrix", "passive_total", "dlm_total")
@@ -236,10 +236,14 @@ def _shift_check(summary: pd.DataFrame, l0: float) -> str:
 
 # --- figures ----------------------------------------------------------------------------
 
-def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
+def figures(tables: dict, config) -> dict:
+    """The four force–length figures (passive parts, active and total DLM vs the IC, all totals)."""
     from ..plotting import colour, label, pyplot
 
     plt = pyplot()
+    p: ForceLengthParams = config.params
+    df = tables["force_length.csv"]
+    out = {}
 
     lams = list(dict.fromkeys(float(x) for x in p.lambdas))
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(lams), 1)))
@@ -255,7 +259,7 @@ def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
         ax.axhline(0.0, color="0.7", lw=0.6)
         ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
         fig.tight_layout()
-        writer.save_figure(name, fig)
+        out[name] = fig
 
     # (1) passive parts with the IC of λ = l0
     fig, ax = plt.subplots(figsize=(7.5, 4.5))
@@ -286,41 +290,30 @@ def _figures(df: pd.DataFrame, p: ForceLengthParams, writer):
     d = first[first.case == "passive_total"]
     ax.plot(d.length * 1e3, d.force, "k:", lw=1.0, label="passive total")
     finish(ax, "Total DLM force–length curves", "force_length_total_all.png", fig)
+    return out
 
 
 # --- run ----------------------------------------------------------------------------------
 
-def run(config, writer) -> RunOutcome:
+def compute(config) -> Result:
     p: ForceLengthParams = config.params
     lams = [float(x) for x in p.lambdas]
     forces = np.unique(np.asarray(p.forces, dtype=float))
     rows: list[dict] = []
-
-    def flush():
-        writer.write_csv("force_length.csv", pd.DataFrame(rows, columns=COLUMNS))
-
-    try:
+    with keep_partial(lambda: {"force_length.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}):
         for lam in lams:
             for F, L in zip(forces, ic_length(p, forces, lam)):
                 rows.append(dict(zip(COLUMNS, (lam, "ic", float(L), float(F)))))
-        flush()
         for case in PASSIVE_CASES:
             curve = length_sweep(p, case)
             for lam in lams:
                 rows.extend(dict(zip(COLUMNS, (lam, case, float(L), float(F)))) for L, F in curve)
-            flush()
         for case, passive in (("dlm_active", False), ("dlm_total", True)):
             for lam in lams:
                 force_sweep(p, lam, passive=passive, rows=rows, case=case)
-                flush()
-    finally:
-        if rows:
-            flush()
 
     df = pd.DataFrame(rows, columns=COLUMNS)
     summary = summarise(df, p)
-    writer.write_csv("force_length_summary.csv", summary)
-    _figures(df, p, writer)
     ok = bool(summary.within_tolerance.all())
     worst = summary.max_rel_error_active.max()
     shifts = ", ".join(f"{lam * 1e3:g}: {sh:+.4g}" for lam, sh in zip(summary["lambda"], summary.threshold_shift_mm))
@@ -328,8 +321,10 @@ def run(config, writer) -> RunOutcome:
             f"({'within' if ok else 'EXCEEDS'} {p.tolerance:g} for "
             f"{int(summary.within_tolerance.sum())}/{len(summary)} λ); "
             f"threshold shift of dlm_total (mm, λ in mm) {shifts}: {_shift_check(summary, p.length)}")
-    return RunOutcome(ok=ok, tables={"force_length (per λ)": summary}, summary=text)
+    return Result(tables={"force_length.csv": df, "force_length_summary.csv": summary}, ok=ok, summary=text,
+                  shown={"force_length (per λ)": summary})
 
 
-PROTOCOL = register(Protocol("force_length", ForceLengthParams, run,
-                             "P1 force-length curves of a DLM bar: active, passive, total vs the lumped IC"))
+PROTOCOL = register(Protocol("force_length", ForceLengthParams,
+                             description="P1 force-length curves of a DLM bar: active, passive, total vs the lumped IC",
+                             compute=compute, figures=figures))

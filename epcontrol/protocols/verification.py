@@ -28,7 +28,7 @@ from ..fem.solvers import NewtonOptions, StaticSolver, ramp_between
 from ..models.muscle_model import PassiveTissue, hold_axially
 from ..muscles import DLMParameters, lambda_model, parameter_field
 from .. import progress
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 
 COLUMNS = ["case", "parameter", "computed", "reference", "rel_error", "tolerance"]
 
@@ -334,10 +334,13 @@ CASES = {
 }
 
 
-def _figure(df, params, writer):
+def figures(tables: dict, config) -> dict:
+    """``verification.png``: the DLM bar against the lumped IC, Cook's membrane tip deflection."""
     from ..plotting import CYCLE, colour, legend_outside, pyplot
 
     plt = pyplot()
+    params: VerificationParams = config.params
+    df = tables["verification.csv"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.6))
     p = params.dlm_bar_ic
     fmax = p.sigma_max * p.width**2
@@ -363,24 +366,19 @@ def _figure(df, params, writer):
                title="Cook's membrane (K/µ = %g)" % params.locking.bulk_ratio)
         legend_outside(a2, "below", ncol=1)
     fig.tight_layout()
-    writer.save_figure("verification.png", fig)
+    return {"verification.png": fig}
 
 
-def run(config, writer) -> RunOutcome:
+def compute(config) -> Result:
     params: VerificationParams = config.params
     rng = np.random.default_rng(params.seed)
     rows = []
-    try:
+    with keep_partial(lambda: {"verification.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}):
         with progress.stage("cases", total=len(CASES), unit="case") as bar:
             for name, fn in CASES.items():
                 rows += fn(getattr(params, name), rng)
-                writer.write_csv("verification.csv", pd.DataFrame(rows, columns=COLUMNS))
                 bar.update(note=name)
-    finally:
-        if rows:
-            writer.write_csv("verification.csv", pd.DataFrame(rows, columns=COLUMNS))
     df = pd.DataFrame(rows, columns=COLUMNS)
-    _figure(df, params, writer)
     checked = df[df.tolerance.notna()]
     failed = checked[~(checked.rel_error <= checked.tolerance)]
     informative = df[df.tolerance.isna()]
@@ -390,8 +388,10 @@ def run(config, writer) -> RunOutcome:
                + f"; {len(df)} rows from {len(CASES)} cases"
                + (f"; FAILED: {', '.join(f'{c}[{p}]' for c, p in zip(failed.case, failed.parameter))}"
                   if len(failed) else ""))
-    return RunOutcome(ok=len(failed) == 0, tables={"verification": df}, summary=summary)
+    return Result(tables={"verification.csv": df}, ok=len(failed) == 0, summary=summary,
+                  shown={"verification": df})
 
 
-PROTOCOL = register(Protocol("verification", VerificationParams, run,
-                             "FE backend verification against analytic and lumped references"))
+PROTOCOL = register(Protocol("verification", VerificationParams,
+                             description="FE backend verification against analytic and lumped references",
+                             compute=compute, figures=figures))
