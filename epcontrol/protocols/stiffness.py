@@ -3,7 +3,9 @@
 ``epcontrol run stiffness`` writes ``stiffness.csv`` with the columns
 ``body, passive, R, C, point, direction, stiffness, stiffness_active, stiffness_passive,
 lumped_prediction`` (m, N/m; + ``lambda`` (m) when the lips are run) and ``stiffness.png``
-(a panel per pair sweep, one for the lips).
+(a panel per pair sweep, one for the lips).  With the pair and ``step_load`` > 0 also
+``step_response.csv`` (one row per (C, td)), ``step_response_traces.csv`` (``C, td, time,
+displacement``: the junction's deflection in time, m, s) and ``step_response.png``.
 
 Stiffness (:func:`epcontrol.analysis.apparent_stiffness`): at the static equilibrium of the
 commands, a unit load e on the point along the direction, one solve K u = e of the condensed
@@ -64,7 +66,7 @@ from ..models.lips import lip_geometry
 from ..muscles import DLMParameters, parameter_field
 from .. import progress
 from ..plotting import CYCLE
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 from .lip_protrusion import LipModelParams, badin_data_dir, badin_geometry
 from .pair import PairModelParams
 
@@ -147,7 +149,7 @@ def pair_points(p: PairStiffnessParams) -> list:
     return list(dict.fromkeys(pts))
 
 
-def pair_rows(p: PairStiffnessParams, rows: list, flush):
+def pair_rows(p: PairStiffnessParams, rows: list):
     m = p.model
     for passive in dict.fromkeys(p.passive):
         pair = m.build(ends=p.ends, passive=passive, refinement=p.refinement)
@@ -161,23 +163,24 @@ def pair_rows(p: PairStiffnessParams, rows: list, flush):
             rows.append(dict(body="pair", passive=bool(passive), R=R, C=C, point="junction", direction="x",
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=analysis.pair_lumped_stiffness(pair)))
-            flush()
             bar.update()
         bar.close()
 
 
 STEP_COLUMNS = ["body", "R", "C", "td", "mu", "load", "stiffness_static", "stiffness_dynamic", "overshoot",
                 "peak", "final", "settled"]
+#: the step responses in time: C (m), td (s), time (s), junction deflection (m)
+TRACE_COLUMNS = ["C", "td", "time", "displacement"]
 
 
-def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
+def pair_step_rows(p: PairStiffnessParams, rows: list, traces: list) -> None:
     """Dynamic response of the junction to a step load (no passive tissue, R = ``R``): the
-    settled deflection gives the static stiffness back; a reflex delay td makes it overshoot."""
+    settled deflection gives the static stiffness back; a reflex delay td makes it overshoot.
+    Appends one row per (C, td) to ``rows`` and its deflection in time to ``traces``."""
     from ..fem.dynamics import DynamicsOptions
     from ..models import MusclePair
 
     m = p.model
-    rows, curves = [], []
     for C in p.step_C:
         for td in p.step_td:
             pair = MusclePair(L0=m.L0, width=m.width, n_length=m.n_length, n_width=m.n_width,
@@ -190,20 +193,23 @@ def pair_step_rows(p: PairStiffnessParams, writer) -> pd.DataFrame:
             rows.append(dict(body="pair", R=p.R, C=C, td=td, mu=p.step_mu, load=p.step_load, stiffness_static=k,
                              stiffness_dynamic=r.stiffness, overshoot=r.overshoot, peak=r.peak, final=r.final,
                              settled=r.settled))
-            curves.append((C, td, r))
-            writer.write_csv("step_response.csv", pd.DataFrame(rows, columns=STEP_COLUMNS))
+            traces.extend(dict(zip(TRACE_COLUMNS, (C, td, float(t), float(x))))
+                          for t, x in zip(r.time, r.displacement))
+
+
+def step_response_figure(traces: pd.DataFrame, p: PairStiffnessParams):
+    """The junction's deflection (mm) in time after the step load, one curve per (C, td)."""
     from ..plotting import legend_outside, pyplot
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4))
-    for C, td, r in curves:
+    for (C, td), r in traces.groupby(["C", "td"], sort=False):
         ax.plot(r.time, r.displacement * 1e3, label=f"C = {C * 1e3:g} mm, td = {td * 1e3:g} ms")
     ax.set(xlabel="time (s)", ylabel="junction deflection (mm)",
            title=f"step load {p.step_load:g} N on the junction (pair, no passive tissue)")
     legend_outside(ax)
     fig.tight_layout()
-    writer.save_figure("step_response.png", fig)
-    return pd.DataFrame(rows, columns=STEP_COLUMNS)
+    return fig
 
 
 def check(config) -> None:
@@ -234,7 +240,7 @@ def lips_loads(p: LipsStiffnessParams) -> list:
     return out
 
 
-def lips_rows(p: LipsStiffnessParams, rows: list, flush):
+def lips_rows(p: LipsStiffnessParams, rows: list):
     """Stiffness of the lip landmarks at the static equilibria λ = ratio·l0 of the DLM OOP."""
     face = build_lips(p)
     l0 = face.l0
@@ -248,13 +254,12 @@ def lips_rows(p: LipsStiffnessParams, rows: list, flush):
             rows.append(dict(body="lips", passive=True, R=np.nan, C=np.nan, point=point, direction=direction,
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=np.nan, **{"lambda": lam}))
-        flush()
         bar.update(note=f"λ = {ratio:g}·l0")
     bar.close()
     return l0
 
 
-#: body name -> (params attribute, row function(params, rows, flush))
+#: body name -> (params attribute, row function(params, rows))
 BODIES = {"pair": ("pair", pair_rows), "lips": ("lips", lips_rows)}
 
 
@@ -278,7 +283,25 @@ def _lips_panel(ax, d: pd.DataFrame, l0: float):
     ax.legend(h1 + h2, l1 + l2, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
 
 
-def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
+def lips_l0(lips: pd.DataFrame, p: LipsStiffnessParams) -> float:
+    """The OOP loop's rest length l0 (m) from the lips' rows: λ = ratio·l0 at the first ratio."""
+    return float(lips["lambda"].iloc[0]) / float(p.lambda_ratios[0])
+
+
+def figures(tables: dict, config) -> dict:
+    """``stiffness.png`` (a panel per pair sweep, one for the lips) and ``step_response.png``."""
+    out = {}
+    p: StiffnessParams = config.params
+    if "step_response_traces.csv" in tables:
+        out["step_response.png"] = step_response_figure(tables["step_response_traces.csv"], p.pair)
+    fig = stiffness_figure(tables["stiffness.csv"], p)
+    if fig is not None:
+        out["stiffness.png"] = fig
+    return out
+
+
+def stiffness_figure(df: pd.DataFrame, p: StiffnessParams):
+    """Pair: junction stiffness against C and R beside the lumped IC slopes; lips: against λ/l0."""
     from ..plotting import colour, pyplot
 
     plt = pyplot()
@@ -287,15 +310,14 @@ def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
     lips = df[df.body == "lips"]
     n = (2 if len(d) else 0) + (1 if len(lips) else 0)
     if n == 0:
-        return
+        return None
     fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 5.6 if len(lips) else 5.0), squeeze=False)
     axes = list(axes[0])
     if len(lips):
-        _lips_panel(axes[-1], lips, l0_lips)
+        _lips_panel(axes[-1], lips, lips_l0(lips, p.lips))
     if d.empty:
         fig.tight_layout()
-        writer.save_figure("stiffness.png", fig)
-        return
+        return fig
     pp = p.pair
     for ax, (sel, xkey, xlabel, title) in zip(axes, (
             (np.isclose(d.R, pp.R), "C", "co-activation C (mm)", f"R = {pp.R * 1e3:g} mm"),
@@ -318,29 +340,28 @@ def _figure(df: pd.DataFrame, p: StiffnessParams, writer, l0_lips=None):
         ax.set_ylim(bottom=0.0)
     axes[0].legend(loc="upper left", bbox_to_anchor=(0.0, -0.16), ncol=2)
     fig.tight_layout()
-    writer.save_figure("stiffness.png", fig)
+    return fig
 
 
-def run(config, writer) -> RunOutcome:
+def compute(config) -> Result:
     p: StiffnessParams = config.params
     rows: list[dict] = []
     columns = COLUMNS + (["lambda"] if "lips" in p.bodies else [])
     extra = {}
-
-    def flush():
-        writer.write_csv("stiffness.csv", pd.DataFrame(rows, columns=columns))
-
-    try:
+    with keep_partial(lambda: {"stiffness.csv": pd.DataFrame(rows, columns=columns)}):
         for body in dict.fromkeys(p.bodies):
             attr, fn = BODIES[body]
-            extra[body] = fn(getattr(p, attr), rows, flush)
-    finally:
-        flush()
+            extra[body] = fn(getattr(p, attr), rows)
     df = pd.DataFrame(rows, columns=columns)
-    _figure(df, p, writer, extra.get("lips"))
+    files = {"stiffness.csv": df}
     tables = {}
     if "pair" in p.bodies and p.pair.step_load:
-        tables["step_response"] = pair_step_rows(p.pair, writer)
+        step_rows, traces = [], []
+        with keep_partial(lambda: {"stiffness.csv": df,
+                                   "step_response.csv": pd.DataFrame(step_rows, columns=STEP_COLUMNS)}):
+            pair_step_rows(p.pair, step_rows, traces)
+        tables["step_response"] = files["step_response.csv"] = pd.DataFrame(step_rows, columns=STEP_COLUMNS)
+        files["step_response_traces.csv"] = pd.DataFrame(traces, columns=TRACE_COLUMNS)
     df_show = df.assign(rel_dev=(df.stiffness - df.lumped_prediction) / df.lumped_prediction)
     parts = []
     d = df[(df.body == "pair") & ~df.passive]
@@ -371,9 +392,11 @@ def run(config, writer) -> RunOutcome:
         for _, r in st[~st.settled].iterrows():
             parts.append(f"C = {r.C * 1e3:g} mm, td = {r.td * 1e3:g} ms does not settle (the delayed reflex "
                          f"oscillates at this low co-activation)")
-    return RunOutcome(ok=True, tables={"stiffness": df_show, **tables}, summary="stiffness: " + "; ".join(parts))
+    return Result(tables=files, summary="stiffness: " + "; ".join(parts),
+                  shown={"stiffness": df_show, **tables})
 
 
-PROTOCOL = register(Protocol("stiffness", StiffnessParams, run,
-                             "apparent stiffness (active/passive split) vs C and R, beside the lumped IC slopes",
-                             check=check))
+PROTOCOL = register(Protocol("stiffness", StiffnessParams,
+                             description="apparent stiffness (active/passive split) vs C and R, beside the lumped "
+                                         "IC slopes",
+                             check=check, compute=compute, figures=figures))
