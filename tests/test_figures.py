@@ -5,6 +5,7 @@ made here (no simulation)."""
 from __future__ import annotations
 
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -25,6 +26,11 @@ class Figures:
     def save_figure(self, name, fig):
         fig.canvas.draw()
         self.saved[name] = fig
+
+    def keep(self, figures: dict):
+        """The figures a protocol's ``figures(tables, config)`` returned."""
+        for name, fig in figures.items():
+            self.save_figure(name, fig)
 
 
 def data_points(ax) -> np.ndarray:
@@ -231,7 +237,7 @@ def test_same_colour_for_the_same_model_in_every_figure():
 
 def test_ep_movement_trajectory_draws_shared_commands_once():
     """The td = 0 run has the commands of the run with td: drawn once, not over each other."""
-    from epcontrol.protocols.ep_movement import COLUMNS, HOLD_COLUMNS, _figures
+    from epcontrol.protocols.ep_movement import COLUMNS, HOLD_COLUMNS, trajectory_figure
 
     t = np.linspace(0, 0.5, 51)
     rows = []
@@ -244,7 +250,7 @@ def test_ep_movement_trajectory_draws_shared_commands_once():
     df = pd.DataFrame(rows, columns=COLUMNS)
     holds = pd.DataFrame([dict.fromkeys(HOLD_COLUMNS, 0.0) | {"t_end": 0.5, "x_eq": -0.005}], columns=HOLD_COLUMNS)
     w = Figures()
-    _figures(w, df, holds)
+    w.save_figure("trajectory.png", trajectory_figure(df, holds))
     fig = w.saved["trajectory.png"]
     assert_readable(fig, "trajectory.png")
     assert len([ln for ln in fig.axes[1].lines if len(ln.get_xdata())]) == 4  # two command pairs, not three
@@ -263,7 +269,7 @@ def test_force_length_figures_are_readable():
             L = FL.ic_length(p, F, lam) + (0.001 if case == "dlm_total" else 0.0)
             rows += [dict(zip(FL.COLUMNS, (lam, case, float(x), float(f)))) for x, f in zip(L, F)]
     w = Figures()
-    FL._figures(pd.DataFrame(rows, columns=FL.COLUMNS), p, w)
+    w.keep(FL.figures({"force_length.csv": pd.DataFrame(rows, columns=FL.COLUMNS)}, SimpleNamespace(params=p)))
     assert len(w.saved) == 4
     for name, fig in w.saved.items():
         assert_readable(fig, name)
@@ -280,7 +286,7 @@ def test_verification_figure_is_readable():
     rows += [("locking", 16, 9.9e-4, 1.01e-3, 0.02, 0.05), ("locking_displacement", 16, 2.9e-4, 1.01e-3, 0.7, np.nan),
              ("locking_displacement", 64, 4.4e-4, 1.01e-3, 0.56, np.nan)]
     w = Figures()
-    V._figure(pd.DataFrame(rows, columns=V.COLUMNS), params, w)
+    w.keep(V.figures({"verification.csv": pd.DataFrame(rows, columns=V.COLUMNS)}, SimpleNamespace(params=params)))
     fig = w.saved["verification.png"]
     assert_readable(fig, "verification.png")
     cook = fig.axes[1]  # element formulations, not muscle models: not in DLM's or Hill's colour

@@ -27,12 +27,12 @@ import numpy as np
 import pandas as pd
 
 from ..controllers import EPSequence, EquilibriumPointController, HillActivationController
-from ..errors import ConfigError, NumericalError
+from ..errors import ConfigError
 from ..fem.dynamics import Dynamics, DynamicsOptions
 from .. import progress
 from ..models import MusclePair
 from ..muscles import DLMParameters, parameter_field
-from . import Protocol, RunOutcome, register
+from . import Protocol, Result, keep_partial, register
 from .pair import PairModelParams
 
 COLUMNS = ["time", "R", "C", "lambda_agonist", "lambda_antagonist", "displacement", "velocity",
@@ -260,7 +260,19 @@ def _condition_colours(conditions) -> dict:
     return out
 
 
-def _figures(writer, df, holds):
+def figures(tables: dict, config) -> dict:
+    """``trajectory.png`` (displacement, commands, forces in time) and, when the first sequence
+    also ran with td = 0, ``delay.png`` (the two side by side)."""
+    p: EPMovementParams = config.params
+    df = tables["trajectory.csv"]
+    out = {"trajectory.png": trajectory_figure(df, tables["holds.csv"])}
+    if p.compare_no_delay and p.td > 0:  # the first two conditions: with td, and with td = 0
+        out["delay.png"] = delay_figure(df, list(dict.fromkeys(df.condition))[:2])
+    return out
+
+
+def trajectory_figure(df: pd.DataFrame, holds: pd.DataFrame):
+    """Junction displacement (mm), the DLM commands λ (mm) and the muscle forces (N) in time."""
     from matplotlib.lines import Line2D
 
     plt = _plt()
@@ -289,12 +301,11 @@ def _figures(writer, df, holds):
     axes[1].legend(handles=kinds, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     axes[2].legend(handles=kinds, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
-    writer.save_figure("trajectory.png", fig)
+    return fig
 
 
-def _delay_figure(writer, df, conditions):
-    if len(conditions) < 2:
-        return
+def delay_figure(df: pd.DataFrame, conditions: list):
+    """The junction displacement (mm) of ``conditions`` (with and without the reflex delay)."""
     from ..plotting import legend_outside
 
     plt = _plt()
@@ -307,27 +318,26 @@ def _delay_figure(writer, df, conditions):
            title="reflex delay: overshoot with td > 0, none with td = 0")
     legend_outside(ax)
     fig.tight_layout()
-    writer.save_figure("delay.png", fig)
+    return fig
 
 
-def run_ep_movement(config, writer) -> RunOutcome:
+def compute_ep_movement(config) -> Result:
     p: EPMovementParams = config.params
     sequences = _sequences(p, file=str(config.source) if config.source else None)
     rows, holds, pulses = [], [], []
     first_x_eq = None
     delay_pair = []
 
-    def write():
-        writer.write_csv("trajectory.csv", pd.DataFrame(rows, columns=COLUMNS))
-        writer.write_csv("holds.csv", pd.DataFrame(holds, columns=HOLD_COLUMNS))
-        if pulses:
-            writer.write_csv("pulse.csv", pd.DataFrame(pulses))
+    def files():
+        return {"trajectory.csv": pd.DataFrame(rows, columns=COLUMNS),
+                "holds.csv": pd.DataFrame(holds, columns=HOLD_COLUMNS),
+                **({"pulse.csv": pd.DataFrame(pulses)} if pulses else {})}
 
     runs = [(name, seq, p.td) for name, seq in sequences]
     if p.compare_no_delay and p.td > 0:
         runs.insert(1, (f"{sequences[0][0]}, td=0", sequences[0][1], 0.0))
         delay_pair = [f"{sequences[0][0]}", f"{sequences[0][0]}, td=0"]
-    try:
+    with keep_partial(files):  # a failure or Ctrl-C: keep the trajectory so far
         for name, seq, td in runs:
             cond = name
             ctrl = EquilibriumPointController(seq, L0=p.model.L0, muscles=["agonist", "antagonist"])
@@ -344,7 +354,6 @@ def run_ep_movement(config, writer) -> RunOutcome:
             pu = _pulse(cond, out, window) if p.load else None
             if pu:
                 pulses.append(pu)
-            write()
         if p.hill.enabled:
             seq0, x_eq0 = first_x_eq
             positions = EPSequence([dict(x=x, shift=t.shift, hold=t.hold) for x, t in zip(x_eq0, seq0.targets)])
@@ -364,15 +373,8 @@ def run_ep_movement(config, writer) -> RunOutcome:
             pu = _pulse("hill", out, window) if p.load else None
             if pu:
                 pulses.append(pu)
-            write()
-    except (NumericalError, KeyboardInterrupt):  # a failure or Ctrl-C: keep the trajectory so far
-        write()
-        raise
-    write()
-    df = pd.DataFrame(rows, columns=COLUMNS)
-    hdf = pd.DataFrame(holds, columns=HOLD_COLUMNS)
-    _figures(writer, df, hdf)
-    _delay_figure(writer, df, delay_pair)
+    out = files()
+    df, hdf = out["trajectory.csv"], out["holds.csv"]
     ok = bool(hdf.ok.all())
     lines = [f"{c}: worst |x - x_eq| / |dR| at hold ends = {d.error_rel.max() * 100:.2f} %"
              for c, d in hdf.groupby("condition", sort=False)]
@@ -382,8 +384,8 @@ def run_ep_movement(config, writer) -> RunOutcome:
     if delay_pair:
         a, b = (df[df.condition == c] for c in delay_pair)
         lines.append(_overshoot_text(a, b, sequences[0][1], first_x_eq[1]))
-    tables = {"holds": hdf, **({"pulse": pd.DataFrame(pulses)} if pulses else {})}  # no load pulse: no table
-    return RunOutcome(ok=ok, tables=tables, summary="\n".join(lines))
+    shown = {"holds": hdf, **({"pulse": out["pulse.csv"]} if pulses else {})}  # no load pulse: no table
+    return Result(tables=out, ok=ok, summary="\n".join(lines), shown=shown)
 
 
 def overshoot(df_condition, seq: EPSequence, x_eq: list, target: int = 1) -> float:
@@ -406,5 +408,6 @@ def _pulse_fn(load, window):
     return lambda t: load if t0 < t <= t1 + 1e-12 else 0.0
 
 
-register(Protocol("ep_movement", EPMovementParams, run_ep_movement,
-                  "P6: EP sequences drive the pair in time (reflex delay, load pulse, Hill baseline)"))
+register(Protocol("ep_movement", EPMovementParams,
+                  description="P6: EP sequences drive the pair in time (reflex delay, load pulse, Hill baseline)",
+                  compute=compute_ep_movement, figures=figures))
