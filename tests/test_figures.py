@@ -177,16 +177,16 @@ def _landmark_table(levels):
 @pytest.mark.parametrize("levels, says", [([1.0], "(level 1)"), ([0.3, 1.0], "(levels 0.3 and 1)"),
                                           ([0.3, 0.6, 1.0], "(the lowest and highest of 3 levels, 0.3 and 1)")])
 def test_face_stress_strain_title_names_the_levels_that_ran(levels, says):
-    from epcontrol.models.face_figures import fig_stress_strain, fig_time
+    from epcontrol.protocols.lip_protrusion.figures import fig_stress_strain, fig_time
 
     w = Figures()
     df = _landmark_table(levels)
-    fig_stress_strain(w, df, levels)
+    w.keep(fig_stress_strain(df, levels))
     fig = w.saved["stress_vs_strain.png"]
     title = fig._suptitle.get_text()
     assert title.endswith(says) and "low and high" not in title
     assert_readable(fig, "stress_vs_strain.png")
-    fig_time(w, df, levels)
+    w.keep(fig_time(df, levels))
     for name in ("stress_strain_time.png", "displacement_time.png"):
         assert_readable(w.saved[name], name)
         top = [ln.get_alpha() for ln in w.saved[name].axes[0].lines if f"level {max(levels):g}" in ln.get_label()]
@@ -199,7 +199,7 @@ def test_face_shapes_sagittal_panel_is_readable():
     """The sagittal section's panel is wide enough for several x ticks, and no landmark name is
     written over a marker."""
     from epcontrol.config import load_config
-    from epcontrol.models.face_figures import fig_shapes
+    from epcontrol.protocols.lip_protrusion.figures import fig_shapes
     from epcontrol.protocols.lip_protrusion import build_models
 
     g = build_models(load_config("lip_protrusion", ()).params, None)["hill"].geometry
@@ -207,7 +207,7 @@ def test_face_shapes_sagittal_panel_is_readable():
     u = np.zeros_like(P)
     u[:, 0] = -2e-3 * np.exp(-(P[:, 1] / 0.02) ** 2)
     w = Figures()
-    fig_shapes(w, g, {"hill": u, "dlm": 0.95 * u}, 1.0, 3.0)
+    w.keep(fig_shapes(g, {"hill": u, "dlm": 0.95 * u}, 1.0, 3.0))
     fig = w.saved["shapes_level_1.png"]
     assert_readable(fig, "shapes")
     sagittal, frontal = fig.axes[:2]
@@ -228,7 +228,7 @@ def test_face_shapes_sagittal_panel_is_readable():
 def test_same_colour_for_the_same_model_in_every_figure():
     """DLM and Hill keep one colour each, and no other series takes theirs by default."""
     assert colour("dlm") == COLOURS["dlm"] != colour("hill") == COLOURS["hill"]
-    from epcontrol.models.face_figures import _STYLE
+    from epcontrol.protocols.lip_protrusion.figures import _STYLE
     from epcontrol.protocols.tongue_vowels import STYLE
 
     for style in (_STYLE, STYLE):  # the face's and the tongue's DLM-vs-Hill figures

@@ -1,15 +1,15 @@
-"""Figures of face-model runs (DLM vs Hill): rest and final shapes, landmark stress, strain and
-displacement over time, stress against strain.  Inputs are the landmark rows of
-:data:`epcontrol.models.face_run.LANDMARK_COLUMNS`; each figure is saved through the writer
-(:mod:`epcontrol.results`), styled by :mod:`epcontrol.plotting`."""
+"""Figures of the lip-protrusion runs (DLM vs Hill): rest and final shapes, landmark stress,
+strain and displacement over time, stress against strain.  Inputs are the landmark rows of
+:data:`~epcontrol.protocols.lip_protrusion.calibration.LANDMARK_COLUMNS`; each function returns
+``{file name: matplotlib Figure}``, styled by :mod:`epcontrol.plotting`."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from .face import LANDMARKS
-from .face_run import MODELS
+from ...models.face import LANDMARKS
+from .calibration import MODELS
 
 
 def level_tag(level: float) -> str:
@@ -18,13 +18,13 @@ def level_tag(level: float) -> str:
 
 
 def _plt():
-    from ..plotting import pyplot
+    from ...plotting import pyplot
 
     return pyplot()
 
 
 def _style(model: str) -> dict:
-    from ..plotting import model_style
+    from ...plotting import model_style
 
     return model_style(model)
 
@@ -34,19 +34,19 @@ _NAMES = {"hill": "Hill", "dlm": "DLM"}
 
 
 def _edges_where(g, mask_nodes):
-    from .face_geometry import mesh_edges
+    from ...models.face_geometry import mesh_edges
 
     e = mesh_edges(g.mesh)
     return e[mask_nodes[e].all(axis=1)]
 
 
-def fig_shapes(writer, g, finals: dict, level: float, mag: float):
+def fig_shapes(g, finals: dict, level: float, mag: float) -> dict:
     """Rest and final shapes of both models: sagittal (midsagittal section) and frontal
     (skin) views around the mouth, displacements × ``mag``."""
     plt = _plt()
     from matplotlib.collections import LineCollection
 
-    from ..plotting import figure_legend
+    from ...plotting import figure_legend
 
     P = g.mesh.points
     tol = 1e-4 * g.mesh.size
@@ -93,10 +93,11 @@ def fig_shapes(writer, g, finals: dict, level: float, mag: float):
     fig.suptitle(f"{g.name} lips, level {level:g}: rest and final shapes (displacements × {mag:g}); "
                  "landmarks: lip corner, upper lip, lower lip")
     figure_legend(fig, handles, labels, where="below", ncol=3)
-    writer.save_figure(f"shapes_level_{level_tag(level)}.png", fig)
+    return {f"shapes_level_{level_tag(level)}.png": fig}
 
 
-def fig_time(writer, df: pd.DataFrame, levels):
+def fig_time(df: pd.DataFrame, levels) -> dict:
+    """``stress_strain_time.png`` and ``displacement_time.png``: the landmarks over time."""
     plt = _plt()
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
     # lower levels fainter; one level in the models' full colours
@@ -115,7 +116,7 @@ def fig_time(writer, df: pd.DataFrame, levels):
     axes[0, -1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.suptitle("von Mises stress and strain at the landmarks over time")
     fig.tight_layout()
-    writer.save_figure("stress_strain_time.png", fig)
+    out = {"stress_strain_time.png": fig}
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), sharex=True)
     for j, node in enumerate(LANDMARKS):
@@ -128,10 +129,12 @@ def fig_time(writer, df: pd.DataFrame, levels):
         axes[j].set(title=node.replace("_", " "), xlabel="time (s)", ylabel="|displacement| (mm)")
     axes[-1].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
-    writer.save_figure("displacement_time.png", fig)
+    out["displacement_time.png"] = fig
+    return out
 
 
-def fig_stress_strain(writer, df: pd.DataFrame, levels):
+def fig_stress_strain(df: pd.DataFrame, levels) -> dict:
+    """``stress_vs_strain.png``: stress against strain at the landmarks, lowest and highest level."""
     plt = _plt()
     shown = [min(levels), max(levels)] if len(levels) > 1 else list(levels)
     fig, axes = plt.subplots(len(shown), 3, figsize=(13, 3.8 * len(shown)), squeeze=False)
@@ -150,4 +153,4 @@ def fig_stress_strain(writer, df: pd.DataFrame, levels):
              f"the lowest and highest of {len(levels)} levels, {shown[0]:g} and {shown[1]:g}")
     fig.suptitle(f"stress against strain at the landmarks: DLM vs Hill ({which})")
     fig.tight_layout()
-    writer.save_figure("stress_vs_strain.png", fig)
+    return {"stress_vs_strain.png": fig}

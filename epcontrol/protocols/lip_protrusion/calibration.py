@@ -11,8 +11,8 @@ its DLM threshold λ to a target lip protrusion.
   (bracketed root search on the final state, :func:`epcontrol.roots.illinois`),
   :func:`calibrate_dlm_dynamic` (secant on whole dynamic runs, seeded by statics).
 
-Used by :mod:`epcontrol.protocols.lip_protrusion` (P5), whose docstring states the
-protocol and the measured behaviour.
+The time integration and calibration of :mod:`epcontrol.protocols.lip_protrusion` (P5), whose
+docstring states the protocol and the measured behaviour.
 """
 
 from __future__ import annotations
@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import laws
-from ..errors import NumericalError
-from ..fem.solvers import NewtonOptions
-from ..roots import NoBracket, NotConverged, OutsideDomain, illinois
-from .face import LANDMARKS, OOP, FaceModel
+from ... import laws
+from ...errors import NumericalError
+from ...fem.solvers import NewtonOptions
+from ...roots import NoBracket, NotConverged, OutsideDomain, illinois
+from ...models.face import LANDMARKS, OOP, FaceModel
 
 #: The two muscle models compared.
 MODELS = ("hill", "dlm")
@@ -76,7 +76,7 @@ def dynamic_stepper(model: FaceModel, command_at, t0: float, t1: float, *, n_ste
     "modified"; :class:`~epcontrol.fem.solvers.NewtonOptions`) keeps the factorised effective
     matrix across iterations and steps on large bodies (docs/face.md); the model's linear
     solver is used."""
-    from ..fem.dynamics import Dynamics, DynamicsOptions
+    from ...fem.dynamics import Dynamics, DynamicsOptions
 
     dyn = model.integrator  # the integrator of the last interval, continued if it ended at t0
     if dyn is None or t0 <= 0.0 or abs(dyn.t - t0) > 1e-12:
