@@ -11,6 +11,7 @@ named there are written before the error goes on, as a protocol writing row by r
 
 from __future__ import annotations
 
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
@@ -18,7 +19,7 @@ from typing import TYPE_CHECKING, Callable
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-__all__ = ["Result", "keep_partial", "write_result", "PARTIAL_ATTR"]
+__all__ = ["Result", "deprecated_run", "keep_partial", "write_result", "PARTIAL_ATTR"]
 
 #: Attribute of an exception that carries ``{file name: DataFrame}`` finished before it.
 PARTIAL_ATTR = "partial_tables"
@@ -77,3 +78,18 @@ def write_result(protocol, config, writer, *, figures: bool = True):
             writer.save_figure(name, fig)
     return RunOutcome(ok=bool(result.ok), tables=dict(result.shown),
                       summary=result.summary)
+
+
+def deprecated_run(name: str, old: str):
+    """``old(config, writer)``, a protocol module's former entry point: warns
+    (``DeprecationWarning``) and runs the registered protocol ``name`` (tables and figures)."""
+
+    def run(config, writer):
+        warnings.warn(f"{old}(config, writer) is deprecated: use epcontrol.protocols.get({name!r}).compute(config), "
+                      f"or epcontrol.protocols.execute(...) to write the results", DeprecationWarning, stacklevel=2)
+        from . import get
+
+        return get(name).run(config, writer)
+
+    run.__name__ = old.rpartition(".")[2]
+    return run

@@ -33,6 +33,7 @@ from .. import progress
 from ..models import MusclePair
 from ..muscles import DLMParameters, parameter_field
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 from .pair import PairModelParams
 
 COLUMNS = ["time", "R", "C", "lambda_agonist", "lambda_antagonist", "displacement", "velocity",
@@ -411,3 +412,6 @@ def _pulse_fn(load, window):
 register(Protocol("ep_movement", EPMovementParams,
                   description="P6: EP sequences drive the pair in time (reflex delay, load pulse, Hill baseline)",
                   compute=compute_ep_movement, figures=figures))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run_ep_movement = deprecated_run("ep_movement", "epcontrol.protocols.ep_movement.run_ep_movement")

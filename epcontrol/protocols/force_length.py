@@ -79,6 +79,7 @@ from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
 from ..errors import ConfigError
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 
 COLUMNS = ["lambda", "case", "length", "force"]
 CASES = ("ic", "dlm_active", "passive_fibre", "passive_matrix", "passive_total", "dlm_total")
@@ -328,3 +329,6 @@ def compute(config) -> Result:
 PROTOCOL = register(Protocol("force_length", ForceLengthParams,
                              description="P1 force-length curves of a DLM bar: active, passive, total vs the lumped IC",
                              compute=compute, figures=figures))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run = deprecated_run("force_length", "epcontrol.protocols.force_length.run")

@@ -26,6 +26,7 @@ from ..errors import ConfigError
 from ..models import MuscleLaw, MusclePair, PassiveTissue, pair_theory
 from ..muscles import lambda_model
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 
 
 @dataclass(frozen=True)
@@ -262,3 +263,8 @@ register(Protocol("isometric", IsometricParams, description="P3: isometric co-ac
                   compute=compute_isometric, figures=figures_isometric))
 register(Protocol("isotonic", PairStepsParams, description="P4: isotonic reciprocal shift (R changes)",
                   compute=compute_isotonic, figures=figures_isotonic))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run_pair_equilibrium = deprecated_run("pair_equilibrium", "epcontrol.protocols.pair.run_pair_equilibrium")
+run_isometric = deprecated_run("isometric", "epcontrol.protocols.pair.run_isometric")
+run_isotonic = deprecated_run("isotonic", "epcontrol.protocols.pair.run_isotonic")

@@ -67,6 +67,7 @@ from ..muscles import DLMParameters, parameter_field
 from .. import progress
 from ..plotting import CYCLE
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 from .lip_protrusion import LipModelParams, badin_data_dir, badin_geometry
 from .pair import PairModelParams
 
@@ -400,3 +401,6 @@ PROTOCOL = register(Protocol("stiffness", StiffnessParams,
                              description="apparent stiffness (active/passive split) vs C and R, beside the lumped "
                                          "IC slopes",
                              check=check, compute=compute, figures=figures))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run = deprecated_run("stiffness", "epcontrol.protocols.stiffness.run")

@@ -42,6 +42,7 @@ from ..models.bar import FibreBar
 from ..models.muscle_model import MuscleLaw, PassiveTissue
 from ..muscles import lambda_model
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 from . import force_length as P1
 
 COLUMNS = ["lambda", "load_before", "load_after", "length", "force"]
@@ -212,3 +213,6 @@ def compute(config) -> Result:
 PROTOCOL = register(Protocol("unloading", UnloadingParams,
                              description="Feldman's unloading experiment on a DLM bar: points on the 3-D muscle's IC",
                              compute=compute, figures=figures))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run = deprecated_run("unloading", "epcontrol.protocols.unloading.run")

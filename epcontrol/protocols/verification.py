@@ -29,6 +29,7 @@ from ..models.muscle_model import PassiveTissue, hold_axially
 from ..muscles import DLMParameters, lambda_model, parameter_field
 from .. import progress
 from . import Protocol, Result, keep_partial, register
+from .base import deprecated_run
 
 COLUMNS = ["case", "parameter", "computed", "reference", "rel_error", "tolerance"]
 
@@ -395,3 +396,6 @@ def compute(config) -> Result:
 PROTOCOL = register(Protocol("verification", VerificationParams,
                              description="FE backend verification against analytic and lumped references",
                              compute=compute, figures=figures))
+
+#: deprecated: the former ``run(config, writer)`` entry points (the runner writes the results now)
+run = deprecated_run("verification", "epcontrol.protocols.verification.run")

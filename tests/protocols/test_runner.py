@@ -149,3 +149,20 @@ def test_sweep_point_of_a_builtin_protocol_has_no_figure_by_default():
     assert res["state"] == "done", res["error"]
     assert {"unloading.csv", "unloading_comparison.csv"} <= set(res["files"])
     assert not any(name.endswith(".png") for name in res["files"])
+
+
+def test_former_run_entry_points_warn_and_still_run(tmp_path, monkeypatch):
+    """``unloading.run(config, writer)`` (and the other former entries) warn and run the protocol."""
+    from epcontrol.protocols import ep_movement, force_length, pair, stiffness, unloading, verification
+
+    for old in (unloading.run, force_length.run, verification.run, stiffness.run, pair.run_pair_equilibrium,
+                pair.run_isometric, pair.run_isotonic, ep_movement.run_ep_movement):
+        assert callable(old)
+    ran = []
+    real = protocols.get("unloading")
+    monkeypatch.setitem(protocols.REGISTRY, "unloading", protocols.Protocol(
+        "unloading", real.config_class, lambda cfg, w: ran.append(cfg) or protocols.RunOutcome(summary="ran")))
+    cfg = config_from_dict({"protocol": "unloading", "name": "u"}, file="<test>")
+    with ResultWriter(tmp_path / "out") as w, pytest.warns(DeprecationWarning, match="unloading.run"):
+        outcome = unloading.run(cfg, w)
+    assert ran == [cfg] and outcome.summary == "ran"
