@@ -80,7 +80,9 @@ class Protocol:
 
     def __post_init__(self):
         if self.compute is not None:
-            if self.run is not None:
+            # a copy (dataclasses.replace) carries the runner of the original: bound to this one again
+            derived = isinstance(self.run, functools.partial) and self.run.func is write_result
+            if self.run is not None and not derived:
                 raise TypeError(f"protocol {self.name!r}: give compute (and figures) or run, not both")
             object.__setattr__(self, "run", functools.partial(write_result, self))
 

@@ -166,3 +166,20 @@ def test_former_run_entry_points_warn_and_still_run(tmp_path, monkeypatch):
     with ResultWriter(tmp_path / "out") as w, pytest.warns(DeprecationWarning, match="unloading.run"):
         outcome = unloading.run(cfg, w)
     assert ran == [cfg] and outcome.summary == "ran"
+
+
+def test_a_copy_of_a_pure_protocol_runs_its_own_compute(tmp_path):
+    """``dataclasses.replace`` (a changed check, compute, ...) gives a protocol whose runner is its own."""
+    import dataclasses
+
+    calls = []
+
+    def other(cfg):
+        calls.append(cfg)
+        return compute_demo(cfg)
+
+    copy = dataclasses.replace(PURE_DEMO, compute=other)
+    with ResultWriter(tmp_path / "out") as w:
+        copy.run(demo_config(), w)
+        w.commit("ok")
+    assert len(calls) == 1 and CALLS["compute"] == 1

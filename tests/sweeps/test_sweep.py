@@ -597,3 +597,17 @@ def test_shipped_example_runs(tmp_path):
     for _, g in df.groupby("step"):
         assert (np.diff(g.sort_values("model.law.lc").force) < 0).all()  # a stiffer IC (small lc), more force
     assert (out / "sweep.png").stat().st_size > 20_000
+
+
+def test_points_write_figures_only_with_the_figures_flag(tmp_path):
+    """A sweep point writes its tables only; ``--figures`` adds the protocol's figures, and the
+    tables are the same either way."""
+    f = write(tmp_path / "s.toml", TINY_ISOMETRIC + '[grid]\n"model.law.lc" = [0.025]\n')
+    assert run_cli(f, "--out", tmp_path / "plain", "--executor", "serial", "--no-plot", "-q") == 0
+    assert run_cli(f, "--out", tmp_path / "figs", "--executor", "serial", "--no-plot", "-q", "--figures") == 0
+    (plain,) = [p for p in (tmp_path / "plain" / "points").iterdir() if not p.name.startswith(".")]
+    figs = tmp_path / "figs" / "points" / plain.name
+    assert not list(plain.glob("*.png"))
+    assert [p.name for p in figs.glob("*.png")] == ["isometric.png"]
+    for name in ("results.csv", "comparison.csv"):
+        assert (plain / name).read_bytes() == (figs / name).read_bytes()
