@@ -5,14 +5,16 @@ optional ``figures(tables, config) -> {file name: matplotlib Figure}``.  :func:`
 runs it and writes its tables (CSV) and, when asked, its figures (PNG) through a
 :class:`~epcontrol.results.ResultWriter`; the caller commits (``status.txt``, the verdict).
 
-A computation that fails part-way keeps what it finished with :func:`keep_partial`: the tables
-named there are written before the error goes on, as a protocol writing row by row would have.
+A long computation names its growing tables with :func:`keep_partial`: under the runner, its
+``flush()`` writes them as they stand (the files on disk follow the run), and a failure part-way
+writes them before the error goes on; called directly, ``compute`` writes nothing.
 """
 
 from __future__ import annotations
 
 import warnings
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
@@ -23,6 +25,8 @@ __all__ = ["Result", "deprecated_run", "keep_partial", "write_result", "PARTIAL_
 
 #: Attribute of an exception that carries ``{file name: DataFrame}`` finished before it.
 PARTIAL_ATTR = "partial_tables"
+#: Where :func:`keep_partial`'s ``flush()`` sends the tables: set by :func:`write_result`
+_SINK: ContextVar = ContextVar("epcontrol_partial_tables", default=None)
 
 
 @dataclass
@@ -43,10 +47,17 @@ class Result:
 
 @contextmanager
 def keep_partial(tables: Callable[[], dict]):
-    """On an error inside the block, attach ``tables()`` (file name -> DataFrame, what is
-    finished so far) to the exception for :func:`write_result` to write; the error goes on."""
+    """``with keep_partial(tables) as flush:`` -- ``tables()``: file name -> DataFrame, what is
+    finished so far.  ``flush()`` writes them now when :func:`write_result` runs the block (else
+    nothing); an error inside the block carries them to :func:`write_result`, and goes on."""
+
+    def flush() -> None:
+        sink = _SINK.get()
+        if sink is not None:
+            sink(tables())
+
     try:
-        yield
+        yield flush
     except BaseException as e:
         if getattr(e, PARTIAL_ATTR, None) is None:
             try:
@@ -63,12 +74,18 @@ def write_result(protocol, config, writer, *, figures: bool = True):
     """
     from . import RunOutcome
 
+    def write(tables: dict) -> None:
+        for name, df in tables.items():
+            writer.write_csv(name, df)
+
+    token = _SINK.set(write)
     try:
         result = protocol.compute(config)
     except BaseException as e:
-        for name, df in (getattr(e, PARTIAL_ATTR, None) or {}).items():
-            writer.write_csv(name, df)
+        write(getattr(e, PARTIAL_ATTR, None) or {})
         raise
+    finally:
+        _SINK.reset(token)
     if not isinstance(result, Result):
         raise TypeError(f"protocol {protocol.name!r}: compute() returned {type(result).__name__}, not a Result")
     for name, df in result.tables.items():

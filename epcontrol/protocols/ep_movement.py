@@ -338,7 +338,7 @@ def compute_ep_movement(config) -> Result:
     if p.compare_no_delay and p.td > 0:
         runs.insert(1, (f"{sequences[0][0]}, td=0", sequences[0][1], 0.0))
         delay_pair = [f"{sequences[0][0]}", f"{sequences[0][0]}, td=0"]
-    with keep_partial(files):  # a failure or Ctrl-C: keep the trajectory so far
+    with keep_partial(files) as flush:  # a failure or Ctrl-C: keep the trajectory so far
         for name, seq, td in runs:
             cond = name
             ctrl = EquilibriumPointController(seq, L0=p.model.L0, muscles=["agonist", "antagonist"])
@@ -355,6 +355,7 @@ def compute_ep_movement(config) -> Result:
             pu = _pulse(cond, out, window) if p.load else None
             if pu:
                 pulses.append(pu)
+            flush()
         if p.hill.enabled:
             seq0, x_eq0 = first_x_eq
             positions = EPSequence([dict(x=x, shift=t.shift, hold=t.hold) for x, t in zip(x_eq0, seq0.targets)])
@@ -374,6 +375,7 @@ def compute_ep_movement(config) -> Result:
             pu = _pulse("hill", out, window) if p.load else None
             if pu:
                 pulses.append(pu)
+            flush()
     out = files()
     df, hdf = out["trajectory.csv"], out["holds.csv"]
     ok = bool(hdf.ok.all())

@@ -301,17 +301,20 @@ def compute(config) -> Result:
     lams = [float(x) for x in p.lambdas]
     forces = np.unique(np.asarray(p.forces, dtype=float))
     rows: list[dict] = []
-    with keep_partial(lambda: {"force_length.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}):
+    with keep_partial(lambda: {"force_length.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}) as flush:
         for lam in lams:
             for F, L in zip(forces, ic_length(p, forces, lam)):
                 rows.append(dict(zip(COLUMNS, (lam, "ic", float(L), float(F)))))
+        flush()
         for case in PASSIVE_CASES:
             curve = length_sweep(p, case)
             for lam in lams:
                 rows.extend(dict(zip(COLUMNS, (lam, case, float(L), float(F)))) for L, F in curve)
+            flush()
         for case, passive in (("dlm_active", False), ("dlm_total", True)):
             for lam in lams:
                 force_sweep(p, lam, passive=passive, rows=rows, case=case)
+                flush()
 
     df = pd.DataFrame(rows, columns=COLUMNS)
     summary = summarise(df, p)

@@ -153,7 +153,7 @@ def compute_pair_equilibrium(config) -> Result:
     rows = []
     x_th, f_th = theory(p)
     cases = [(ends, passive, r) for ends in p.ends for passive in p.passive for r in sorted(set(p.refinements))]
-    with keep_partial(lambda: {"equilibrium.csv": pd.DataFrame(rows, columns=EQ_COLUMNS)}):
+    with keep_partial(lambda: {"equilibrium.csv": pd.DataFrame(rows, columns=EQ_COLUMNS)}) as flush:
         with progress.stage("cases", total=len(cases), unit="case") as bar:
             for ends, passive, r in cases:
                 pair = p.model.build(ends=ends, passive=passive, refinement=r)
@@ -161,6 +161,7 @@ def compute_pair_equilibrium(config) -> Result:
                                  n_steps=p.model.load_steps)
                 rows.append(dict(ends=ends, passive=passive, refinement=r, n_elements=pair.n_elements,
                                  displacement=pair.displacement(), force=pair.force()))
+                flush()
                 bar.update(note=f"{ends}, passive={passive}, refinement {r} ({pair.n_elements} elements)")
     df = pd.DataFrame(rows, columns=EQ_COLUMNS)
     df_show = df.assign(rel_dev=(df.displacement - x_th) / abs(x_th))
@@ -185,7 +186,7 @@ def _compute_steps(config, mode: str) -> Result:
     pair = p.model.build(ends=p.ends, passive=p.passive, refinement=p.refinement)
     rows = []
     sign_ant = -1.0 if mode == "isometric" else 1.0
-    with keep_partial(lambda: {"results.csv": pd.DataFrame(rows, columns=STEP_COLUMNS)}):
+    with keep_partial(lambda: {"results.csv": pd.DataFrame(rows, columns=STEP_COLUMNS)}) as flush:
         with progress.stage("steps", total=p.n_steps + 1, unit="step") as bar:
             for k in range(p.n_steps + 1):
                 lag = p.lambda_agonist - k * p.step
@@ -193,6 +194,7 @@ def _compute_steps(config, mode: str) -> Result:
                 pair.equilibrate({"agonist": lag, "antagonist": lant}, n_steps=p.model.load_steps if k == 0 else 1)
                 rows.append(dict(step=k, lambda_agonist=lag, lambda_antagonist=lant,
                                  displacement=pair.displacement(), force=pair.force()))
+                flush()
                 bar.update()
     df = pd.DataFrame(rows, columns=STEP_COLUMNS)
     x0, xn = df.displacement.iloc[0], df.displacement.iloc[-1]

@@ -150,7 +150,7 @@ def pair_points(p: PairStiffnessParams) -> list:
     return list(dict.fromkeys(pts))
 
 
-def pair_rows(p: PairStiffnessParams, rows: list):
+def pair_rows(p: PairStiffnessParams, rows: list, flush):
     m = p.model
     for passive in dict.fromkeys(p.passive):
         pair = m.build(ends=p.ends, passive=passive, refinement=p.refinement)
@@ -164,6 +164,7 @@ def pair_rows(p: PairStiffnessParams, rows: list):
             rows.append(dict(body="pair", passive=bool(passive), R=R, C=C, point="junction", direction="x",
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=analysis.pair_lumped_stiffness(pair)))
+            flush()
             bar.update()
         bar.close()
 
@@ -174,7 +175,7 @@ STEP_COLUMNS = ["body", "R", "C", "td", "mu", "load", "stiffness_static", "stiff
 TRACE_COLUMNS = ["C", "td", "time", "displacement"]
 
 
-def pair_step_rows(p: PairStiffnessParams, rows: list, traces: list) -> None:
+def pair_step_rows(p: PairStiffnessParams, rows: list, traces: list, flush=None) -> None:
     """Dynamic response of the junction to a step load (no passive tissue, R = ``R``): the
     settled deflection gives the static stiffness back; a reflex delay td makes it overshoot.
     Appends one row per (C, td) to ``rows`` and its deflection in time to ``traces``."""
@@ -196,6 +197,8 @@ def pair_step_rows(p: PairStiffnessParams, rows: list, traces: list) -> None:
                              settled=r.settled))
             traces.extend(dict(zip(TRACE_COLUMNS, (C, td, float(t), float(x))))
                           for t, x in zip(r.time, r.displacement))
+            if flush is not None:
+                flush()
 
 
 def step_response_figure(traces: pd.DataFrame, p: PairStiffnessParams):
@@ -241,7 +244,7 @@ def lips_loads(p: LipsStiffnessParams) -> list:
     return out
 
 
-def lips_rows(p: LipsStiffnessParams, rows: list):
+def lips_rows(p: LipsStiffnessParams, rows: list, flush):
     """Stiffness of the lip landmarks at the static equilibria λ = ratio·l0 of the DLM OOP."""
     face = build_lips(p)
     l0 = face.l0
@@ -255,12 +258,13 @@ def lips_rows(p: LipsStiffnessParams, rows: list):
             rows.append(dict(body="lips", passive=True, R=np.nan, C=np.nan, point=point, direction=direction,
                              stiffness=k.total, stiffness_active=k.active, stiffness_passive=k.passive,
                              lumped_prediction=np.nan, **{"lambda": lam}))
+        flush()
         bar.update(note=f"λ = {ratio:g}·l0")
     bar.close()
     return l0
 
 
-#: body name -> (params attribute, row function(params, rows))
+#: body name -> (params attribute, row function(params, rows, flush))
 BODIES = {"pair": ("pair", pair_rows), "lips": ("lips", lips_rows)}
 
 
@@ -349,18 +353,18 @@ def compute(config) -> Result:
     rows: list[dict] = []
     columns = COLUMNS + (["lambda"] if "lips" in p.bodies else [])
     extra = {}
-    with keep_partial(lambda: {"stiffness.csv": pd.DataFrame(rows, columns=columns)}):
+    with keep_partial(lambda: {"stiffness.csv": pd.DataFrame(rows, columns=columns)}) as flush:
         for body in dict.fromkeys(p.bodies):
             attr, fn = BODIES[body]
-            extra[body] = fn(getattr(p, attr), rows)
+            extra[body] = fn(getattr(p, attr), rows, flush)
     df = pd.DataFrame(rows, columns=columns)
     files = {"stiffness.csv": df}
     tables = {}
     if "pair" in p.bodies and p.pair.step_load:
         step_rows, traces = [], []
         with keep_partial(lambda: {"stiffness.csv": df,
-                                   "step_response.csv": pd.DataFrame(step_rows, columns=STEP_COLUMNS)}):
-            pair_step_rows(p.pair, step_rows, traces)
+                                   "step_response.csv": pd.DataFrame(step_rows, columns=STEP_COLUMNS)}) as flush:
+            pair_step_rows(p.pair, step_rows, traces, flush)
         tables["step_response"] = files["step_response.csv"] = pd.DataFrame(step_rows, columns=STEP_COLUMNS)
         files["step_response_traces.csv"] = pd.DataFrame(traces, columns=TRACE_COLUMNS)
     df_show = df.assign(rel_dev=(df.stiffness - df.lumped_prediction) / df.lumped_prediction)

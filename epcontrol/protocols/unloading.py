@@ -96,7 +96,7 @@ def held_force(bar: FibreBar) -> float:
     return -bar.body.reaction("xmin", 0)
 
 
-def unload(p: UnloadingParams, lam: float, rows: list) -> FibreBar:
+def unload(p: UnloadingParams, lam: float, rows: list, flush=None) -> FibreBar:
     """Hold ``p.load`` at λ, then remove each fraction from the held state; appends rows."""
     bar = build_bar(p)
     F0 = float(p.load)
@@ -118,6 +118,8 @@ def unload(p: UnloadingParams, lam: float, rows: list) -> FibreBar:
         F1 = round(F0 * (1.0 - frac), 12)
         bar.equilibrate(forces=bar.load_forces(F1), n_steps=1)
         rows.append(dict(zip(COLUMNS, (float(lam), F0, F1, bar.length, held_force(bar)))))
+        if flush is not None:
+            flush()
     return bar
 
 
@@ -194,9 +196,10 @@ def figures(tables: dict, config) -> dict:
 def compute(config) -> Result:
     p: UnloadingParams = config.params
     rows: list[dict] = []
-    with keep_partial(lambda: {"unloading.csv": pd.DataFrame(rows, columns=COLUMNS)}):
+    with keep_partial(lambda: {"unloading.csv": pd.DataFrame(rows, columns=COLUMNS)}) as flush:
         for lam in dict.fromkeys(float(x) for x in p.lambdas):
-            unload(p, lam, rows)
+            unload(p, lam, rows, flush)
+            flush()
     df = pd.DataFrame(rows, columns=COLUMNS)
     comp = compare(df, p)
     worst_static = float(comp.rel_dev_static.abs().max())

@@ -374,10 +374,11 @@ def compute(config) -> Result:
     params: VerificationParams = config.params
     rng = np.random.default_rng(params.seed)
     rows = []
-    with keep_partial(lambda: {"verification.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}):
+    with keep_partial(lambda: {"verification.csv": pd.DataFrame(rows, columns=COLUMNS)} if rows else {}) as flush:
         with progress.stage("cases", total=len(CASES), unit="case") as bar:
             for name, fn in CASES.items():
                 rows += fn(getattr(params, name), rng)
+                flush()
                 bar.update(note=name)
     df = pd.DataFrame(rows, columns=COLUMNS)
     checked = df[df.tolerance.notna()]

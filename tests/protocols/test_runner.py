@@ -28,11 +28,12 @@ def compute_demo(config) -> protocols.Result:
     p = config.params
     CALLS["compute"] += 1
     rows = []
-    with protocols.keep_partial(lambda: {"rows.csv": pd.DataFrame(rows, columns=["i", "y"])}):
+    with protocols.keep_partial(lambda: {"rows.csv": pd.DataFrame(rows, columns=["i", "y"])}) as flush:
         for i in range(p.n):
             if i == p.fail_at:
                 raise ConvergenceError("demo Newton failure", step=i, time=0.0)
             rows.append({"i": i, "y": p.x * i})
+            flush()
     df = pd.DataFrame(rows, columns=["i", "y"])
     total = pd.DataFrame([{"total": float(df.y.sum())}])
     return protocols.Result(tables={"rows.csv": df, "sub/total.csv": total}, ok=p.x > 0,
@@ -183,3 +184,21 @@ def test_a_copy_of_a_pure_protocol_runs_its_own_compute(tmp_path):
         copy.run(demo_config(), w)
         w.commit("ok")
     assert len(calls) == 1 and CALLS["compute"] == 1
+
+
+def test_flush_writes_the_growing_table_under_the_runner_only(tmp_path, monkeypatch):
+    """Under the runner every ``flush()`` writes rows.csv as it stands (a long run's file follows
+    it); ``compute`` called directly writes nothing."""
+    written = []
+    real = ResultWriter.write_csv
+
+    def spy(self, name, df, **kw):
+        written.append((name, len(df)))
+        return real(self, name, df, **kw)
+
+    monkeypatch.setattr(ResultWriter, "write_csv", spy)
+    result = compute_demo(demo_config(n=3))
+    assert written == [] and len(result.tables["rows.csv"]) == 3
+    with ResultWriter(tmp_path / "out") as w:
+        protocols.execute(PURE_DEMO, demo_config(n=3), w, figures=False)
+    assert [n for name, n in written if name == "rows.csv"] == [1, 2, 3, 3]
