@@ -5,6 +5,7 @@ made here (no simulation)."""
 from __future__ import annotations
 
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -25,6 +26,11 @@ class Figures:
     def save_figure(self, name, fig):
         fig.canvas.draw()
         self.saved[name] = fig
+
+    def keep(self, figures: dict):
+        """The figures a protocol's ``figures(tables, config)`` returned."""
+        for name, fig in figures.items():
+            self.save_figure(name, fig)
 
 
 def data_points(ax) -> np.ndarray:
@@ -171,16 +177,16 @@ def _landmark_table(levels):
 @pytest.mark.parametrize("levels, says", [([1.0], "(level 1)"), ([0.3, 1.0], "(levels 0.3 and 1)"),
                                           ([0.3, 0.6, 1.0], "(the lowest and highest of 3 levels, 0.3 and 1)")])
 def test_face_stress_strain_title_names_the_levels_that_ran(levels, says):
-    from epcontrol.models.face_figures import fig_stress_strain, fig_time
+    from epcontrol.protocols.lip_protrusion.figures import fig_stress_strain, fig_time
 
     w = Figures()
     df = _landmark_table(levels)
-    fig_stress_strain(w, df, levels)
+    w.keep(fig_stress_strain(df, levels))
     fig = w.saved["stress_vs_strain.png"]
     title = fig._suptitle.get_text()
     assert title.endswith(says) and "low and high" not in title
     assert_readable(fig, "stress_vs_strain.png")
-    fig_time(w, df, levels)
+    w.keep(fig_time(df, levels))
     for name in ("stress_strain_time.png", "displacement_time.png"):
         assert_readable(w.saved[name], name)
         top = [ln.get_alpha() for ln in w.saved[name].axes[0].lines if f"level {max(levels):g}" in ln.get_label()]
@@ -193,7 +199,7 @@ def test_face_shapes_sagittal_panel_is_readable():
     """The sagittal section's panel is wide enough for several x ticks, and no landmark name is
     written over a marker."""
     from epcontrol.config import load_config
-    from epcontrol.models.face_figures import fig_shapes
+    from epcontrol.protocols.lip_protrusion.figures import fig_shapes
     from epcontrol.protocols.lip_protrusion import build_models
 
     g = build_models(load_config("lip_protrusion", ()).params, None)["hill"].geometry
@@ -201,7 +207,7 @@ def test_face_shapes_sagittal_panel_is_readable():
     u = np.zeros_like(P)
     u[:, 0] = -2e-3 * np.exp(-(P[:, 1] / 0.02) ** 2)
     w = Figures()
-    fig_shapes(w, g, {"hill": u, "dlm": 0.95 * u}, 1.0, 3.0)
+    w.keep(fig_shapes(g, {"hill": u, "dlm": 0.95 * u}, 1.0, 3.0))
     fig = w.saved["shapes_level_1.png"]
     assert_readable(fig, "shapes")
     sagittal, frontal = fig.axes[:2]
@@ -222,7 +228,7 @@ def test_face_shapes_sagittal_panel_is_readable():
 def test_same_colour_for_the_same_model_in_every_figure():
     """DLM and Hill keep one colour each, and no other series takes theirs by default."""
     assert colour("dlm") == COLOURS["dlm"] != colour("hill") == COLOURS["hill"]
-    from epcontrol.models.face_figures import _STYLE
+    from epcontrol.protocols.lip_protrusion.figures import _STYLE
     from epcontrol.protocols.tongue_vowels import STYLE
 
     for style in (_STYLE, STYLE):  # the face's and the tongue's DLM-vs-Hill figures
@@ -231,7 +237,7 @@ def test_same_colour_for_the_same_model_in_every_figure():
 
 def test_ep_movement_trajectory_draws_shared_commands_once():
     """The td = 0 run has the commands of the run with td: drawn once, not over each other."""
-    from epcontrol.protocols.ep_movement import COLUMNS, HOLD_COLUMNS, _figures
+    from epcontrol.protocols.ep_movement import COLUMNS, HOLD_COLUMNS, trajectory_figure
 
     t = np.linspace(0, 0.5, 51)
     rows = []
@@ -244,7 +250,7 @@ def test_ep_movement_trajectory_draws_shared_commands_once():
     df = pd.DataFrame(rows, columns=COLUMNS)
     holds = pd.DataFrame([dict.fromkeys(HOLD_COLUMNS, 0.0) | {"t_end": 0.5, "x_eq": -0.005}], columns=HOLD_COLUMNS)
     w = Figures()
-    _figures(w, df, holds)
+    w.save_figure("trajectory.png", trajectory_figure(df, holds))
     fig = w.saved["trajectory.png"]
     assert_readable(fig, "trajectory.png")
     assert len([ln for ln in fig.axes[1].lines if len(ln.get_xdata())]) == 4  # two command pairs, not three
@@ -263,7 +269,7 @@ def test_force_length_figures_are_readable():
             L = FL.ic_length(p, F, lam) + (0.001 if case == "dlm_total" else 0.0)
             rows += [dict(zip(FL.COLUMNS, (lam, case, float(x), float(f)))) for x, f in zip(L, F)]
     w = Figures()
-    FL._figures(pd.DataFrame(rows, columns=FL.COLUMNS), p, w)
+    w.keep(FL.figures({"force_length.csv": pd.DataFrame(rows, columns=FL.COLUMNS)}, SimpleNamespace(params=p)))
     assert len(w.saved) == 4
     for name, fig in w.saved.items():
         assert_readable(fig, name)
@@ -280,7 +286,7 @@ def test_verification_figure_is_readable():
     rows += [("locking", 16, 9.9e-4, 1.01e-3, 0.02, 0.05), ("locking_displacement", 16, 2.9e-4, 1.01e-3, 0.7, np.nan),
              ("locking_displacement", 64, 4.4e-4, 1.01e-3, 0.56, np.nan)]
     w = Figures()
-    V._figure(pd.DataFrame(rows, columns=V.COLUMNS), params, w)
+    w.keep(V.figures({"verification.csv": pd.DataFrame(rows, columns=V.COLUMNS)}, SimpleNamespace(params=params)))
     fig = w.saved["verification.png"]
     assert_readable(fig, "verification.png")
     cook = fig.axes[1]  # element formulations, not muscle models: not in DLM's or Hill's colour

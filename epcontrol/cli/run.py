@@ -83,10 +83,7 @@ def _run_one(cfg, out_dir: Path, *, overwrite: bool, replace_ok: bool, args) -> 
     try:
         with writer, _one_line_warnings(), sigterm_as_interrupt():
             write_resolved(cfg, writer.path("config.toml"))
-            outcome = protocol.run(cfg, writer)
-            if outcome is None:
-                outcome = protocols.RunOutcome()
-            writer.commit("ok" if outcome.ok else "failed", message=outcome.summary)
+            outcome = protocols.execute(protocol, cfg, writer)  # tables, figures, status.txt, verdict
     except CommitError as e:  # the run ended, its results could not be moved into place
         err(f"{cfg.name}: {e}")
         return EXIT_FAILED
