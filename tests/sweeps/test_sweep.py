@@ -434,16 +434,21 @@ def test_process_pool_reruns_a_lost_worker(tmp_path, capsys):
     assert int(marker.read_text()) not in set(df.pid)  # re-run by another process
 
 
+def start_sweep(f, out, cwd, *extra, **popen):
+    """``epcontrol sweep f --out out --executor processes --workers 2 [extra]`` in a background
+    process that finds the demo protocol (``subprocess.Popen``; ``popen``: its stdout/stderr)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]),
+               EPCONTROL_PROTOCOLS=PROTOCOLS_ENV)
+    return subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
+                             "--executor", "processes", "--workers", "2", *extra], env=env, cwd=cwd, **popen)
+
+
 def test_ctrl_c_writes_partial_tables_then_resumes(tmp_path):
     # 1 s a point: seconds of work left after the first record, so the signal lands mid-sweep
     # on a quiet machine and on a loaded one
     f = demo_sweep(tmp_path, "[set]\nsleep = 1.0\n[grid]\nx = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]\n")
     out = tmp_path / "o"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]),
-               EPCONTROL_PROTOCOLS=PROTOCOLS_ENV)
-    proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
-                             "--executor", "processes", "--workers", "2"], env=env, cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = start_sweep(f, out, tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline and proc.poll() is None:

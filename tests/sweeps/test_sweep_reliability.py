@@ -9,7 +9,6 @@ import contextlib
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,7 +16,7 @@ import pandas as pd
 import pytest
 
 from epcontrol.cli import main
-from test_sweep import PROTOCOLS_ENV, TESTS_DIR, demo_env, demo_sweep, one_line_error, records, run_cli  # noqa: F401
+from test_sweep import demo_sweep, one_line_error, records, run_cli, start_sweep
 
 # --------------------------------------------------------------------------------------
 # --------------------------------------------------------------------------------------
@@ -99,11 +98,7 @@ def _alive(pid: int) -> bool:
 def test_a_sigkilled_sweep_leaves_no_worker_processes_and_resumes(tmp_path):
     f = demo_sweep(tmp_path, "[set]\nsleep = 1.0\n[grid]\nx = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]\n")
     out = tmp_path / "o"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")]),
-               EPCONTROL_PROTOCOLS=PROTOCOLS_ENV)
-    proc = subprocess.Popen([sys.executable, "-m", "epcontrol.cli", "sweep", str(f), "--out", str(out),
-                             "--executor", "processes", "--workers", "2", "-q"], env=env, cwd=tmp_path,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = start_sweep(f, out, tmp_path, "-q", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline and proc.poll() is None:
