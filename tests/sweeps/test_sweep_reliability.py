@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from epcontrol.cli import main
-from test_sweep import demo_sweep, one_line_error, records, run_cli, start_sweep
+from test_sweep import demo_env, demo_sweep, one_line_error, records, run_cli, start_sweep  # noqa: F401  (demo_env: a fixture)
 
 # --------------------------------------------------------------------------------------
 # --------------------------------------------------------------------------------------
